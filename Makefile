@@ -1,0 +1,38 @@
+# ctrlz: `make test` runs the test suite, `make demo` the supervised-training demo.
+# Both create the virtual environment in .venv themselves.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.ctrlz-deps
+PACKAGES := ctrlz_msgs_py ctrlz_ros agent_node
+PYTEST_ARGS ?=
+DEMO_ARGS ?=
+
+.PHONY: venv install test test-fast bench demo supervisor clean
+
+$(STAMP): requirements.txt constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet -r requirements.txt -c constraints.txt
+	touch $@
+
+venv: $(STAMP)
+
+# The three ament_python packages, installed (not editable) so that data_files lay out
+# the ament index and lib/<pkg>/<exe> under the venv prefix, exactly as colcon would.
+install: $(STAMP)
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation --force-reinstall $(addprefix ./,$(PACKAGES))
+
+test: install
+	bash scripts/with_env.sh $(PY) -m pytest $(PYTEST_ARGS)
+
+test-fast: install
+	bash scripts/with_env.sh $(PY) -m pytest -m "not ros" $(PYTEST_ARGS)
+
+demo: install
+	bash scripts/with_env.sh $(PY) scripts/demo.py $(DEMO_ARGS)
+
+supervisor: install
+	bash scripts/with_env.sh $(VENV)/lib/ctrlz_ros/supervisor
+
+clean:
+	rm -rf $(VENV) build */build */*.egg-info .pytest_cache

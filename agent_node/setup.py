@@ -1,0 +1,26 @@
+from setuptools import setup
+
+package_name = 'agent_node'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=[package_name],
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        # `ros2 run agent_node trainer` looks up <prefix>/lib/agent_node/trainer.
+        ('lib/' + package_name, ['scripts/trainer']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='ctrlz developers',
+    maintainer_email='dev@ctrlz.invalid',
+    description='The ctrlz trainer node.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'ctrlz-trainer = agent_node.trainer_node:main',
+        ],
+    },
+)

@@ -1,0 +1,248 @@
+"""Pure conversions between the contract's records and standard ROS messages.
+
+Every ``*_from_msg`` function validates and raises :class:`~.records.ContractError` with a
+message that says what is wrong; none of them trusts the sender.
+"""
+
+import array
+import math
+import re
+from typing import Optional, Tuple
+
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue, SetParametersResult
+from rcl_interfaces.srv import SetParametersAtomically
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, UInt8MultiArray
+
+from .records import (
+    ContractError, EpisodeReturn, Evaluation, RevertRequest, RevertResult, SupervisorStatus,
+)
+
+_LABEL = re.compile(r'^checkpoint/(0|[1-9][0-9]{0,17})$')
+
+
+def checkpoint_label(checkpoint_id: int) -> str:
+    """:return: ``checkpoint/<id>``, the ``layout.dim[0].label`` of evaluations and checkpoints."""
+    return f'checkpoint/{int(checkpoint_id)}'
+
+
+def parse_checkpoint_label(layout) -> int:
+    """
+    Read the checkpoint id from a MultiArrayLayout.
+
+    :param layout: ``msg.layout`` of a Float64MultiArray or UInt8MultiArray.
+    :return: The checkpoint id.
+    :raises ContractError: If ``dim[0].label`` is missing or not ``checkpoint/<id>``.
+    """
+    if not layout.dim:
+        raise ContractError('layout has no dim: expected dim[0].label "checkpoint/<id>"')
+    label = layout.dim[0].label
+    match = _LABEL.match(label)
+    if not match:
+        raise ContractError(f'bad label {label[:64]!r}: expected "checkpoint/<id>"')
+    return int(match.group(1))
+
+
+def _layout(msg, checkpoint_id: int, size: int):
+    msg.layout.dim = [MultiArrayDimension(label=checkpoint_label(checkpoint_id), size=size,
+                                          stride=size)]
+    msg.layout.data_offset = 0
+
+
+# -- episode return ---------------------------------------------------------------------------
+
+def episode_return_to_msg(record: EpisodeReturn) -> Float64:
+    """:return: The std_msgs/Float64 of an episode return."""
+    return Float64(data=float(record.value))
+
+
+def episode_return_from_msg(msg: Float64) -> EpisodeReturn:
+    """:return: The episode return carried by a std_msgs/Float64."""
+    return EpisodeReturn(value=float(msg.data))
+
+
+# -- evaluation -------------------------------------------------------------------------------
+
+def evaluation_to_msg(record: Evaluation) -> Float64MultiArray:
+    """:return: The std_msgs/Float64MultiArray of an evaluation."""
+    msg = Float64MultiArray()
+    _layout(msg, record.checkpoint_id, len(record.returns))
+    msg.data = array.array('d', record.returns)
+    return msg
+
+
+def evaluation_from_msg(msg: Float64MultiArray, *, max_returns: int = 100_000) -> Evaluation:
+    """
+    Read an evaluation.
+
+    :param msg: The message from ``<ns>/ctrlz/evaluation``.
+    :param max_returns: Refuse larger evaluations (a bound on memory per message).
+    :return: The evaluation.
+    :raises ContractError: On a bad label, no returns, too many, or a non-finite return.
+    """
+    checkpoint_id = parse_checkpoint_label(msg.layout)
+    if len(msg.data) > max_returns:
+        raise ContractError(
+            f'evaluation of checkpoint {checkpoint_id} has {len(msg.data)} returns, more than '
+            f'the limit {max_returns}')
+    return Evaluation(checkpoint_id=checkpoint_id, returns=tuple(msg.data))
+
+
+# -- checkpoint -------------------------------------------------------------------------------
+
+def checkpoint_to_msg(checkpoint_id: int, data: bytes) -> UInt8MultiArray:
+    """
+    Wrap checkpoint bytes (from :func:`~.codec.encode_checkpoint`) in a message.
+
+    ``uint8[]`` crosses rclpy as a buffer (milliseconds for megabytes), unlike ``byte[]``.
+    """
+    msg = UInt8MultiArray()
+    _layout(msg, checkpoint_id, len(data))
+    msg.data = bytes(data)
+    return msg
+
+
+def checkpoint_from_msg(msg: UInt8MultiArray, *,
+                        max_bytes: Optional[int] = None) -> Tuple[int, bytes]:
+    """
+    Unwrap a checkpoint message; decode the bytes with :func:`~.codec.decode_checkpoint`.
+
+    :param msg: The message from ``<ns>/ctrlz/checkpoint``.
+    :param max_bytes: Refuse larger checkpoints.
+    :return: The label's checkpoint id and the checkpoint bytes.
+    :raises ContractError: On a bad label, an empty or oversized payload.
+    """
+    checkpoint_id = parse_checkpoint_label(msg.layout)
+    size = len(msg.data)
+    if size == 0:
+        raise ContractError(f'checkpoint {checkpoint_id} message is empty')
+    if max_bytes is not None and size > max_bytes:
+        raise ContractError(
+            f'checkpoint {checkpoint_id} is {size} bytes, more than the limit {max_bytes}')
+    return checkpoint_id, msg.data.tobytes() if hasattr(msg.data, 'tobytes') else bytes(msg.data)
+
+
+# -- revert service ---------------------------------------------------------------------------
+
+def _param(name: str, value) -> Parameter:
+    pv = ParameterValue()
+    if isinstance(value, bool):
+        raise TypeError('no boolean revert arguments')
+    if isinstance(value, int):
+        pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
+    elif isinstance(value, float):
+        pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
+    else:
+        pv.type, pv.string_value = ParameterType.PARAMETER_STRING, str(value)
+    return Parameter(name=name, value=pv)
+
+
+def revert_request_to_srv(record: RevertRequest) -> SetParametersAtomically.Request:
+    """:return: The SetParametersAtomically request that asks for a revert."""
+    params = [_param('checkpoint_id', int(record.checkpoint_id)),
+              _param('reason', record.reason)]
+    if not math.isnan(record.rho):
+        params.append(_param('rho', float(record.rho)))
+    if record.sha256:
+        params.append(_param('sha256', record.sha256))
+    return SetParametersAtomically.Request(parameters=params)
+
+
+_REVERT_TYPES = {
+    'checkpoint_id': (ParameterType.PARAMETER_INTEGER, 'integer_value', 'integer'),
+    'reason': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
+    'rho': (ParameterType.PARAMETER_DOUBLE, 'double_value', 'double'),
+    'sha256': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
+}
+
+
+def revert_request_from_srv(request: SetParametersAtomically.Request) -> RevertRequest:
+    """
+    Read a revert request.
+
+    :raises ContractError: If ``checkpoint_id`` is missing, an argument is unknown, repeated or
+        of the wrong type.
+    """
+    values = {}
+    for param in request.parameters:
+        if param.name not in _REVERT_TYPES:
+            raise ContractError(
+                f'unknown revert argument {param.name[:64]!r}; expected '
+                + ', '.join(_REVERT_TYPES))
+        if param.name in values:
+            raise ContractError(f'revert argument {param.name!r} given twice')
+        ptype, field, word = _REVERT_TYPES[param.name]
+        if param.value.type != ptype:
+            raise ContractError(
+                f'revert argument {param.name!r} must be a {word} (type {ptype}), '
+                f'got type {param.value.type}')
+        values[param.name] = getattr(param.value, field)
+    if 'checkpoint_id' not in values:
+        raise ContractError('revert request lacks the integer argument checkpoint_id')
+    return RevertRequest(**values)
+
+
+def revert_result_to_srv(record: RevertResult, response=None) -> SetParametersAtomically.Response:
+    """:return: ``response`` (or a new one) with ``result`` set from the record."""
+    response = response if response is not None else SetParametersAtomically.Response()
+    response.result = SetParametersResult(successful=bool(record.successful),
+                                          reason=record.reason)
+    return response
+
+
+def revert_result_from_srv(response: SetParametersAtomically.Response) -> RevertResult:
+    """:return: The trainer's answer."""
+    return RevertResult(successful=bool(response.result.successful),
+                        reason=response.result.reason)
+
+
+# -- diagnostics ------------------------------------------------------------------------------
+
+_STATUS_INT = ('checkpoints', 'evaluations', 'reverts', 'failed_reverts', 'dropped_messages')
+_STATUS_OPT_INT = ('best_checkpoint', 'last_checkpoint', 'last_revert_target')
+
+
+def status_name(namespace: str) -> str:
+    """:return: The DiagnosticStatus name for a supervised trainer."""
+    return f'ctrlz supervisor: {namespace or "/"}'
+
+
+def status_to_msg(record: SupervisorStatus) -> DiagnosticStatus:
+    """:return: The DiagnosticStatus of one supervised trainer."""
+    values = [KeyValue(key=k, value=str(getattr(record, k))) for k in _STATUS_INT]
+    values += [KeyValue(key=k, value='' if getattr(record, k) is None else str(getattr(record, k)))
+               for k in _STATUS_OPT_INT]
+    rho = record.last_min_rho
+    values.append(KeyValue(key='last_min_rho', value='' if rho is None else f'{rho:.6g}'))
+    values.append(KeyValue(key='test', value=record.test))
+    values.append(KeyValue(key='threshold', value=f'{record.threshold:.6g}'))
+    values += [KeyValue(key=k, value=v) for k, v in record.extra]
+    return DiagnosticStatus(level=bytes([record.level]), name=status_name(record.namespace),
+                            message=record.message, hardware_id=record.namespace or '/',
+                            values=values)
+
+
+def status_from_msg(msg: DiagnosticStatus) -> SupervisorStatus:
+    """
+    Read a supervisor's DiagnosticStatus.
+
+    :raises ContractError: If it is not one of ours or a field does not parse.
+    """
+    prefix = status_name('')[:-1]
+    if not msg.name.startswith(prefix):
+        raise ContractError(f'not a ctrlz status: {msg.name[:64]!r}')
+    kv = {v.key: v.value for v in msg.values}
+    known = set(_STATUS_INT) | set(_STATUS_OPT_INT) | {'last_min_rho', 'test', 'threshold'}
+    try:
+        fields = {k: int(kv.get(k, '0')) for k in _STATUS_INT}
+        fields.update({k: (int(kv[k]) if kv.get(k) else None) for k in _STATUS_OPT_INT})
+        fields['last_min_rho'] = float(kv['last_min_rho']) if kv.get('last_min_rho') else None
+        fields['threshold'] = float(kv.get('threshold', 'nan'))
+    except ValueError as exc:
+        raise ContractError(f'bad ctrlz status field: {exc}') from None
+    level = msg.level[0] if isinstance(msg.level, (bytes, bytearray)) else int(msg.level)
+    hardware_id = msg.hardware_id
+    return SupervisorStatus(
+        namespace='' if hardware_id == '/' else hardware_id, level=level, message=msg.message,
+        test=kv.get('test', ''),
+        extra=tuple((k, v) for k, v in kv.items() if k not in known), **fields)

@@ -1,0 +1,30 @@
+"""Named QoS profiles of the contract.
+
+Publishers and subscribers of one topic must use the same profile (or compatible ones);
+trainers in other languages should copy these settings.
+"""
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+#: Episode returns are a plot feed: reliable so plots have no holes, volatile.
+EPISODE_RETURN_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=100,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+#: Evaluations drive the decision: reliable, and transient-local with a deep history so a
+#: supervisor that starts (or restarts) late still receives the recent ones. The supervisor
+#: drops ids it already holds, so the replay is harmless.
+EVALUATION_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=50,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+#: Checkpoints are large: reliable, transient-local for the latest few, so a late joiner gets
+#: the current weights without the trainer holding a long queue of megabyte messages.
+CHECKPOINT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=4,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+#: /diagnostics as diagnostic_aggregator and rqt_robot_monitor expect it.
+DIAGNOSTICS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)

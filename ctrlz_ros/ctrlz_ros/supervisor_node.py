@@ -1,0 +1,325 @@
+"""The ctrlz supervisor node: ``ros2 run ctrlz_ros supervisor``.
+
+It watches one or more trainers over the ctrlz contract (see :mod:`ctrlz_msgs_py`), keeps each
+one's history of checkpoints, runs the continual-improvement test on every evaluation and,
+when the test rejects continued improvement, calls the trainer's revert service. The
+decisions themselves live in the ROS-free :mod:`.supervision`; this module only wires them.
+"""
+
+import sys
+import time
+
+from ctrlz_msgs_py import names
+from ctrlz_msgs_py.convert import (
+    checkpoint_from_msg, evaluation_from_msg, revert_request_to_srv, revert_result_from_srv,
+    status_to_msg,
+)
+from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DIAGNOSTICS_QOS, EVALUATION_QOS
+from ctrlz_msgs_py.records import ContractError, RevertRequest
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import (
+    FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult,
+)
+from rcl_interfaces.srv import SetParametersAtomically
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray, UInt8MultiArray
+
+from .statistics import TESTS
+from .store import HistoryStore
+from .supervision import Dropped, Supervision
+
+HISTORY_POLICIES = ('all', 'best_k')
+#: Parameters read once at start: changing them would invalidate the kept history.
+READ_ONLY = ('history', 'k', 'store_dir', 'trainers')
+
+
+class SupervisorNode(Node):
+    """Supervise trainers: record evaluations and checkpoints, test, revert, diagnose."""
+
+    def __init__(self, **kwargs):
+        super().__init__('ctrlz_supervisor', **kwargs)
+        p = self._declare_parameters()
+        self._validate_all(p)
+        self._test = p['test']
+        self._threshold = p['threshold']
+        self._store = HistoryStore(p['store_dir']) if p['store_dir'] else None
+        self._supervisions = {}
+        self._subscriptions_by_ns = {}
+        self._clients = {}
+        self._in_flight = {}
+        self._explicit = [names.normalize_namespace(ns) for ns in p['trainers']]
+
+        self._diagnostics = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS_TOPIC,
+                                                  DIAGNOSTICS_QOS)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        # Trainers to watch: the explicit list, or every one found on the graph (and every
+        # one already in the store, so a restarted supervisor resumes them at once).
+        start = list(self._explicit)
+        if not self._explicit:
+            if self._store is not None:
+                start += self._store.namespaces()
+            self.create_timer(p['discovery_period_s'], self._discover)
+        for ns in start:
+            self._watch(ns)
+        self.create_timer(p['diagnostics_period_s'], self._publish_diagnostics)
+        self.create_timer(0.1, self._drive_reverts)
+        self.get_logger().info(
+            f'supervising {", ".join(self._explicit) if self._explicit else "every trainer found"}'
+            f' with test={self._test} threshold={self._threshold} history={p["history"]}'
+            + (f' k={p["k"]}' if p['history'] == 'best_k' else '')
+            + (f' store_dir={p["store_dir"]}' if p['store_dir'] else ' (history in memory)'))
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def _declare_parameters(self) -> dict:
+        def declare(name, default, description, **extra):
+            value = self.declare_parameter(
+                name, default, ParameterDescriptor(description=description, **extra)).value
+            return name, value
+
+        return dict([
+            declare('trainers', [], 'trainer namespaces to supervise, e.g. ["/robot1"]; empty: '
+                    'discover every */ctrlz/evaluation topic and keep discovering',
+                    type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True),
+            declare('test', 'mann_whitney', 'continual-improvement test: ' + ', '.join(TESTS)),
+            declare('threshold', 0.1, 'revert when min rho over the history is below this',
+                    floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]),
+            declare('history', 'all', 'checkpoints kept: all, or best_k by mean return',
+                    read_only=True),
+            declare('k', 10, 'checkpoints kept when history is best_k', read_only=True,
+                    integer_range=[IntegerRange(from_value=1, to_value=1_000_000, step=1)]),
+            declare('store_dir', '', 'directory where the history is persisted (atomically); '
+                    'empty keeps it in memory', read_only=True),
+            declare('discovery_period_s', 2.0, 'seconds between graph scans for trainers'),
+            declare('diagnostics_period_s', 1.0, 'seconds between /diagnostics messages'),
+            declare('revert_attempts', 5, 'attempts of one revert call before giving up'),
+            declare('revert_backoff_s', 0.5, 'first retry delay of a failed revert, doubled '
+                    'after each failure'),
+            declare('revert_timeout_s', 5.0, 'seconds to wait for a revert response'),
+            declare('max_checkpoint_bytes', 256 * 1024 * 1024,
+                    'larger checkpoint messages are dropped'),
+            declare('max_returns', 100_000, 'evaluations with more returns are dropped'),
+            declare('stale_after_s', 0.0, 'warn in diagnostics when a trainer has sent no '
+                    'evaluation for this long; 0 disables'),
+        ])
+
+    @staticmethod
+    def _problem(name, value):
+        """:return: What is wrong with a parameter value, or None."""
+        positive = ('discovery_period_s', 'diagnostics_period_s', 'revert_timeout_s')
+        if name == 'test' and value not in TESTS:
+            return f'test must be one of {", ".join(TESTS)}, got {value!r}'
+        if name == 'threshold' and not 0.0 <= value <= 1.0:
+            return f'threshold must be in [0, 1], got {value}'
+        if name == 'history' and value not in HISTORY_POLICIES:
+            return f'history must be one of {", ".join(HISTORY_POLICIES)}, got {value!r}'
+        if name in ('k', 'revert_attempts', 'max_checkpoint_bytes', 'max_returns') and value < 1:
+            return f'{name} must be >= 1, got {value}'
+        if name in positive and not value > 0:
+            return f'{name} must be > 0, got {value}'
+        if name in ('revert_backoff_s', 'stale_after_s') and value < 0:
+            return f'{name} must be >= 0, got {value}'
+        if name == 'trainers':
+            for ns in value:
+                try:
+                    names.normalize_namespace(ns)
+                except ValueError as exc:
+                    return str(exc)
+        return None
+
+    def _validate_all(self, params: dict):
+        problems = [m for m in (self._problem(n, v) for n, v in params.items()) if m]
+        if problems:
+            raise ValueError('invalid parameters: ' + '; '.join(problems))
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for param in params:
+            if param.name in READ_ONLY:
+                return SetParametersResult(successful=False,
+                                           reason=f'{param.name} is read-only after start')
+            problem = self._problem(param.name, param.value)
+            if problem:
+                return SetParametersResult(successful=False, reason=problem)
+        for param in params:
+            if param.name in ('test', 'threshold'):
+                setattr(self, '_' + param.name, param.value)
+                for supervision in self._supervisions.values():
+                    setattr(supervision, param.name, param.value)
+                self.get_logger().info(f'{param.name} set to {param.value}')
+        return SetParametersResult(successful=True)
+
+    def _param(self, name):
+        return self.get_parameter(name).value
+
+    # -- trainers ---------------------------------------------------------------------------
+
+    def _discover(self):
+        for topic, types in self.get_topic_names_and_types():
+            ns = names.namespace_of_evaluation_topic(topic)
+            if ns is not None and ns not in self._supervisions:
+                if names.EVALUATION_TYPE not in types:
+                    self.get_logger().warning(
+                        f'ignoring {topic}: type {types}, expected {names.EVALUATION_TYPE}',
+                        throttle_duration_sec=60.0)
+                    continue
+                self.get_logger().info(f'discovered trainer {ns or "/"}')
+                self._watch(ns)
+
+    def _watch(self, ns: str):
+        if ns in self._supervisions:
+            return
+        self._supervisions[ns] = Supervision(
+            ns, test=self._test, threshold=self._threshold, policy=self._param('history'),
+            k=self._param('k'), store=self._store, max_attempts=self._param('revert_attempts'),
+            backoff_s=self._param('revert_backoff_s'), logger=self.get_logger())
+        self._subscriptions_by_ns[ns] = (
+            self.create_subscription(Float64MultiArray, names.evaluation_topic(ns),
+                                     lambda msg, ns=ns: self._on_evaluation(ns, msg),
+                                     EVALUATION_QOS),
+            self.create_subscription(UInt8MultiArray, names.checkpoint_topic(ns),
+                                     lambda msg, ns=ns: self._on_checkpoint(ns, msg),
+                                     CHECKPOINT_QOS),
+        )
+        self._clients[ns] = self.create_client(SetParametersAtomically, names.revert_service(ns))
+
+    def _report(self, ns: str, dropped: Dropped):
+        if dropped.replay:
+            self.get_logger().debug(f'{ns or "/"}: {dropped}')
+        else:
+            self.get_logger().warning(f'{ns or "/"}: {dropped}')
+
+    def _on_evaluation(self, ns: str, msg: Float64MultiArray):
+        supervision = self._supervisions[ns]
+        try:
+            evaluation = evaluation_from_msg(msg, max_returns=self._param('max_returns'))
+            decision = supervision.on_evaluation(evaluation, stamp=time.monotonic())
+        except ContractError as exc:
+            self._report(ns, supervision.drop(f'evaluation dropped: {exc}'))
+            return
+        except Dropped as dropped:
+            self._report(ns, dropped)
+            return
+        except OSError as exc:  # the store failed; the decision is still made in memory
+            self.get_logger().error(f'{ns or "/"}: cannot persist evaluation: {exc}')
+            return
+        log = self.get_logger().warning if decision.revert else self.get_logger().info
+        log(f'{ns or "/"}: checkpoint {decision.checkpoint_id} evaluated '
+            f'(mean {sum(evaluation.returns) / len(evaluation.returns):.2f}, '
+            f'{len(evaluation.returns)} returns): {decision.reason}'
+            + (f' -> revert to checkpoint {decision.target_id}' if decision.revert else ''))
+        self._drive_reverts()
+
+    def _on_checkpoint(self, ns: str, msg: UInt8MultiArray):
+        supervision = self._supervisions[ns]
+        try:
+            label_id, blob = checkpoint_from_msg(
+                msg, max_bytes=self._param('max_checkpoint_bytes'))
+            cid = supervision.on_checkpoint(label_id, blob)
+        except ContractError as exc:
+            self._report(ns, supervision.drop(f'checkpoint dropped: {exc}'))
+            return
+        except Dropped as dropped:
+            self._report(ns, dropped)
+            return
+        except OSError as exc:
+            self.get_logger().error(f'{ns or "/"}: cannot persist checkpoint: {exc}')
+            return
+        self.get_logger().debug(f'{ns or "/"}: stored checkpoint {cid} ({len(blob)} bytes)')
+
+    # -- reverts ----------------------------------------------------------------------------
+
+    def _drive_reverts(self):
+        now = time.monotonic()
+        timeout = self._param('revert_timeout_s')
+        for ns, supervision in self._supervisions.items():
+            plan = supervision.plan
+            if plan is not None and plan.in_flight_since is not None \
+                    and now - plan.in_flight_since > timeout:
+                future = self._in_flight.pop(ns, None)
+                if future is not None:
+                    self._clients[ns].remove_pending_request(future)
+                self._revert_failed(ns, f'no response within {timeout:g} s')
+            plan = supervision.due_revert(now)
+            if plan is None:
+                continue
+            client = self._clients[ns]
+            if not client.service_is_ready():
+                self._revert_failed(ns, f'service {names.revert_service(ns)} is not available')
+                continue
+            request = revert_request_to_srv(RevertRequest(
+                checkpoint_id=plan.target_id, reason=plan.reason, rho=float(plan.rho)))
+            supervision.revert_sent(now)
+            self.get_logger().info(
+                f'{ns or "/"}: calling {names.revert_service(ns)} with checkpoint_id='
+                f'{plan.target_id} (attempt {plan.attempts})')
+            future = client.call_async(request)
+            self._in_flight[ns] = future
+            future.add_done_callback(
+                lambda f, ns=ns, plan=plan: self._on_revert_response(ns, plan, f))
+
+    def _revert_failed(self, ns: str, error: str):
+        supervision = self._supervisions[ns]
+        target = supervision.plan.target_id
+        if supervision.revert_failed(time.monotonic(), error):
+            self.get_logger().warning(
+                f'{ns or "/"}: revert to checkpoint {target} failed ({error}); retrying in '
+                f'{supervision.plan.not_before - time.monotonic():.1f} s')
+        else:
+            self.get_logger().error(
+                f'{ns or "/"}: revert to checkpoint {target} failed ({error}); giving up after '
+                f'{supervision.max_attempts} attempts')
+
+    def _on_revert_response(self, ns: str, plan, future):
+        supervision = self._supervisions[ns]
+        if self._in_flight.get(ns) is future:
+            del self._in_flight[ns]
+        if supervision.plan is not plan or plan.in_flight_since is None:
+            return  # timed out already, or superseded
+        if future.cancelled() or future.exception() is not None:
+            self._revert_failed(ns, f'call failed: {future.exception()}')
+            return
+        result = revert_result_from_srv(future.result())
+        if result.successful:
+            supervision.revert_succeeded()
+            self.get_logger().warning(
+                f'{ns or "/"}: trainer accepted the revert to checkpoint {plan.target_id}'
+                + (f': {result.reason}' if result.reason else ''))
+        else:
+            self._revert_failed(ns, f'trainer refused: {result.reason}')
+
+    # -- diagnostics ------------------------------------------------------------------------
+
+    def _publish_diagnostics(self):
+        now = time.monotonic()
+        stale = self._param('stale_after_s')
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [status_to_msg(s.status(now, stale))
+                      for _, s in sorted(self._supervisions.items())]
+        self._diagnostics.publish(msg)
+
+
+def main(args=None):
+    """Run the supervisor until Ctrl-C or shutdown."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SupervisorNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:  # bad parameters: say so and exit non-zero
+        print(f'ctrlz supervisor: {exc}', file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

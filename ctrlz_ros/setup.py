@@ -1,0 +1,28 @@
+from setuptools import setup
+
+package_name = 'ctrlz_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=[package_name],
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/launch', ['launch/supervisor.launch.py']),
+        # `ros2 run ctrlz_ros supervisor` looks up <prefix>/lib/ctrlz_ros/supervisor. pip does
+        # not honour setup.cfg's install_scripts, but an executable data file keeps its mode.
+        ('lib/' + package_name, ['scripts/supervisor']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='ctrlz developers',
+    maintainer_email='dev@ctrlz.invalid',
+    description='The ctrlz supervisor node.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'ctrlz-supervisor = ctrlz_ros.supervisor_node:main',
+        ],
+    },
+)

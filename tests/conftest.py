@@ -1,0 +1,149 @@
+"""Shared fixtures: an isolated ROS domain per test, real node processes, their cleanup.
+
+Every test that touches ROS gets a ROS_DOMAIN_ID of its own (so concurrent test runs on one
+machine do not see each other) and keeps DDS discovery on localhost. Processes started by a
+test are stopped by the fixture, whatever the test's outcome.
+"""
+
+import itertools
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+# Never multicast off this machine, whatever the caller's shell says.
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+# The venv is the ament prefix of our packages (pip lays out share/ament_index there).
+if str(Path(sys.prefix)) not in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep):
+    os.environ['AMENT_PREFIX_PATH'] = os.pathsep.join(
+        p for p in (sys.prefix, os.environ.get('AMENT_PREFIX_PATH', '')) if p)
+
+# Fast DDS uses ports 7400 + 250 * domain + ..., so domains stay <= 232. Each pytest process
+# starts at an offset from its pid so that parallel runs are unlikely to collide.
+_DOMAINS = itertools.count(os.getpid() * 7)
+
+
+
+@pytest.fixture
+def domain_id():
+    """A ROS domain id no other test of this run uses."""
+    return 100 + next(_DOMAINS) % 130
+
+
+def ros_env(domain: int) -> dict:
+    """:return: The environment for a node process in ``domain``."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    # The installed scripts start with `#!/usr/bin/env python3`: make it this interpreter.
+    env['PATH'] = os.pathsep.join([str(Path(sys.executable).parent), env.get('PATH', '')])
+    return env
+
+
+class NodeProcess:
+    """A node started as its own process, with its output captured to a file."""
+
+    def __init__(self, argv, domain: int, log_path: Path, env=None):
+        self.argv = [str(a) for a in argv]
+        self.log_path = log_path
+        self._log = open(log_path, 'wb')
+        self.proc = subprocess.Popen(self.argv, env=env or ros_env(domain), stdout=self._log,
+                                     stderr=subprocess.STDOUT, start_new_session=True)
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors='replace')
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, sig=signal.SIGINT, timeout: float = 10.0) -> int:
+        """Stop it (SIGINT, as Ctrl-C would), escalating to SIGKILL; return the exit code."""
+        if self.proc.poll() is None:
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+        self._log.close()
+        return self.proc.returncode
+
+
+@pytest.fixture
+def processes(tmp_path):
+    """Start node processes; every one is stopped when the test ends."""
+    started = []
+
+    def start(argv, domain, name='node', env=None):
+        proc = NodeProcess(argv, domain, tmp_path / f'{name}-{len(started)}.log', env)
+        started.append(proc)
+        return proc
+
+    yield start
+    for proc in started:
+        proc.stop()
+
+
+@pytest.fixture
+def ros_context(domain_id):
+    """An rclpy Context of the test's own, in its own domain, spun in a background thread."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    executor = SingleThreadedExecutor(context=context)
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set() and context.ok():
+            executor.spin_once(timeout_sec=0.05)
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    box = _ContextBox(context, executor, domain_id)
+    yield box
+    stop.set()
+    thread.join(5)
+    for node in box.nodes:
+        executor.remove_node(node)
+        node.destroy_node()
+    executor.shutdown()
+    rclpy.try_shutdown(context=context)
+
+
+class _ContextBox:
+    def __init__(self, context, executor, domain_id):
+        self.context, self.executor, self.domain_id = context, executor, domain_id
+        self.nodes = []
+
+    def node(self, name: str):
+        from rclpy.node import Node
+        node = Node(name, context=self.context)
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+
+def wait_for(predicate, timeout: float, what: str, interval: float = 0.05, proc=None):
+    """Poll ``predicate`` until truthy; fail the test with ``what`` (and the log) on timeout."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        if proc is not None and not proc.alive():
+            pytest.fail(f'{what}: process exited with {proc.proc.returncode}\n{proc.output()}')
+        time.sleep(interval)
+    tail = f'\n--- log ---\n{proc.output()[-4000:]}' if proc is not None else ''
+    pytest.fail(f'timed out after {timeout} s waiting for {what}{tail}')

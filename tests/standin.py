@@ -1,0 +1,96 @@
+"""A scripted stand-in trainer for supervisor tests: it publishes what the test chooses.
+
+It speaks the contract exactly as a real trainer does (same topics, types and QoS, checkpoints
+from the real codec) and serves ``<ns>/ctrlz/revert``, recording every call.
+"""
+
+import threading
+
+from ctrlz_msgs_py import names
+from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint
+from ctrlz_msgs_py.convert import (
+    checkpoint_to_msg, evaluation_to_msg, revert_request_from_srv, revert_result_to_srv,
+    status_from_msg,
+)
+from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DIAGNOSTICS_QOS, EVALUATION_QOS
+from ctrlz_msgs_py.records import ContractError, Evaluation, RevertResult
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+from rcl_interfaces.srv import SetParametersAtomically
+from std_msgs.msg import Float64MultiArray, UInt8MultiArray
+
+
+def tiny_checkpoint(checkpoint_id: int, size: int = 64, run_id: str = 'standin') -> bytes:
+    """:return: A valid checkpoint of ``size`` float32 weights, distinct per id."""
+    weights = np.full(size, float(checkpoint_id), dtype=np.float32)
+    return encode_checkpoint({'actor.weight': weights},
+                             CheckpointMeta(checkpoint_id, run_id, 1000 * checkpoint_id, 'standin'))
+
+
+class StandInTrainer:
+    """Publishes evaluations and checkpoints on demand; serves and records reverts."""
+
+    def __init__(self, node, namespace: str, refuse_first: int = 0, serve: bool = True):
+        self.node = node
+        self.namespace = namespace
+        self.evaluation_pub = node.create_publisher(
+            Float64MultiArray, names.evaluation_topic(namespace), EVALUATION_QOS)
+        self.checkpoint_pub = node.create_publisher(
+            UInt8MultiArray, names.checkpoint_topic(namespace), CHECKPOINT_QOS)
+        self.calls = []
+        self._lock = threading.Lock()
+        self._refuse = refuse_first
+        self.service = node.create_service(SetParametersAtomically,
+                                           names.revert_service(namespace),
+                                           self._on_revert) if serve else None
+
+    def _on_revert(self, request, response):
+        try:
+            record = revert_request_from_srv(request)
+        except ContractError as exc:
+            return revert_result_to_srv(RevertResult(False, str(exc)), response)
+        with self._lock:
+            self.calls.append(record)
+            refuse = self._refuse > 0
+            self._refuse -= 1 if refuse else 0
+        if refuse:
+            return revert_result_to_srv(RevertResult(False, 'busy (scripted refusal)'), response)
+        return revert_result_to_srv(RevertResult(True, 'scheduled'), response)
+
+    def reverts(self):
+        with self._lock:
+            return list(self.calls)
+
+    def subscribed(self) -> bool:
+        return (self.evaluation_pub.get_subscription_count() > 0
+                and self.checkpoint_pub.get_subscription_count() > 0)
+
+    def evaluate(self, checkpoint_id: int, returns, weights: bool = True):
+        """Publish a checkpoint's weights (optional) and then its evaluation."""
+        if weights:
+            self.checkpoint_pub.publish(checkpoint_to_msg(checkpoint_id,
+                                                          tiny_checkpoint(checkpoint_id)))
+        self.evaluation_pub.publish(evaluation_to_msg(Evaluation(checkpoint_id, tuple(returns))))
+
+
+class DiagnosticsListener:
+    """Keeps the latest ctrlz status of every trainer seen on /diagnostics."""
+
+    def __init__(self, node):
+        self.latest = {}
+        self._lock = threading.Lock()
+        node.create_subscription(DiagnosticArray, names.DIAGNOSTICS_TOPIC, self._on_msg,
+                                 DIAGNOSTICS_QOS)
+
+    def _on_msg(self, msg):
+        for status in msg.status:
+            try:
+                record = status_from_msg(status)
+            except ContractError:
+                continue
+            with self._lock:
+                self.latest[record.namespace] = record
+
+    def get(self, namespace: str):
+        with self._lock:
+            return self.latest.get(namespace)

@@ -1,0 +1,250 @@
+"""Integration: the real supervisor process against a scripted stand-in trainer over DDS."""
+
+import os
+from pathlib import Path
+import signal
+
+from ament_index_python.packages import get_package_prefix
+from ctrlz_msgs_py import names
+from ctrlz_msgs_py.convert import checkpoint_label
+from ctrlz_msgs_py.records import LEVEL_ERROR
+import pytest
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt8MultiArray
+
+from conftest import wait_for
+from standin import DiagnosticsListener, StandInTrainer, tiny_checkpoint
+
+pytestmark = pytest.mark.ros
+
+IMPROVING = [[10.0 * i + j for j in range(20)] for i in range(6)]
+
+
+def supervisor_argv(*params: str):
+    """Exactly what `ros2 run ctrlz_ros supervisor --ros-args ...` runs."""
+    exe = Path(get_package_prefix('ctrlz_ros')) / 'lib' / 'ctrlz_ros' / 'supervisor'
+    argv = [str(exe), '--ros-args']
+    for p in params:
+        argv += ['-p', p]
+    return argv
+
+
+def start(processes, domain, *params, name='supervisor'):
+    return processes(supervisor_argv('diagnostics_period_s:=0.2', 'revert_backoff_s:=0.2',
+                                     *params), domain, name=name)
+
+
+def until_status(diag, ns, predicate, proc, timeout=30.0, what=''):
+    return wait_for(lambda: (s := diag.get(ns)) is not None and predicate(s) and s,
+                    timeout, what or f'status of {ns}', proc=proc)
+
+
+def test_improving_sequence_gives_no_revert(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]')
+    node = ros_context.node('standin')
+    trainer = StandInTrainer(node, '/r1')
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    for i, returns in enumerate(IMPROVING):
+        trainer.evaluate(i, returns)
+    status = until_status(diag, '/r1', lambda s: s.evaluations == len(IMPROVING), sup)
+    assert trainer.reverts() == []
+    assert status.reverts == 0
+    assert status.checkpoints == len(IMPROVING)
+    assert status.best_checkpoint == len(IMPROVING) - 1
+    assert status.last_min_rho == pytest.approx(1.0)
+    assert dict(status.extra)['weights'] == str(len(IMPROVING))
+
+
+def test_collapse_gives_exactly_one_revert_to_the_best_checkpoint(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', 'threshold:=0.1')
+    node = ros_context.node('standin')
+    trainer = StandInTrainer(node, '/r1')
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    for i in range(4):
+        trainer.evaluate(i, IMPROVING[i])
+    trainer.evaluate(4, [r - 200.0 for r in IMPROVING[0]])  # every return below all others
+    wait_for(lambda: trainer.reverts(), 30, 'a revert call', proc=sup)
+    # After the revert the policy is as good as the checkpoint it came back to.
+    trainer.evaluate(5, IMPROVING[3])
+    status = until_status(diag, '/r1', lambda s: s.evaluations == 6 and s.reverts == 1, sup)
+    calls = trainer.reverts()
+    assert len(calls) == 1
+    assert calls[0].checkpoint_id == 3  # ties at rho 0 broken by the higher mean
+    assert calls[0].rho == pytest.approx(0.0)
+    assert 'checkpoint 3' in calls[0].reason
+    assert status.last_revert_target == 3
+
+
+def test_two_trainers_are_supervised_independently(processes, ros_context):
+    # No trainers given: the supervisor discovers both on the graph.
+    sup = start(processes, ros_context.domain_id, 'discovery_period_s:=0.2')
+    node = ros_context.node('standin')
+    a, b = StandInTrainer(node, '/a'), StandInTrainer(node, '/b')
+    diag = DiagnosticsListener(node)
+    wait_for(lambda: a.subscribed() and b.subscribed(), 30, 'discovery of /a and /b', proc=sup)
+    for i in range(3):
+        a.evaluate(i, IMPROVING[i])
+        b.evaluate(i, IMPROVING[i])
+    a.evaluate(3, [-1000.0] * 20)  # only /a collapses
+    b.evaluate(3, IMPROVING[3])
+    wait_for(lambda: a.reverts(), 30, 'the revert of /a', proc=sup)
+    until_status(diag, '/b', lambda s: s.evaluations == 4, sup)
+    until_status(diag, '/a', lambda s: s.reverts == 1, sup)
+    assert [c.checkpoint_id for c in a.reverts()] == [2]
+    assert b.reverts() == []
+    assert diag.get('/b').reverts == 0 and diag.get('/b').best_checkpoint == 3
+
+
+def test_restarted_supervisor_resumes_its_history(processes, ros_context, tmp_path):
+    store = tmp_path / 'store'
+    params = ('trainers:=["/r1"]', f'store_dir:={store}')
+    sup = start(processes, ros_context.domain_id, *params)
+    first = ros_context.node('standin_first_life')
+    trainer = StandInTrainer(first, '/r1')
+    diag = DiagnosticsListener(first)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    for i in range(4):
+        trainer.evaluate(i, IMPROVING[i])
+    until_status(diag, '/r1', lambda s: s.evaluations == 4 and dict(s.extra)['weights'] == '4',
+                 sup)
+    sup.stop(signal.SIGKILL)  # a crash, not a clean exit: the writes must already be durable
+    # The publishers go away too, so nothing is replayed: what comes back comes from disk.
+    ros_context.executor.remove_node(first)
+    ros_context.nodes.remove(first)
+    first.destroy_node()
+    files = sorted(p.name for p in (store / 'r1' / 'checkpoints').iterdir())
+    assert files == [f'{i:010d}.safetensors' for i in range(4)]
+
+    sup2 = start(processes, ros_context.domain_id, *params, name='supervisor2')
+    second = ros_context.node('standin_second_life')
+    trainer2 = StandInTrainer(second, '/r1')
+    diag2 = DiagnosticsListener(second)
+    status = until_status(diag2, '/r1', lambda s: True, sup2)
+    assert status.checkpoints == 4 and status.last_checkpoint == 3 and status.best_checkpoint == 3
+    wait_for(trainer2.subscribed, 30, 'supervisor subscriptions', proc=sup2)
+    trainer2.evaluate(4, [-50.0] * 20)  # collapse: compared against the remembered history
+    wait_for(lambda: trainer2.reverts(), 30, 'a revert after restart', proc=sup2)
+    assert trainer2.reverts()[0].checkpoint_id == 3
+    assert 'resumed 4 checkpoints' in sup2.output()
+
+
+def test_garbage_on_every_topic_keeps_supervisor_and_history(processes, ros_context, tmp_path):
+    store = tmp_path / 'store'
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', f'store_dir:={store}',
+                'max_checkpoint_bytes:=100000')
+    node = ros_context.node('standin')
+    trainer = StandInTrainer(node, '/r1')
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    for i in (0, 2, 4):  # ids need only increase
+        trainer.evaluate(i, IMPROVING[i])
+    until_status(diag, '/r1', lambda s: s.evaluations == 3, sup)
+
+    def evaluation(label, data):
+        msg = Float64MultiArray()
+        msg.layout.dim = [MultiArrayDimension(label=label, size=len(data), stride=len(data))]
+        msg.data = [float(x) for x in data]
+        return msg
+
+    def checkpoint(label, blob):
+        msg = UInt8MultiArray()
+        msg.layout.dim = [MultiArrayDimension(label=label, size=len(blob), stride=len(blob))]
+        msg.data = blob
+        return msg
+
+    bad_evaluations = [
+        evaluation('nonsense', [1.0, 2.0]),                         # bad label
+        evaluation('checkpoint/-4', [1.0]),                         # bad id
+        Float64MultiArray(data=[1.0, 2.0]),                          # no layout
+        evaluation(checkpoint_label(5), [1.0, float('nan'), 3.0]),  # NaN return
+        evaluation(checkpoint_label(6), [float('inf')] * 3),        # inf returns
+        evaluation(checkpoint_label(7), []),                        # no returns
+        evaluation(checkpoint_label(2), [5.0] * 20),                # duplicate id, new data
+        evaluation(checkpoint_label(3), [-1e9] * 20),               # out of order
+    ]
+    valid = tiny_checkpoint(8)
+    bad_checkpoints = [
+        checkpoint(checkpoint_label(8), os.urandom(5000)),          # garbage blob
+        checkpoint(checkpoint_label(8), valid[:-10]),               # truncated
+        checkpoint(checkpoint_label(9), valid),                     # label/metadata mismatch
+        checkpoint('checkpoint/x', valid),                          # bad label
+        checkpoint(checkpoint_label(8), tiny_checkpoint(8, size=50_000)),  # oversized
+        checkpoint(checkpoint_label(2), tiny_checkpoint(2)),        # already stored
+    ]
+    for msg in bad_evaluations:
+        trainer.evaluation_pub.publish(msg)
+    for msg in bad_checkpoints:
+        trainer.checkpoint_pub.publish(msg)
+    # The last one is a replay of what is stored: refused quietly, not counted as garbage.
+    expected_dropped = len(bad_evaluations) + len(bad_checkpoints) - 1
+    status = until_status(diag, '/r1', lambda s: s.dropped_messages >= expected_dropped, sup)
+    assert sup.alive()
+    assert status.dropped_messages == expected_dropped
+    assert status.checkpoints == 3 and status.evaluations == 3 and status.reverts == 0
+    assert dict(status.extra)['weights'] == '3'
+    # Still working: a valid collapse after the garbage is caught.
+    trainer.evaluate(10, [-500.0] * 20)
+    wait_for(lambda: trainer.reverts(), 30, 'a revert after garbage', proc=sup)
+    assert trainer.reverts()[0].checkpoint_id == 4
+    out = sup.output()
+    for fragment in ('bad label', 'non-finite return', 'truncated', 'more than the limit',
+                     'out of order', 'label says 9, metadata says 8'):
+        assert fragment in out.lower() or fragment in out, fragment
+    assert 'Traceback' not in out
+
+
+def test_failed_revert_is_retried_with_backoff_then_given_up(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', 'revert_attempts:=3')
+    node = ros_context.node('standin')
+    trainer = StandInTrainer(node, '/r1', refuse_first=10)
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    trainer.evaluate(0, IMPROVING[2], weights=False)  # weights are optional
+    trainer.evaluate(1, [0.0] * 20, weights=False)
+    status = until_status(diag, '/r1', lambda s: s.failed_reverts == 1, sup, timeout=30)
+    assert len(trainer.reverts()) == 3
+    assert status.level == LEVEL_ERROR and 'gave up' in status.message
+    assert status.reverts == 0 and sup.alive()
+    assert 'trainer refused: busy' in sup.output()
+
+
+def test_revert_to_absent_service_is_retried_and_succeeds_when_it_appears(processes,
+                                                                          ros_context):
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', 'revert_attempts:=20')
+    node = ros_context.node('standin')
+    trainer = StandInTrainer(node, '/r1', serve=False)
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    trainer.evaluate(0, IMPROVING[2])
+    trainer.evaluate(1, [0.0] * 20)
+    until_status(diag, '/r1', lambda s: 'not available' in s.message, sup)
+    server = StandInTrainer(ros_context.node('standin_service'), '/r1')  # the service appears
+    until_status(diag, '/r1', lambda s: s.reverts == 1, sup)
+    assert [c.checkpoint_id for c in server.reverts()] == [0]
+
+
+def test_invalid_parameter_is_refused_with_a_clear_error(processes, domain_id):
+    sup = start(processes, domain_id, 'test:=median')
+    sup.proc.wait(30)
+    assert sup.proc.returncode != 0
+    assert 'test must be one of mann_whitney, gaussian, mean' in sup.output()
+
+
+def test_ament_index_lists_the_packages_and_their_executables():
+    from ament_index_python.packages import get_packages_with_prefixes
+    packages = get_packages_with_prefixes()
+    for pkg in ('ctrlz_msgs_py', 'ctrlz_ros', 'agent_node'):
+        assert pkg in packages
+    for pkg, exe in (('ctrlz_ros', 'supervisor'), ('agent_node', 'trainer')):
+        path = Path(get_package_prefix(pkg)) / 'lib' / pkg / exe
+        assert path.is_file() and os.access(path, os.X_OK), path
+
+
+def test_ros2_run_lookup_starts_a_node_on_the_graph(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'threshold:=0.1')
+    node = ros_context.node('observer')
+    wait_for(lambda: ('ctrlz_supervisor', '/') in node.get_node_names_and_namespaces(), 30,
+             'ctrlz_supervisor on the graph', proc=sup)
+    assert sup.stop() == 0  # Ctrl-C is a clean exit
+    assert names.DIAGNOSTICS_TOPIC == '/diagnostics'
