@@ -38,6 +38,25 @@ def until_status(diag, ns, predicate, proc, timeout=30.0, what=''):
                     timeout, what or f'status of {ns}', proc=proc)
 
 
+def weights(status) -> int:
+    return int(dict(status.extra)['weights'])
+
+
+def feed(trainer, diag, proc, checkpoint_id, returns, with_weights=True):
+    """Publish one evaluation (and its weights) and wait until the supervisor has both.
+
+    A real trainer sends one checkpoint per N + M episodes; pacing the stand-in the same way
+    keeps the test about the supervisor, not about DDS queue depths under a burst.
+    """
+    before = diag.get(trainer.namespace)
+    count = 0 if before is None else before.evaluations
+    held = 0 if before is None else weights(before)
+    trainer.evaluate(checkpoint_id, returns, weights=with_weights)
+    until_status(diag, trainer.namespace,
+                 lambda s: s.evaluations > count and (weights(s) > held or not with_weights),
+                 proc, what=f'checkpoint {checkpoint_id} recorded')
+
+
 def test_improving_sequence_gives_no_revert(processes, ros_context):
     sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]')
     node = ros_context.node('standin')
@@ -45,14 +64,15 @@ def test_improving_sequence_gives_no_revert(processes, ros_context):
     diag = DiagnosticsListener(node)
     wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
     for i, returns in enumerate(IMPROVING):
-        trainer.evaluate(i, returns)
+        feed(trainer, diag, sup, i, returns)
     status = until_status(diag, '/r1', lambda s: s.evaluations == len(IMPROVING), sup)
     assert trainer.reverts() == []
     assert status.reverts == 0
     assert status.checkpoints == len(IMPROVING)
     assert status.best_checkpoint == len(IMPROVING) - 1
-    assert status.last_min_rho == pytest.approx(1.0)
-    assert dict(status.extra)['weights'] == str(len(IMPROVING))
+    # Each evaluation overlaps the previous one by half: rho = 1 - 0.5 * 0.5 * 0.5 = 0.875.
+    assert status.last_min_rho == pytest.approx(0.875)
+    assert weights(status) == len(IMPROVING)
 
 
 def test_collapse_gives_exactly_one_revert_to_the_best_checkpoint(processes, ros_context):
@@ -62,7 +82,7 @@ def test_collapse_gives_exactly_one_revert_to_the_best_checkpoint(processes, ros
     diag = DiagnosticsListener(node)
     wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
     for i in range(4):
-        trainer.evaluate(i, IMPROVING[i])
+        feed(trainer, diag, sup, i, IMPROVING[i])
     trainer.evaluate(4, [r - 200.0 for r in IMPROVING[0]])  # every return below all others
     wait_for(lambda: trainer.reverts(), 30, 'a revert call', proc=sup)
     # After the revert the policy is as good as the checkpoint it came back to.
@@ -84,8 +104,8 @@ def test_two_trainers_are_supervised_independently(processes, ros_context):
     diag = DiagnosticsListener(node)
     wait_for(lambda: a.subscribed() and b.subscribed(), 30, 'discovery of /a and /b', proc=sup)
     for i in range(3):
-        a.evaluate(i, IMPROVING[i])
-        b.evaluate(i, IMPROVING[i])
+        feed(a, diag, sup, i, IMPROVING[i])
+        feed(b, diag, sup, i, IMPROVING[i])
     a.evaluate(3, [-1000.0] * 20)  # only /a collapses
     b.evaluate(3, IMPROVING[3])
     wait_for(lambda: a.reverts(), 30, 'the revert of /a', proc=sup)
@@ -105,9 +125,7 @@ def test_restarted_supervisor_resumes_its_history(processes, ros_context, tmp_pa
     diag = DiagnosticsListener(first)
     wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
     for i in range(4):
-        trainer.evaluate(i, IMPROVING[i])
-    until_status(diag, '/r1', lambda s: s.evaluations == 4 and dict(s.extra)['weights'] == '4',
-                 sup)
+        feed(trainer, diag, sup, i, IMPROVING[i])
     sup.stop(signal.SIGKILL)  # a crash, not a clean exit: the writes must already be durable
     # The publishers go away too, so nothing is replayed: what comes back comes from disk.
     ros_context.executor.remove_node(first)
@@ -138,8 +156,7 @@ def test_garbage_on_every_topic_keeps_supervisor_and_history(processes, ros_cont
     diag = DiagnosticsListener(node)
     wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
     for i in (0, 2, 4):  # ids need only increase
-        trainer.evaluate(i, IMPROVING[i])
-    until_status(diag, '/r1', lambda s: s.evaluations == 3, sup)
+        feed(trainer, diag, sup, i, IMPROVING[i])
 
     def evaluation(label, data):
         msg = Float64MultiArray()
@@ -172,24 +189,29 @@ def test_garbage_on_every_topic_keeps_supervisor_and_history(processes, ros_cont
         checkpoint(checkpoint_label(8), tiny_checkpoint(8, size=50_000)),  # oversized
         checkpoint(checkpoint_label(2), tiny_checkpoint(2)),        # already stored
     ]
-    for msg in bad_evaluations:
-        trainer.evaluation_pub.publish(msg)
-    for msg in bad_checkpoints:
-        trainer.checkpoint_pub.publish(msg)
+    dropped = 0
+    for msg in bad_evaluations + bad_checkpoints[:-1]:
+        (trainer.evaluation_pub if isinstance(msg, Float64MultiArray)
+         else trainer.checkpoint_pub).publish(msg)
+        dropped += 1
+        until_status(diag, '/r1', lambda s: s.dropped_messages >= dropped, sup,
+                     what=f'garbage message {dropped} dropped')
     # The last one is a replay of what is stored: refused quietly, not counted as garbage.
-    expected_dropped = len(bad_evaluations) + len(bad_checkpoints) - 1
-    status = until_status(diag, '/r1', lambda s: s.dropped_messages >= expected_dropped, sup)
+    trainer.checkpoint_pub.publish(bad_checkpoints[-1])
+    status = diag.get('/r1')
     assert sup.alive()
-    assert status.dropped_messages == expected_dropped
     assert status.checkpoints == 3 and status.evaluations == 3 and status.reverts == 0
-    assert dict(status.extra)['weights'] == '3'
-    # Still working: a valid collapse after the garbage is caught.
+    # Still working: a valid collapse after the garbage is caught. Its weights follow the
+    # replay on the same topic, so once they are held the replay has been handled too.
     trainer.evaluate(10, [-500.0] * 20)
     wait_for(lambda: trainer.reverts(), 30, 'a revert after garbage', proc=sup)
     assert trainer.reverts()[0].checkpoint_id == 4
+    status = until_status(diag, '/r1', lambda s: weights(s) == 4, sup)
+    assert status.dropped_messages == len(bad_evaluations) + len(bad_checkpoints) - 1
+    assert status.checkpoints == 4
     out = sup.output()
     for fragment in ('bad label', 'non-finite return', 'truncated', 'more than the limit',
-                     'out of order', 'label says 9, metadata says 8'):
+                     'ids must increase', 'label says 9, metadata says 8'):
         assert fragment in out.lower() or fragment in out, fragment
     assert 'Traceback' not in out
 

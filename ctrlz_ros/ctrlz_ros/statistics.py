@@ -5,15 +5,22 @@ rho estimates ``P(R_curr > R_prev)``, the probability that the current policy's 
 returns are stochastically greater than those of an earlier checkpoint. Ctrl-Z rejects the
 hypothesis of continual improvement when ``min(rho) < threshold`` over every earlier checkpoint.
 
-All functions compare one current evaluation against ``K`` earlier evaluations at once. The
-earlier returns come as a ``(K, Mmax)`` float64 matrix padded with NaN, with ``counts[k]`` valid
-returns at the start of row ``k``, so evaluations of unequal size can be compared in one
-vectorised call. :class:`ctrlz_ros.history.History` keeps such a matrix up to date.
+All functions compare one current evaluation against ``K`` earlier evaluations at once. In the
+generic form (:func:`rho` and the three ``rho_<test>`` functions) the earlier returns come as a
+``(K, Mmax)`` float64 matrix padded with NaN, with ``counts[k]`` valid returns at the start of
+row ``k``, so evaluations of unequal size can be compared in one vectorised call.
+
+A decision against a long history is faster from summaries kept up to date as checkpoints
+arrive: the pooled, sorted returns for Mann-Whitney (:func:`rho_mann_whitney_pooled`), and the
+:func:`moments` of each evaluation for the Gaussian and mean tests
+(:func:`rho_gaussian_from_moments`, :func:`rho_mean_from_means`). They give the same rho.
+:class:`ctrlz_ros.history.History` maintains both forms.
 
 Pure numpy and the standard library: no rclpy, no torch, no scipy.
 """
 
 import math
+import threading
 from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
@@ -28,6 +35,10 @@ __all__ = [
     'rho_gaussian',
     'rho_mean',
     'rho_pair',
+    'moments',
+    'rho_mann_whitney_pooled',
+    'rho_gaussian_from_moments',
+    'rho_mean_from_means',
 ]
 
 #: Names of the available tests, as accepted by :func:`rho`.
@@ -138,9 +149,10 @@ def rho_mann_whitney(current, previous, counts, *, check: bool = True) -> np.nda
     which would trigger a pointless revert. Here ties count one half, as in the U statistic
     (and rliable's probability of improvement): identical evaluations give rho = 0.5.
 
-    Vectorised: one ``np.searchsorted`` of the whole matrix into the sorted current returns,
-    no Python loop over checkpoints. Rows need not be sorted, but sorted rows (as
-    :class:`ctrlz_ros.history.History` keeps them) make the search several times faster.
+    Vectorised: ``np.searchsorted`` of the whole matrix into the sorted current returns (once
+    per side, for ties), no Python loop over checkpoints. Rows need not be sorted, but sorted
+    rows (as :class:`ctrlz_ros.history.History` keeps them) search about twice as fast. For
+    repeated decisions against a long history, :func:`rho_mann_whitney_pooled` is faster still.
 
     :param current: The current evaluation's returns, 1-D.
     :param previous: ``(K, Mmax)`` earlier returns, each row NaN-padded after ``counts[k]``.
@@ -174,6 +186,9 @@ def _row_stats(previous: np.ndarray, counts: np.ndarray, *, var: bool = False,
     first return, so that a constant row gives its value and zero variance exactly: no
     rounding residue turns sigma = 0 into a tiny sigma, or equal means into unequal ones.
     """
+    if previous.shape[0] == 0:
+        empty = np.zeros(0)
+        return empty, (empty if var else None), (empty if scale else None)
     valid = _valid_mask(previous, counts)
     shift = previous[:, 0]
     deviation = np.where(valid, previous - shift[:, None], 0.0)
@@ -241,14 +256,7 @@ def rho_gaussian(current, previous, counts, *, check: bool = True) -> np.ndarray
             f'previous row {row} has {int(counts[row])}')
     mean_c, var_c, _ = _sample_stats(current, var=True)
     mean_p, var_p, _ = _row_stats(previous, counts, var=True)
-    mu = mean_c - mean_p
-    sigma = np.sqrt(var_c + var_p)
-    degenerate = sigma == 0.0
-    z = np.divide(mu, sigma, out=np.zeros_like(mu), where=~degenerate)
-    result = _normal_cdf(z)
-    if degenerate.any():
-        result[degenerate] = 0.5 + 0.5 * np.sign(mu[degenerate])
-    return result
+    return _gaussian(mean_c - mean_p, np.sqrt(var_c + var_p))
 
 
 def rho_mean(current, previous, counts, *, check: bool = True) -> np.ndarray:
@@ -275,6 +283,161 @@ def rho_mean(current, previous, counts, *, check: bool = True) -> np.ndarray:
     tolerance = (2.0 * _EPS) * (np.maximum(counts, current.size) + 1) * np.maximum(scale_p,
                                                                                    scale_c)
     return np.where(np.abs(mu) <= tolerance, 0.5, np.where(mu > 0.0, 1.0, 0.0))
+
+
+def moments(returns) -> Tuple[float, float]:
+    """
+    Return the mean and sample variance (ddof=1) of one evaluation.
+
+    Both are sums of the returns less their minimum, taken with :func:`math.fsum` (correctly
+    rounded), so they depend on the returns as a multiset only: the same returns in any order
+    give bit-identical moments, and constant returns give their value and a variance of exactly
+    0. :class:`ctrlz_ros.history.History` and :func:`ctrlz_ros.decision.decide` both use this,
+    so identical evaluations compare as exactly equal.
+
+    :param returns: The returns of one evaluation, 1-D.
+    :return: ``(mean, variance)``; the variance is NaN for a single return.
+    :raises ReturnsError: If the returns are invalid.
+    """
+    values = validate_returns(returns)
+    size = values.size
+    low = float(values.min())
+    deviation = values - low
+    offset = math.fsum(deviation.tolist()) / size
+    mean = low + offset
+    if size < 2:
+        return mean, math.nan
+    variance = math.fsum(np.square(deviation - offset).tolist()) / (size - 1)
+    return mean, variance
+
+
+def rho_mann_whitney_pooled(current, values, rows, counts, *,
+                            check: bool = True) -> np.ndarray:
+    """
+    Compute the Mann-Whitney rho as :func:`rho_mann_whitney`, from the pooled earlier returns.
+
+    The earlier evaluations come as one sorted array of all their returns, ``values``, with
+    ``rows[j]`` the evaluation ``values[j]`` belongs to. Then the rank of every earlier return
+    among the current ones is a cumulative sum and the per-evaluation U a weighted bincount:
+    ``O(N + n log N)`` without data-dependent branches, several times faster than searching
+    each earlier return (:func:`rho_mann_whitney`, whose binary searches mispredict).
+    :meth:`ctrlz_ros.history.History.pooled` keeps this form up to date.
+
+    :param current: The current evaluation's returns, 1-D.
+    :param values: ``(N,)`` float64 earlier returns, sorted ascending, all finite.
+    :param rows: ``(N,)`` integer evaluation index of each value, in ``[0, K)``.
+    :param counts: ``(K,)`` number of values per evaluation (``bincount(rows)``), each >= 1.
+    :param check: False skips checking ``values``, ``rows`` and ``counts`` (trusted callers).
+    :return: ``(K,)`` float64 rho values in ``[0, 1]``, bit-equal to :func:`rho_mann_whitney`.
+    :raises ReturnsError: If the inputs are invalid.
+    """
+    current = validate_returns(current, name='current')
+    values = np.asarray(values, dtype=np.float64)
+    rows = np.asarray(rows)
+    counts = np.asarray(counts)
+    if check:
+        _check_pooled(values, rows, counts)
+    n = current.size
+    size = values.size
+    marks, levels, weights = _scratch(size)
+    # With the current returns' insertion points in the sorted pool, #(c <= values[j]) counts
+    # the left points at or before j and #(c < values[j]) the right ones: a cumulative sum of
+    # marks. Points at the very end (c above every earlier return) mark nothing.
+    points = np.concatenate((np.searchsorted(values, current, side='left'),
+                             np.searchsorted(values, current, side='right')))
+    marks.fill(0)
+    np.add.at(marks, points[points < size], 1)
+    # Integer cumsum (a float one is several times slower), then float weights for bincount;
+    # all in reused buffers: fresh 100 kB arrays cost page faults that dominate otherwise.
+    np.cumsum(marks, out=levels)
+    np.copyto(weights, levels)
+    summed = np.bincount(rows, weights=weights, minlength=counts.size)
+    # Each earlier return's share of 2U is 2n - (#(c < p) + #(c <= p)); see rho_mann_whitney.
+    return (2.0 * n * counts - summed) / (2.0 * n * counts)
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch(size: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return this thread's reusable int64, int64 and float64 buffers of length ``size``."""
+    buffers = getattr(_SCRATCH, 'buffers', None)
+    if buffers is None or buffers[0].size < size:
+        capacity = max(size, 1024, 0 if buffers is None else 2 * buffers[0].size)
+        buffers = (np.empty(capacity, np.int64), np.empty(capacity, np.int64),
+                   np.empty(capacity, np.float64))
+        _SCRATCH.buffers = buffers
+    return tuple(buffer[:size] for buffer in buffers)
+
+
+def _check_pooled(values: np.ndarray, rows: np.ndarray, counts: np.ndarray) -> None:
+    """Check the pooled form of earlier returns; see :func:`rho_mann_whitney_pooled`."""
+    if values.ndim != 1 or rows.shape != values.shape:
+        raise ReturnsError(
+            f'values and rows must be 1-D of one length, got {values.shape} and {rows.shape}')
+    if counts.ndim != 1 or counts.dtype.kind not in 'iu' or rows.dtype.kind not in 'iu':
+        raise ReturnsError('rows and counts must be 1-D integer arrays')
+    if not np.isfinite(values).all():
+        index = int(np.flatnonzero(~np.isfinite(values))[0])
+        raise ReturnsError(f'values holds {values[index]!r} at index {index}')
+    if values.size > 1 and (values[1:] < values[:-1]).any():
+        raise ReturnsError('values must be sorted ascending')
+    if rows.size and (rows.min() < 0 or rows.max() >= counts.size):
+        raise ReturnsError(f'rows must lie in [0, {counts.size})')
+    if not np.array_equal(np.bincount(rows, minlength=counts.size), counts) or (
+            counts.size and counts.min() < 1):
+        raise ReturnsError('counts must be bincount(rows), each at least 1')
+
+
+def rho_gaussian_from_moments(mean: float, variance: float, means, variances) -> np.ndarray:
+    """
+    Compute the Gaussian rho as :func:`rho_gaussian`, from means and sample variances.
+
+    :param mean: The current evaluation's mean return.
+    :param variance: The current evaluation's sample variance (ddof=1).
+    :param means: ``(K,)`` earlier evaluations' mean returns.
+    :param variances: ``(K,)`` earlier evaluations' sample variances.
+    :return: ``(K,)`` float64 rho values in ``[0, 1]``.
+    :raises ReturnsError: If a variance is negative or not finite (e.g. NaN for an
+        evaluation of a single return).
+    """
+    means = np.asarray(means, dtype=np.float64)
+    variances = np.asarray(variances, dtype=np.float64)
+    if not (math.isfinite(variance) and variance >= 0.0):
+        raise ReturnsError(
+            f'current variance is {variance!r}: the gaussian test needs at least 2 returns')
+    if variances.size and not (np.isfinite(variances) & (variances >= 0.0)).all():
+        row = int(np.flatnonzero(~(np.isfinite(variances) & (variances >= 0.0)))[0])
+        raise ReturnsError(
+            f'variance of row {row} is {variances[row]!r}: the gaussian test needs at least '
+            '2 returns per evaluation')
+    return _gaussian(mean - means, np.sqrt(variance + variances))
+
+
+def _gaussian(mu: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """Return ``Phi(mu / sigma)``, with sigma = 0 giving 1, 0.5 or 0 by the sign of mu."""
+    degenerate = sigma == 0.0
+    z = np.divide(mu, sigma, out=np.zeros_like(mu), where=~degenerate)
+    result = _normal_cdf(z)
+    if degenerate.any():
+        result[degenerate] = 0.5 + 0.5 * np.sign(mu[degenerate])
+    return result
+
+
+def rho_mean_from_means(mean: float, means) -> np.ndarray:
+    """
+    Compare mean returns as :func:`rho_mean`, from the means themselves.
+
+    Exact comparison: means from :func:`moments` are bit-identical for identical evaluations,
+    so no rounding tolerance is needed (this can differ from :func:`rho_mean` only for means
+    closer than their rounding error).
+
+    :param mean: The current evaluation's mean return.
+    :param means: ``(K,)`` earlier evaluations' mean returns.
+    :return: ``(K,)`` float64 values in ``{0, 0.5, 1}``.
+    """
+    means = np.asarray(means, dtype=np.float64)
+    return 0.5 + 0.5 * np.sign(mean - means)
 
 
 _DISPATCH: Dict[str, Callable[..., np.ndarray]] = {

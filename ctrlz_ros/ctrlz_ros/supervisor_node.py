@@ -18,12 +18,13 @@ from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DIAGNOSTICS_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import ContractError, RevertRequest
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (
-    FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult,
+    FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
 )
 from rcl_interfaces.srv import SetParametersAtomically
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from .statistics import TESTS
@@ -47,7 +48,7 @@ class SupervisorNode(Node):
         self._store = HistoryStore(p['store_dir']) if p['store_dir'] else None
         self._supervisions = {}
         self._subscriptions_by_ns = {}
-        self._clients = {}
+        self._revert_clients = {}
         self._in_flight = {}
         self._explicit = [names.normalize_namespace(ns) for ns in p['trainers']]
 
@@ -78,12 +79,13 @@ class SupervisorNode(Node):
         def declare(name, default, description, **extra):
             value = self.declare_parameter(
                 name, default, ParameterDescriptor(description=description, **extra)).value
-            return name, value
+            return name, [] if value is None and name == 'trainers' else value
 
         return dict([
-            declare('trainers', [], 'trainer namespaces to supervise, e.g. ["/robot1"]; empty: '
+            # An empty list has no type of its own: declare the type, read unset as [].
+            declare('trainers', Parameter.Type.STRING_ARRAY, 'trainer namespaces to supervise, e.g. ["/robot1"]; empty: '
                     'discover every */ctrlz/evaluation topic and keep discovering',
-                    type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True),
+                    read_only=True),
             declare('test', 'mann_whitney', 'continual-improvement test: ' + ', '.join(TESTS)),
             declare('threshold', 0.1, 'revert when min rho over the history is below this',
                     floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)]),
@@ -171,9 +173,10 @@ class SupervisorNode(Node):
     def _watch(self, ns: str):
         if ns in self._supervisions:
             return
+        policy = self._param('history')
         self._supervisions[ns] = Supervision(
-            ns, test=self._test, threshold=self._threshold, policy=self._param('history'),
-            k=self._param('k'), store=self._store, max_attempts=self._param('revert_attempts'),
+            ns, test=self._test, threshold=self._threshold, policy=policy,
+            k=self._param('k') if policy == 'best_k' else None, store=self._store, max_attempts=self._param('revert_attempts'),
             backoff_s=self._param('revert_backoff_s'), logger=self.get_logger())
         self._subscriptions_by_ns[ns] = (
             self.create_subscription(Float64MultiArray, names.evaluation_topic(ns),
@@ -183,7 +186,7 @@ class SupervisorNode(Node):
                                      lambda msg, ns=ns: self._on_checkpoint(ns, msg),
                                      CHECKPOINT_QOS),
         )
-        self._clients[ns] = self.create_client(SetParametersAtomically, names.revert_service(ns))
+        self._revert_clients[ns] = self.create_client(SetParametersAtomically, names.revert_service(ns))
 
     def _report(self, ns: str, dropped: Dropped):
         if dropped.replay:
@@ -205,11 +208,14 @@ class SupervisorNode(Node):
         except OSError as exc:  # the store failed; the decision is still made in memory
             self.get_logger().error(f'{ns or "/"}: cannot persist evaluation: {exc}')
             return
-        log = self.get_logger().warning if decision.revert else self.get_logger().info
-        log(f'{ns or "/"}: checkpoint {decision.checkpoint_id} evaluated '
-            f'(mean {sum(evaluation.returns) / len(evaluation.returns):.2f}, '
-            f'{len(evaluation.returns)} returns): {decision.reason}'
-            + (f' -> revert to checkpoint {decision.target_id}' if decision.revert else ''))
+        text = (f'{ns or "/"}: checkpoint {decision.checkpoint_id} evaluated '
+                f'(mean {sum(evaluation.returns) / len(evaluation.returns):.2f}, '
+                f'{len(evaluation.returns)} returns): {decision.reason}')
+        # rclpy fixes a severity per call site, so each severity has its own call.
+        if decision.revert:
+            self.get_logger().warning(f'{text} -> revert to checkpoint {decision.target_id}')
+        else:
+            self.get_logger().info(text)
         self._drive_reverts()
 
     def _on_checkpoint(self, ns: str, msg: UInt8MultiArray):
@@ -240,12 +246,12 @@ class SupervisorNode(Node):
                     and now - plan.in_flight_since > timeout:
                 future = self._in_flight.pop(ns, None)
                 if future is not None:
-                    self._clients[ns].remove_pending_request(future)
+                    self._revert_clients[ns].remove_pending_request(future)
                 self._revert_failed(ns, f'no response within {timeout:g} s')
             plan = supervision.due_revert(now)
             if plan is None:
                 continue
-            client = self._clients[ns]
+            client = self._revert_clients[ns]
             if not client.service_is_ready():
                 self._revert_failed(ns, f'service {names.revert_service(ns)} is not available')
                 continue
@@ -311,8 +317,10 @@ def main(args=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:  # bad parameters: say so and exit non-zero
-        print(f'ctrlz supervisor: {exc}', file=sys.stderr)
+    except ValueError as exc:
+        if node is not None:
+            raise
+        print(f'ctrlz supervisor: {exc}', file=sys.stderr)  # bad parameters: say which
         return 2
     finally:
         if node is not None:

@@ -1,0 +1,271 @@
+"""The trainer's configuration: every hyperparameter and run setting, one field each.
+
+The trainer node maps every field one-to-one onto a ROS parameter of the same name, with
+:func:`field_help` as its description, so each field carries its help text in
+``metadata['help']``. Several fields default to a sentinel meaning "the algorithm's (or the
+environment's) default", filled in by :meth:`TrainerConfig.resolved`:
+
+=================  ========  ==========================================================
+field              sentinel  resolved to
+=================  ========  ==========================================================
+``lr``             <= 0, NaN  1e-3 for td3/ddpg (Fujimoto et al. 2018); 1e-3 for reinforce
+``discount``       < 0       0.99 for td3/ddpg; 0.95 for reinforce (the paper)
+``start_steps``    < 0       10,000 on HalfCheetah and Ant, 1,000 elsewhere; 0 for reinforce
+=================  ========  ==========================================================
+
+REINFORCE's learning rate is not given in the paper (its threshold study "uses the same learning
+rate perturbations" as the high-learning-rate experiment, i.e. twice the default, set explicitly
+with ``lr=0.002``). 1e-3 with RMSProp is a sensible default: RMSProp normalizes the gradient's
+scale, so a step moves each parameter by about ``lr`` whatever the size of the returns.
+"""
+
+from dataclasses import asdict, dataclass, field, fields, replace
+import json
+import math
+from typing import Any, Dict, Iterator, Mapping, Tuple
+
+ALGORITHMS = ('td3', 'ddpg', 'reinforce')
+OPTIMIZERS = ('rmsprop', 'adam')
+
+#: Environments where Fujimoto et al. (2018) take 10,000 random steps before learning.
+LONG_WARMUP_ENVS = ('HalfCheetah', 'Ant')
+
+
+def _option(default, help: str):
+    """A dataclass field with its help text, which becomes the ROS parameter's description."""
+    return field(default=default, metadata={'help': help})
+
+
+@dataclass(frozen=True)
+class TrainerConfig:
+    """All settings of one training run. Build with keywords, check with :meth:`validate`."""
+
+    # --- the run -------------------------------------------------------------------------
+    env: str = _option(
+        'InvertedPendulum-v5',
+        'Gymnasium environment id (MuJoCo v5: HalfCheetah, Ant, Reacher, Hopper, Walker2d, '
+        'Humanoid, InvertedPendulum); created with gymnasium.make(env).')
+    algo: str = _option(
+        'td3', "Learning algorithm: 'td3', 'ddpg' (Fujimoto et al.'s \"our DDPG\": TD3 with one "
+        "critic, no target smoothing, no delay) or 'reinforce' (baseline-free).")
+    seed: int = _option(
+        0, 'Seed of everything random in the run: network init, exploration, replay sampling, '
+        'the environment (first reset) and its action space.')
+    total_steps: int = _option(
+        1_000_000, 'Budget of environment steps, evaluation steps included (the paper reports '
+        '1 million). The episode in progress when it is reached is cut and not reported.')
+    ctrlz: bool = _option(
+        True, 'Ctrl-Z protocol: alternate train_episodes training and eval_episodes evaluation '
+        'episodes and publish a checkpoint after each evaluation. False = the unaugmented '
+        'baseline: training episodes only, no evaluations, no checkpoints.')
+    train_episodes: int = _option(
+        30, 'N: training episodes between two evaluations (the paper: 30).')
+    eval_episodes: int = _option(
+        20, 'M: evaluation episodes of each frozen policy, deterministic, without updates '
+        '(the paper: 20).')
+    rolling: bool = _option(
+        False, 'Rolling evaluation: no evaluation episodes; every train_episodes training '
+        'episodes, freeze a checkpoint whose evaluation sample is the returns of the last '
+        'eval_episodes training episodes (exploration noise and updates included). '
+        'Needs eval_episodes <= train_episodes.')
+
+    # --- learning hyperparameters (perturbed by perturb.py) ------------------------------
+    lr: float = _option(
+        -1.0, 'Learning rate of every optimizer; <= 0 or NaN = algorithm default (1e-3 for '
+        'td3/ddpg as in Fujimoto et al. 2018, 1e-3 for reinforce).')
+    optimizer: str = _option(
+        'rmsprop', "Optimizer: 'rmsprop' (the paper: no momentum) or 'adam' (Fujimoto et al.), "
+        'PyTorch defaults otherwise.')
+    batch_size: int = _option(100, 'Minibatch size of off-policy updates (td3/ddpg).')
+    tau: float = _option(0.005, 'Target network update rate: target <- (1-tau) target + tau net.')
+    discount: float = _option(
+        -1.0, 'Discount factor gamma; negative = algorithm default (0.99 for td3/ddpg, 0.95 for '
+        'reinforce as in the paper).')
+    expl_noise: float = _option(
+        0.1, 'Std of the Gaussian exploration noise of td3/ddpg, as a fraction of the action '
+        "range's half-width.")
+    policy_noise: float = _option(
+        0.2, 'TD3 target policy smoothing noise std, as a fraction of the action half-width '
+        '(not used by ddpg).')
+    noise_clip: float = _option(
+        0.5, 'TD3 clip of the smoothing noise, as a fraction of the action half-width '
+        '(not used by ddpg).')
+    policy_freq: int = _option(
+        2, 'TD3 policy delay: one actor and target update every policy_freq critic updates '
+        '(ddpg: always 1).')
+    start_steps: int = _option(
+        -1, 'Random-action warm-up of td3/ddpg, in environment steps, before which no update is '
+        'made; negative = 10,000 on HalfCheetah and Ant, 1,000 elsewhere (Fujimoto et al.). '
+        'Ignored by reinforce (on-policy).')
+    hidden: Tuple[int, ...] = _option(
+        (400, 300), 'Hidden layer widths of the td3/ddpg actor and critics (ReLU).')
+    reinforce_hidden: Tuple[int, ...] = _option(
+        (32, 32), "Hidden layer widths of REINFORCE's Gaussian policy (the paper: 32 per layer).")
+    reinforce_log_std: float = _option(
+        0.0, "Initial log standard deviation of REINFORCE's Gaussian policy (learned, "
+        'state-independent), in action units.')
+    buffer_size: int = _option(
+        1_000_000, 'Replay buffer capacity in transitions (td3/ddpg); oldest overwritten first.')
+
+    # --- machinery -----------------------------------------------------------------------
+    device: str = _option(
+        'cpu', "Torch device: 'cpu', 'cuda' or 'cuda:<index>'; a CUDA device that is not "
+        'available is an error, not a silent fallback.')
+    perturb_seed: int = _option(
+        -1, 'Randomized-hyperparameters experiment: scale every learning hyperparameter by '
+        'U(0.5, 1.5) drawn from this seed (same draws for every algorithm); -1 = none.')
+    max_local_checkpoints: int = _option(
+        100, "Bound on the trainer's own checkpoint history (revert targets); over it, the one "
+        'with the lowest mean evaluation return is dropped, never the newest.')
+    output_dir: str = _option(
+        '', 'Directory for episodes.csv and config.json of the run; empty = write no files.')
+    run_id: str = _option(
+        '', 'Id of this run, written into every checkpoint; empty = <algo>-<env>-s<seed>-<random '
+        'hex>.')
+    progress_period_s: float = _option(
+        5.0, 'Period of progress reports and the window of the steps-per-second measurement, '
+        'in seconds.')
+
+    # --- defaults, checks, serialization -------------------------------------------------
+
+    def resolved(self) -> 'TrainerConfig':
+        """
+        Fill in the per-algorithm and per-environment defaults of sentinel fields.
+
+        :return: A copy whose ``lr``, ``discount`` and ``start_steps`` are actual values;
+            resolving twice changes nothing.
+        """
+        off_policy = self.algo in ('td3', 'ddpg')
+        changes: Dict[str, Any] = {}
+        if not self.lr > 0:  # also catches NaN
+            changes['lr'] = 1e-3
+        if self.discount < 0:
+            changes['discount'] = 0.99 if off_policy else 0.95
+        if not off_policy:
+            changes['start_steps'] = 0
+        elif self.start_steps < 0:
+            base = self.env.split('/')[-1].split('-v')[0]
+            changes['start_steps'] = 10_000 if base in LONG_WARMUP_ENVS else 1_000
+        return replace(self, **changes)
+
+    def validate(self) -> 'TrainerConfig':
+        """
+        Check every field.
+
+        :return: ``self``, to allow ``TrainerConfig(...).validate()``.
+        :raises ValueError: Naming the first offending field and why.
+        """
+        def need(ok: bool, message: str):
+            if not ok:
+                raise ValueError(f'invalid trainer config: {message}')
+
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.type is bool:
+                need(isinstance(value, bool), f'{f.name} must be a bool, got {value!r}')
+            elif f.type is int:
+                need(isinstance(value, int) and not isinstance(value, bool),
+                     f'{f.name} must be an integer, got {value!r}')
+            elif f.type is float:
+                need(isinstance(value, (int, float)) and not isinstance(value, bool),
+                     f'{f.name} must be a number, got {value!r}')
+            elif f.type is str:
+                need(isinstance(value, str), f'{f.name} must be a string, got {value!r}')
+        need(bool(self.env), 'env must name a Gymnasium environment')
+        need(self.algo in ALGORITHMS, f'algo must be one of {ALGORITHMS}, got {self.algo!r}')
+        need(self.optimizer in OPTIMIZERS,
+             f'optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}')
+        need(self.total_steps >= 1, f'total_steps must be >= 1, got {self.total_steps}')
+        need(self.train_episodes >= 1, f'train_episodes must be >= 1, got {self.train_episodes}')
+        need(self.eval_episodes >= 1, f'eval_episodes must be >= 1, got {self.eval_episodes}')
+        if self.rolling:
+            need(self.ctrlz, 'rolling evaluation needs ctrlz=True')
+            need(self.eval_episodes <= self.train_episodes,
+                 f'rolling evaluation needs eval_episodes ({self.eval_episodes}) <= '
+                 f'train_episodes ({self.train_episodes})')
+        need(math.isnan(self.lr) or math.isfinite(self.lr), f'lr must be finite, got {self.lr}')
+        need(self.batch_size >= 1, f'batch_size must be >= 1, got {self.batch_size}')
+        need(0.0 < self.tau <= 1.0, f'tau must be in (0, 1], got {self.tau}')
+        need(self.discount < 1.0 and math.isfinite(self.discount),
+             f'discount must be in [0, 1) (or negative for the default), got {self.discount}')
+        for name in ('expl_noise', 'policy_noise', 'noise_clip'):
+            value = getattr(self, name)
+            need(math.isfinite(value) and value >= 0, f'{name} must be >= 0, got {value}')
+        need(self.policy_freq >= 1, f'policy_freq must be >= 1, got {self.policy_freq}')
+        for name in ('hidden', 'reinforce_hidden'):
+            value = getattr(self, name)
+            need(isinstance(value, tuple) and len(value) >= 1
+                 and all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in value),
+                 f'{name} must be a non-empty tuple of integers >= 1, got {value!r}')
+        need(math.isfinite(self.reinforce_log_std),
+             f'reinforce_log_std must be finite, got {self.reinforce_log_std}')
+        need(self.buffer_size >= 1, f'buffer_size must be >= 1, got {self.buffer_size}')
+        need(self.device == 'cpu' or self.device == 'cuda'
+             or (self.device.startswith('cuda:') and self.device[5:].isdigit()),
+             f"device must be 'cpu', 'cuda' or 'cuda:<index>', got {self.device!r}")
+        need(self.perturb_seed >= -1, f'perturb_seed must be >= 0 or -1 (none), got '
+             f'{self.perturb_seed}')
+        need(self.max_local_checkpoints >= 1,
+             f'max_local_checkpoints must be >= 1, got {self.max_local_checkpoints}')
+        need(self.progress_period_s > 0,
+             f'progress_period_s must be > 0, got {self.progress_period_s}')
+        return self
+
+    def to_dict(self) -> Dict[str, Any]:
+        """:return: The fields by name (tuples as lists, JSON-ready)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    def to_json(self) -> str:
+        """:return: The config as a JSON object, keys sorted."""
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> 'TrainerConfig':
+        """
+        Build a config from field values (e.g. ROS parameters or parsed JSON).
+
+        :param values: Field values by name; absent fields keep their defaults.
+        :raises ValueError: On an unknown field name.
+        """
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise ValueError(f'unknown trainer config field(s): {", ".join(unknown)}')
+        converted = {}
+        for name, value in values.items():
+            kind = known[name].type
+            if kind == Tuple[int, ...]:
+                try:
+                    value = tuple(int(w) for w in value)
+                except (TypeError, ValueError):
+                    raise ValueError(f'{name} must be a list of integers, got {value!r}') from None
+            elif kind is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            converted[name] = value
+        return cls(**converted)
+
+    @classmethod
+    def from_json(cls, text: str) -> 'TrainerConfig':
+        """:return: The config written by :meth:`to_json`."""
+        values = json.loads(text)
+        if not isinstance(values, dict):
+            raise ValueError('trainer config JSON must be an object')
+        return cls.from_dict(values)
+
+
+def field_help(name: str) -> str:
+    """
+    :param name: A :class:`TrainerConfig` field name.
+    :return: Its help text (the ROS parameter description).
+    :raises KeyError: On an unknown field.
+    """
+    for f in fields(TrainerConfig):
+        if f.name == name:
+            return f.metadata['help']
+    raise KeyError(f'no trainer config field {name!r}')
+
+
+def iter_fields() -> Iterator[Tuple[str, Any, str]]:
+    """:return: ``(name, default, help)`` of every field, in declaration order."""
+    for f in fields(TrainerConfig):
+        yield f.name, f.default, f.metadata['help']

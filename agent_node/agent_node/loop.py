@@ -1,0 +1,430 @@
+"""The trainer's protocol driver: the Ctrl-Z schedule around a learner, without ROS.
+
+:class:`TrainingLoop` owns the Gymnasium environment, the learner (and through it the replay
+buffer) and every random stream. The node drives it one environment step at a time
+(:meth:`TrainingLoop.step`), from a thread or a timer, and hears of it through two callbacks.
+
+**Schedule.** With ``ctrlz`` (the paper's protocol): N = ``train_episodes`` training episodes
+(exploration noise; during the first ``start_steps`` environment steps, uniformly random
+actions for TD3/DDPG), then M = ``eval_episodes`` evaluation episodes of the policy frozen at
+the end of the N-th: deterministic (TD3/DDPG: the actor without noise; REINFORCE: the mean
+action), no updates; then again. The frozen policy gets the next checkpoint id (0, 1, 2, ...)
+when its evaluation begins; when the M-th evaluation episode ends its checkpoint is encoded,
+kept locally and handed to ``on_evaluation``. Without ``ctrlz`` (the unaugmented baseline)
+there are training episodes only: no evaluations, no checkpoints. With ``rolling`` there are
+no evaluation episodes either: every N training episodes the current state is checkpointed
+with the returns of the last M training episodes as its evaluation sample.
+
+**One update per environment step.** Every environment step numbered past ``start_steps``,
+training or evaluation, owes one gradient step. Evaluation steps make none ("no updates while
+evaluating"); each training step makes two while more than one is owed, else one (the paper:
+"the networks are trained twice as often for every timestep spent in evaluation"). So after an
+evaluation phase of E steps, the next E training steps make 2 E updates, and at every moment
+``updates + owed_updates == max(0, env_step - start_steps)``. Evaluation transitions go into the
+replay buffer ("in order to not waste experience"). REINFORCE owes no per-step updates (its
+``updates`` stay 0): it makes one gradient step after each training episode.
+
+**Budget.** ``total_steps`` counts every environment step, evaluation included. When it is
+reached the episode in progress is cut: it is not reported (a partial return would bias the
+curve), an evaluation phase in progress publishes no checkpoint, and the updates still owed
+are not made.
+
+**Reverts.** :meth:`TrainingLoop.request_revert` (thread-safe) checks the id (and the content
+sha256 when given) against the local checkpoints and schedules the restore; a later request
+replaces a pending one. The restore is applied at the first episode boundary that is followed
+by a training episode, never mid-episode: a request arriving during an evaluation phase waits
+for the phase to end (its evaluation, of the policy before the revert, is published, nothing is
+discarded). It loads networks, targets, optimizer state and the update counter bitwise and
+keeps the replay buffer; the random streams go on. The policy then derives from that
+checkpoint (:attr:`TrainingLoop.checkpoint_id`), and the next episode's record carries
+``reverted_before``. The block of N training episodes is not restarted by a revert.
+
+**Reproducibility.** Same seed and config, same episodes: the environment is reset with the
+seed on its first reset, its action space (the warm-up actions) is seeded, and the learner's
+streams are spawned from the seed (see :func:`agent_node.learner.make_learner`).
+"""
+
+import csv
+import json
+import math
+import os
+import secrets
+import threading
+import time
+from collections import deque
+from typing import Callable, Dict, List, NamedTuple, Optional, Tuple
+
+import gymnasium as gym
+import numpy as np
+
+from ctrlz_msgs_py.codec import (
+    CheckpointMeta, decode_checkpoint, decode_checkpoint_meta, encode_checkpoint,
+)
+
+from .checkpointing import LocalCheckpoint, LocalCheckpoints, Tensors
+from .config import TrainerConfig
+from .learner import make_learner
+from .networks import resolve_device
+from .perturb import perturb, perturbation_factors
+
+TRAIN, EVAL = 'train', 'eval'
+
+
+class EpisodeRecord(NamedTuple):
+    """One finished episode."""
+
+    env_step: int          #: environment steps (training and evaluation) at its end
+    episode: int           #: its index among all episodes of the run, from 0
+    phase: str             #: ``'train'`` or ``'eval'``
+    ret: float             #: undiscounted return
+    length: int            #: steps
+    checkpoint_id: int     #: train: the checkpoint the policy derives from (-1 before the
+    #:                        first); eval: the checkpoint being evaluated
+    reverted_before: bool  #: a revert was applied just before this episode
+
+
+class EpisodeCSV:
+    """
+    Episode records as CSV, one row each, flushed at once (a crash loses nothing).
+
+    Columns: ``env_step,episode,phase,return,length,checkpoint,reverted``.
+
+    :param path: The file; its directory is created; an existing file is replaced.
+    """
+
+    COLUMNS = ('env_step', 'episode', 'phase', 'return', 'length', 'checkpoint', 'reverted')
+
+    def __init__(self, path: str):
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        self.path = path
+        self._file = open(path, 'w', newline='')
+        self._writer = csv.writer(self._file)
+        self._writer.writerow(self.COLUMNS)
+        self._file.flush()
+
+    def write(self, record: EpisodeRecord) -> None:
+        self._writer.writerow((record.env_step, record.episode, record.phase, repr(record.ret),
+                               record.length, record.checkpoint_id, int(record.reverted_before)))
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+EpisodeCallback = Callable[[EpisodeRecord], None]
+#: ``(checkpoint_id, returns, blob, env_step)``
+EvaluationCallback = Callable[[int, List[float], bytes, int], None]
+
+
+class TrainingLoop:
+    """
+    :param config: The run's settings; validated, resolved, and perturbed if ``perturb_seed``
+        is set (:attr:`config` is then the config in force, :attr:`base_config` the one given).
+    :param on_episode: Called with each finished episode's :class:`EpisodeRecord`.
+    :param on_evaluation: Called after each evaluation with
+        ``(checkpoint_id, returns, blob, env_step)``; ``blob`` is the encoded checkpoint.
+    :raises ValueError: On an invalid config or an unavailable device.
+    """
+
+    def __init__(self, config: TrainerConfig, on_episode: Optional[EpisodeCallback] = None,
+                 on_evaluation: Optional[EvaluationCallback] = None):
+        self.base_config = config.validate().resolved()
+        self.perturb_seed = self.base_config.perturb_seed
+        if self.perturb_seed >= 0:
+            self.perturb_factors: Dict[str, float] = perturbation_factors(self.perturb_seed)
+            self.config = perturb(self.base_config, self.perturb_seed).validate()
+        else:
+            self.perturb_factors = {}
+            self.config = self.base_config
+        cfg = self.config
+        self.run_id = cfg.run_id or f'{cfg.algo}-{cfg.env}-s{cfg.seed}-{secrets.token_hex(4)}'
+        self.on_episode = on_episode
+        self.on_evaluation = on_evaluation
+
+        self.device = resolve_device(cfg.device)
+        self.env = gym.make(cfg.env)
+        self.env.action_space.seed(cfg.seed)
+        self._low, self._high = self.env.action_space.low, self.env.action_space.high
+        self.learner = make_learner(cfg, self.env.observation_space, self.env.action_space,
+                                    self.device)
+        #: The replay buffer (None for REINFORCE); kept across reverts.
+        self.buffer = getattr(self.learner, 'buffer', None)
+        self.checkpoints = LocalCheckpoints(cfg.max_local_checkpoints)
+        self._lock = threading.Lock()  # guards checkpoints, _pending and done
+
+        self.env_step = 0          #: environment steps so far, evaluation included
+        self.episode = 0           #: finished (reported) episodes
+        self.updates = 0           #: update steps made under the one-per-step accounting
+        self.owed_updates = 0      #: update steps owed for steps already taken
+        self.reverts = 0           #: reverts applied
+        self.checkpoint_id = -1    #: the checkpoint the current policy derives from
+        self.next_checkpoint_id = 0
+        self.phase = TRAIN         #: the phase of the episode in progress (or next)
+        self.last_return = math.nan
+        self.last_metrics: Dict = {}
+        self.done = False
+
+        self._train_in_block = 0
+        self._recent_train_returns = deque(maxlen=cfg.eval_episodes)
+        self._eval_returns: List[float] = []
+        self._frozen: Optional[Tensors] = None
+        self._frozen_id = -1
+        self._pending: Optional[LocalCheckpoint] = None
+        self._reverted_before = False
+        self._stop_requested = False
+        self._obs = None
+        self._first_reset = True
+        self._ep_return = 0.0
+        self._ep_length = 0
+        self._t_start = self._t_mark = time.perf_counter()
+        self._step_mark = 0
+        self._rate: Optional[float] = None
+
+        self._csv: Optional[EpisodeCSV] = None
+        if cfg.output_dir:
+            os.makedirs(cfg.output_dir, exist_ok=True)
+            with open(os.path.join(cfg.output_dir, 'config.json'), 'w') as f:
+                json.dump({'run_id': self.run_id, 'config': cfg.to_dict(),
+                           'base_config': self.base_config.to_dict(),
+                           'perturb_seed': self.perturb_seed,
+                           'perturb_factors': self.perturb_factors}, f, indent=2, sort_keys=True)
+            self._csv = EpisodeCSV(os.path.join(cfg.output_dir, 'episodes.csv'))
+
+    # --- driving -------------------------------------------------------------------------
+
+    def step(self) -> bool:
+        """
+        Advance one environment step (and the updates, episode ends and evaluations it brings).
+
+        :return: False once training is done (budget reached or :meth:`stop` called).
+        """
+        if self.done:
+            return False
+        if self._stop_requested or self.env_step >= self.config.total_steps:
+            self._finish()
+            return False
+        if self._obs is None:
+            self._begin_episode()
+
+        training = self.phase == TRAIN
+        if training and self.env_step < self.learner.start_steps:
+            action = self.env.action_space.sample()
+        else:
+            action = self.learner.act(self._obs, deterministic=not training)
+        next_obs, reward, terminated, truncated, _ = self.env.step(
+            np.clip(action, self._low, self._high))
+        self.env_step += 1
+        self.learner.observe(self._obs, action, reward, next_obs, terminated, truncated)
+        self._ep_return += float(reward)
+        self._ep_length += 1
+
+        # One update per environment step overall; evaluation steps are made up later, two
+        # updates per training step while more than one is owed.
+        if self.learner.learns_per_step and self.env_step > self.learner.start_steps:
+            self.owed_updates += 1
+        if training and self.owed_updates > 0:
+            n = min(2, self.owed_updates)
+            self.last_metrics = self.learner.update(n) or self.last_metrics
+            self.updates += n
+            self.owed_updates -= n
+
+        self._obs = next_obs
+        if terminated or truncated:
+            self._end_episode()
+        if self.env_step >= self.config.total_steps:
+            self._finish()
+        self._measure_rate()
+        return not self.done
+
+    def run(self) -> None:
+        """Step until done."""
+        while self.step():
+            pass
+
+    def stop(self) -> None:
+        """Ask the loop to finish at its next step (thread-safe); the episode in progress is cut."""
+        self._stop_requested = True
+
+    def close(self) -> None:
+        """Finish and release the environment and the CSV file."""
+        self._finish()
+        self.env.close()
+
+    # --- reverts -------------------------------------------------------------------------
+
+    def request_revert(self, checkpoint_id: int, sha256: str = '') -> Tuple[bool, str]:
+        """
+        Schedule a revert to a local checkpoint (thread-safe, never blocks on training).
+
+        :param checkpoint_id: The checkpoint to restore.
+        :param sha256: Its content hash (``CheckpointMeta.sha256``), checked when not empty.
+        :return: ``(accepted, reason)``; accepted means scheduled for the next episode
+            boundary followed by a training episode, not yet applied.
+        """
+        if isinstance(checkpoint_id, bool) or not isinstance(checkpoint_id, (int, np.integer)):
+            return False, f'checkpoint id must be an integer, got {checkpoint_id!r}'
+        checkpoint_id = int(checkpoint_id)
+        with self._lock:
+            if self.done:
+                return False, 'training has finished'
+            entry = self.checkpoints.get(checkpoint_id)
+            if entry is None:
+                return False, (f'unknown checkpoint {checkpoint_id}; local checkpoints: '
+                               f'{self.checkpoints.describe_ids()}')
+            if sha256 and sha256 != entry.sha256:
+                return False, (f'checkpoint {checkpoint_id} sha256 mismatch: asked for '
+                               f'{sha256[:12]}..., local is {entry.sha256[:12]}...')
+            replaced, self._pending = self._pending, entry
+        note = '' if replaced is None else \
+            f' (replaces the pending revert to {replaced.checkpoint_id})'
+        return True, f'revert to checkpoint {checkpoint_id} scheduled for the next episode ' \
+                     f'boundary{note}'
+
+    @property
+    def pending_revert(self) -> Optional[int]:
+        """The id of the revert scheduled and not yet applied, if any."""
+        pending = self._pending
+        return None if pending is None else pending.checkpoint_id
+
+    def _apply_pending_revert(self) -> None:
+        # Only between episodes (callers), and only before a training episode.
+        if self.phase != TRAIN or self._pending is None:
+            return
+        with self._lock:
+            entry, self._pending = self._pending, None
+        if entry is None:
+            return
+        self.learner.load_state_tensors(decode_checkpoint(entry.blob).tensors)
+        self.checkpoint_id = entry.checkpoint_id
+        self.reverts += 1
+        self._reverted_before = True
+
+    # --- episodes and evaluations --------------------------------------------------------
+
+    def _begin_episode(self) -> None:
+        self._apply_pending_revert()
+        if self._first_reset:
+            obs, _ = self.env.reset(seed=self.config.seed)
+            self._first_reset = False
+        else:
+            obs, _ = self.env.reset()
+        self._obs = obs
+        self._ep_return = 0.0
+        self._ep_length = 0
+
+    def _end_episode(self) -> None:
+        phase = self.phase
+        record = EpisodeRecord(
+            env_step=self.env_step, episode=self.episode, phase=phase, ret=self._ep_return,
+            length=self._ep_length,
+            checkpoint_id=self._frozen_id if phase == EVAL else self.checkpoint_id,
+            reverted_before=self._reverted_before)
+        self.episode += 1
+        self.last_return = self._ep_return
+        self._reverted_before = False
+        self._obs = None
+        metrics = self.learner.end_episode(train=phase == TRAIN)
+        if metrics:
+            self.last_metrics = metrics
+        self._emit(record)
+
+        cfg = self.config
+        if phase == TRAIN:
+            self._recent_train_returns.append(record.ret)
+            self._train_in_block += 1
+            if cfg.ctrlz and self._train_in_block == cfg.train_episodes:
+                self._train_in_block = 0
+                self._freeze()
+                if cfg.rolling:
+                    self._publish(list(self._recent_train_returns))
+                else:
+                    self.phase = EVAL
+        else:
+            self._eval_returns.append(record.ret)
+            if len(self._eval_returns) == cfg.eval_episodes:
+                self._publish(self._eval_returns)
+                self._eval_returns = []
+                self.phase = TRAIN
+        self._apply_pending_revert()
+
+    def _emit(self, record: EpisodeRecord) -> None:
+        if self._csv is not None:
+            self._csv.write(record)
+        if self.on_episode is not None:
+            self.on_episode(record)
+
+    def _freeze(self) -> None:
+        """Take the policy to evaluate: its learning state and the next id."""
+        self._frozen = self.learner.state_tensors()
+        self._frozen_id = self.next_checkpoint_id
+        self.next_checkpoint_id += 1
+
+    def _publish(self, returns: List[float]) -> None:
+        """Encode the frozen checkpoint with its evaluation, keep it, and call on_evaluation."""
+        checkpoint_id, returns = self._frozen_id, [float(r) for r in returns]
+        mean_return = float(np.mean(returns))
+        meta = CheckpointMeta(
+            checkpoint_id=checkpoint_id, run_id=self.run_id, env_step=self.env_step,
+            algorithm=self.learner.algorithm,
+            extra={
+                'config': self.config.to_json(),
+                'perturb_seed': str(self.perturb_seed),
+                'perturb_factors': json.dumps(self.perturb_factors, sort_keys=True),
+                'eval_returns': json.dumps(returns),
+                'mean_return': repr(mean_return),
+                'derived_from': str(self.checkpoint_id),
+                'updates': str(self.updates),
+            })
+        blob = encode_checkpoint(self._frozen, meta)
+        entry = LocalCheckpoint(checkpoint_id, blob, decode_checkpoint_meta(blob).sha256,
+                                mean_return, self.env_step)
+        with self._lock:
+            self.checkpoints.add(entry)
+        self._frozen = None
+        self.checkpoint_id = checkpoint_id
+        if self.on_evaluation is not None:
+            self.on_evaluation(checkpoint_id, returns, blob, self.env_step)
+
+    def _finish(self) -> None:
+        with self._lock:
+            if self.done:
+                return
+            self.done = True
+            self._pending = None
+        if self._csv is not None:
+            self._csv.close()
+            self._csv = None
+
+    # --- progress ------------------------------------------------------------------------
+
+    def _measure_rate(self) -> None:
+        now = time.perf_counter()
+        if now - self._t_mark >= self.config.progress_period_s:
+            self._rate = (self.env_step - self._step_mark) / (now - self._t_mark)
+            self._t_mark, self._step_mark = now, self.env_step
+
+    @property
+    def steps_per_second(self) -> float:
+        """Environment steps per second over the last ``progress_period_s`` (or since start)."""
+        if self._rate is not None:
+            return self._rate
+        elapsed = time.perf_counter() - self._t_start
+        return self.env_step / elapsed if elapsed > 0 else 0.0
+
+    def progress(self) -> Dict:
+        """A summary for progress reports."""
+        return {
+            'run_id': self.run_id, 'env_step': self.env_step,
+            'total_steps': self.config.total_steps, 'episode': self.episode,
+            'phase': self.phase, 'checkpoint_id': self.checkpoint_id,
+            'checkpoints': len(self.checkpoints), 'reverts': self.reverts,
+            'pending_revert': self.pending_revert, 'last_return': self.last_return,
+            'updates': self.updates, 'owed_updates': self.owed_updates,
+            'steps_per_second': self.steps_per_second, 'done': self.done,
+        }

@@ -1,0 +1,126 @@
+"""Networks and the small torch utilities the algorithms share.
+
+As in Fujimoto et al. (2018): fully connected ReLU layers (400-300 for TD3 and DDPG), an actor
+whose tanh output is scaled to the action bounds, and critics Q(s, a) that take the state and the
+action concatenated at the input. PyTorch's default layer initialization, as in their code; the
+caller seeds it (see :func:`seeded`), never the global RNG.
+"""
+
+from contextlib import contextmanager
+from typing import Iterable, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+
+@contextmanager
+def seeded(seed: int):
+    """Run a block (e.g. network construction) under its own torch RNG, restoring the global one."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        yield
+
+
+def mlp(sizes: Sequence[int]) -> nn.Sequential:
+    """Linear layers of the given sizes with ReLU between them (none after the last)."""
+    layers = []
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        if i:
+            layers.append(nn.ReLU())
+        layers.append(nn.Linear(n_in, n_out))
+    return nn.Sequential(*layers)
+
+
+class Actor(nn.Module):
+    """Deterministic policy pi(s): an MLP with a tanh output scaled to [low, high]."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int],
+                 low: np.ndarray, high: np.ndarray):
+        super().__init__()
+        self.net = mlp([obs_dim, *hidden, act_dim])
+        low = torch.as_tensor(np.asarray(low, dtype=np.float32))
+        high = torch.as_tensor(np.asarray(high, dtype=np.float32))
+        # Buffers, so that they follow .to(device) and travel in the state dict.
+        self.register_buffer('action_scale', (high - low) / 2)
+        self.register_buffer('action_bias', (high + low) / 2)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.net(obs)) * self.action_scale + self.action_bias
+
+
+class Critic(nn.Module):
+    """Action value Q(s, a): an MLP on the concatenated state and action."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int]):
+        super().__init__()
+        self.net = mlp([obs_dim + act_dim, *hidden, 1])
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([obs, action], dim=-1))
+
+
+class GaussianPolicy(nn.Module):
+    """
+    REINFORCE's stochastic policy N(mu(s), diag(sigma^2)).
+
+    The mean is an :class:`Actor` (so it stays within the action bounds and the deterministic
+    evaluation policy, the mean, is a valid action); the log standard deviation is one learnable
+    parameter per action dimension, independent of the state, as in the classic Gaussian
+    REINFORCE policies. Samples are not squashed: the environment gets them clipped to the bounds
+    while the log-likelihood is of the sample itself.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int],
+                 low: np.ndarray, high: np.ndarray, log_std: float = 0.0):
+        super().__init__()
+        self.mean = Actor(obs_dim, act_dim, hidden, low, high)
+        self.log_std = nn.Parameter(torch.full((act_dim,), float(log_std)))
+
+    def distribution(self, obs: torch.Tensor) -> torch.distributions.Normal:
+        return torch.distributions.Normal(self.mean(obs), self.log_std.exp())
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.mean(obs)
+
+
+def make_optimizer(name: str, params: Iterable[torch.nn.Parameter], lr: float):
+    """
+    :param name: ``'rmsprop'`` (the paper, "to isolate ... without the influence of momentum")
+        or ``'adam'`` (Fujimoto et al.); PyTorch's default constants otherwise.
+    :param params: The parameters to optimize.
+    :param lr: The learning rate.
+    """
+    if name == 'rmsprop':
+        return torch.optim.RMSprop(params, lr=lr)
+    if name == 'adam':
+        return torch.optim.Adam(params, lr=lr)
+    raise ValueError(f"unknown optimizer {name!r}: 'rmsprop' or 'adam'")
+
+
+@torch.no_grad()
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """Polyak averaging: ``target <- (1 - tau) target + tau source``, parameters only."""
+    target_params = list(target.parameters())
+    torch._foreach_lerp_(target_params, list(source.parameters()), tau)
+
+
+def resolve_device(name: str) -> torch.device:
+    """
+    :param name: ``'cpu'``, ``'cuda'`` or ``'cuda:<index>'``.
+    :return: The device.
+    :raises ValueError: If a CUDA device is asked for and this torch cannot use it.
+    """
+    device = torch.device(name)
+    if device.type == 'cuda':
+        if not torch.cuda.is_available():
+            raise ValueError(
+                f'device {name!r} requested but CUDA is not available (torch {torch.__version__}, '
+                f'built for CUDA {torch.version.cuda}); use device=cpu')
+        index = device.index or 0
+        if index >= torch.cuda.device_count():
+            raise ValueError(f'device {name!r} requested but only {torch.cuda.device_count()} '
+                             f'CUDA device(s) are visible')
+    elif device.type != 'cpu':
+        raise ValueError(f"device must be 'cpu' or 'cuda[:<index>]', got {name!r}")
+    return device

@@ -1,0 +1,139 @@
+"""Baseline-free REINFORCE (Williams 1992) with a Gaussian policy.
+
+The paper's threshold-sensitivity learner, "known to have high variance": on InvertedPendulum,
+32-32 hidden units, discount 0.95. After each *training* episode, one gradient step on
+
+    loss = - sum_t G_t * log pi(a_t | s_t),    G_t = sum_{k >= t} gamma^(k - t) r_k,
+
+the discounted returns-to-go of that episode, with no baseline and no normalization (the
+estimator itself; the gamma^t weighting of the exact discounted gradient is left out, as is
+common practice). A truncated episode has no critic to bootstrap from, so its returns-to-go
+are of the observed rewards. Evaluation episodes play the mean action, are not learned from and
+their transitions are dropped (they are not samples of the stochastic policy).
+
+This class implements :class:`agent_node.learner.Learner` directly.
+"""
+
+from dataclasses import dataclass
+from typing import Dict, List, Tuple
+
+import numpy as np
+import torch
+
+from . import checkpointing
+from .networks import GaussianPolicy, make_optimizer, seeded
+
+
+@dataclass(frozen=True)
+class ReinforceConfig:
+    """REINFORCE's hyperparameters."""
+
+    discount: float = 0.95
+    """gamma of the returns-to-go (the paper: 0.95)."""
+    lr: float = 1e-3
+    """Learning rate."""
+    optimizer: str = 'rmsprop'
+    """``'rmsprop'`` or ``'adam'``."""
+    hidden: Tuple[int, ...] = (32, 32)
+    """Hidden widths of the policy mean."""
+    log_std: float = 0.0
+    """Initial log standard deviation (learned)."""
+
+
+def returns_to_go(rewards, discount: float) -> np.ndarray:
+    """
+    :param rewards: One episode's rewards r_0 .. r_{T-1}.
+    :param discount: gamma.
+    :return: G_t = r_t + gamma G_{t+1}, G_T = 0, as float64.
+    """
+    returns = np.zeros(len(rewards), dtype=np.float64)
+    running = 0.0
+    for t in range(len(rewards) - 1, -1, -1):
+        running = rewards[t] + discount * running
+        returns[t] = running
+    return returns
+
+
+class Reinforce:
+    """
+    :param obs_dim: Observation size.
+    :param act_dim: Action size.
+    :param low: Lower action bounds.
+    :param high: Upper action bounds.
+    :param config: Hyperparameters.
+    :param seed: Seeds the policy initialization and the action sampling.
+    :param device: Torch device.
+    """
+
+    algorithm = 'reinforce'
+    #: On-policy: a random warm-up would not be samples of its own policy.
+    start_steps = 0
+    #: Learns once per training episode, in :meth:`end_episode`.
+    learns_per_step = False
+
+    def __init__(self, obs_dim: int, act_dim: int, low: np.ndarray, high: np.ndarray,
+                 config: ReinforceConfig, seed: int = 0, device='cpu'):
+        self.config = config
+        self.device = torch.device(device)
+        with seeded(seed):
+            self.policy = GaussianPolicy(obs_dim, act_dim, config.hidden, low, high,
+                                         config.log_std).to(self.device)
+        self.optimizer = make_optimizer(config.optimizer, self.policy.parameters(), config.lr)
+        self.generator = torch.Generator(self.device).manual_seed(seed + 1)
+        self.n_updates = 0
+        self._obs: List[np.ndarray] = []
+        self._actions: List[np.ndarray] = []
+        self._rewards: List[float] = []
+
+    @torch.no_grad()
+    def act(self, obs, deterministic: bool) -> np.ndarray:
+        """
+        :return: The mean action if ``deterministic``, else a sample (not clipped: the loop
+            clips what the environment gets; :meth:`observe` wants the sample back).
+        """
+        obs = torch.as_tensor(np.ravel(obs), dtype=torch.float32, device=self.device)
+        mean = self.policy.mean(obs.unsqueeze(0))[0]
+        if deterministic:
+            return mean.cpu().numpy()
+        noise = torch.randn(mean.shape, generator=self.generator, device=self.device)
+        return (mean + self.policy.log_std.exp() * noise).cpu().numpy()
+
+    def observe(self, obs, action, reward, next_obs, terminated, truncated) -> None:
+        self._obs.append(np.ravel(obs).astype(np.float32))
+        self._actions.append(np.ravel(action).astype(np.float32))
+        self._rewards.append(float(reward))
+
+    def update(self, n: int) -> Dict[str, torch.Tensor]:
+        """On-policy: no per-step updates; learning happens in :meth:`end_episode`."""
+        return {}
+
+    def end_episode(self, train: bool) -> Dict[str, torch.Tensor]:
+        """After a training episode, one policy-gradient step on it; then forget it."""
+        metrics = {}
+        if train and self._rewards:
+            metrics = self._learn()
+        self._obs, self._actions, self._rewards = [], [], []
+        return metrics
+
+    def _learn(self) -> Dict[str, torch.Tensor]:
+        obs = torch.as_tensor(np.stack(self._obs), device=self.device)
+        actions = torch.as_tensor(np.stack(self._actions), device=self.device)
+        returns = torch.as_tensor(returns_to_go(self._rewards, self.config.discount),
+                                  dtype=torch.float32, device=self.device)
+        log_prob = self.policy.distribution(obs).log_prob(actions).sum(-1)
+        loss = -(returns * log_prob).sum()
+        self.optimizer.zero_grad()
+        loss.backward()
+        self.optimizer.step()
+        self.n_updates += 1
+        return {'policy_loss': loss.detach()}
+
+    def state_tensors(self) -> checkpointing.Tensors:
+        return checkpointing.state_tensors({'policy': self.policy}, {'optimizer': self.optimizer},
+                                           {'reinforce/n_updates': self.n_updates})
+
+    def load_state_tensors(self, tensors) -> None:
+        counters = checkpointing.load_state_tensors(
+            tensors, {'policy': self.policy}, {'optimizer': self.optimizer},
+            ('reinforce/n_updates',))
+        self.n_updates = counters['reinforce/n_updates']

@@ -1,0 +1,186 @@
+"""TD3 (Fujimoto et al. 2018), of which "our DDPG" of the same paper is a configuration.
+
+One gradient step of :meth:`TD3.update`:
+
+1. sample a minibatch (s, a, r, s', not_done) from the replay buffer;
+2. target action  a' = clip(pi'(s') + clip(eps, -c, c), low, high), eps ~ N(0, sigma^2)
+   (target policy smoothing; sigma and c are fractions of the action half-width);
+3. target          y = r + gamma * not_done * min_i Q'_i(s', a')   (clipped double Q);
+4. critic loss     sum_i MSE(Q_i(s, a), y), one optimizer over all critics;
+5. every ``policy_delay``-th update: actor loss -mean Q_1(s, pi(s)), then Polyak-average every
+   target network with rate tau.
+
+DDPG as configured in :meth:`TD3Config.ddpg`: one critic (so the min is that critic), no
+target smoothing (sigma = 0, and no noise is drawn), delay 1 — the DDPG variant Fujimoto et al.
+compare against (400-300 networks, lr 1e-3 for both, batch 100, targets updated every step).
+"""
+
+import copy
+from dataclasses import dataclass
+from typing import Dict, Tuple
+
+import numpy as np
+import torch
+from torch import nn
+import torch.nn.functional as F
+
+from . import checkpointing
+from .buffer import ReplayBuffer
+from .networks import Actor, Critic, make_optimizer, seeded, soft_update
+
+
+@dataclass(frozen=True)
+class TD3Config:
+    """TD3's hyperparameters; build with :meth:`td3` or :meth:`ddpg`."""
+
+    discount: float = 0.99
+    """gamma."""
+    tau: float = 0.005
+    """Target network update rate."""
+    lr: float = 1e-3
+    """Learning rate of the actor and of the critics."""
+    optimizer: str = 'rmsprop'
+    """``'rmsprop'`` or ``'adam'``."""
+    batch_size: int = 100
+    """Transitions per update."""
+    hidden: Tuple[int, ...] = (400, 300)
+    """Hidden widths of the actor and of each critic."""
+    expl_noise: float = 0.1
+    """Exploration noise std (fraction of the action half-width) of :meth:`TD3.act`."""
+    twin_critics: bool = True
+    """Two critics and the minimum of their targets (clipped double Q-learning)."""
+    target_noise: float = 0.2
+    """Target policy smoothing noise std (fraction of the action half-width); 0 = none."""
+    noise_clip: float = 0.5
+    """Clip of the smoothing noise (fraction of the action half-width)."""
+    policy_delay: int = 2
+    """Critic updates per actor and target update."""
+
+    @classmethod
+    def td3(cls, **hyperparameters) -> 'TD3Config':
+        """TD3 as published: twin critics, target smoothing, policy delay 2 unless given."""
+        return cls(**hyperparameters)
+
+    @classmethod
+    def ddpg(cls, **hyperparameters) -> 'TD3Config':
+        """"Our DDPG" of Fujimoto et al.: one critic, no target smoothing, no delay."""
+        return cls(twin_critics=False, target_noise=0.0, noise_clip=0.0, policy_delay=1,
+                   **hyperparameters)
+
+
+class TD3:
+    """
+    :param obs_dim: Observation size.
+    :param act_dim: Action size.
+    :param low: Lower action bounds.
+    :param high: Upper action bounds.
+    :param config: Hyperparameters.
+    :param seed: Seeds the network initialization and the target smoothing noise.
+    :param device: Torch device.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, low: np.ndarray, high: np.ndarray,
+                 config: TD3Config, seed: int = 0, device='cpu'):
+        self.config = config
+        self.device = torch.device(device)
+        self.low = np.asarray(low, dtype=np.float32)
+        self.high = np.asarray(high, dtype=np.float32)
+        n_critics = 2 if config.twin_critics else 1
+        with seeded(seed):
+            self.actor = Actor(obs_dim, act_dim, config.hidden, low, high).to(self.device)
+            self.critics = nn.ModuleList(
+                Critic(obs_dim, act_dim, config.hidden) for _ in range(n_critics)).to(self.device)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_targets = copy.deepcopy(self.critics).requires_grad_(False)
+        self.actor_optimizer = make_optimizer(config.optimizer, self.actor.parameters(), config.lr)
+        self.critic_optimizer = make_optimizer(config.optimizer, self.critics.parameters(),
+                                               config.lr)
+        # Target smoothing noise is drawn on the device, from the algorithm's own stream.
+        self.noise_generator = torch.Generator(self.device).manual_seed(seed + 1)
+        self.action_scale = self.actor.action_scale
+        self.action_low = torch.as_tensor(self.low, device=self.device)
+        self.action_high = torch.as_tensor(self.high, device=self.device)
+        #: Gradient steps so far; its phase decides the delayed actor updates.
+        self.n_updates = 0
+
+    # --- acting --------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def act(self, obs, explore: bool, rng: np.random.Generator) -> np.ndarray:
+        """
+        :param obs: One observation.
+        :param explore: Add Gaussian exploration noise (training); False = the deterministic
+            policy (evaluation).
+        :param rng: The caller's generator for the exploration noise.
+        :return: An action within the bounds.
+        """
+        obs = torch.as_tensor(np.ravel(obs), dtype=torch.float32, device=self.device)
+        action = self.actor(obs.unsqueeze(0))[0].cpu().numpy()
+        if explore:
+            scale = self.config.expl_noise * (self.high - self.low) / 2
+            action = np.clip(action + rng.normal(0.0, scale), self.low, self.high)
+        return action.astype(np.float32)
+
+    # --- learning ------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def target_q(self, next_obs: torch.Tensor, rewards: torch.Tensor,
+                 not_done: torch.Tensor) -> torch.Tensor:
+        """The TD target y = r + gamma * not_done * min_i Q'_i(s', a') (see the module doc)."""
+        next_actions = self.actor_target(next_obs)
+        if self.config.target_noise > 0:
+            noise = torch.randn(next_actions.shape, generator=self.noise_generator,
+                                device=self.device) * (self.config.target_noise * self.action_scale)
+            limit = self.config.noise_clip * self.action_scale
+            noise = noise.clamp(-limit, limit)
+            next_actions = (next_actions + noise).clamp(self.action_low, self.action_high)
+        next_q = torch.stack([q(next_obs, next_actions) for q in self.critic_targets]).min(0).values
+        return rewards + self.config.discount * not_done * next_q
+
+    def update(self, buffer: ReplayBuffer) -> Dict[str, torch.Tensor]:
+        """
+        One gradient step (critics; and actor and targets every ``policy_delay`` steps).
+
+        :param buffer: Where the minibatch comes from.
+        :return: ``critic_loss`` and, on delayed steps, ``actor_loss``, as detached 0-dim
+            tensors (no device synchronization unless the caller reads them).
+        """
+        batch = buffer.sample(self.config.batch_size)
+        self.n_updates += 1
+        y = self.target_q(batch.next_obs, batch.rewards, batch.not_done)
+        critic_loss = sum(F.mse_loss(q(batch.obs, batch.actions), y) for q in self.critics)
+        self.critic_optimizer.zero_grad()
+        critic_loss.backward()
+        self.critic_optimizer.step()
+        metrics = {'critic_loss': critic_loss.detach()}
+
+        if self.n_updates % self.config.policy_delay == 0:
+            actor_loss = -self.critics[0](batch.obs, self.actor(batch.obs)).mean()
+            self.actor_optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor_optimizer.step()
+            soft_update(self.actor_target, self.actor, self.config.tau)
+            soft_update(self.critic_targets, self.critics, self.config.tau)
+            metrics['actor_loss'] = actor_loss.detach()
+        return metrics
+
+    # --- checkpoints ---------------------------------------------------------------------
+
+    def _state(self):
+        modules = {'actor': self.actor, 'actor_target': self.actor_target,
+                   'critics': self.critics, 'critic_targets': self.critic_targets}
+        optimizers = {'actor_optimizer': self.actor_optimizer,
+                      'critic_optimizer': self.critic_optimizer}
+        return modules, optimizers
+
+    def state_tensors(self) -> checkpointing.Tensors:
+        """:return: Every state dict (networks, targets, optimizers) and the update count."""
+        modules, optimizers = self._state()
+        return checkpointing.state_tensors(modules, optimizers, {'td3/n_updates': self.n_updates})
+
+    def load_state_tensors(self, tensors) -> None:
+        """Restore what :meth:`state_tensors` returned, bitwise."""
+        modules, optimizers = self._state()
+        counters = checkpointing.load_state_tensors(tensors, modules, optimizers,
+                                                    ('td3/n_updates',))
+        self.n_updates = counters['td3/n_updates']

@@ -1,0 +1,212 @@
+"""The ctrlz trainer node: ``ros2 run agent_node trainer``.
+
+It runs one :class:`~agent_node.loop.TrainingLoop` (TD3, DDPG or REINFORCE on a Gymnasium
+MuJoCo task) in a worker thread and speaks the ctrlz contract: it publishes every episode's
+return, and after every evaluation phase the evaluation and the checkpoint of the evaluated
+policy; it serves ``<ns>/ctrlz/revert``, which schedules a restore at the next episode
+boundary. The learning never waits for the supervisor.
+
+Every :class:`~agent_node.config.TrainerConfig` field is a ROS parameter of the same name::
+
+    ros2 run agent_node trainer --ros-args -r __ns:=/robot1 \\
+        -p env:=Hopper-v5 -p algo:=td3 -p total_steps:=100000 -p seed:=0
+"""
+
+from pathlib import Path
+import sys
+import threading
+
+from ctrlz_msgs_py import names
+from ctrlz_msgs_py.convert import (
+    checkpoint_to_msg, episode_return_to_msg, evaluation_to_msg, revert_request_from_srv,
+    revert_result_to_srv,
+)
+from ctrlz_msgs_py.qos import CHECKPOINT_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS
+from ctrlz_msgs_py.records import ContractError, EpisodeReturn, Evaluation, RevertResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.srv import SetParametersAtomically
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.task import Future
+from std_msgs.msg import Float64, Float64MultiArray, UInt8MultiArray
+
+from .config import iter_fields, TrainerConfig
+from .loop import EpisodeCSV, TrainingLoop
+
+#: Parameters that may change while training; every other one is fixed for the run.
+MUTABLE = ('progress_period_s',)
+
+
+class TrainerNode(Node):
+    """Train, evaluate, publish checkpoints, and serve reverts."""
+
+    def __init__(self, **kwargs):
+        super().__init__('ctrlz_trainer', **kwargs)
+        self._started = False
+        # Registered before declaring, so that the initial values are validated too.
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        for name, default, help_text in iter_fields():
+            self.declare_parameter(name, list(default) if isinstance(default, tuple) else default,
+                                   ParameterDescriptor(description=help_text))
+        values = {name: self.get_parameter(name).value for name, _, _ in iter_fields()}
+        config = TrainerConfig.from_dict(values).validate()
+        ns = self.get_namespace()
+        self._namespace = '' if ns == '/' else ns
+
+        self._episode_pub = self.create_publisher(
+            Float64, names.episode_return_topic(self._namespace), EPISODE_RETURN_QOS)
+        self._evaluation_pub = self.create_publisher(
+            Float64MultiArray, names.evaluation_topic(self._namespace), EVALUATION_QOS)
+        self._checkpoint_pub = self.create_publisher(
+            UInt8MultiArray, names.checkpoint_topic(self._namespace), CHECKPOINT_QOS)
+        self._revert_srv = self.create_service(
+            SetParametersAtomically, names.revert_service(self._namespace), self._on_revert)
+
+        self.loop = TrainingLoop(config, on_episode=self._on_episode,
+                                 on_evaluation=self._on_evaluation)
+        self.config = self.loop.config
+        self._csv = None
+        if self.config.output_dir:
+            out = Path(self.config.output_dir)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / 'config.json').write_text(self.config.to_json() + '\n')
+            self._csv = EpisodeCSV(out / 'episodes.csv')
+        self.get_logger().info(
+            f'training {self.config.algo} on {self.config.env} for {self.config.total_steps} '
+            f'steps (run {self.config.run_id}); '
+            + (f'{self.config.train_episodes} train / {self.config.eval_episodes} eval episodes'
+               + (' (rolling evaluation)' if self.config.rolling else '')
+               if self.config.ctrlz else 'baseline: no evaluation phases'))
+        self.get_logger().info(f'config in force: {self.config.to_json()}')
+
+        #: Done when training ends; its result is the process exit code.
+        self.finished = Future()
+        # Wakes the executor when the worker finishes, so the process exits at once.
+        self._wake = self.create_guard_condition(lambda: None)
+        self._stop = threading.Event()
+        self._progress_timer = self.create_timer(self.config.progress_period_s, self._progress)
+        self._started = True
+        self._worker = threading.Thread(target=self._train, name='training', daemon=True)
+        self._worker.start()
+
+    # -- parameters -------------------------------------------------------------------------
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for param in params:
+            if self._started and param.name not in MUTABLE:
+                return SetParametersResult(
+                    successful=False,
+                    reason=f'{param.name} is fixed for the run; restart the trainer to change it')
+            try:
+                TrainerConfig.from_dict({param.name: param.value}).validate()
+            except (ValueError, TypeError) as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        if self._started:
+            for param in params:
+                if param.name == 'progress_period_s':
+                    self._progress_timer.timer_period_ns = int(param.value * 1e9)
+        return SetParametersResult(successful=True)
+
+    # -- training (worker thread) -----------------------------------------------------------
+
+    def _train(self):
+        code = 0
+        try:
+            while not self._stop.is_set() and not self.loop.done:
+                self.loop.step()
+            if self.loop.done:
+                self._progress()
+                self.get_logger().info(
+                    f'budget of {self.config.total_steps} steps reached: {self.loop.episode} '
+                    f'episodes, {self.loop.reverts} reverts')
+        except Exception as exc:  # a crash in learning must end the process, loudly
+            self.get_logger().fatal(f'training failed: {type(exc).__name__}: {exc}')
+            code = 1
+        finally:
+            if self._csv is not None:
+                self._csv.close()
+            self.finished.set_result(code)
+            self._wake.trigger()
+
+    def _on_episode(self, record):
+        self._episode_pub.publish(episode_return_to_msg(EpisodeReturn(record.ret)))
+        if self._csv is not None:
+            self._csv.write(record)
+        if record.reverted_before:
+            self.get_logger().warning(
+                f'revert applied: episode {record.episode} starts from checkpoint '
+                f'{record.checkpoint_id}')
+
+    def _on_evaluation(self, checkpoint_id, returns, blob, env_step):
+        # Weights first, so the supervisor holds them when it judges the evaluation.
+        self._checkpoint_pub.publish(checkpoint_to_msg(checkpoint_id, blob))
+        self._evaluation_pub.publish(evaluation_to_msg(Evaluation(checkpoint_id, tuple(returns))))
+        mean = sum(returns) / len(returns)
+        self.get_logger().info(
+            f'checkpoint {checkpoint_id} at step {env_step}: evaluation mean {mean:.2f} over '
+            f'{len(returns)} episodes ({len(blob) / 1e6:.2f} MB published)')
+
+    # -- revert service (executor thread) ---------------------------------------------------
+
+    def _on_revert(self, request, response):
+        try:
+            revert = revert_request_from_srv(request)
+        except ContractError as exc:
+            self.get_logger().warning(f'revert refused: {exc}')
+            return revert_result_to_srv(RevertResult(False, str(exc)), response)
+        ok, reason = self.loop.request_revert(revert.checkpoint_id, revert.sha256)
+        why = f' (requested because: {revert.reason})' if revert.reason else ''
+        if ok:
+            self.get_logger().warning(
+                f'revert to checkpoint {revert.checkpoint_id} scheduled: {reason}{why}')
+        else:
+            self.get_logger().error(
+                f'revert to checkpoint {revert.checkpoint_id} refused: {reason}{why}')
+        return revert_result_to_srv(RevertResult(ok, reason), response)
+
+    # -- progress ---------------------------------------------------------------------------
+
+    def _progress(self):
+        loop = self.loop
+        last = loop.last_return
+        self.get_logger().info(
+            f'step {loop.env_step}/{self.config.total_steps} '
+            f'({100.0 * loop.env_step / self.config.total_steps:.0f}%) | '
+            f'{loop.steps_per_second:.0f} steps/s | episode {loop.episode} | last return '
+            + ('-' if last is None else f'{last:.1f}')
+            + f' | checkpoint {"-" if loop.checkpoint_id is None else loop.checkpoint_id}'
+            + f' | reverts {loop.reverts}')
+
+    def stop(self, timeout: float = 30.0):
+        """Stop training at the next step and wait for the worker."""
+        self._stop.set()
+        self._worker.join(timeout)
+
+
+def main(args=None):
+    """Train until the budget is reached (exit 0), Ctrl-C (exit 0) or a failure (exit 1)."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = TrainerNode()
+        rclpy.spin_until_future_complete(node, node.finished)
+        code = node.finished.result()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        if node is not None:
+            raise
+        print(f'ctrlz trainer: {exc}', file=sys.stderr)  # a bad parameter: say which and why
+        code = 2
+    finally:
+        if node is not None:
+            node.stop()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

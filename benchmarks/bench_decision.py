@@ -1,0 +1,109 @@
+#!/usr/bin/env python3
+"""
+Time one Ctrl-Z decision against a long history, and check it against scipy.
+
+Builds a History of ``--checkpoints`` evaluations of ``--returns`` returns each, then times
+:func:`ctrlz_ros.decision.decide` for each test (median and p95 over ``--repeats`` decisions),
+beside the generic matrix form :func:`ctrlz_ros.statistics.rho` and a Python loop over
+``scipy.stats.mannwhitneyu`` computing U / (n m), and checks that all give the same rho.
+
+Each repeat decides on a fresh current evaluation: timing one evaluation over and over lets
+the CPU's branch predictor learn the searches and flatters search-based code severalfold.
+
+Run with the package installed, or from the repository root with ``PYTHONPATH=ctrlz_ros``.
+"""
+
+import argparse
+from pathlib import Path
+import sys
+import time
+
+import numpy as np
+
+try:
+    import ctrlz_ros.decision  # noqa: F401
+except ImportError:  # run from a checkout without the package installed
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'ctrlz_ros'))
+
+from ctrlz_ros.decision import decide, rho_against_history  # noqa: E402
+from ctrlz_ros.history import History  # noqa: E402
+from ctrlz_ros.statistics import rho, TESTS  # noqa: E402
+
+
+def timed(function, arguments):
+    """Return the duration of ``function(a)`` for each ``a``, in microseconds."""
+    durations = []
+    for argument in arguments:
+        start = time.perf_counter_ns()
+        function(argument)
+        durations.append((time.perf_counter_ns() - start) / 1e3)
+    return np.array(durations)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--checkpoints', type=int, default=1000, help='history size K')
+    parser.add_argument('--returns', type=int, default=20, help='returns per evaluation M')
+    parser.add_argument('--repeats', type=int, default=200, help='timed decisions per test')
+    parser.add_argument('--test', choices=TESTS + ('all',), default='all')
+    parser.add_argument('--scipy-repeats', type=int, default=5,
+                        help='timed runs of the (slow) scipy loop')
+    parser.add_argument('--seed', type=int, default=0)
+    args = parser.parse_args(argv)
+    tests = TESTS if args.test == 'all' else (args.test,)
+
+    rng = np.random.default_rng(args.seed)
+    history = History()
+    for checkpoint_id in range(args.checkpoints):
+        # A noisy learning curve: means drift up, spread varies.
+        level = 10.0 * np.sqrt(checkpoint_id) + rng.normal(0.0, 20.0)
+        history.add(checkpoint_id, rng.normal(level, rng.uniform(5.0, 40.0), args.returns))
+    currents = [rng.normal(rng.uniform(0.0, 10.0 * np.sqrt(args.checkpoints)), 20.0,
+                           args.returns) for _ in range(args.repeats)]
+    new_id = args.checkpoints
+    ids, previous, counts, _ = history.matrix()
+
+    print(f'history: {args.checkpoints} checkpoints x {args.returns} returns, '
+          f'{args.repeats} decisions per test')
+    print(f'{"test":<14}{"decide median":>15}{"decide p95":>12}{"rho(matrix) median":>20}')
+    medians = {}
+    for test in tests:
+        for current in currents[:3]:  # warm up
+            decide(new_id, current, history, test=test)
+        durations = timed(lambda c: decide(new_id, c, history, test=test), currents)
+        generic = timed(lambda c: rho(test, c, previous, counts), currents)
+        medians[test] = np.median(durations)
+        print(f'{test:<14}{np.median(durations):>12.1f} us{np.percentile(durations, 95):>9.1f} us'
+              f'{np.median(generic):>17.1f} us')
+        # The fast path used by decide() and the generic matrix form agree.
+        fast = rho_against_history(test, currents[0], history)[1]
+        assert np.allclose(fast, rho(test, currents[0], previous, counts), rtol=1e-12,
+                           atol=1e-15), test
+
+    if 'mann_whitney' not in tests:
+        return 0
+    try:
+        from scipy.stats import mannwhitneyu
+    except ImportError:
+        print('scipy is not installed: no reference timing')
+        return 0
+    rows = [previous[k, :counts[k]] for k in range(ids.size)]
+
+    def scipy_loop(current):
+        return np.array([mannwhitneyu(current, row).statistic / (current.size * row.size)
+                         for row in rows])
+
+    reference = scipy_loop(currents[0])
+    fast = rho_against_history('mann_whitney', currents[0], history)[1]
+    same = bool(np.allclose(fast, reference, rtol=0.0, atol=1e-12))
+    loop = timed(scipy_loop, currents[:args.scipy_repeats])
+    print(f'{"scipy loop":<14}{np.median(loop):>12.1f} us  (mannwhitneyu per checkpoint, '
+          f'median of {len(loop)})')
+    print(f'same rho as scipy: {same}; max |difference| {np.max(np.abs(fast - reference)):.1e}')
+    print(f'speed-up of decide(mann_whitney) over the scipy loop: '
+          f'{np.median(loop) / medians["mann_whitney"]:.0f}x')
+    return 0 if same else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,169 @@
+#!/usr/bin/env python3
+"""Transport latencies over loopback DDS, printed as medians over repeated runs.
+
+1. checkpoint: a 2 MB safetensors checkpoint, from ``publish`` in this process until the
+   supervisor process has written it durably to its store (the file appears under its final
+   name, which happens only after fsync and rename).
+2. revert: a ``<ns>/ctrlz/revert`` call from this process to a real trainer node process that
+   is training (InvertedPendulum-v5, small networks), from ``call_async`` to the response.
+
+Run: ``bash scripts/with_env.sh python benchmarks/bench_transport.py`` (after ``make install``).
+"""
+
+import argparse
+import os
+from pathlib import Path
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+from ament_index_python.packages import get_package_prefix
+from ctrlz_msgs_py import names
+from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint
+from ctrlz_msgs_py.convert import (
+    checkpoint_to_msg, evaluation_to_msg, revert_request_to_srv, revert_result_from_srv,
+)
+from ctrlz_msgs_py.qos import CHECKPOINT_QOS, EVALUATION_QOS
+from ctrlz_msgs_py.records import Evaluation, RevertRequest
+import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rcl_interfaces.srv import SetParametersAtomically
+from std_msgs.msg import Float64MultiArray, UInt8MultiArray
+
+
+def start(pkg, exe, params, domain, log):
+    argv = [str(Path(get_package_prefix(pkg)) / 'lib' / pkg / exe), '--ros-args']
+    for p in params:
+        argv += ['-p', p]
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PATH=os.pathsep.join([str(Path(sys.executable).parent), os.environ['PATH']]))
+    return subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def stop(proc):
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def wait(predicate, timeout, what):
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise SystemExit(f'timed out waiting for {what}')
+        time.sleep(0.0005)
+
+
+def bench_checkpoint(node, domain, repeats, size_mb, workdir):
+    store = Path(workdir) / 'store'
+    with open(Path(workdir) / 'supervisor.log', 'wb') as log:
+        sup = start('ctrlz_ros', 'supervisor',
+                    ['trainers:=["/bench"]', f'store_dir:={store}', 'threshold:=0.0'], domain, log)
+        try:
+            ev_pub = node.create_publisher(Float64MultiArray, names.evaluation_topic('/bench'),
+                                           EVALUATION_QOS)
+            ck_pub = node.create_publisher(UInt8MultiArray, names.checkpoint_topic('/bench'),
+                                           CHECKPOINT_QOS)
+            wait(lambda: ck_pub.get_subscription_count() and ev_pub.get_subscription_count(),
+                 30, 'the supervisor')
+            rng = np.random.default_rng(0)
+            n = size_mb * 1024 * 1024 // 4
+            times = []
+            for i in range(repeats + 1):  # the first is a warm-up
+                blob = encode_checkpoint({'actor.weight': rng.standard_normal(n).astype(np.float32)},
+                                         CheckpointMeta(i, 'bench', i, 'bench'))
+                ev_pub.publish(evaluation_to_msg(Evaluation(i, (float(i),) * 20)))
+                wait(lambda: (store / 'bench' / 'evaluations' / f'{i:010d}.json').exists(), 30,
+                     f'evaluation {i}')
+                msg = checkpoint_to_msg(i, blob)
+                path = store / 'bench' / 'checkpoints' / f'{i:010d}.safetensors'
+                t0 = time.perf_counter()
+                ck_pub.publish(msg)
+                wait(path.exists, 30, f'checkpoint {i}')
+                if i:
+                    times.append(time.perf_counter() - t0)
+            assert path.stat().st_size == len(blob)
+            return times, len(blob)
+        finally:
+            stop(sup)
+
+
+def bench_revert(node, domain, repeats, workdir):
+    out = Path(workdir) / 'trainer'
+    with open(Path(workdir) / 'trainer.log', 'wb') as log:
+        trainer = start('agent_node', 'trainer', [
+            'env:=InvertedPendulum-v5', 'algo:=td3', 'total_steps:=1000000', 'train_episodes:=2',
+            'eval_episodes:=2', 'hidden:=[32, 32]', 'start_steps:=100', f'output_dir:={out}',
+        ], domain, log)
+        try:
+            client = node.create_client(SetParametersAtomically, names.revert_service('/'))
+            wait(client.service_is_ready, 60, 'the trainer revert service')
+            times, answers = [], set()
+            for i in range(repeats + 1):
+                # An unknown checkpoint id: answered (refused) at once, training goes on.
+                request = revert_request_to_srv(RevertRequest(10 ** 9 + i, 'latency benchmark'))
+                t0 = time.perf_counter()
+                future = client.call_async(request)
+                wait(future.done, 30, 'a revert response')
+                if i:
+                    times.append(time.perf_counter() - t0)
+                answers.add(revert_result_from_srv(future.result()).successful)
+            assert trainer.poll() is None, 'trainer died'
+            return times, answers
+        finally:
+            stop(trainer)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--repeats', type=int, default=20)
+    parser.add_argument('--size-mb', type=int, default=2)
+    parser.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 57)))
+    parser.add_argument('--skip-revert', action='store_true')
+    args = parser.parse_args()
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=args.domain)
+    executor = SingleThreadedExecutor(context=context)
+    node = rclpy.create_node('ctrlz_bench', context=context)
+    executor.add_node(node)
+    done = threading.Event()
+
+    def spin():
+        while not done.is_set():
+            executor.spin_once(timeout_sec=0.01)
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    spinner.start()
+    try:
+        with tempfile.TemporaryDirectory() as workdir:
+            times, size = bench_checkpoint(node, args.domain, args.repeats, args.size_mb, workdir)
+            print(f'checkpoint publish -> stored by the supervisor ({size / 1e6:.2f} MB, '
+                  f'{len(times)} runs): median {statistics.median(times) * 1e3:.1f} ms, '
+                  f'min {min(times) * 1e3:.1f} ms, max {max(times) * 1e3:.1f} ms')
+            if not args.skip_revert:
+                times, answers = bench_revert(node, args.domain, args.repeats, workdir)
+                print(f'revert call -> response from a training trainer ({len(times)} runs): '
+                      f'median {statistics.median(times) * 1e3:.1f} ms, '
+                      f'min {min(times) * 1e3:.1f} ms, max {max(times) * 1e3:.1f} ms')
+    finally:
+        done.set()
+        spinner.join(5)
+        node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown(context=context)
+
+
+if __name__ == '__main__':
+    main()

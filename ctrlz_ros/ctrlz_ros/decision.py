@@ -1,0 +1,192 @@
+"""
+The Ctrl-Z decision: test the current evaluation against every earlier checkpoint, and revert.
+
+Following Algorithm 1 of the paper, rho is computed for the current policy against each
+checkpoint in the history; if ``min(rho) < threshold`` the hypothesis of continual improvement
+is rejected and the policy reverts to the checkpoint of the minimum, the one with the widest
+margin over the current policy.
+
+Pure numpy and the standard library: no rclpy, no torch.
+"""
+
+from dataclasses import dataclass
+from numbers import Real
+from typing import Optional, Tuple
+
+import numpy as np
+
+from ctrlz_ros.history import History
+from ctrlz_ros.statistics import (
+    check_test, moments, ReturnsError, rho, rho_gaussian_from_moments, rho_mann_whitney_pooled,
+    rho_mean_from_means, validate_returns)
+
+__all__ = ['Decision', 'decide', 'check_threshold', 'rho_against_history']
+
+#: The paper's and the design's default significance threshold.
+DEFAULT_THRESHOLD = 0.1
+
+
+@dataclass(frozen=True)
+class Decision:
+    """
+    The outcome of testing one evaluation against the history.
+
+    :ivar checkpoint_id: The checkpoint whose evaluation was tested.
+    :ivar revert: True if ``min_rho < threshold``: revert to ``target_id``.
+    :ivar target_id: The checkpoint to revert to; None unless ``revert``.
+    :ivar min_rho: The smallest rho against an earlier checkpoint; None if none was compared.
+    :ivar threshold: The significance threshold used.
+    :ivar test: The test used, one of :data:`ctrlz_ros.statistics.TESTS`.
+    :ivar compared: How many earlier checkpoints were compared.
+    :ivar reason: A sentence saying why, for logs and diagnostics.
+    :ivar argmin_id: The checkpoint of ``min_rho`` (after tie-breaks), also when not
+        reverting; None if none was compared.
+    :ivar current_mean: The mean return of the tested evaluation.
+    """
+
+    checkpoint_id: int
+    revert: bool
+    target_id: Optional[int]
+    min_rho: Optional[float]
+    threshold: float
+    test: str
+    compared: int
+    reason: str
+    argmin_id: Optional[int] = None
+    current_mean: Optional[float] = None
+
+
+def check_threshold(threshold) -> float:
+    """
+    Check a significance threshold.
+
+    :return: ``threshold`` as a float.
+    :raises ValueError: If ``threshold`` is not a real number in ``[0, 1]``.
+    """
+    if isinstance(threshold, bool) or not isinstance(threshold, (Real, np.floating,
+                                                                 np.integer)):
+        raise ValueError(f'threshold must be a number in [0, 1], got {threshold!r}')
+    threshold = float(threshold)
+    if not 0.0 <= threshold <= 1.0:  # also rejects NaN
+        raise ValueError(f'threshold must be in [0, 1], got {threshold!r}')
+    return threshold
+
+
+def rho_against_history(test: str, returns, history: History, *,
+                        exclude_id: Optional[int] = None
+                        ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Compute rho of an evaluation against every checkpoint in a history.
+
+    Uses the history's maintained summaries (pooled returns, moments) rather than its padded
+    matrix: same values as :func:`ctrlz_ros.statistics.rho` on :meth:`History.matrix`
+    (bit-equal for Mann-Whitney), in a fraction of the time.
+
+    :param test: One of :data:`ctrlz_ros.statistics.TESTS`.
+    :param returns: The current evaluation's returns, 1-D.
+    :param history: The earlier checkpoints.
+    :param exclude_id: A checkpoint to leave out (the current one, if already added).
+    :return: ``(ids, rho, means)``: the ids compared, ascending, their rho, and their mean
+        returns.
+    :raises ValueError: If ``test`` is unknown.
+    :raises ReturnsError: If the returns are invalid for the test.
+    """
+    check_test(test)
+    current = validate_returns(returns, min_size=2 if test == 'gaussian' else 1)
+    return _rho_against(test, current, moments(current), history, exclude_id)
+
+
+def _rho_against(test: str, current: np.ndarray, current_moments: Tuple[float, float],
+                 history: History, exclude_id: Optional[int]
+                 ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ids, previous, counts, means = history.matrix()
+    keep = None
+    if exclude_id is not None and exclude_id in history:
+        keep = ids != exclude_id
+    if test == 'mann_whitney':
+        values, rows = history.pooled()
+        result = rho_mann_whitney_pooled(current, values, rows, counts, check=False)
+    elif test == 'gaussian':
+        variances = history.moments()[1]
+        compared = np.ones(ids.size, bool) if keep is None else keep
+        single = compared & (counts < 2)
+        if single.any():
+            raise ReturnsError(
+                'the gaussian test needs at least 2 returns per evaluation (sample variance); '
+                f'checkpoint(s) {", ".join(str(i) for i in ids[single])} have 1')
+        result = rho_gaussian_from_moments(
+            current_moments[0], current_moments[1], means,
+            np.where(compared, variances, 0.0))
+    elif test == 'mean':
+        result = rho_mean_from_means(current_moments[0], means)
+    else:  # a test added to statistics but not here: stay correct, if slower
+        result = rho(test, current, previous, counts, check=False)
+    if keep is not None:
+        return ids[keep], result[keep], means[keep]
+    return ids, result, means
+
+
+def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_whitney',
+           threshold: float = DEFAULT_THRESHOLD) -> Decision:
+    """
+    Decide whether the current evaluation rejects the hypothesis of continual improvement.
+
+    The evaluation is compared against every checkpoint in ``history`` (an entry with the same
+    id is ignored: the caller adds the current checkpoint after deciding). It reverts iff
+    ``min rho < threshold``, strictly, so a threshold of 0 never reverts.
+
+    The target is the argmin of rho. rho saturates (every current return below every earlier
+    one gives rho = 0 against many checkpoints), so ties in the minimum go to the higher mean
+    return, making a collapse revert to the best earlier checkpoint rather than the oldest;
+    remaining ties go to the newest id.
+
+    :param checkpoint_id: The current checkpoint's id.
+    :param returns: Its evaluation's episode returns, 1-D, finite.
+    :param history: The earlier checkpoints.
+    :param test: One of :data:`ctrlz_ros.statistics.TESTS`.
+    :param threshold: The significance threshold, in ``[0, 1]``.
+    :return: The :class:`Decision`.
+    :raises ValueError: If ``test`` or ``threshold`` is invalid.
+    :raises TypeError: If ``checkpoint_id`` is not an integer.
+    :raises ReturnsError: If the returns are invalid for the test.
+    """
+    check_test(test)
+    threshold = check_threshold(threshold)
+    if isinstance(checkpoint_id, (bool, np.bool_)) or not isinstance(
+            checkpoint_id, (int, np.integer)):
+        raise TypeError(f'checkpoint_id must be an integer, got {checkpoint_id!r}')
+    checkpoint_id = int(checkpoint_id)
+    current = validate_returns(returns, min_size=2 if test == 'gaussian' else 1)
+    current_moments = moments(current)
+    current_mean = current_moments[0]
+    ids, rhos, means = _rho_against(test, current, current_moments, history, checkpoint_id)
+    compared = int(ids.size)
+    if compared == 0:
+        return Decision(checkpoint_id, False, None, None, threshold, test, 0,
+                        'no earlier checkpoint', current_mean=current_mean)
+
+    min_rho = float(rhos.min())
+    tied = np.flatnonzero(rhos == min_rho)
+    if tied.size > 1:
+        tied = tied[means[tied] == means[tied].max()]
+    row = int(tied[np.argmax(ids[tied])])
+    argmin_id = int(ids[row])
+    revert = min_rho < threshold
+    rho_text, threshold_text = _numbers(min_rho, threshold)
+    if revert:
+        reason = (f'rho {rho_text} < {threshold_text} against checkpoint {argmin_id} '
+                  f'(mean {means[row]:.1f} vs current {current_mean:.1f})')
+    else:
+        reason = (f'min rho {rho_text} >= {threshold_text} (against checkpoint {argmin_id}, '
+                  f'of {compared} compared)')
+    return Decision(checkpoint_id, revert, argmin_id if revert else None, min_rho, threshold,
+                    test, compared, reason, argmin_id=argmin_id, current_mean=current_mean)
+
+
+def _numbers(rho_value: float, threshold: float) -> Tuple[str, str]:
+    # Three significant digits (0.0312, 0.1), more where that would print rho 0.1 < 0.1.
+    for digits in range(3, 18):
+        texts = f'{rho_value:.{digits}g}', f'{threshold:.{digits}g}'
+        if (texts[0] == texts[1]) == (rho_value == threshold):
+            return texts
+    return repr(rho_value), repr(threshold)

@@ -1,0 +1,415 @@
+"""
+Persistence of the supervisor's history, so that a restarted supervisor can resume.
+
+Layout, one directory per supervised trainer namespace::
+
+    <directory>/<namespace_key>/evaluations/<checkpoint_id:010d>.json
+    <directory>/<namespace_key>/checkpoints/<checkpoint_id:010d>.safetensors
+    <directory>/<namespace_key>/state.json
+
+Every file is written by :func:`atomic_write`, so a crash leaves either the old file or the new
+one, never a partial file under the final name. Loading never raises for one bad file: it is
+skipped and described, and the rest loads.
+
+Checkpoint blobs are stored as given; the store never parses them (they come from the network,
+and parsing is the trainer's business).
+
+Pure standard library and numpy: no rclpy, no torch.
+"""
+
+import json
+import math
+import os
+from pathlib import Path
+import re
+import tempfile
+from typing import Any, Dict, List, Optional, Set, Tuple, Union
+
+import numpy as np
+
+from ctrlz_ros.history import Record
+from ctrlz_ros.statistics import moments, ReturnsError, validate_returns
+
+__all__ = [
+    'atomic_write',
+    'namespace_key',
+    'namespace_from_key',
+    'HistoryStore',
+    'ROOT_KEY',
+    'FORMAT_VERSION',
+]
+
+#: The directory name of the root namespace ``'/'`` (and of ``''``).
+ROOT_KEY = '_root'
+#: The ``format`` written into each evaluation file.
+FORMAT_VERSION = 1
+
+_TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*\Z')
+
+
+class _Pattern:
+    """A file-name pattern and the suffix of its canonical form."""
+
+    def __init__(self, suffix: str):
+        self.suffix = suffix
+        self._regex = re.compile(r'(\d{10,})' + re.escape(suffix) + r'\Z')
+
+    def match(self, name: str):
+        return self._regex.match(name)
+
+
+_EVALUATION = _Pattern('.json')
+_CHECKPOINT = _Pattern('.safetensors')
+_TEMP_SUFFIX = '.tmp'
+
+PathLike = Union[str, os.PathLike]
+
+
+def atomic_write(path: PathLike, data: bytes) -> None:
+    """
+    Write ``data`` to ``path`` atomically and durably.
+
+    The bytes go to a temporary file in the same directory (named ``.<name>.*.tmp``), which
+    is flushed and fsynced, then renamed over ``path`` with :func:`os.replace`, and the
+    directory is fsynced so that the rename itself survives a power cut. On any error the
+    temporary file is removed and ``path`` is untouched.
+
+    :param path: The final file name; its directory must exist.
+    :param data: The bytes (or any buffer, e.g. a memoryview) to write.
+    :raises OSError: If writing fails.
+    """
+    path = Path(path)
+    fd, temp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix=_TEMP_SUFFIX, dir=path.parent)
+    try:
+        with os.fdopen(fd, 'wb') as stream:
+            stream.write(data)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temp, path)
+    except BaseException:
+        try:
+            os.unlink(temp)
+        except FileNotFoundError:
+            pass
+        raise
+    _fsync_directory(path.parent)
+
+
+def _fsync_directory(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:  # platforms that cannot open a directory (Windows): nothing to sync
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def namespace_key(namespace: str) -> str:
+    """
+    Return a safe, reversible directory name for a ROS namespace.
+
+    The tokens of the namespace are joined with ``'.'``, which ROS names cannot contain:
+    ``'/robot1'`` gives ``'robot1'`` and ``'/a/b'`` gives ``'a.b'``. The root namespace
+    (``''`` or ``'/'``) gives ``'_root'`` (:data:`ROOT_KEY`); the one namespace that would
+    collide with it, ``'/_root'``, gives ``'_root-'`` (``'-'`` is not valid in ROS names
+    either). A leading ``'/'`` is optional and one trailing ``'/'`` is ignored.
+    :func:`namespace_from_key` is the inverse, returning the fully qualified form.
+
+    :param namespace: A ROS namespace, e.g. ``'/robot1'``.
+    :return: The directory name.
+    :raises ValueError: If ``namespace`` is not a valid ROS namespace.
+    """
+    tokens = _tokens(namespace)
+    if not tokens:
+        return ROOT_KEY
+    key = '.'.join(tokens)
+    return key + '-' if key == ROOT_KEY else key
+
+
+def namespace_from_key(key: str) -> str:
+    """
+    Return the fully qualified ROS namespace of a :func:`namespace_key` directory name.
+
+    :raises ValueError: If ``key`` is not a name :func:`namespace_key` produces.
+    """
+    if not isinstance(key, str):
+        raise ValueError(f'namespace key must be a string, got {key!r}')
+    if key == ROOT_KEY:
+        return '/'
+    if key == ROOT_KEY + '-':
+        return '/' + ROOT_KEY
+    tokens = key.split('.')
+    if key == '' or not all(_TOKEN.match(token) for token in tokens):
+        raise ValueError(f'{key!r} is not a namespace key')
+    return '/' + '/'.join(tokens)
+
+
+def _tokens(namespace: str) -> List[str]:
+    if not isinstance(namespace, str):
+        raise ValueError(f'namespace must be a string, got {namespace!r}')
+    if namespace in ('', '/'):
+        return []
+    body = namespace[1:] if namespace.startswith('/') else namespace
+    if body.endswith('/'):
+        body = body[:-1]
+    tokens = body.split('/')
+    for token in tokens:
+        if not _TOKEN.match(token):
+            raise ValueError(
+                f'{namespace!r} is not a valid ROS namespace: token {token!r} must be letters, '
+                'digits and underscores, not starting with a digit')
+    return tokens
+
+
+class HistoryStore:
+    """
+    Files holding each supervised trainer's evaluations, checkpoints and state.
+
+    :param directory: The store's root directory; created on the first write.
+    """
+
+    def __init__(self, directory: PathLike):
+        self._directory = Path(directory)
+
+    @property
+    def directory(self) -> Path:
+        """The store's root directory."""
+        return self._directory
+
+    def __repr__(self) -> str:
+        return f'HistoryStore({str(self._directory)!r})'
+
+    # -- paths -------------------------------------------------------------------------------
+
+    def namespace_dir(self, namespace: str) -> Path:
+        """Return the directory of one namespace (which may not exist yet)."""
+        return self._directory / namespace_key(namespace)
+
+    def evaluation_path(self, namespace: str, checkpoint_id: int) -> Path:
+        """Return where a checkpoint's evaluation is (or would be) stored."""
+        return self.namespace_dir(namespace) / 'evaluations' / f'{_id(checkpoint_id):010d}.json'
+
+    def checkpoint_path(self, namespace: str, checkpoint_id: int) -> Path:
+        """Return where a checkpoint's blob is (or would be) stored."""
+        return (self.namespace_dir(namespace) / 'checkpoints'
+                / f'{_id(checkpoint_id):010d}.safetensors')
+
+    def state_path(self, namespace: str) -> Path:
+        """Return where a namespace's state is (or would be) stored."""
+        return self.namespace_dir(namespace) / 'state.json'
+
+    def has_checkpoint(self, namespace: str, checkpoint_id: int) -> bool:
+        """Return True if a blob is stored for the checkpoint."""
+        return self.checkpoint_path(namespace, checkpoint_id).is_file()
+
+    # -- writing -----------------------------------------------------------------------------
+
+    def save_evaluation(self, namespace: str, record: Record) -> Path:
+        """
+        Store one checkpoint's evaluation (id, returns, mean, env step, stamp).
+
+        :return: The file written.
+        """
+        path = self.evaluation_path(namespace, record.checkpoint_id)
+        document = {
+            'format': FORMAT_VERSION,
+            'checkpoint_id': record.checkpoint_id,
+            # repr-exact floats: the returns round-trip bit for bit.
+            'returns': [float(value) for value in record.returns],
+            'mean': record.mean,
+            'env_step': record.env_step,
+            'stamp': record.stamp,
+        }
+        self._write(path, json.dumps(document, allow_nan=False).encode())
+        return path
+
+    def save_checkpoint(self, namespace: str, checkpoint_id: int, blob: bytes) -> Path:
+        """
+        Store a checkpoint's bytes (a safetensors file, not parsed here).
+
+        :param blob: The bytes, or any buffer (bytearray, memoryview).
+        :return: The file written.
+        """
+        path = self.checkpoint_path(namespace, checkpoint_id)
+        self._write(path, blob)
+        return path
+
+    def save_state(self, namespace: str, state: Dict[str, Any]) -> Path:
+        """
+        Store a namespace's state, a JSON-serialisable dict (e.g. revert counters, last id).
+
+        :return: The file written.
+        :raises TypeError: If ``state`` is not a dict or not JSON-serialisable.
+        :raises ValueError: If ``state`` holds NaN or inf.
+        """
+        if not isinstance(state, dict):
+            raise TypeError(f'state must be a dict, got {type(state).__name__}')
+        path = self.state_path(namespace)
+        self._write(path, json.dumps(state, allow_nan=False, sort_keys=True).encode())
+        return path
+
+    def delete(self, namespace: str, checkpoint_id: int) -> bool:
+        """
+        Remove a checkpoint's evaluation and blob (e.g. on best_k eviction).
+
+        :return: True if anything was removed.
+        """
+        removed = False
+        for path in (self.evaluation_path(namespace, checkpoint_id),
+                     self.checkpoint_path(namespace, checkpoint_id)):
+            try:
+                path.unlink()
+                removed = True
+            except FileNotFoundError:
+                pass
+            else:
+                _fsync_directory(path.parent)
+        return removed
+
+    def _write(self, path: Path, data: bytes) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, data)
+
+    # -- reading -----------------------------------------------------------------------------
+
+    def namespaces(self) -> List[str]:
+        """Return the namespaces that have a directory in the store, sorted."""
+        if not self._directory.is_dir():
+            return []
+        found = []
+        for entry in self._directory.iterdir():
+            if not entry.is_dir():
+                continue
+            try:
+                found.append(namespace_from_key(entry.name))
+            except ValueError:
+                continue  # not ours
+        return sorted(found)
+
+    def load_state(self, namespace: str) -> Dict[str, Any]:
+        """
+        Return a namespace's state, or ``{}`` if none is stored or it cannot be read.
+
+        A state that cannot be read is described in :meth:`load`'s problems.
+        """
+        state, _ = self._read_state(namespace)
+        return state
+
+    def _read_state(self, namespace: str) -> Tuple[Dict[str, Any], Optional[str]]:
+        path = self.state_path(namespace)
+        try:
+            state = json.loads(path.read_bytes())
+        except FileNotFoundError:
+            return {}, None
+        except (OSError, ValueError) as exc:  # JSONDecodeError and UnicodeDecodeError
+            return {}, f'{path}: unreadable state ({exc}); using an empty state'
+        if not isinstance(state, dict):
+            return {}, f'{path}: state is a {type(state).__name__}, not an object; ignored'
+        return state, None
+
+    def load(self, namespace: str) -> Tuple[List[Record], Set[int], List[str]]:
+        """
+        Load a namespace's evaluations and the ids of its stored checkpoints.
+
+        Files that are corrupt, truncated, inconsistent or unexpected are skipped and described
+        in the returned problems; temporary files of interrupted writes are ignored. A missing
+        namespace directory loads as empty.
+
+        :return: ``(records, ids_with_checkpoint, problems)``: the evaluations in ascending id
+            order, the ids that have a non-empty blob, and one sentence per problem.
+        """
+        problems: List[str] = []
+        records: List[Record] = []
+        base = self.namespace_dir(namespace)
+        for path, checkpoint_id in self._listing(base / 'evaluations', _EVALUATION, problems):
+            try:
+                records.append(self._read_evaluation(path, checkpoint_id, problems))
+            except (OSError, ValueError, TypeError, KeyError) as exc:
+                problems.append(f'{path}: skipped, {exc}')
+        records.sort(key=lambda record: record.checkpoint_id)
+
+        with_checkpoint: Set[int] = set()
+        for path, checkpoint_id in self._listing(base / 'checkpoints', _CHECKPOINT, problems):
+            try:
+                size = path.stat().st_size
+            except OSError as exc:
+                problems.append(f'{path}: skipped, {exc}')
+                continue
+            if size == 0:
+                problems.append(f'{path}: skipped, empty checkpoint file')
+                continue
+            with_checkpoint.add(checkpoint_id)
+        evaluated = {record.checkpoint_id for record in records}
+        for checkpoint_id in sorted(with_checkpoint - evaluated):
+            problems.append(f'checkpoint {checkpoint_id} has a blob but no evaluation')
+
+        _, state_problem = self._read_state(namespace)
+        if state_problem:
+            problems.append(state_problem)
+        return records, with_checkpoint, problems
+
+    @staticmethod
+    def _listing(directory: Path, pattern: '_Pattern',
+                 problems: List[str]) -> List[Tuple[Path, int]]:
+        if not directory.is_dir():
+            return []
+        found = []
+        for path in sorted(directory.iterdir()):
+            name = path.name
+            if name.startswith('.') or name.endswith(_TEMP_SUFFIX):
+                continue  # an interrupted atomic_write
+            match = pattern.match(name)
+            # Only the canonical name: '1.json' or '00000000001.json' would alias id 1.
+            if (match is None or name != f'{int(match.group(1)):010d}{pattern.suffix}'
+                    or not path.is_file()):
+                problems.append(f'{path}: unexpected entry, ignored')
+                continue
+            found.append((path, int(match.group(1))))
+        return found
+
+    @staticmethod
+    def _read_evaluation(path: Path, checkpoint_id: int, problems: List[str]) -> Record:
+        try:
+            document = json.loads(path.read_bytes())
+        except ValueError as exc:
+            raise ValueError(f'not valid JSON ({exc})') from None
+        if not isinstance(document, dict):
+            raise ValueError(f'a {type(document).__name__}, not an object')
+        stored_id = document['checkpoint_id']
+        if isinstance(stored_id, bool) or not isinstance(stored_id, int):
+            raise ValueError(f'checkpoint_id {stored_id!r} is not an integer')
+        if stored_id != checkpoint_id:
+            raise ValueError(f'holds checkpoint {stored_id}, not {checkpoint_id} as named')
+        try:
+            returns = validate_returns(document['returns'])
+        except ReturnsError as exc:
+            raise ValueError(f'bad returns: {exc}') from None
+        env_step = document.get('env_step')
+        if env_step is not None and (isinstance(env_step, bool) or not isinstance(env_step, int)):
+            raise ValueError(f'env_step {env_step!r} is not an integer')
+        stamp = document.get('stamp', 0.0)
+        if isinstance(stamp, bool) or not isinstance(stamp, (int, float)):
+            raise ValueError(f'stamp {stamp!r} is not a number')
+        # The mean is recomputed, never trusted: the history ranks checkpoints by it.
+        mean = moments(returns)[0]
+        stored_mean = document.get('mean')
+        if not (isinstance(stored_mean, (int, float)) and not isinstance(stored_mean, bool)
+                and math.isclose(stored_mean, mean, rel_tol=1e-9, abs_tol=1e-9)):
+            problems.append(
+                f'{path}: stored mean {stored_mean!r} disagrees with the returns\' mean {mean!r}; '
+                'using the latter')
+        return Record(checkpoint_id, returns, mean, env_step, float(stamp))
+
+
+def _id(checkpoint_id) -> int:
+    # bool is an int subclass; a True id is a bug upstream, not checkpoint 1.
+    if isinstance(checkpoint_id, (bool, np.bool_)) or not isinstance(
+            checkpoint_id, (int, np.integer)):
+        raise TypeError(f'checkpoint_id must be an integer, got {checkpoint_id!r}')
+    if checkpoint_id < 0:
+        raise ValueError(f'checkpoint_id must be >= 0, got {checkpoint_id}')
+    return int(checkpoint_id)

@@ -1,0 +1,136 @@
+"""The per-trainer supervision core, without ROS: decisions, weights, retries, persistence."""
+
+from ctrlz_msgs_py.records import Evaluation, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN
+import pytest
+
+from ctrlz_ros.store import HistoryStore
+from ctrlz_ros.supervision import Dropped, Supervision
+from standin import tiny_checkpoint
+
+
+def ev(cid, base, n=20):
+    return Evaluation(cid, tuple(float(base + j) for j in range(n)))
+
+
+def test_improvement_then_collapse_plans_one_revert_to_the_best():
+    s = Supervision('/r1')
+    for i in range(4):
+        assert not s.on_evaluation(ev(i, 10 * i)).revert
+    assert s.plan is None
+    decision = s.on_evaluation(ev(4, -1000))
+    assert decision.revert and decision.target_id == 3 and decision.min_rho == 0.0
+    assert s.plan.target_id == 3 and s.plan.trigger_id == 4
+    assert s.status().level == LEVEL_WARN
+
+
+def test_replayed_evaluation_is_a_quiet_drop_and_a_changed_one_is_counted():
+    s = Supervision('/r1')
+    s.on_evaluation(ev(0, 0))
+    with pytest.raises(Dropped) as replay:
+        s.on_evaluation(ev(0, 0))
+    assert replay.value.replay and s.dropped == 0
+    with pytest.raises(Dropped) as changed:
+        s.on_evaluation(ev(0, 5))
+    assert not changed.value.replay and s.dropped == 1
+    assert len(s.history) == 1 and s.evaluations == 1
+
+
+def test_weights_before_or_after_their_evaluation_and_bad_weights():
+    s = Supervision('/r1')
+    assert s.on_checkpoint(0, tiny_checkpoint(0)) == 0  # ahead of its evaluation
+    s.on_evaluation(ev(0, 0))
+    s.on_evaluation(ev(1, 10))
+    blob = tiny_checkpoint(1)
+    s.on_checkpoint(1, blob)
+    assert s.has_weights(0) and s.has_weights(1)
+    assert s.checkpoint_bytes(1) == blob
+    with pytest.raises(Dropped, match='label says 2'):
+        s.on_checkpoint(2, tiny_checkpoint(3))
+    with pytest.raises(Dropped, match='truncated'):
+        s.on_checkpoint(5, tiny_checkpoint(5)[:-1])
+    with pytest.raises(Dropped) as replay:
+        s.on_checkpoint(1, tiny_checkpoint(1))
+    assert replay.value.replay
+    s.on_evaluation(ev(3, 30))
+    with pytest.raises(Dropped, match='not in the history'):
+        s.on_checkpoint(2, tiny_checkpoint(2))  # never evaluated, older than the latest
+    assert s.dropped == 3
+
+
+def test_early_weights_are_bounded():
+    s = Supervision('/r1')
+    for cid in range(20):
+        s.on_checkpoint(cid, tiny_checkpoint(cid))
+    assert sum(s.has_weights(c) for c in range(20)) == 8
+    assert s.has_weights(19) and not s.has_weights(0)
+
+
+def test_failed_revert_backs_off_exponentially_and_gives_up():
+    s = Supervision('/r1', max_attempts=3, backoff_s=1.0)
+    s.on_evaluation(ev(0, 100))
+    s.on_evaluation(ev(1, -100))
+    assert s.due_revert(0.0) is s.plan
+    s.revert_sent(0.0)
+    assert s.due_revert(0.1) is None  # in flight
+    assert s.revert_failed(0.5, 'trainer refused: busy')
+    assert s.due_revert(1.4) is None and s.due_revert(1.5) is s.plan  # 1 s backoff
+    assert s.revert_failed(1.5, 'service absent')  # failed before sending
+    assert s.due_revert(3.4) is None and s.due_revert(3.5) is s.plan  # 2 s backoff
+    s.revert_sent(3.5)
+    assert not s.revert_failed(4.0, 'no response')
+    assert s.plan is None and s.failed_reverts == 1 and s.reverts == 0
+    status = s.status()
+    assert status.level == LEVEL_ERROR and 'gave up' in status.message
+
+
+def test_newer_evaluation_supersedes_a_plan_not_yet_sent():
+    s = Supervision('/r1')
+    s.on_evaluation(ev(0, 100))
+    s.on_evaluation(ev(1, -100))
+    assert s.plan is not None
+    s.on_evaluation(ev(2, 200))  # the trainer got better on its own
+    assert s.plan is None
+    s.on_evaluation(ev(3, -300))
+    assert s.plan.target_id == 2
+    s.revert_sent(0.0)
+    s.revert_succeeded()
+    assert s.reverts == 1 and s.last_revert_target == 2 and s.status().level == LEVEL_OK
+
+
+def test_stale_trainer_is_flagged():
+    s = Supervision('/r1')
+    s.on_evaluation(ev(0, 0), stamp=10.0)
+    assert s.status(now=20.0, stale_after_s=30.0).level == LEVEL_OK
+    status = s.status(now=100.0, stale_after_s=30.0)
+    assert status.level == LEVEL_WARN and 'no evaluation for 90 s' in status.message
+
+
+def test_persisted_history_and_counters_survive_a_restart(tmp_path):
+    store = HistoryStore(tmp_path)
+    s = Supervision('/r1', store=store)
+    blobs = [tiny_checkpoint(i) for i in range(3)]
+    for i in range(3):
+        s.on_evaluation(ev(i, 10 * i))
+        s.on_checkpoint(i, blobs[i])
+    s.on_evaluation(ev(3, -100))
+    s.revert_sent(0.0)
+    s.revert_succeeded()
+    again = Supervision('/r1', store=HistoryStore(tmp_path))
+    assert again.history.ids() == [0, 1, 2, 3]
+    assert again.reverts == 1 and again.evaluations == 4 and again.last_revert_target == 2
+    assert all(again.has_weights(i) for i in range(3)) and not again.has_weights(3)
+    assert again.checkpoint_bytes(2) == blobs[2]
+    with pytest.raises(Dropped, match='already added'):
+        again.on_evaluation(ev(1, 999))
+    assert again.on_evaluation(ev(4, 25)).revert is False
+
+
+def test_best_k_evicts_weights_from_memory_and_disk(tmp_path):
+    store = HistoryStore(tmp_path)
+    s = Supervision('/r1', policy='best_k', k=2, store=store)
+    for i, base in enumerate([50, 10, 60, 70]):
+        s.on_evaluation(ev(i, base))
+        s.on_checkpoint(i, tiny_checkpoint(i))
+    assert s.history.ids() == [2, 3]
+    assert not store.has_checkpoint('/r1', 0) and not store.has_checkpoint('/r1', 1)
+    assert store.has_checkpoint('/r1', 3) and not s.has_weights(1)
