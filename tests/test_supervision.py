@@ -134,3 +134,14 @@ def test_best_k_evicts_weights_from_memory_and_disk(tmp_path):
     assert s.history.ids() == [2, 3]
     assert not store.has_checkpoint('/r1', 0) and not store.has_checkpoint('/r1', 1)
     assert store.has_checkpoint('/r1', 3) and not s.has_weights(1)
+
+
+def test_an_id_evicted_before_a_restart_stays_refused(tmp_path):
+    s = Supervision('/r1', policy='best_k', k=1, store=HistoryStore(tmp_path))
+    s.on_evaluation(ev(0, 100))
+    s.on_evaluation(ev(1, 0))  # the worse one is evicted at once
+    assert s.history.ids() == [0]
+    again = Supervision('/r1', policy='best_k', k=1, store=HistoryStore(tmp_path))
+    with pytest.raises(Dropped):
+        again.on_evaluation(ev(1, 50))
+    assert again.history.ids() == [0] and again.history.last_id == 1

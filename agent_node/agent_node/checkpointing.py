@@ -69,7 +69,7 @@ def state_tensors(modules: Mapping[str, torch.nn.Module],
                 else:
                     extra.setdefault(str(index), {})[key] = value
         text = json.dumps({'param_groups': state['param_groups'], 'state': extra,
-                           'scalars': scalars}, sort_keys=True)
+                           'scalars': sorted(scalars)}, sort_keys=True)
         out[f'{name}/json'] = np.frombuffer(text.encode('utf-8'), dtype=np.uint8).copy()
     for name, value in (counters or {}).items():
         out[name] = np.array([int(value)], dtype=np.int64)
@@ -130,7 +130,7 @@ def load_state_tensors(tensors: Mapping[str, np.ndarray],
         # JSON has no tuples; torch's param groups hold some (Adam's betas).
         groups = [{k: tuple(v) if isinstance(v, list) and k != 'params' else v
                    for k, v in group.items()} for group in saved['param_groups']]
-        optimizer.load_state_dict({'state': state, 'param_groups': groups})
+        optimizer.load_state_dict({'state': dict(sorted(state.items())), 'param_groups': groups})
     return {name: int(np.asarray(tensors[name]).reshape(-1)[0]) for name in counters}
 
 

@@ -99,9 +99,13 @@ class Supervision:
         records, with_checkpoint, problems = self.store.load(self.namespace)
         for problem in problems:
             self._log.warning(f'{self.namespace or "/"}: store: {problem}')
-        self.history = History.from_records(records, self.history.policy, self.history.k)
-        self._with_weights = set(with_checkpoint) & set(self.history.ids())
         state = self.store.load_state(self.namespace)
+        # The highest id ever seen, so that an id evicted before the restart stays refused.
+        last_id = state.get('last_id')
+        self.history = History.from_records(
+            records, self.history.policy, self.history.k,
+            last_id=last_id if isinstance(last_id, int) else None)
+        self._with_weights = set(with_checkpoint) & set(self.history.ids())
         for name in ('evaluations', 'reverts', 'failed_reverts', 'dropped'):
             value = state.get(name, 0)
             setattr(self, name, int(value) if isinstance(value, (int, float)) else 0)
@@ -118,6 +122,7 @@ class Supervision:
                 'evaluations': self.evaluations, 'reverts': self.reverts,
                 'failed_reverts': self.failed_reverts, 'dropped': self.dropped,
                 'last_revert_target': self.last_revert_target,
+                'last_id': self.history.last_id,
             })
 
     def _forget(self, checkpoint_id: int):
