@@ -166,7 +166,8 @@ class Supervision:
         self.evaluations += 1
         self.last_evaluation_stamp = stamp
         self.last_decision = decision
-        if self.store is not None:
+        # With best_k, a checkpoint worse than all k kept ones is evicted at once.
+        if self.store is not None and cid in self.history:
             self.store.save_evaluation(self.namespace, self.history.get(cid))
             if cid in self._blobs:  # weights that arrived before their evaluation
                 self.store.save_checkpoint(self.namespace, cid, self._blobs.pop(cid))
