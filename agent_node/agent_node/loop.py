@@ -58,7 +58,8 @@ import gymnasium as gym
 import numpy as np
 
 from ctrlz_msgs_py.codec import (
-    CheckpointMeta, decode_checkpoint, decode_checkpoint_meta, encode_checkpoint,
+    CheckpointMeta, content_sha256, decode_checkpoint, decode_checkpoint_meta,
+    encode_checkpoint,
 )
 
 from .checkpointing import LocalCheckpoint, LocalCheckpoints, Tensors
@@ -168,6 +169,7 @@ class TrainingLoop:
         self.phase = TRAIN         #: the phase of the episode in progress (or next)
         self.last_return = math.nan
         self.last_metrics: Dict = {}
+        self.last_restored_sha256 = ''  #: content hash of the state restored by the last revert
         self.done = False
 
         self._train_in_block = 0
@@ -301,6 +303,12 @@ class TrainingLoop:
         if entry is None:
             return
         self.learner.load_state_tensors(decode_checkpoint(entry.blob).tensors)
+        # Check the restore is bitwise: the learner's state must hash to the checkpoint's.
+        restored = content_sha256(self.learner.state_tensors())
+        if restored != entry.sha256:
+            raise RuntimeError(f'restore of checkpoint {entry.checkpoint_id} is not exact: '
+                               f'sha256 {restored[:12]}... != {entry.sha256[:12]}...')
+        self.last_restored_sha256 = restored
         self.checkpoint_id = entry.checkpoint_id
         self.reverts += 1
         self._reverted_before = True

@@ -12,7 +12,7 @@ Every :class:`~agent_node.config.TrainerConfig` field is a ROS parameter of the 
         -p env:=Hopper-v5 -p algo:=td3 -p total_steps:=100000 -p seed:=0
 """
 
-from pathlib import Path
+import math
 import sys
 import threading
 
@@ -26,13 +26,14 @@ from ctrlz_msgs_py.records import ContractError, EpisodeReturn, Evaluation, Reve
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rcl_interfaces.srv import SetParametersAtomically
 import rclpy
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 from std_msgs.msg import Float64, Float64MultiArray, UInt8MultiArray
 
 from .config import iter_fields, TrainerConfig
-from .loop import EpisodeCSV, TrainingLoop
+from .loop import TrainingLoop
 
 #: Parameters that may change while training; every other one is fixed for the run.
 MUTABLE = ('progress_period_s',)
@@ -65,20 +66,20 @@ class TrainerNode(Node):
 
         self.loop = TrainingLoop(config, on_episode=self._on_episode,
                                  on_evaluation=self._on_evaluation)
-        self.config = self.loop.config
-        self._csv = None
-        if self.config.output_dir:
-            out = Path(self.config.output_dir)
-            out.mkdir(parents=True, exist_ok=True)
-            (out / 'config.json').write_text(self.config.to_json() + '\n')
-            self._csv = EpisodeCSV(out / 'episodes.csv')
+        self.config = self.loop.config  # resolved, and perturbed when perturb_seed is set
         self.get_logger().info(
             f'training {self.config.algo} on {self.config.env} for {self.config.total_steps} '
-            f'steps (run {self.config.run_id}); '
+            f'steps (run {self.loop.run_id}); '
             + (f'{self.config.train_episodes} train / {self.config.eval_episodes} eval episodes'
                + (' (rolling evaluation)' if self.config.rolling else '')
                if self.config.ctrlz else 'baseline: no evaluation phases'))
         self.get_logger().info(f'config in force: {self.config.to_json()}')
+        if self.loop.perturb_factors:
+            self.get_logger().info(
+                f'hyperparameters perturbed with seed {self.loop.perturb_seed}: '
+                + ', '.join(f'{k} x{v:.3f}' for k, v in self.loop.perturb_factors.items()))
+        if self.config.output_dir:
+            self.get_logger().info(f'episodes are recorded in {self.config.output_dir}/episodes.csv')
 
         #: Done when training ends; its result is the process exit code.
         self.finished = Future()
@@ -124,19 +125,16 @@ class TrainerNode(Node):
             self.get_logger().fatal(f'training failed: {type(exc).__name__}: {exc}')
             code = 1
         finally:
-            if self._csv is not None:
-                self._csv.close()
+            self.loop.close()
             self.finished.set_result(code)
             self._wake.trigger()
 
     def _on_episode(self, record):
         self._episode_pub.publish(episode_return_to_msg(EpisodeReturn(record.ret)))
-        if self._csv is not None:
-            self._csv.write(record)
         if record.reverted_before:
             self.get_logger().warning(
-                f'revert applied: episode {record.episode} starts from checkpoint '
-                f'{record.checkpoint_id}')
+                f'revert applied: checkpoint {record.checkpoint_id} restored before episode '
+                f'{record.episode} (state sha256 {self.loop.last_restored_sha256[:16]} verified)')
 
     def _on_evaluation(self, checkpoint_id, returns, blob, env_step):
         # Weights first, so the supervisor holds them when it judges the evaluation.
@@ -169,14 +167,13 @@ class TrainerNode(Node):
 
     def _progress(self):
         loop = self.loop
-        last = loop.last_return
+        last = '-' if math.isnan(loop.last_return) else f'{loop.last_return:.1f}'
+        checkpoint = '-' if loop.checkpoint_id < 0 else loop.checkpoint_id
         self.get_logger().info(
             f'step {loop.env_step}/{self.config.total_steps} '
             f'({100.0 * loop.env_step / self.config.total_steps:.0f}%) | '
-            f'{loop.steps_per_second:.0f} steps/s | episode {loop.episode} | last return '
-            + ('-' if last is None else f'{last:.1f}')
-            + f' | checkpoint {"-" if loop.checkpoint_id is None else loop.checkpoint_id}'
-            + f' | reverts {loop.reverts}')
+            f'{loop.steps_per_second:.0f} steps/s | episode {loop.episode} ({loop.phase}) | '
+            f'last return {last} | checkpoint {checkpoint} | reverts {loop.reverts}')
 
     def stop(self, timeout: float = 30.0):
         """Stop training at the next step and wait for the worker."""
@@ -195,7 +192,7 @@ def main(args=None):
         code = node.finished.result()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:
+    except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
         if node is not None:
             raise
         print(f'ctrlz trainer: {exc}', file=sys.stderr)  # a bad parameter: say which and why

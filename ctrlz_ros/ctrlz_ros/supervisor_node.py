@@ -22,6 +22,7 @@ from rcl_interfaces.msg import (
 )
 from rcl_interfaces.srv import SetParametersAtomically
 import rclpy
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -317,7 +318,7 @@ def main(args=None):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as exc:
+    except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
         if node is not None:
             raise
         print(f'ctrlz supervisor: {exc}', file=sys.stderr)  # bad parameters: say which

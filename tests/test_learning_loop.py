@@ -1,0 +1,304 @@
+"""The trainer protocol of TrainingLoop: schedule, update accounting, budget, reverts,
+termination vs truncation, reproducibility, files."""
+
+import json
+import math
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from ctrlz_msgs_py.codec import decode_checkpoint
+
+from agent_node.config import TrainerConfig
+from agent_node.loop import EpisodeCSV, EpisodeRecord, TrainingLoop
+from agent_node.perturb import perturb
+
+torch.set_num_threads(1)
+
+# Fixed-length episodes: Pendulum never terminates, so every episode is truncated at 5 steps.
+PENDULUM5 = 'CtrlzTestPendulum5-v0'
+# Episodes that alternate between terminating at step 3 and being truncated at step 5.
+COUNTDOWN = 'CtrlzTestCountdown-v0'
+
+
+class CountdownEnv(gym.Env):
+    """obs = (t, parity of the episode); even episodes terminate at t = 3, odd ones run on."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def __init__(self):
+        self.episodes = -1
+
+    def _obs(self):
+        return np.array([self.t, self.episodes % 2], dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.episodes += 1
+        self.t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.t += 1
+        return self._obs(), 1.0, self.episodes % 2 == 0 and self.t == 3, False, {}
+
+
+if PENDULUM5 not in gym.registry:
+    gym.register(PENDULUM5, entry_point='gymnasium.envs.classic_control:PendulumEnv',
+                 max_episode_steps=5)
+if COUNTDOWN not in gym.registry:
+    gym.register(COUNTDOWN, entry_point=CountdownEnv, max_episode_steps=5)
+
+
+def small(**changes):
+    """Tiny TD3 on 5-step episodes: blocks of 2 training (10 steps) + 1 evaluation (5 steps)."""
+    values = dict(env=PENDULUM5, algo='td3', hidden=(8, 8), batch_size=4, start_steps=10,
+                  train_episodes=2, eval_episodes=1, total_steps=55, buffer_size=1000,
+                  run_id='test')
+    values.update(changes)
+    return TrainerConfig(**values)
+
+
+class Recorder:
+    def __init__(self):
+        self.episodes, self.evaluations = [], []
+
+    def on_episode(self, record):
+        self.episodes.append(record)
+
+    def on_evaluation(self, checkpoint_id, returns, blob, env_step):
+        self.evaluations.append((checkpoint_id, returns, blob, env_step))
+
+
+def make(config):
+    rec = Recorder()
+    return TrainingLoop(config, rec.on_episode, rec.on_evaluation), rec
+
+
+def step_until(loop, condition):
+    while not condition():
+        assert loop.step(), 'loop finished before the condition held'
+
+
+def agent_state(loop):
+    return loop.learner.state_tensors()
+
+
+def equal_states(a, b):
+    return a.keys() == b.keys() and all(
+        a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_schedule_and_one_update_per_step_accounting():
+    loop, rec = make(small())
+    agent = loop.learner.agent
+    updates_per_step = []
+    while True:
+        phase, before = loop.phase, agent.n_updates
+        if not loop.step():
+            break
+        updates_per_step.append((phase, agent.n_updates - before))
+        assert loop.updates + loop.owed_updates == max(0, loop.env_step - 10)
+    assert loop.env_step == 55 and loop.done
+    # 3 blocks of (train, train, eval) then 2 training episodes
+    assert [r.phase for r in rec.episodes] == ['train', 'train', 'eval'] * 3 + ['train'] * 2
+    assert [r.episode for r in rec.episodes] == list(range(11))
+    assert all(r.length == 5 for r in rec.episodes)
+    assert [r.checkpoint_id for r in rec.episodes] == [-1, -1, 0, 0, 0, 1, 1, 1, 2, 2, 2]
+    assert [(e[0], len(e[1]), e[3]) for e in rec.evaluations] == [(0, 1, 15), (1, 1, 30),
+                                                                   (2, 1, 45)]
+    # no updates while evaluating or warming up, two per training step while owed
+    assert all(n == 0 for phase, n in updates_per_step if phase == 'eval')
+    assert [n for _, n in updates_per_step[:10]] == [0] * 10
+    assert [n for _, n in updates_per_step[15:25]] == [2] * 5 + [1] * 5
+    # the budget ends after a training phase that paid the debt: one update per step overall
+    assert loop.owed_updates == 0 and loop.updates == agent.n_updates == 55 - 10
+    assert loop.buffer.size == 55  # evaluation transitions are kept
+
+
+def test_budget_cut_after_an_evaluation_leaves_updates_owed_and_cuts_episodes():
+    loop, rec = make(small(total_steps=45))
+    loop.run()
+    assert loop.updates == 45 - 10 - 5 and loop.owed_updates == 5
+    loop, rec = make(small(total_steps=13))  # cut in the first evaluation episode
+    loop.run()
+    assert loop.env_step == 13 and len(rec.episodes) == 2 and rec.evaluations == []
+    assert not loop.step()
+
+
+def test_checkpoint_blob_is_the_frozen_policy_with_metadata():
+    loop, rec = make(small(total_steps=15))
+    step_until(loop, lambda: loop.phase == 'eval')
+    frozen = agent_state(loop)
+    loop.run()
+    checkpoint_id, returns, blob, env_step = rec.evaluations[0]
+    ckpt = decode_checkpoint(blob)
+    assert equal_states(ckpt.tensors, frozen) and equal_states(ckpt.tensors, agent_state(loop))
+    meta = ckpt.meta
+    assert (meta.checkpoint_id, meta.run_id, meta.env_step, meta.algorithm) == (0, 'test', 15,
+                                                                               'td3')
+    assert TrainerConfig.from_json(meta.extra['config']) == loop.config
+    assert json.loads(meta.extra['eval_returns']) == returns == [rec.episodes[-1].ret]
+    assert meta.extra['derived_from'] == '-1'
+    assert loop.checkpoints.get(0).sha256 == meta.sha256
+
+
+def test_baseline_has_no_evaluations():
+    loop, rec = make(small(ctrlz=False))
+    loop.run()
+    assert [r.phase for r in rec.episodes] == ['train'] * 11
+    assert rec.evaluations == [] and len(loop.checkpoints) == 0
+    assert loop.updates == loop.learner.agent.n_updates == 45
+
+
+def test_revert_is_applied_at_the_episode_boundary_and_restores_bitwise():
+    loop, rec = make(small(total_steps=100))
+    step_until(loop, lambda: loop.env_step == 17)  # mid training episode 3
+    assert loop.request_revert(0) == (
+        True, 'revert to checkpoint 0 scheduled for the next episode boundary')
+    assert loop.pending_revert == 0
+    loop.step()
+    assert loop.env_step == 18 and loop.reverts == 0  # not mid-episode
+    step_until(loop, lambda: loop.episode == 4)        # episode 3 ends at step 20
+    assert loop.env_step == 20 and loop.reverts == 1 and loop.pending_revert is None
+    saved = decode_checkpoint(rec.evaluations[0][2]).tensors
+    assert equal_states(agent_state(loop), saved)
+    assert loop.checkpoint_id == 0 and loop.buffer.size == 20
+    step_until(loop, lambda: loop.episode == 6)
+    assert [r.reverted_before for r in rec.episodes] == [False] * 4 + [True, False]
+    assert [r.checkpoint_id for r in rec.episodes[3:6]] == [0, 0, 1]  # 5 evaluates checkpoint 1
+    step_until(loop, lambda: len(rec.evaluations) == 2)
+    assert decode_checkpoint(rec.evaluations[1][2]).meta.extra['derived_from'] == '0'
+
+
+def test_revert_during_evaluation_waits_for_the_phase_to_end():
+    loop, rec = make(small(total_steps=100, eval_episodes=2))  # blocks of 10 + 10 steps
+    step_until(loop, lambda: len(rec.evaluations) == 1)      # checkpoint 0 at step 20
+    step_until(loop, lambda: loop.env_step == 28)             # the last training episode
+    assert loop.request_revert(0)[0]
+    step_until(loop, lambda: loop.env_step == 30)
+    assert loop.phase == 'eval' and loop.reverts == 0         # the next episode evaluates
+    before = agent_state(loop)
+    step_until(loop, lambda: loop.env_step == 35)             # between evaluation episodes
+    assert loop.phase == 'eval' and loop.reverts == 0
+    step_until(loop, lambda: loop.env_step == 40)             # the phase ends: publish, revert
+    assert loop.reverts == 1 and loop.phase == 'train' and loop.checkpoint_id == 0
+    first, second = (decode_checkpoint(e[2]).tensors for e in rec.evaluations)
+    assert rec.evaluations[1][0] == 1 and equal_states(second, before)  # nothing discarded
+    assert not equal_states(second, first)
+    assert equal_states(agent_state(loop), first)
+    assert [r.reverted_before for r in rec.episodes] == [False] * 8
+    step_until(loop, lambda: loop.episode == 9)
+    assert rec.episodes[8].reverted_before and rec.episodes[8].phase == 'train'
+
+
+def test_unknown_or_mismatched_reverts_are_refused():
+    loop, rec = make(small())
+    assert loop.request_revert(0) == (False, 'unknown checkpoint 0; local checkpoints: none')
+    step_until(loop, lambda: len(rec.evaluations) == 3)
+    assert loop.request_revert(17) == (False, 'unknown checkpoint 17; local checkpoints: 0-2')
+    ok, reason = loop.request_revert(1, sha256='0' * 64)
+    assert not ok and 'sha256 mismatch' in reason
+    assert loop.request_revert(True)[0] is False
+    assert loop.pending_revert is None
+    ok, _ = loop.request_revert(1, sha256=decode_checkpoint(rec.evaluations[1][2]).meta.sha256)
+    assert ok and loop.pending_revert == 1
+    ok, reason = loop.request_revert(2)
+    assert ok and 'replaces the pending revert to 1' in reason
+    loop.run()
+    assert loop.request_revert(2) == (False, 'training has finished')
+
+
+def test_termination_stops_bootstrapping_and_truncation_does_not():
+    loop, rec = make(small(env=COUNTDOWN, total_steps=40, start_steps=40))
+    loop.run()
+    assert [r.length for r in rec.episodes] == [3, 5] * 5
+    buf = loop.buffer
+    t, parity, not_done = buf.next_obs[:40, 0], buf.next_obs[:40, 1], buf.not_done[:40, 0]
+    terminal = (t == 3) & (parity == 0)
+    truncated = t == 5
+    assert terminal.sum() == 5 and truncated.sum() == 5
+    assert np.all(not_done[terminal] == 0) and np.all(not_done[~terminal] == 1)
+
+
+def test_first_episodes_are_reproducible_for_a_seed():
+    def returns(seed, algo='td3'):
+        cfg = TrainerConfig(algo=algo, seed=seed, hidden=(16, 16), reinforce_hidden=(8,),
+                            batch_size=16, start_steps=60, train_episodes=3, eval_episodes=2,
+                            total_steps=300, buffer_size=1000, run_id='r')
+        loop, rec = make(cfg)
+        loop.run()
+        # checkpoint content (the bytes' header order is not deterministic)
+        return [(r.phase, r.ret) for r in rec.episodes], [
+            (e[0], e[1], decode_checkpoint(e[2]).meta.sha256) for e in rec.evaluations]
+
+    first, evaluations = returns(0)
+    again, evaluations_again = returns(0)
+    assert len(first) > 10 and first == again and evaluations == evaluations_again
+    assert returns(1)[0] != first
+    assert returns(0, 'reinforce') == returns(0, 'reinforce')
+
+
+def test_reinforce_learns_after_training_episodes_only():
+    cfg = TrainerConfig(algo='reinforce', reinforce_hidden=(8,), train_episodes=3,
+                        eval_episodes=2, total_steps=300)
+    loop, rec = make(cfg)
+    loop.run()
+    trained = sum(r.phase == 'train' for r in rec.episodes)
+    assert loop.learner.n_updates == trained and loop.updates == 0 and loop.buffer is None
+    assert sum(r.phase == 'eval' for r in rec.episodes) == 2 * len(rec.evaluations) > 0
+
+
+def test_rolling_evaluation_uses_the_last_training_returns():
+    loop, rec = make(small(rolling=True, train_episodes=3, eval_episodes=2, total_steps=30))
+    loop.run()
+    assert all(r.phase == 'train' for r in rec.episodes) and len(rec.episodes) == 6
+    rets = [r.ret for r in rec.episodes]
+    assert [(e[0], e[1]) for e in rec.evaluations] == [(0, rets[1:3]), (1, rets[4:6])]
+    assert loop.updates == 20
+
+
+def test_perturbed_run_uses_the_perturbed_config():
+    loop, rec = make(small(perturb_seed=3, total_steps=15))
+    assert loop.config == perturb(small(total_steps=15), 3)
+    assert loop.base_config == small(perturb_seed=3, total_steps=15).resolved()
+    assert loop.learner.agent.config.batch_size == loop.config.batch_size
+    loop.run()
+    extra = decode_checkpoint(rec.evaluations[0][2]).meta.extra
+    assert extra['perturb_seed'] == '3' and set(json.loads(extra['perturb_factors'])) >= {'lr'}
+
+
+def test_output_dir_gets_episode_csv_and_config(tmp_path):
+    loop, rec = make(small(output_dir=str(tmp_path / 'run'), total_steps=15))
+    loop.run()
+    lines = (tmp_path / 'run' / 'episodes.csv').read_text().splitlines()
+    assert lines[0] == 'env_step,episode,phase,return,length,checkpoint,reverted'
+    assert len(lines) == 4 and lines[3].startswith('15,2,eval,')
+    assert json.loads((tmp_path / 'run' / 'config.json').read_text())['run_id'] == 'test'
+
+
+def test_episode_csv_flushes_each_row(tmp_path):
+    path = tmp_path / 'sub' / 'e.csv'
+    with EpisodeCSV(str(path)) as out:
+        out.write(EpisodeRecord(5, 0, 'train', -1.5, 5, -1, False))
+        assert path.read_text().splitlines()[1] == '5,0,train,-1.5,5,-1,0'
+        out.write(EpisodeRecord(10, 1, 'eval', 2.0, 5, 0, True))
+        assert path.read_text().splitlines()[2] == '10,1,eval,2.0,5,0,1'
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason='CUDA is available here')
+def test_unavailable_cuda_is_a_clear_error():
+    with pytest.raises(ValueError, match='CUDA is not available'):
+        TrainingLoop(small(device='cuda'))
+
+
+def test_steps_per_second_and_progress():
+    loop, _ = make(small(total_steps=20))
+    loop.run()
+    progress = loop.progress()
+    assert progress['env_step'] == 20 and progress['done'] and loop.steps_per_second > 0
+    assert math.isfinite(loop.last_return)

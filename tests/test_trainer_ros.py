@@ -1,0 +1,150 @@
+"""Integration: the real trainer node beside the real supervisor, over DDS."""
+
+import csv
+import json
+from pathlib import Path
+import re
+import threading
+
+from ament_index_python.packages import get_package_prefix
+from ctrlz_msgs_py import names
+from ctrlz_msgs_py.codec import decode_checkpoint
+from ctrlz_msgs_py.convert import (
+    checkpoint_from_msg, evaluation_from_msg, revert_request_to_srv, revert_result_from_srv,
+)
+from ctrlz_msgs_py.qos import CHECKPOINT_QOS, EVALUATION_QOS
+from ctrlz_msgs_py.records import RevertRequest
+import pytest
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParametersAtomically
+from std_msgs.msg import Float64MultiArray, UInt8MultiArray
+
+from conftest import wait_for
+from standin import DiagnosticsListener
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+SMALL = ('env:=InvertedPendulum-v5', 'algo:=td3', 'hidden:=[32, 32]', 'start_steps:=100',
+         'train_episodes:=3', 'eval_episodes:=2', 'batch_size:=32', 'progress_period_s:=1.0')
+
+
+def run_argv(pkg, exe, *args):
+    return [str(Path(get_package_prefix(pkg)) / 'lib' / pkg / exe), '--ros-args', *args]
+
+
+def params(*values):
+    out = []
+    for v in values:
+        out += ['-p', v]
+    return out
+
+
+class Recorder:
+    """Records what the trainer publishes."""
+
+    def __init__(self, node, ns):
+        self.evaluations, self.checkpoints = [], {}
+        self.lock = threading.Lock()
+        node.create_subscription(Float64MultiArray, names.evaluation_topic(ns),
+                                 self._on_evaluation, EVALUATION_QOS)
+        node.create_subscription(UInt8MultiArray, names.checkpoint_topic(ns),
+                                 self._on_checkpoint, CHECKPOINT_QOS)
+
+    def _on_evaluation(self, msg):
+        with self.lock:
+            self.evaluations.append(evaluation_from_msg(msg))
+
+    def _on_checkpoint(self, msg):
+        cid, blob = checkpoint_from_msg(msg)
+        with self.lock:
+            self.checkpoints[cid] = decode_checkpoint(blob)
+
+
+def call(node, client, request, timeout=30.0):
+    future = client.call_async(request)
+    wait_for(future.done, timeout, 'a revert response')
+    return revert_result_from_srv(future.result())
+
+
+def test_trainer_publishes_serves_bitwise_revert_and_refuses_garbage(processes, ros_context,
+                                                                     tmp_path):
+    domain = ros_context.domain_id
+    sup = processes(run_argv('ctrlz_ros', 'supervisor',
+                             *params('trainers:=["/t1"]', 'threshold:=0.0',
+                                     'diagnostics_period_s:=0.2')), domain, name='supervisor')
+    out = tmp_path / 'run'
+    trainer = processes(run_argv('agent_node', 'trainer', '-r', '__ns:=/t1',
+                                 *params(*SMALL, 'total_steps:=1000000', 'seed:=3',
+                                         f'output_dir:={out}')), domain, name='trainer')
+    node = ros_context.node('observer')
+    recorder = Recorder(node, '/t1')
+    diag = DiagnosticsListener(node)
+    client = node.create_client(SetParametersAtomically, names.revert_service('/t1'))
+
+    # Evaluations and checkpoints arrive, here and at the supervisor.
+    wait_for(lambda: len(recorder.checkpoints) >= 2 and len(recorder.evaluations) >= 2, 120,
+             'two evaluations and checkpoints', proc=trainer)
+    wait_for(lambda: (s := diag.get('/t1')) is not None and s.checkpoints >= 2
+             and int(dict(s.extra)['weights']) >= 2, 60, 'the supervisor history', proc=sup)
+    first = recorder.evaluations[0]
+    assert len(first.returns) == 2 and first.checkpoint_id == 0
+    ckpt = recorder.checkpoints[0]
+    assert ckpt.meta.algorithm == 'td3' and ckpt.meta.checkpoint_id == 0
+    assert json.loads(ckpt.meta.extra['config'])['hidden'] == [32, 32]
+    assert any(name.startswith('actor_target') for name in ckpt.tensors)
+    assert any('optimizer' in name for name in ckpt.tensors)
+
+    # Garbage requests are refused with a reason; training goes on.
+    wait_for(client.service_is_ready, 30, 'the revert service', proc=trainer)
+    unknown = call(node, client, revert_request_to_srv(RevertRequest(999_999, 'test')))
+    assert not unknown.successful and 'unknown checkpoint 999999' in unknown.reason
+    wrong_sha = call(node, client, revert_request_to_srv(RevertRequest(0, 'test', 0.0, 'f' * 64)))
+    assert not wrong_sha.successful and 'sha256' in wrong_sha.reason
+    bad = SetParametersAtomically.Request(parameters=[Parameter(
+        name='checkpoint_id', value=ParameterValue(type=ParameterType.PARAMETER_STRING,
+                                                   string_value='zero'))])
+    refused = call(node, client, bad)
+    assert not refused.successful and 'checkpoint_id' in refused.reason
+    seen = len(recorder.evaluations)
+    wait_for(lambda: len(recorder.evaluations) > seen, 120, 'training to go on', proc=trainer)
+
+    # A revert restores checkpoint 0 bitwise (the trainer verifies the restored state's hash
+    # against the checkpoint's and logs it) at an episode boundary.
+    target = recorder.checkpoints[0].meta.sha256
+    accepted = call(node, client, revert_request_to_srv(RevertRequest(0, 'test', 0.0, target)))
+    assert accepted.successful, accepted.reason
+    line = wait_for(lambda: re.search(r'revert applied: .*checkpoint 0 restored.*sha256 (\w+)',
+                                      trainer.output()), 120, 'the revert applied',
+                    proc=trainer)
+    assert target.startswith(line.group(1))
+    wait_for(lambda: any(row['reverted'] == '1' for row in
+                         csv.DictReader(open(out / 'episodes.csv'))), 60, 'the CSV revert flag',
+             proc=trainer)
+    assert sup.alive()
+    assert trainer.stop() == 0  # Ctrl-C: clean exit
+    rows = list(csv.DictReader(open(out / 'episodes.csv')))
+    flagged = [r for r in rows if r['reverted'] == '1']
+    assert flagged and flagged[0]['phase'] == 'train' and flagged[0]['checkpoint'] == '0'
+    assert 'Traceback' not in trainer.output() + sup.output()
+
+
+def test_trainer_stops_at_its_budget_and_exits_zero(processes, domain_id, tmp_path):
+    out = tmp_path / 'run'
+    trainer = processes(run_argv('agent_node', 'trainer',
+                                 *params(*SMALL, 'total_steps:=400', 'ctrlz:=false',
+                                         f'output_dir:={out}')), domain_id, name='trainer')
+    trainer.proc.wait(120)
+    assert trainer.proc.returncode == 0, trainer.output()
+    rows = list(csv.DictReader(open(out / 'episodes.csv')))
+    assert rows and all(r['phase'] == 'train' for r in rows)  # baseline: no evaluations
+    assert int(rows[-1]['env_step']) <= 400
+    assert 'budget of 400 steps reached' in trainer.output()
+    assert re.search(r'step \d+/400 .* steps/s .* last return .* reverts 0', trainer.output())
+
+
+def test_trainer_refuses_a_bad_parameter(processes, domain_id):
+    trainer = processes(run_argv('agent_node', 'trainer', *params('algo:=ppo')), domain_id,
+                        name='trainer')
+    trainer.proc.wait(60)
+    assert trainer.proc.returncode != 0
+    assert "algo must be one of" in trainer.output()
