@@ -87,6 +87,7 @@ def test_checkpoint_round_trip_is_exact():
     assert set(ckpt.tensors) == set(t)
     for name, value in t.items():
         assert ckpt.tensors[name].dtype == value.dtype
+        assert ckpt.tensors[name].shape == value.shape  # 0-dim stays 0-dim
         assert ckpt.tensors[name].tobytes() == value.tobytes()
     assert decode_checkpoint_meta(blob) == ckpt.meta
 

@@ -3,7 +3,6 @@ termination vs truncation, reproducibility, files."""
 
 import json
 import math
-import os
 
 import gymnasium as gym
 import numpy as np
@@ -145,6 +144,10 @@ def test_checkpoint_blob_is_the_frozen_policy_with_metadata():
     assert json.loads(meta.extra['eval_returns']) == returns == [rec.episodes[-1].ret]
     assert meta.extra['derived_from'] == '-1'
     assert loop.checkpoints.get(0).sha256 == meta.sha256
+    # evaluation played the frozen actor without noise (transitions 10-14 are evaluation's)
+    with torch.no_grad():
+        greedy = loop.learner.agent.actor(torch.as_tensor(loop.buffer.obs[10:15])).numpy()
+    assert np.allclose(loop.buffer.actions[10:15], greedy, atol=1e-6)
 
 
 def test_baseline_has_no_evaluations():
@@ -173,6 +176,17 @@ def test_revert_is_applied_at_the_episode_boundary_and_restores_bitwise():
     assert [r.checkpoint_id for r in rec.episodes[3:6]] == [0, 0, 1]  # 5 evaluates checkpoint 1
     step_until(loop, lambda: len(rec.evaluations) == 2)
     assert decode_checkpoint(rec.evaluations[1][2]).meta.extra['derived_from'] == '0'
+
+
+def test_revert_requested_between_episodes_applies_before_the_next_one():
+    loop, rec = make(small(total_steps=100))
+    step_until(loop, lambda: loop.episode == 4)  # checkpoint 0 exists; episode 3 just ended
+    assert loop.request_revert(0)[0]
+    saved = decode_checkpoint(rec.evaluations[0][2]).tensors
+    loop.step()
+    assert loop.reverts == 1
+    # the first step of the new episode acted (and learned) from the restored state
+    assert loop.learner.agent.n_updates == int(saved['td3/n_updates'][0]) + 1
 
 
 def test_revert_during_evaluation_waits_for_the_phase_to_end():
@@ -260,6 +274,19 @@ def test_rolling_evaluation_uses_the_last_training_returns():
     rets = [r.ret for r in rec.episodes]
     assert [(e[0], e[1]) for e in rec.evaluations] == [(0, rets[1:3]), (1, rets[4:6])]
     assert loop.updates == 20
+
+
+def test_rolling_window_restarts_after_a_revert():
+    # A revert mid-block: the next rolling sample must hold only the restored policy's returns.
+    loop, rec = make(small(rolling=True, train_episodes=3, eval_episodes=2, total_steps=40))
+    while len(rec.episodes) < 4:
+        loop.step()
+    assert [e[0] for e in rec.evaluations] == [0]
+    assert loop.request_revert(0)[0]
+    loop.run()
+    rets = [r.ret for r in rec.episodes]
+    assert rec.episodes[4].reverted_before
+    assert [(e[0], e[1]) for e in rec.evaluations] == [(0, rets[1:3]), (1, rets[5:7])]
 
 
 def test_perturbed_run_uses_the_perturbed_config():

@@ -8,6 +8,9 @@ from agent_node.perturb import PERTURBED, perturb, perturbation_factors
 
 
 def test_factors_are_drawn_in_the_fixed_order_from_the_seed():
+    # The order is part of the experiment's definition: changing it changes every seed's draws.
+    assert PERTURBED == ('lr', 'batch_size', 'tau', 'discount', 'expl_noise', 'policy_noise',
+                         'noise_clip', 'policy_freq', 'start_steps', 'hidden')
     factors = perturbation_factors(7)
     assert tuple(factors) == PERTURBED
     expected = np.random.default_rng(7).uniform(0.5, 1.5, size=len(PERTURBED))

@@ -138,15 +138,21 @@ def test_actor_stays_in_bounds_and_exploration_uses_the_given_rng():
     assert np.all(many >= LOW) and np.all(many <= HIGH)
     with torch.no_grad():
         extreme = td3.actor(torch.full((1, 3), 1e4))
-    assert torch.all(extreme >= torch.as_tensor(LOW)) and torch.all(extreme <= torch.as_tensor(HIGH))
+    assert torch.all(extreme >= torch.as_tensor(LOW))
+    assert torch.all(extreme <= torch.as_tensor(HIGH))
 
 
 def test_initialization_is_seeded_and_leaves_global_rng_alone():
+    cfg = TD3Config.td3(hidden=(5, 4))
+    torch.manual_seed(42)
+    a, c = make(cfg, seed=3), make(cfg, seed=4)  # same global state, different seeds
+    torch.manual_seed(7)
+    b = make(cfg, seed=3)                        # another global state, the same seed
+    assert same(params(a.actor), params(b.actor)) and same(params(a.critics), params(b.critics))
+    assert not same(params(a.actor), params(c.actor))
+    assert same(params(a.actor), params(a.actor_target))
     torch.manual_seed(42)
     expected_next = torch.rand(1)
     torch.manual_seed(42)
-    a, b = make(TD3Config.td3(hidden=(5, 4)), seed=3), make(TD3Config.td3(hidden=(5, 4)), seed=3)
+    make(cfg, seed=3)
     assert torch.equal(torch.rand(1), expected_next)
-    c = make(TD3Config.td3(hidden=(5, 4)), seed=4)
-    assert same(params(a.actor), params(b.actor)) and not same(params(a.actor), params(c.actor))
-    assert same(params(a.actor), params(a.actor_target))

@@ -16,9 +16,10 @@ safetensors (never pickle: checkpoints cross the network). Names:
 
 Tensors are copied bit for bit (no dtype change), JSON keeps floats exactly (``repr``), so a
 round trip through bytes restores a learner bitwise. 0-dim tensors (optimizer ``step``, the
-counters) are stored with shape ``(1,)``, the shape every safetensors writer agrees on, and
-given their shape back on load (optimizer ones are listed under ``scalars`` in the JSON). The RNG streams (exploration, target
-noise, replay sampling) are not learning state and are not saved: after a revert they go on.
+counters) are stored with shape ``(1,)`` (the codec's ``np.ascontiguousarray`` would make
+them so anyway) and given their shape back on load (optimizer ones are listed under
+``scalars`` in the JSON). The RNG streams (exploration, target noise, replay sampling) are not
+learning state and are not saved: after a revert they go on.
 """
 
 import json

@@ -93,7 +93,8 @@ class OffPolicyLearner:
 
 def _box_dims(obs_space: gym.Space, act_space: gym.Space):
     if not isinstance(act_space, gym.spaces.Box):
-        raise ValueError(f'continuous control only: the action space must be a Box, got {act_space}')
+        raise ValueError(f'continuous control only: the action space must be a Box, '
+                         f'got {act_space}')
     if not np.all(np.isfinite(act_space.low)) or not np.all(np.isfinite(act_space.high)):
         raise ValueError(f'the action space must be bounded, got {act_space}')
     if not isinstance(obs_space, gym.spaces.Box):

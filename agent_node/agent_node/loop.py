@@ -310,6 +310,10 @@ class TrainingLoop:
                                f'sha256 {restored[:12]}... != {entry.sha256[:12]}...')
         self.last_restored_sha256 = restored
         self.checkpoint_id = entry.checkpoint_id
+        if self.config.rolling:
+            # The rolling sample must come from the restored policy's window only.
+            self._recent_train_returns.clear()
+            self._train_in_block = 0
         self.reverts += 1
         self._reverted_before = True
 

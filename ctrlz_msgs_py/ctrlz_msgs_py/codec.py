@@ -75,7 +75,9 @@ def content_sha256(tensors: Mapping[str, np.ndarray]) -> str:
     digest = hashlib.sha256()
     for name in sorted(tensors):
         array = np.asarray(tensors[name])
-        array = np.ascontiguousarray(array, dtype=array.dtype.newbyteorder('<'))
+        # np.require keeps 0-dim arrays 0-dim (np.ascontiguousarray would make them 1-dim).
+        array = np.require(array.astype(array.dtype.newbyteorder('<'), copy=False),
+                           requirements='C')
         digest.update(name.encode('utf-8') + b'\0')
         digest.update(f'{array.dtype.str}{array.shape}'.encode('ascii') + b'\0')
         digest.update(memoryview(array).cast('B') if array.size else b'')
@@ -102,7 +104,7 @@ def encode_checkpoint(tensors: Mapping[str, np.ndarray], meta: CheckpointMeta) -
     for name, value in tensors.items():
         if not isinstance(name, str) or not name:
             raise CheckpointError(f'tensor names must be non-empty strings, got {name!r}')
-        arrays[name] = np.ascontiguousarray(value)
+        arrays[name] = np.require(np.asarray(value), requirements='C')
     metadata = {}
     for key, value in meta.extra.items():
         if key.startswith(_PREFIX):
