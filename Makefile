@@ -8,7 +8,7 @@ PACKAGES := ctrlz_msgs_py ctrlz_ros agent_node
 PYTEST_ARGS ?=
 DEMO_ARGS ?=
 
-.PHONY: venv install test test-fast bench demo supervisor clean
+.PHONY: venv install test test-fast bench bench-deps demo supervisor clean
 
 $(STAMP): requirements.txt constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +27,17 @@ test: install
 
 test-fast: install
 	bash scripts/with_env.sh $(PY) -m pytest -m "not ros" $(PYTEST_ARGS)
+
+# Benchmarks print figures; they are not tests. bench-deps adds Stable-Baselines3 for the
+# like-for-like trainer comparison.
+bench-deps: install
+	$(PY) -m pip install --quiet -r requirements-bench.txt -c constraints.txt
+
+bench: bench-deps
+	bash scripts/with_env.sh $(PY) benchmarks/bench_decision.py
+	bash scripts/with_env.sh $(PY) benchmarks/bench_transport.py
+	bash scripts/with_env.sh $(PY) benchmarks/bench_trainer.py
+	bash scripts/with_env.sh $(PY) benchmarks/bench_overhead.py
 
 demo: install
 	bash scripts/with_env.sh $(PY) scripts/demo.py $(DEMO_ARGS)

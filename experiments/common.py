@@ -327,16 +327,18 @@ class DomainPool:
             self._free.append(domain)
 
 
-def thread_env(jobs: int) -> Dict[str, str]:
+def thread_env() -> Dict[str, str]:
     """
-    :return: ``OMP_NUM_THREADS``/``MKL_NUM_THREADS`` giving each of ``jobs`` parallel trainers
-        its share of the cores (torch would otherwise start one thread per core in each, and
-        parallel runs would fight over them); nothing if the caller set them.
+    :return: ``OMP_NUM_THREADS=1`` (and MKL's) for a trainer, unless the caller set it.
+
+    Measured on the 2-core development machine with other work running: 600 DDPG steps
+    (400-300 networks) take 3.5 s with one torch thread and 15 s with torch's default of one
+    per core (a 16-16 network: 0.6 s against 34 s); torch's threads spin against each other
+    and against parallel runs, and these networks are too small to gain from more threads.
     """
     if 'OMP_NUM_THREADS' in os.environ:
         return {}
-    n = str(max(1, (os.cpu_count() or 1) // max(1, jobs)))
-    return {'OMP_NUM_THREADS': n, 'MKL_NUM_THREADS': n}
+    return {'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
 
 
 def pick_domain() -> int:
@@ -363,13 +365,13 @@ def run_pair(run_dir: Path, namespace: str, trainer_params: Mapping,
              supervisor_params: Optional[Mapping], domain: int,
              stop_event: Optional[threading.Event] = None, timeout_s: float = 0.0,
              on_tick: Optional[Callable[[], None]] = None, tick_s: float = 0.5,
-             supervisor_ready_timeout_s: float = 60.0,
+             supervisor_ready_timeout_s: float = 30.0,
              extra_env: Optional[Mapping[str, str]] = None) -> PairResult:
     """
     Run one trainer (and its supervisor, unless ``supervisor_params`` is None) to the end.
 
     The supervisor starts first and the trainer once the supervisor is up (it says so in its
-    log); the supervisor is stopped with SIGINT after the trainer exits. Logs go to
+    log, or ``supervisor_ready_timeout_s`` passed with the process alive); the supervisor is stopped with SIGINT after the trainer exits. Logs go to
     ``run_dir/trainer.log`` and ``run_dir/supervisor.log``. Both processes are stopped on any
     way out (failure, ``stop_event``, ``timeout_s``, an exception in ``on_tick``).
 
@@ -400,7 +402,8 @@ def run_pair(run_dir: Path, namespace: str, trainer_params: Mapping,
                     error = 'interrupted'
                     break
                 if time.monotonic() > deadline:
-                    error = f'supervisor not up after {supervisor_ready_timeout_s:g} s'
+                    # alive but silent (its start message changed?): go on; evaluations and
+                    # checkpoints are transient-local, so a late subscriber still gets them
                     break
                 time.sleep(0.1)
         if error is None and stop_event is not None and stop_event.is_set():

@@ -47,11 +47,13 @@ import json
 import math
 import os
 from pathlib import Path
+import re
 import shutil
 import sys
 import threading
 import time
 import traceback
+import warnings
 from typing import Dict, List, Optional, Sequence, Tuple
 import zlib
 
@@ -61,9 +63,10 @@ if __package__ in (None, ''):  # run as a script: make `experiments` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from experiments.common import (  # noqa: E402
-    atomic_write_json, check_trainer_params, DOMAIN_RANGE, DomainPool, install_signal_handlers,
-    log_tail, namespace_for, parse_variant, read_episodes, run_pair, running_mean, stop_all,
-    supervisor_decisions, supervisor_command, thread_env, trainer_command, Variant,
+    atomic_write_json, check_trainer_params, DOMAIN_RANGE, DomainPool, executable,
+    install_signal_handlers, log_tail, namespace_for, parse_variant, read_episodes, run_pair,
+    running_mean, stop_all, supervisor_command, supervisor_decisions, thread_env,
+    trainer_command, Variant,
 )
 
 #: Trainer parameters the runner sets itself (from the grid's axes and the run directory).
@@ -241,11 +244,16 @@ def read_done(run_dir: Path) -> Optional[Dict]:
     return done if isinstance(done, dict) and 'spec' in done else None
 
 
+#: The trainer's log line for each evaluation it publishes.
+PUBLISHED_RE = re.compile(r'checkpoint \d+ at step \d+: evaluation')
+
+
 def run_stats(run_dir: Path) -> Dict:
     """:return: Counts from a finished run's files: episodes, steps, reverts, returns."""
     ep = read_episodes(run_dir / 'episodes.csv')
     train = ep.train
     decisions = supervisor_decisions(_read(run_dir / 'supervisor.log'))
+    published = len(PUBLISHED_RE.findall(_read(run_dir / 'trainer.log')))
     return {
         'episodes': int(len(ep)),
         'train_episodes': int(train.sum()),
@@ -253,6 +261,7 @@ def run_stats(run_dir: Path) -> Dict:
         'env_steps': int(ep.env_step[-1]) if len(ep) else 0,
         'eval_steps': int(ep.length[~train].sum()),
         'reverts': int(ep.reverted.sum()),
+        'evaluations_published': published,
         'evaluations_judged': len(decisions),
         'revert_requests': sum(1 for d in decisions if d['revert_to'] is not None),
         'mean_lifetime_return': float(ep.ret[train].mean()) if train.any() else None,
@@ -306,6 +315,12 @@ def execute_run(spec: RunSpec, out: Path, pool: DomainPool, stop: threading.Even
             error = 'trainer exited 0 but recorded no episodes'
         elif not (run_dir / 'config.json').exists():
             error = 'trainer exited 0 but wrote no config.json'
+        elif (spec.supervisor is not None and stats['evaluations_published'] > 0
+              and stats['evaluations_judged'] == 0):
+            # Not a Ctrl-Z run at all: the trainer finished before the supervisor discovered
+            # it (a run of well under a second), or the supervisor never got the messages.
+            error = (f'the supervisor judged none of the {stats["evaluations_published"]} '
+                     'evaluations published (run too short for DDS discovery?)')
     if error is not None:
         text = f'FAILED {spec.label} after {result.wall_s:.1f} s: {error}'
         if error != 'interrupted':
@@ -354,6 +369,12 @@ def cmd_run(args) -> int:
     except GridError as exc:
         print(f'runner: {exc}', file=sys.stderr)
         return 2
+    try:  # the nodes must be installed before anything starts
+        executable('agent_node', 'trainer')
+        executable('ctrlz_ros', 'supervisor')
+    except (LookupError, OSError) as exc:
+        print(f'runner: {exc}', file=sys.stderr)
+        return 2
     out = Path(args.out)
     todo, skipped, changed = [], [], []
     for spec in runs:
@@ -387,7 +408,7 @@ def cmd_run(args) -> int:
     install_signal_handlers()
     executor = cf.ThreadPoolExecutor(max_workers=jobs, thread_name_prefix='run')
     try:
-        threads = thread_env(jobs)
+        threads = thread_env()
         futures = {executor.submit(execute_run, spec, out, pool, stop, console, args.timeout,
                                    args.keep_checkpoints, threads): spec for spec in todo}
         pending = set(futures)
@@ -536,6 +557,9 @@ class Run:
             config = json.loads((run_dir / 'config.json').read_text())
         except (OSError, ValueError):
             config = {}
+        if isinstance(config.get('config'), dict):  # {"config": resolved, "base_config": ...}
+            config = config['config']
+        self.lr = config.get('lr', spec['trainer'].get('lr'))
         self.total_steps = int(config.get('total_steps') or spec['trainer'].get('total_steps')
                                or (ep.env_step[-1] if len(ep) else 0))
         self.reverts = int(ep.reverted.sum())
@@ -605,12 +629,6 @@ def learning_curve(runs: Sequence[Run], grid: np.ndarray, window: int) -> np.nda
     return curves
 
 
-def _fmt(x, digits=2) -> str:
-    if x is None or (isinstance(x, float) and not math.isfinite(x)):
-        return '—'
-    return f'{x:.{digits}f}'
-
-
 def _safe(name: str) -> str:
     return ''.join(c if c.isalnum() or c in '-_.' else '_' for c in name)
 
@@ -656,12 +674,12 @@ def cmd_report(args) -> int:
         w = csv.writer(f)
         w.writerow(('env', 'algo', 'variant', 'seed', 'threshold', 'mean_lifetime_return',
                     'train_episodes', 'reverts', 'revert_requests', 'total_steps',
-                    'eval_steps', 'wall_s'))
+                    'eval_steps', 'wall_s', 'lr'))
         for r in sorted(runs, key=lambda r: (r.env, r.algo, r.variant, r.seed)):
             w.writerow((r.env, r.algo, r.variant, r.seed,
                         '' if r.threshold is None else r.threshold, repr(r.lifetime),
                         len(r.train_returns), r.reverts, r.done.get('revert_requests', ''),
-                        r.total_steps, r.eval_steps, r.wall_s))
+                        r.total_steps, r.eval_steps, r.wall_s, '' if r.lr is None else r.lr))
 
     envs = sorted({r.env for r in runs})
     algos = sorted({r.algo for r in runs})
@@ -692,12 +710,10 @@ def cmd_report(args) -> int:
                 ok = np.isfinite(curves).any(axis=0)
                 if not ok.any():
                     continue
-                with np.errstate(all='ignore'):
-                    import warnings
-                    with warnings.catch_warnings():
-                        warnings.simplefilter('ignore', RuntimeWarning)
-                        mean = np.nanmean(curves[:, ok], axis=0)
-                        std = np.nanstd(curves[:, ok], axis=0)
+                with warnings.catch_warnings():  # columns where only some seeds have data
+                    warnings.simplefilter('ignore', RuntimeWarning)
+                    mean = np.nanmean(curves[:, ok], axis=0)
+                    std = np.nanstd(curves[:, ok], axis=0)
                 ax.plot(grid[ok], mean, color=colors[v], lw=1.5,
                         label=f'{v} (n={len(curves)})')
                 ax.fill_between(grid[ok], mean - 0.5 * std, mean + 0.5 * std,

@@ -125,6 +125,10 @@ class TrainerConfig:
     progress_period_s: float = _option(
         5.0, 'Period of progress reports and the window of the steps-per-second measurement, '
         'in seconds.')
+    torch_threads: int = _option(
+        1, 'CPU threads of torch in the trainer process; 1 by default: 400-300 networks at batch '
+        '100 gain little from more, and parallel runs must not oversubscribe the cores. '
+        '0 = torch default.')
 
     # --- defaults, checks, serialization -------------------------------------------------
 
@@ -209,6 +213,7 @@ class TrainerConfig:
              f'max_local_checkpoints must be >= 1, got {self.max_local_checkpoints}')
         need(self.progress_period_s > 0,
              f'progress_period_s must be > 0, got {self.progress_period_s}')
+        need(self.torch_threads >= 0, f'torch_threads must be >= 0, got {self.torch_threads}')
         return self
 
     def to_dict(self) -> Dict[str, Any]:

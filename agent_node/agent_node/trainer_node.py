@@ -15,6 +15,7 @@ Every :class:`~agent_node.config.TrainerConfig` field is a ROS parameter of the 
 import math
 import sys
 import threading
+import time
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.convert import (
@@ -31,6 +32,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 from std_msgs.msg import Float64, Float64MultiArray, UInt8MultiArray
+import torch
 
 from .config import iter_fields, TrainerConfig
 from .loop import TrainingLoop
@@ -64,6 +66,8 @@ class TrainerNode(Node):
         self._revert_srv = self.create_service(
             SetParametersAtomically, names.revert_service(self._namespace), self._on_revert)
 
+        if config.torch_threads > 0:
+            torch.set_num_threads(config.torch_threads)
         self.loop = TrainingLoop(config, on_episode=self._on_episode,
                                  on_evaluation=self._on_evaluation)
         self.config = self.loop.config  # resolved, and perturbed when perturb_seed is set
@@ -113,14 +117,17 @@ class TrainerNode(Node):
 
     def _train(self):
         code = 0
+        started = time.perf_counter()
         try:
             while not self._stop.is_set() and not self.loop.done:
                 self.loop.step()
             if self.loop.done:
                 self._progress()
+                elapsed = time.perf_counter() - started
                 self.get_logger().info(
                     f'budget of {self.config.total_steps} steps reached: {self.loop.episode} '
-                    f'episodes, {self.loop.reverts} reverts')
+                    f'episodes, {self.loop.reverts} reverts, {self.loop.env_step} steps in '
+                    f'{elapsed:.1f} s ({self.loop.env_step / elapsed:.1f} steps/s)')
         except Exception as exc:  # a crash in learning must end the process, loudly
             self.get_logger().fatal(f'training failed: {type(exc).__name__}: {exc}')
             code = 1

@@ -1,0 +1,294 @@
+"""The experiment runner, its report and the demo, end to end with real node processes.
+
+A tiny grid (InvertedPendulum-v5, DDPG with 16-16 networks, 1200 steps, N=3 / M=2, baseline and
+Ctrl-Z Mann-Whitney, two seeds, two runs at a time) is run once through the runner's command
+line; the tests then check its files, resume it after "losing" one run, and report on it. The
+demo runs with the same tiny settings. Plus the runner's failure and Ctrl-C paths, the grid
+validation and the report's statistics.
+"""
+
+import csv
+import json
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from experiments import runner  # noqa: E402
+from experiments.common import (  # noqa: E402
+    format_value, parse_variant, read_episodes, running_mean,
+)
+
+pytestmark = pytest.mark.ros
+
+# 1200 steps: ~2 s of training with one torch thread, well over the ~0.5 s DDS discovery
+# takes here (a run shorter than discovery ends before the supervisor sees it).
+STEPS = 1200
+TINY_TRAINER = {'total_steps': STEPS, 'hidden': [16, 16], 'start_steps': 100,
+                'train_episodes': 3, 'eval_episodes': 2, 'progress_period_s': 1.0}
+TINY_GRID = {'name': 'tiny', 'envs': ['InvertedPendulum-v5'], 'algos': ['ddpg'],
+             'seeds': [0, 1], 'variants': ['baseline', 'ctrlz-mann_whitney'],
+             'trainer': TINY_TRAINER}
+RUN_DIRS = [f'InvertedPendulum-v5/ddpg/{v}/seed{s}'
+            for s in (0, 1) for v in ('baseline', 'ctrlz-mann_whitney')]
+
+
+def cli_env():
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PATH'] = os.pathsep.join([str(Path(sys.executable).parent), env.get('PATH', '')])
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def cli(*args, timeout=120):
+    return subprocess.run([sys.executable, *map(str, args)], cwd=REPO, env=cli_env(),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def processes_mentioning(text: str):
+    """:return: The pids of live processes whose command line contains ``text``."""
+    found = []
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / 'cmdline').read_bytes().replace(b'\0', b' ').decode(errors='replace')
+        except OSError:
+            continue
+        if text in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+def write_grid(path: Path, grid: dict) -> Path:
+    path.write_text(json.dumps(grid))
+    return path
+
+
+@pytest.fixture(scope='module')
+def grid_run(tmp_path_factory):
+    """The tiny grid, run once: ``(grid file, out dir, completed process)``."""
+    base = tmp_path_factory.mktemp('grid')
+    grid = write_grid(base / 'tiny.json', TINY_GRID)
+    out = base / 'runs'
+    proc = cli(RUNNER_PATH, 'run', grid, '--out', out, '--jobs', '2', '--status-period', '5')
+    return grid, out, proc
+
+
+RUNNER_PATH = REPO / 'experiments' / 'runner.py'
+DEMO_PATH = REPO / 'scripts' / 'demo.py'
+
+
+def test_grid_runs_complete_with_their_files(grid_run):
+    grid, out, proc = grid_run
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.count('start  ') == 4 and proc.stdout.count('done   ') == 4
+    assert 'progress: 4/4 runs done' in proc.stdout
+    for rel in RUN_DIRS:
+        run_dir = out / rel
+        done = json.loads((run_dir / 'done.json').read_text())
+        assert done['trainer_exit'] == 0 and done['wall_s'] > 0
+        assert done['spec']['trainer']['total_steps'] == STEPS
+        config = json.loads((run_dir / 'config.json').read_text())
+        config = config.get('config', config)  # the config in force (resolved, perturbed)
+        assert config['hidden'] == [16, 16] and config['seed'] == done['spec']['seed']
+        with open(run_dir / 'episodes.csv') as f:
+            assert next(csv.reader(f)) == ['env_step', 'episode', 'phase', 'return', 'length',
+                                           'checkpoint', 'reverted']
+        ep = read_episodes(run_dir / 'episodes.csv')
+        assert len(ep) > 0 and ep.train.any()
+        assert np.all(np.diff(ep.env_step) > 0), 'env_step must increase'
+        assert ep.env_step[-1] <= STEPS
+        assert (run_dir / 'trainer.log').stat().st_size > 0
+        ctrlz = 'ctrlz' in rel
+        assert config['ctrlz'] is ctrlz
+        assert ep.eval.any() == ctrlz, 'evaluation episodes only for Ctrl-Z'
+        assert done['reverts'] == int(ep.reverted.sum())
+        if ctrlz:
+            assert done['supervisor_exit'] == 0
+            assert 1 <= done['evaluations_judged'] <= done['evaluations_published']
+            assert 'evaluated' in (run_dir / 'supervisor.log').read_text()
+            # the store keeps the evaluations; the checkpoint blobs are pruned once done
+            assert list((run_dir / 'supervisor').glob('*/evaluations/*.json'))
+            assert not list((run_dir / 'supervisor').glob('*/checkpoints/*'))
+        else:
+            assert not (run_dir / 'supervisor.log').exists()
+            assert done['eval_steps'] == 0
+    assert not processes_mentioning(str(out)), 'node processes left running'
+
+
+def test_resume_reruns_only_the_unfinished_run(grid_run):
+    grid, out, first = grid_run
+    assert first.returncode == 0
+    lost = out / RUN_DIRS[3]
+    (lost / 'done.json').unlink()  # as if the runner had died during this run
+    rows = (lost / 'episodes.csv').read_text().splitlines()
+    (lost / 'episodes.csv').write_text('\n'.join(rows[:3]) + '\n12,3,tra')  # a partial line
+    (lost / 'leftover.tmp').write_text('partial')
+    others = [out / rel for rel in RUN_DIRS[:3]]
+    names = ('done.json', 'episodes.csv', 'trainer.log')
+    before = {(d, n): (d / n).stat().st_mtime_ns for d in others for n in names}
+
+    proc = cli(RUNNER_PATH, 'run', grid, '--out', out, '--jobs', '2')
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert '3 already done, 1 to run' in proc.stdout
+    assert proc.stdout.count('start  ') == 1 and f'start  {RUN_DIRS[3]}' in proc.stdout
+    assert {k: (k[0] / k[1]).stat().st_mtime_ns for k in before} == before
+    assert not (lost / 'leftover.tmp').exists(), 'an unfinished run restarts from scratch'
+    assert (lost / 'done.json').exists()
+    ep = read_episodes(lost / 'episodes.csv')
+    assert len(ep) > 3 and np.all(np.diff(ep.env_step) > 0)
+
+    # a third invocation has nothing to do; different settings are refused, not mixed in
+    again = cli(RUNNER_PATH, 'run', grid, '--out', out)
+    assert again.returncode == 0 and '0 to run' in again.stdout
+    changed = cli(RUNNER_PATH, 'run', grid, '--out', out, '--steps', '500')
+    assert changed.returncode == 2 and 'other settings' in changed.stderr
+
+
+def test_report_renders_every_variant(grid_run, tmp_path):
+    grid, out, first = grid_run
+    assert first.returncode == 0
+    report = tmp_path / 'report'
+    proc = cli(RUNNER_PATH, 'report', out, '--out', report, '--reps', '2000')
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    for name in ('curves_InvertedPendulum-v5_ddpg.png', 'lifetime_return.png',
+                 'probability_of_improvement.png'):
+        assert (report / name).stat().st_size > 1000, name
+    md = (report / 'results.md').read_text()
+    for variant in TINY_GRID['variants']:
+        assert f'| {variant} |' in md
+    assert 'mean lifetime return' in md and 'P(improvement' in md
+    with open(report / 'runs.csv') as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 4
+    for row in rows:  # mean lifetime return: training episodes only
+        ep = read_episodes(out / row['env'] / row['algo'] / row['variant'] / f'seed{row["seed"]}'
+                           / 'episodes.csv')
+        assert float(row['mean_lifetime_return']) == pytest.approx(ep.ret[ep.train].mean())
+        assert int(row['eval_steps']) == int(ep.length[ep.eval].sum())
+    with open(report / 'episodes_tidy.csv') as f:
+        assert next(csv.reader(f)) == ['env', 'algo', 'variant', 'seed', 'env_step', 'phase',
+                                       'return']
+
+
+def test_demo_smoke(tmp_path):
+    out = tmp_path / 'demo'
+    proc = cli(DEMO_PATH, '--steps', str(STEPS), '--hidden', '16', '16', '--start-steps', '100',
+               '--train-episodes', '3', '--eval-episodes', '2', '--out', out, timeout=150)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert (out / 'demo.png').stat().st_size > 1000
+    summary = (out / 'summary.txt').read_text()
+    for text in ('reverts', 'best checkpoint', 'mean lifetime return', 'wall', 'baseline'):
+        assert text in summary, text
+    assert 'supervisor: checkpoint' in proc.stdout  # the decisions, as they happen
+    assert 'Ctrl-Z: step' in proc.stdout  # the progress line
+    assert not read_episodes(out / 'baseline' / 'episodes.csv').eval.any()
+    assert not processes_mentioning(str(out))
+
+
+def test_failed_run_is_reported_and_the_others_go_on(tmp_path):
+    grid = write_grid(tmp_path / 'bad.json', {
+        'envs': ['NoSuchEnv-v0', 'InvertedPendulum-v5'], 'algos': ['ddpg'], 'seeds': [0],
+        'variants': ['baseline'], 'trainer': {**TINY_TRAINER, 'total_steps': 150}})
+    out = tmp_path / 'runs'
+    proc = cli(RUNNER_PATH, 'run', grid, '--out', out, '--jobs', '2')
+    assert proc.returncode == 1
+    assert 'FAILED NoSuchEnv-v0/ddpg/baseline/seed0' in proc.stdout
+    assert 'trainer.log (tail)' in proc.stdout  # the failed run's log is shown
+    assert not (out / 'NoSuchEnv-v0/ddpg/baseline/seed0/done.json').exists()
+    assert (out / 'InvertedPendulum-v5/ddpg/baseline/seed0/done.json').exists()
+
+
+def test_ctrl_c_stops_every_process(tmp_path):
+    grid = write_grid(tmp_path / 'long.json', {
+        'envs': ['InvertedPendulum-v5'], 'algos': ['ddpg'], 'seeds': [0],
+        'variants': ['ctrlz-mann_whitney'], 'trainer': {**TINY_TRAINER, 'total_steps': 10 ** 6}})
+    out = tmp_path / 'runs'
+    proc = subprocess.Popen([sys.executable, RUNNER_PATH, 'run', grid, '--out', out], cwd=REPO,
+                            env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    try:
+        csv_path = out / 'InvertedPendulum-v5/ddpg/ctrlz-mann_whitney/seed0/episodes.csv'
+        deadline = time.monotonic() + 60
+        while not (csv_path.exists() and csv_path.stat().st_size > 100):
+            assert proc.poll() is None and time.monotonic() < deadline, 'no run started'
+            time.sleep(0.2)
+        assert len(processes_mentioning(str(out))) >= 2  # trainer and supervisor
+        proc.send_signal(signal.SIGINT)
+        output, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, output
+    assert 'interrupted' in output
+    assert not processes_mentioning(str(out)), 'node processes left running after Ctrl-C'
+    assert not (csv_path.parent / 'done.json').exists()
+
+
+# --- pure parts: grid validation, statistics, formatting -----------------------------------
+
+def test_grid_validation(tmp_path):
+    def load(**changes):
+        return runner.load_grid(write_grid(tmp_path / 'g.json', {**TINY_GRID, **changes}))
+
+    grid, runs = load(variants=['baseline', 'ctrlz-gaussian@0.05', 'ctrlz-rolling'],
+                      perturb=True, seeds=3)
+    assert len(runs) == 9 and [r.seed for r in runs[:3]] == [0, 0, 0]  # seed-major
+    rolling = [r for r in runs if r.variant.name == 'ctrlz-rolling'][0]
+    assert rolling.trainer['rolling'] is True and rolling.supervisor['test'] == 'mann_whitney'
+    gauss = [r for r in runs if r.variant.name == 'ctrlz-gaussian@0.05'][0]
+    assert gauss.supervisor == {'test': 'gaussian', 'threshold': 0.05}
+    assert all(r.trainer['perturb_seed'] == r.seed for r in runs)
+    assert [r for r in runs if r.variant.name == 'baseline'][0].supervisor is None
+    for bad in ({'variants': ['ctrlz-nope']}, {'variants': ['ctrlz-mean@2']},
+                {'trainer': {'env': 'Hopper-v5'}}, {'trainer': {'no_such_field': 1}},
+                {'trainer': {'train_episodes': 0}}, {'seeds': []}, {'typo_key': 1},
+                {'supervisor': {'threshold': 0.2}}):
+        with pytest.raises(runner.GridError):
+            load(**bad)
+    for name in ('threshold', 'high_lr', 'randomized'):  # the shipped grids are valid
+        _, runs = runner.load_grid(REPO / 'experiments' / 'grids' / f'{name}.json')
+        assert runs
+
+
+def test_variants_and_parameter_formatting():
+    assert parse_variant('baseline').supervised is False
+    v = parse_variant('ctrlz-mann_whitney@0.05')
+    assert (v.test, v.threshold, v.rolling, v.family) == ('mann_whitney', 0.05, False,
+                                                          'ctrlz-mann_whitney')
+    assert parse_variant('ctrlz-mean').threshold == 0.1
+    assert parse_variant('ctrlz-rolling-gaussian').test == 'gaussian'
+    assert format_value(0.002) == '0.002' and format_value(1, as_float=True) == '1.0'
+    assert format_value(1e-5) == '1.0e-05' and format_value(-1.0) == '-1.0'
+    assert format_value(True) == 'true' and format_value([16, 16]) == '[16,16]'
+    assert format_value('') == "''"
+
+
+def test_statistics():
+    poi = runner.probability_of_improvement
+    assert poi([2, 3], [1, 1]) == 1.0 and poi([1, 1], [2, 3]) == 0.0
+    assert poi([1, 2], [1, 2]) == 0.5  # ties count one half (rliable)
+    assert poi([3], [1, 3, 5]) == pytest.approx((1 + 0.5) / 3)
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(1.0, 1.0, 10), rng.normal(0.0, 1.0, 10)
+    point, lo, hi = runner.bootstrap_poi([(x, y)], 4000, runner._rng(0, 'a'))
+    assert point == poi(x, y) and lo <= point <= hi and 0 <= lo and hi <= 1
+    again = runner.bootstrap_poi([(x, y)], 4000, runner._rng(0, 'a'))
+    assert again == (point, lo, hi)  # seeded
+    m, lo, hi = runner.bootstrap_mean([x], 4000, runner._rng(0, 'b'))
+    assert m == pytest.approx(x.mean()) and lo < m < hi
+    # stratified over two tasks: the aggregate is the mean of the per-task means
+    m2, lo2, hi2 = runner.bootstrap_mean([x, y + 100], 4000, runner._rng(0, 'c'))
+    assert m2 == pytest.approx((x.mean() + y.mean() + 100) / 2) and lo2 < m2 < hi2
+    assert list(running_mean(np.array([1.0, 3.0, 5.0, 7.0]), 2)) == [1.0, 2.0, 4.0, 6.0]
