@@ -37,6 +37,17 @@ Variants: ``baseline`` (trainer ``ctrlz:=false``, no supervisor); ``ctrlz-mann_w
 ``ctrlz-gaussian``, ``ctrlz-mean`` (trainer + supervisor with that test); ``ctrlz-rolling``
 (trainer ``rolling:=true`` + Mann-Whitney supervisor; ``ctrlz-rolling-<test>`` for another
 test); any of them with ``@<threshold>``.
+
+Each node process gets ``OMP_NUM_THREADS=1`` unless the caller set it (see
+:func:`experiments.common.thread_env`). A Ctrl-Z run whose supervisor judged none of the
+trainer's evaluations (a run shorter than DDS discovery) counts as failed, not as a run
+without reverts.
+
+The statistics are rliable's definitions (Agarwal et al. 2021) in numpy, seeded: rliable 1.2.0
+resolves with pip next to this environment's pins but its ``arch`` 7.2.0 does not import with
+the pandas 3 it brings, and it would add pandas, statsmodels, arch and seaborn. Checked against
+rliable (with pandas 2.3) on random data: identical point estimates, CIs within Monte Carlo
+error.
 """
 
 import argparse
@@ -920,7 +931,7 @@ def cmd_report(args) -> int:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog='runner.py', description='Run a grid of ctrlz experiments, and report on them.',
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        epilog=__doc__.split('\n\n', 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest='command', required=True)
     run = sub.add_parser('run', help='run (or resume) every run of a grid')
     run.add_argument('grid', help='grid file (JSON), e.g. experiments/grids/high_lr.json')
@@ -932,7 +943,8 @@ def main(argv=None) -> int:
     run.add_argument('--timeout', type=float, default=0.0,
                      help='wall-clock limit of one run in seconds (0: none)')
     run.add_argument('--domains', type=_parse_domains, default=DOMAIN_RANGE,
-                     help='range of ROS domain ids for the pairs (default %(default)s)')
+                     help='range LOW-HIGH of ROS domain ids for the pairs, one per running '
+                          f'pair (default {DOMAIN_RANGE[0]}-{DOMAIN_RANGE[1]})')
     run.add_argument('--status-period', type=float, default=60.0,
                      help='seconds between overall progress lines (default 60)')
     run.add_argument('--keep-checkpoints', action='store_true',
