@@ -218,11 +218,11 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument('--env', default='InvertedPendulum-v5', help='Gymnasium MuJoCo task')
-    parser.add_argument('--algo', default='ddpg', choices=('ddpg', 'td3', 'reinforce'),
+    parser.add_argument('--algo', default='reinforce', choices=('ddpg', 'td3', 'reinforce'),
                         help='learning algorithm')
     parser.add_argument('--lr', type=float, default=0.002,
                         help='learning rate (0.002: the paper\'s high-learning-rate study)')
-    parser.add_argument('--steps', type=int, default=30000,
+    parser.add_argument('--steps', type=int, default=200000,
                         help='budget of env steps, evaluation steps included')
     parser.add_argument('--seed', type=int, default=0, help='seed of the run (and baseline)')
     parser.add_argument('--out', default='runs/demo',
