@@ -201,7 +201,7 @@ def plot(path: Path, title: str, ctrlz_ep, baseline_ep, window: int):
                    label='revert' if k == 0 else None)
     ax.set_xlabel('total environment steps (evaluation steps included)')
     ax.set_ylabel('episode return')
-    ax.set_title(title)
+    ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc='best')
     fig.tight_layout()
