@@ -183,7 +183,10 @@ def test_report_renders_every_variant(grid_run, tmp_path):
 
 def test_demo_smoke(tmp_path):
     out = tmp_path / 'demo'
-    proc = cli(DEMO_PATH, '--steps', str(STEPS), '--hidden', '16', '16', '--start-steps', '100',
+    # DDPG with tiny networks: the default REINFORCE would finish 1200 steps in a fraction of a
+    # second, before the live lines this test looks for have anything to show.
+    proc = cli(DEMO_PATH, '--algo', 'ddpg', '--steps', str(STEPS), '--hidden', '16', '16',
+               '--start-steps', '100',
                '--train-episodes', '3', '--eval-episodes', '2', '--out', out, timeout=150)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert (out / 'demo.png').stat().st_size > 1000

@@ -86,10 +86,14 @@ def test_trainer_publishes_serves_bitwise_revert_and_refuses_garbage(processes, 
              'two evaluations and checkpoints', proc=trainer)
     wait_for(lambda: (s := diag.get('/t1')) is not None and s.checkpoints >= 2
              and int(dict(s.extra)['weights']) >= 2, 60, 'the supervisor history', proc=sup)
-    first = recorder.evaluations[0]
-    assert len(first.returns) == 2 and first.checkpoint_id == 0
-    ckpt = recorder.checkpoints[0]
-    assert ckpt.meta.algorithm == 'td3' and ckpt.meta.checkpoint_id == 0
+    # Transient-local QoS replays only the latest checkpoints to a late subscriber, so the
+    # earliest one this observer holds is not always 0.
+    with recorder.lock:
+        cid = min(recorder.checkpoints)
+        ckpt = recorder.checkpoints[cid]
+        first = recorder.evaluations[0]
+    assert len(first.returns) == 2
+    assert ckpt.meta.algorithm == 'td3' and ckpt.meta.checkpoint_id == cid
     assert json.loads(ckpt.meta.extra['config'])['hidden'] == [32, 32]
     assert any(name.startswith('actor_target') for name in ckpt.tensors)
     assert any('optimizer' in name for name in ckpt.tensors)
@@ -98,7 +102,8 @@ def test_trainer_publishes_serves_bitwise_revert_and_refuses_garbage(processes, 
     wait_for(client.service_is_ready, 30, 'the revert service', proc=trainer)
     unknown = call(node, client, revert_request_to_srv(RevertRequest(999_999, 'test')))
     assert not unknown.successful and 'unknown checkpoint 999999' in unknown.reason
-    wrong_sha = call(node, client, revert_request_to_srv(RevertRequest(0, 'test', 0.0, 'f' * 64)))
+    wrong_sha = call(node, client,
+                     revert_request_to_srv(RevertRequest(cid, 'test', 0.0, 'f' * 64)))
     assert not wrong_sha.successful and 'sha256' in wrong_sha.reason
     bad = SetParametersAtomically.Request(parameters=[Parameter(
         name='checkpoint_id', value=ParameterValue(type=ParameterType.PARAMETER_STRING,
@@ -108,12 +113,12 @@ def test_trainer_publishes_serves_bitwise_revert_and_refuses_garbage(processes, 
     seen = len(recorder.evaluations)
     wait_for(lambda: len(recorder.evaluations) > seen, 120, 'training to go on', proc=trainer)
 
-    # A revert restores checkpoint 0 bitwise (the trainer verifies the restored state's hash
+    # A revert restores checkpoint cid bitwise (the trainer verifies the restored state's hash
     # against the checkpoint's and logs it) at an episode boundary.
-    target = recorder.checkpoints[0].meta.sha256
-    accepted = call(node, client, revert_request_to_srv(RevertRequest(0, 'test', 0.0, target)))
+    target = ckpt.meta.sha256
+    accepted = call(node, client, revert_request_to_srv(RevertRequest(cid, 'test', 0.0, target)))
     assert accepted.successful, accepted.reason
-    line = wait_for(lambda: re.search(r'revert applied: .*checkpoint 0 restored.*sha256 (\w+)',
+    line = wait_for(lambda: re.search(rf'revert applied: checkpoint {cid} restored.*sha256 (\w+)',
                                       trainer.output()), 120, 'the revert applied',
                     proc=trainer)
     assert target.startswith(line.group(1))
@@ -124,7 +129,7 @@ def test_trainer_publishes_serves_bitwise_revert_and_refuses_garbage(processes, 
     assert trainer.stop() == 0  # Ctrl-C: clean exit
     rows = list(csv.DictReader(open(out / 'episodes.csv')))
     flagged = [r for r in rows if r['reverted'] == '1']
-    assert flagged and flagged[0]['phase'] == 'train' and flagged[0]['checkpoint'] == '0'
+    assert flagged and flagged[0]['phase'] == 'train' and flagged[0]['checkpoint'] == str(cid)
     assert 'Traceback' not in trainer.output() + sup.output()
 
 
