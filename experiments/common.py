@@ -108,6 +108,17 @@ def executable(package: str, name: str) -> Path:
     return path
 
 
+def check_nodes_installed() -> None:
+    """
+    Check that both node executables are where ``ros2 run`` looks.
+
+    :raises LookupError: If a package is not in the ament index.
+    :raises OSError: If an executable is missing.
+    """
+    executable('agent_node', 'trainer')
+    executable('ctrlz_ros', 'supervisor')
+
+
 def trainer_command(namespace: str, params: Mapping) -> List[str]:
     """:return: The trainer's command line in ``namespace`` with ``params``."""
     floats = [n for n, k in trainer_fields().items() if k is float]

@@ -74,7 +74,7 @@ if __package__ in (None, ''):  # run as a script: make `experiments` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from experiments.common import (  # noqa: E402
-    atomic_write_json, check_trainer_params, DOMAIN_RANGE, DomainPool, executable,
+    atomic_write_json, check_nodes_installed, check_trainer_params, DOMAIN_RANGE, DomainPool,
     install_signal_handlers, log_tail, namespace_for, parse_variant, read_episodes, run_pair,
     running_mean, stop_all, supervisor_command, supervisor_decisions, thread_env,
     trainer_command, Variant,
@@ -381,8 +381,7 @@ def cmd_run(args) -> int:
         print(f'runner: {exc}', file=sys.stderr)
         return 2
     try:  # the nodes must be installed before anything starts
-        executable('agent_node', 'trainer')
-        executable('ctrlz_ros', 'supervisor')
+        check_nodes_installed()
     except (LookupError, OSError) as exc:
         print(f'runner: {exc}', file=sys.stderr)
         return 2
@@ -842,7 +841,7 @@ def cmd_report(args) -> int:
         figures.append(('Threshold sensitivity', 'threshold_sensitivity.png'))
 
     # --- (d) results.md -------------------------------------------------------------------
-    lines = [f'# ctrlz experiment report', '',
+    lines = ['# ctrlz experiment report', '',
              f'Runs: {len(runs)} finished under `{src}`'
              + (f'; {len(unfinished)} unfinished, left out: ' + ', '.join(
                  f'`{u}`' for u in unfinished) if unfinished else '') + '.', '',

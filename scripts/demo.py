@@ -26,7 +26,8 @@ import time
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from experiments.common import (  # noqa: E402
-    check_trainer_params, DECISION_RE, evaluation_points, executable, install_signal_handlers,
+    check_nodes_installed, check_trainer_params, DECISION_RE, evaluation_points,
+    install_signal_handlers,
     log_tail, pick_domain, read_episodes, revert_points, run_pair, running_mean, stop_all, TESTS,
     thread_env,
 )
@@ -260,9 +261,8 @@ def main(argv=None) -> int:
             raise ValueError('--threshold must be in [0, 1]')
     except (ValueError, TypeError) as exc:
         parser.error(str(exc))
-    try:
-        executable('agent_node', 'trainer')
-        executable('ctrlz_ros', 'supervisor')
+    try:  # the nodes must be installed before anything starts
+        check_nodes_installed()
     except (LookupError, OSError) as exc:
         print(f'demo: {exc}', file=sys.stderr)
         return 2

@@ -28,11 +28,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
+from .history import POLICIES
 from .statistics import TESTS
 from .store import HistoryStore
 from .supervision import Dropped, Supervision
 
-HISTORY_POLICIES = ('all', 'best_k')
 #: Parameters read once at start: changing them would invalidate the kept history.
 READ_ONLY = ('history', 'k', 'store_dir', 'trainers')
 
@@ -117,8 +117,8 @@ class SupervisorNode(Node):
             return f'test must be one of {", ".join(TESTS)}, got {value!r}'
         if name == 'threshold' and not 0.0 <= value <= 1.0:
             return f'threshold must be in [0, 1], got {value}'
-        if name == 'history' and value not in HISTORY_POLICIES:
-            return f'history must be one of {", ".join(HISTORY_POLICIES)}, got {value!r}'
+        if name == 'history' and value not in POLICIES:
+            return f'history must be one of {", ".join(POLICIES)}, got {value!r}'
         if name in ('k', 'revert_attempts', 'max_checkpoint_bytes', 'max_returns') and value < 1:
             return f'{name} must be >= 1, got {value}'
         if name in positive and not value > 0:
