@@ -167,7 +167,9 @@ class Variant:
     A method of the comparison. Names: ``baseline`` (no evaluations, no supervisor),
     ``ctrlz-<test>`` (``mann_whitney``, ``gaussian`` or ``mean``), ``ctrlz-rolling`` (rolling
     evaluation judged by Mann-Whitney; ``ctrlz-rolling-<test>`` for another test), each with
-    an optional ``@<threshold>`` (default 0.1), e.g. ``ctrlz-mann_whitney@0.05``.
+    an optional ``:<label>`` naming a configuration of its own (the grid's ``per_variant``
+    gives its trainer and supervisor parameters, e.g. ``ctrlz-mann_whitney:paper``) and an
+    optional ``@<threshold>`` (default 0.1), e.g. ``ctrlz-mann_whitney:paper@0.05``.
     """
 
     name: str
@@ -192,12 +194,19 @@ class Variant:
         return {'test': self.test, 'threshold': float(self.threshold)}
 
 
+_VARIANT_LABEL = re.compile(r'^[A-Za-z0-9_+-]{1,40}$')
+
+
 def parse_variant(name: str) -> Variant:
     """:raises ValueError: On a name that is not a variant (see :class:`Variant`)."""
     text = name.strip()
     if text == 'baseline':
         return Variant(text, supervised=False)
     base, _, threshold_text = text.partition('@')
+    base, _, label = base.partition(':')
+    if ':' in text and not _VARIANT_LABEL.match(label):
+        raise ValueError(f'variant {name!r}: label {label!r} must be letters, digits, "_", "-" '
+                         'or "+"')
     if threshold_text:
         try:
             threshold = float(threshold_text)

@@ -30,6 +30,8 @@ A grid file (JSON)::
                   "eval_episodes": 20},             # any TrainerConfig field
       "per_env": {"Reacher-v5": {"total_steps": 50000}},   # optional overrides
       "per_algo": {"reinforce": {"lr": 0.002}},            # optional overrides
+      "per_variant": {"ctrlz-mann_whitney:paper": {         # optional overrides by variant
+          "trainer": {"eval_actions": "deterministic"}, "supervisor": {}}},
       "supervisor": {"history": "all"}              # optional extra supervisor parameters
     }
 
@@ -85,7 +87,7 @@ RUNNER_TRAINER_KEYS = ('env', 'algo', 'seed', 'ctrlz', 'rolling', 'perturb_seed'
 #: Supervisor parameters the runner sets itself (from the variant and the run directory).
 RUNNER_SUPERVISOR_KEYS = ('trainers', 'test', 'threshold', 'store_dir')
 GRID_KEYS = ('name', 'description', 'envs', 'algos', 'seeds', 'variants', 'perturb', 'trainer',
-             'per_env', 'per_algo', 'supervisor', 'notes')
+             'per_env', 'per_algo', 'per_variant', 'supervisor', 'notes')
 
 
 # =========================================================================================
@@ -184,12 +186,25 @@ def load_grid(path: Path, steps: Optional[int] = None) -> Tuple[Dict, List[RunSp
                 raise GridError(f'"{name}" names {key!r}, which is not in the grid')
             if not isinstance(value, dict):
                 raise GridError(f'"{name}"[{key!r}] must be an object')
-    for params in [base, *per_env.values(), *per_algo.values()]:
+    per_variant = grid.get('per_variant', {})
+    if not isinstance(per_variant, dict):
+        raise GridError('"per_variant" must be an object')
+    names_in_grid = {v.name for v in variants}
+    for key, value in per_variant.items():
+        if key not in names_in_grid:
+            raise GridError(f'"per_variant" names {key!r}, which is not in the grid')
+        if not isinstance(value, dict) or set(value) - {'trainer', 'supervisor'} or not all(
+                isinstance(part, dict) for part in value.values()):
+            raise GridError(f'"per_variant"[{key!r}] must be an object with "trainer" and/or '
+                            '"supervisor" objects')
+    variant_trainer = {k: v.get('trainer', {}) for k, v in per_variant.items()}
+    variant_sup = {k: v.get('supervisor', {}) for k, v in per_variant.items()}
+    for params in [base, *per_env.values(), *per_algo.values(), *variant_trainer.values()]:
         taken = sorted(set(params) & set(RUNNER_TRAINER_KEYS))
         if taken:
             raise GridError(f'trainer parameter(s) {", ".join(taken)} are set by the runner '
                             '(use the grid axes, "perturb" and --out)')
-    taken = sorted(set(extra_sup) & set(RUNNER_SUPERVISOR_KEYS))
+    taken = sorted(set(extra_sup).union(*variant_sup.values()) & set(RUNNER_SUPERVISOR_KEYS))
     if taken:
         raise GridError(f'supervisor parameter(s) {", ".join(taken)} are set by the runner '
                         '(use the variant names)')
@@ -203,7 +218,7 @@ def load_grid(path: Path, steps: Optional[int] = None) -> Tuple[Dict, List[RunSp
             for algo in algos:
                 for variant in variants:
                     trainer = {'progress_period_s': 5.0, **base, **per_env.get(env, {}),
-                               **per_algo.get(algo, {})}
+                               **per_algo.get(algo, {}), **variant_trainer.get(variant.name, {})}
                     if steps is not None:
                         trainer['total_steps'] = steps
                     trainer.update({'env': env, 'algo': algo, 'seed': seed,
@@ -218,7 +233,7 @@ def load_grid(path: Path, steps: Optional[int] = None) -> Tuple[Dict, List[RunSp
                         checked.add(key)
                     sup = variant.supervisor_params()
                     if sup is not None:
-                        sup = {**extra_sup, **sup}
+                        sup = {**extra_sup, **variant_sup.get(variant.name, {}), **sup}
                     runs.append(RunSpec(env, algo, variant, seed, trainer, sup))
     return grid, runs
 

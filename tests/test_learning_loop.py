@@ -53,18 +53,27 @@ if COUNTDOWN not in gym.registry:
     gym.register(COUNTDOWN, entry_point=CountdownEnv, max_episode_steps=5)
 
 
+#: The schedule's mechanics without the evidence issue's protocol changes (each has its own
+#: tests below): a checkpoint during the warm-up, noise-free evaluation, no re-evaluation.
+MECHANICS = dict(warmup_checkpoints=True, eval_actions='deterministic', learn_from_eval=False,
+                 reevaluate_reverts=False)
+
+
 def small(**changes):
     """Tiny TD3 on 5-step episodes: blocks of 2 training (10 steps) + 1 evaluation (5 steps)."""
     values = dict(env=PENDULUM5, algo='td3', hidden=(8, 8), batch_size=4, start_steps=10,
                   train_episodes=2, eval_episodes=1, total_steps=55, buffer_size=1000,
-                  run_id='test')
+                  run_id='test', **MECHANICS)
     values.update(changes)
     return TrainerConfig(**values)
 
 
 class Recorder:
     def __init__(self):
-        self.episodes, self.evaluations = [], []
+        self.episodes, self.evaluations, self.reevaluations = [], [], []
+
+    def on_reevaluation(self, checkpoint_id, returns, n, env_step):
+        self.reevaluations.append((checkpoint_id, returns, n, env_step))
 
     def on_episode(self, record):
         self.episodes.append(record)
@@ -75,7 +84,7 @@ class Recorder:
 
 def make(config):
     rec = Recorder()
-    return TrainingLoop(config, rec.on_episode, rec.on_evaluation), rec
+    return TrainingLoop(config, rec.on_episode, rec.on_evaluation, rec.on_reevaluation), rec
 
 
 def step_until(loop, condition):
@@ -259,7 +268,7 @@ def test_first_episodes_are_reproducible_for_a_seed():
 
 def test_reinforce_learns_after_training_episodes_only():
     cfg = TrainerConfig(algo='reinforce', reinforce_hidden=(8,), train_episodes=3,
-                        eval_episodes=2, total_steps=300)
+                        eval_episodes=2, total_steps=300, **MECHANICS)
     loop, rec = make(cfg)
     loop.run()
     trained = sum(r.phase == 'train' for r in rec.episodes)

@@ -26,6 +26,10 @@ from typing import Any, Dict, Iterator, Mapping, Tuple
 
 ALGORITHMS = ('td3', 'ddpg', 'reinforce')
 OPTIMIZERS = ('rmsprop', 'adam')
+#: How evaluation episodes act: the training action selection (Algorithm 1) or noise-free.
+EVAL_ACTIONS = ('explore', 'deterministic')
+#: The unit of the td3/ddpg noise sizes.
+NOISE_SCALES = ('absolute', 'scaled')
 
 #: Environments where Fujimoto et al. (2018) take 10,000 random steps before learning.
 LONG_WARMUP_ENVS = ('HalfCheetah', 'Ant')
@@ -61,8 +65,26 @@ class TrainerConfig:
     train_episodes: int = _option(
         30, 'N: training episodes between two evaluations (the paper: 30).')
     eval_episodes: int = _option(
-        20, 'M: evaluation episodes of each frozen policy, deterministic, without updates '
-        '(the paper: 20).')
+        20, 'M: evaluation episodes of each frozen policy, without updates (the paper: 20).')
+    eval_actions: str = _option(
+        'explore', "How evaluation episodes act. 'explore' (the paper's Algorithm 1, line 11: "
+        '"repeating steps 6-7", i.e. the training action selection): td3/ddpg add Gaussian '
+        "exploration noise, reinforce samples from its policy. 'deterministic' (our earlier "
+        'deviation): the actor without noise, the mean action of reinforce.')
+    learn_from_eval: bool = _option(
+        True, "reinforce only, with eval_actions='explore': after an evaluation phase, one "
+        'gradient step on each of its episodes in the order played (they are on-policy samples '
+        'of the frozen policy, the on-policy counterpart of keeping evaluation transitions in '
+        'the replay buffer). False = evaluation episodes are not learned from.')
+    warmup_checkpoints: bool = _option(
+        False, 'Freeze, evaluate and offer as revert targets checkpoints taken before the '
+        'first gradient step (during the start_steps random warm-up of td3/ddpg). False: the '
+        'first checkpoint is the first block of train_episodes that ends after learning began.')
+    reevaluate_reverts: bool = _option(
+        True, "Winner's-curse guard: right after a revert is applied, evaluate the restored "
+        'checkpoint again (eval_episodes episodes) and publish it as a re-evaluation of the '
+        'same id; the supervisor pools the returns into that checkpoint\'s record. False = '
+        "the paper's rule: a checkpoint keeps the returns of its one evaluation.")
     rolling: bool = _option(
         False, 'Rolling evaluation: no evaluation episodes; every train_episodes training '
         'episodes, freeze a checkpoint whose evaluation sample is the returns of the last '
@@ -82,14 +104,15 @@ class TrainerConfig:
         -1.0, 'Discount factor gamma; negative = algorithm default (0.99 for td3/ddpg, 0.95 for '
         'reinforce as in the paper).')
     expl_noise: float = _option(
-        0.1, 'Std of the Gaussian exploration noise of td3/ddpg, as a fraction of the action '
-        "range's half-width.")
+        0.1, 'Std of the Gaussian exploration noise of td3/ddpg (unit: noise_scale).')
     policy_noise: float = _option(
-        0.2, 'TD3 target policy smoothing noise std, as a fraction of the action half-width '
-        '(not used by ddpg).')
+        0.2, 'TD3 target policy smoothing noise std (unit: noise_scale; not used by ddpg).')
     noise_clip: float = _option(
-        0.5, 'TD3 clip of the smoothing noise, as a fraction of the action half-width '
-        '(not used by ddpg).')
+        0.5, 'TD3 clip of the smoothing noise (unit: noise_scale; not used by ddpg).')
+    noise_scale: str = _option(
+        'absolute', "Unit of expl_noise, policy_noise and noise_clip: 'absolute' = action "
+        "units, as in the paper-era reference code (sfujim/TD3, 2018); 'scaled' = fractions "
+        "of each action dimension's half-width (the later reference code).")
     policy_freq: int = _option(
         2, 'TD3 policy delay: one actor and target update every policy_freq critic updates '
         '(ddpg: always 1).')
@@ -177,6 +200,10 @@ class TrainerConfig:
                 need(isinstance(value, str), f'{f.name} must be a string, got {value!r}')
         need(bool(self.env), 'env must name a Gymnasium environment')
         need(self.algo in ALGORITHMS, f'algo must be one of {ALGORITHMS}, got {self.algo!r}')
+        need(self.eval_actions in EVAL_ACTIONS,
+             f'eval_actions must be one of {EVAL_ACTIONS}, got {self.eval_actions!r}')
+        need(self.noise_scale in NOISE_SCALES,
+             f'noise_scale must be one of {NOISE_SCALES}, got {self.noise_scale!r}')
         need(self.optimizer in OPTIMIZERS,
              f'optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}')
         need(self.total_steps >= 1, f'total_steps must be >= 1, got {self.total_steps}')

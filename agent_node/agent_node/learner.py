@@ -42,6 +42,13 @@ class Learner(Protocol):
     def end_episode(self, train: bool) -> Dict[str, torch.Tensor]:
         """The episode just ended (REINFORCE learns here after a training episode)."""
 
+    def end_evaluation(self) -> Dict[str, torch.Tensor]:
+        """An evaluation phase just ended (REINFORCE may learn from its episodes here)."""
+
+    @property
+    def n_updates(self) -> int:
+        """Gradient steps made so far (restored by a revert)."""
+
     def state_tensors(self) -> Tensors:
         """Every state dict of the learning state (networks, targets, optimizers), as copies."""
 
@@ -84,6 +91,13 @@ class OffPolicyLearner:
     def end_episode(self, train: bool) -> Dict[str, torch.Tensor]:
         return {}
 
+    def end_evaluation(self) -> Dict[str, torch.Tensor]:
+        return {}  # the evaluation transitions are already in the replay buffer
+
+    @property
+    def n_updates(self) -> int:
+        return self.agent.n_updates
+
     def state_tensors(self) -> Tensors:
         return self.agent.state_tensors()
 
@@ -123,12 +137,13 @@ def make_learner(config: TrainerConfig, obs_space: gym.Space, act_space: gym.Spa
     if config.algo == 'reinforce':
         return Reinforce(obs_dim, act_dim, low, high, ReinforceConfig(
             discount=config.discount, lr=config.lr, optimizer=config.optimizer,
-            hidden=config.reinforce_hidden, log_std=config.reinforce_log_std),
+            hidden=config.reinforce_hidden, log_std=config.reinforce_log_std,
+            learn_from_eval=config.learn_from_eval and config.eval_actions == 'explore'),
             seed=torch_seed, device=device)
 
     common = dict(discount=config.discount, tau=config.tau, lr=config.lr,
                   optimizer=config.optimizer, batch_size=config.batch_size, hidden=config.hidden,
-                  expl_noise=config.expl_noise)
+                  expl_noise=config.expl_noise, noise_scale=config.noise_scale)
     if config.algo == 'td3':
         td3_config = TD3Config.td3(target_noise=config.policy_noise, noise_clip=config.noise_clip,
                                    policy_delay=config.policy_freq, **common)

@@ -7,10 +7,16 @@ buffer) and every random stream. The node drives it one environment step at a ti
 **Schedule.** With ``ctrlz`` (the paper's protocol): N = ``train_episodes`` training episodes
 (exploration noise; during the first ``start_steps`` environment steps, uniformly random
 actions for TD3/DDPG), then M = ``eval_episodes`` evaluation episodes of the policy frozen at
-the end of the N-th: deterministic (TD3/DDPG: the actor without noise; REINFORCE: the mean
-action), no updates; then again. The frozen policy gets the next checkpoint id (0, 1, 2, ...)
-when its evaluation begins; when the M-th evaluation episode ends its checkpoint is encoded,
-kept locally and handed to ``on_evaluation``. Without ``ctrlz`` (the unaugmented baseline)
+the end of the N-th, with no updates; then again. Evaluation acts as Algorithm 1 says ("Evaluate
+pi by repeating steps 6-7 for M episodes", step 6 being "select action with exploration
+noise"): TD3/DDPG add exploration noise, REINFORCE samples (``eval_actions='explore'``);
+``'deterministic'`` plays the actor without noise or the mean action. The frozen policy gets
+the next checkpoint id (0, 1, 2, ...) when its evaluation begins; when the M-th evaluation
+episode ends its checkpoint is encoded, kept locally and handed to ``on_evaluation``, and the
+learner hears of the phase's end (:meth:`Learner.end_evaluation`: REINFORCE learns from the
+sampled episodes there). Unless ``warmup_checkpoints``, a block of N training episodes that
+ends before the learner's first gradient step (the TD3/DDPG random warm-up) freezes nothing:
+a policy that has not learned is no revert target. Without ``ctrlz`` (the unaugmented baseline)
 there are training episodes only: no evaluations, no checkpoints. With ``rolling`` there are
 no evaluation episodes either: every N training episodes the current state is checkpointed
 with the returns of the last M training episodes as its evaluation sample.
@@ -37,7 +43,11 @@ for the phase to end (its evaluation, of the policy before the revert, is publis
 discarded). It loads networks, targets, optimizer state and the update counter bitwise and
 keeps the replay buffer; the random streams go on. The policy then derives from that
 checkpoint (:attr:`TrainingLoop.checkpoint_id`), and the next episode's record carries
-``reverted_before``. The block of N training episodes is not restarted by a revert.
+``reverted_before``. The block of N training episodes is not restarted by a revert. With
+``reevaluate_reverts`` (the winner's-curse guard) the restored policy is first evaluated again,
+M episodes like any evaluation, and the returns go to ``on_reevaluation`` as the n-th
+re-evaluation of that checkpoint; the supervisor pools them into its record, so that a
+checkpoint that won by a lucky evaluation is not reverted to again and again on that luck.
 
 **Reproducibility.** Same seed and config, same episodes: the environment is reset with the
 seed on its first reset, its action space (the warm-up actions) is seeded, and the learner's
@@ -121,6 +131,8 @@ class EpisodeCSV:
 EpisodeCallback = Callable[[EpisodeRecord], None]
 #: ``(checkpoint_id, returns, blob, env_step)``
 EvaluationCallback = Callable[[int, List[float], bytes, int], None]
+#: ``(checkpoint_id, returns, n, env_step)``: the n-th re-evaluation of a restored checkpoint.
+ReevaluationCallback = Callable[[int, List[float], int, int], None]
 
 
 class TrainingLoop:
@@ -130,11 +142,14 @@ class TrainingLoop:
     :param on_episode: Called with each finished episode's :class:`EpisodeRecord`.
     :param on_evaluation: Called after each evaluation with
         ``(checkpoint_id, returns, blob, env_step)``; ``blob`` is the encoded checkpoint.
+    :param on_reevaluation: Called after each re-evaluation of a restored checkpoint with
+        ``(checkpoint_id, returns, n, env_step)``.
     :raises ValueError: On an invalid config or an unavailable device.
     """
 
     def __init__(self, config: TrainerConfig, on_episode: Optional[EpisodeCallback] = None,
-                 on_evaluation: Optional[EvaluationCallback] = None):
+                 on_evaluation: Optional[EvaluationCallback] = None,
+                 on_reevaluation: Optional[ReevaluationCallback] = None):
         self.base_config = config.validate().resolved()
         self.perturb_seed = self.base_config.perturb_seed
         if self.perturb_seed >= 0:
@@ -147,6 +162,7 @@ class TrainingLoop:
         self.run_id = cfg.run_id or f'{cfg.algo}-{cfg.env}-s{cfg.seed}-{secrets.token_hex(4)}'
         self.on_episode = on_episode
         self.on_evaluation = on_evaluation
+        self.on_reevaluation = on_reevaluation
 
         self.device = resolve_device(cfg.device)
         self.env = gym.make(cfg.env)
@@ -177,6 +193,10 @@ class TrainingLoop:
         self._eval_returns: List[float] = []
         self._frozen: Optional[Tensors] = None
         self._frozen_id = -1
+        #: The evaluation in progress is a re-evaluation of a restored checkpoint.
+        self._reevaluating = False
+        self._reevaluations: Dict[int, int] = {}  #: re-evaluations made, by checkpoint id
+        self._explore_eval = cfg.eval_actions == 'explore'
         self._pending: Optional[LocalCheckpoint] = None
         self._reverted_before = False
         self._stop_requested = False
@@ -218,7 +238,8 @@ class TrainingLoop:
         if training and self.env_step < self.learner.start_steps:
             action = self.env.action_space.sample()
         else:
-            action = self.learner.act(self._obs, deterministic=not training)
+            action = self.learner.act(self._obs,
+                                      deterministic=not (training or self._explore_eval))
         next_obs, reward, terminated, truncated, _ = self.env.step(
             np.clip(action, self._low, self._high))
         self.env_step += 1
@@ -316,6 +337,10 @@ class TrainingLoop:
             self._train_in_block = 0
         self.reverts += 1
         self._reverted_before = True
+        if self.config.reevaluate_reverts and self.config.ctrlz and not self.config.rolling:
+            self._frozen_id = entry.checkpoint_id
+            self._reevaluating = True
+            self.phase = EVAL
 
     # --- episodes and evaluations --------------------------------------------------------
 
@@ -352,16 +377,24 @@ class TrainingLoop:
             self._train_in_block += 1
             if cfg.ctrlz and self._train_in_block == cfg.train_episodes:
                 self._train_in_block = 0
-                self._freeze()
-                if cfg.rolling:
-                    self._publish(list(self._recent_train_returns))
-                else:
-                    self.phase = EVAL
+                # Before the first gradient step nothing has been learned: no checkpoint.
+                if cfg.warmup_checkpoints or self.learner.n_updates > 0:
+                    self._freeze()
+                    if cfg.rolling:
+                        self._publish(list(self._recent_train_returns))
+                    else:
+                        self.phase = EVAL
         else:
             self._eval_returns.append(record.ret)
             if len(self._eval_returns) == cfg.eval_episodes:
-                self._publish(self._eval_returns)
-                self._eval_returns = []
+                returns, self._eval_returns = self._eval_returns, []
+                if self._reevaluating:
+                    self._publish_reevaluation(returns)
+                else:
+                    self._publish(returns)
+                metrics = self.learner.end_evaluation()
+                if metrics:
+                    self.last_metrics = metrics
                 self.phase = TRAIN
         self._apply_pending_revert()
 
@@ -402,6 +435,14 @@ class TrainingLoop:
         self.checkpoint_id = checkpoint_id
         if self.on_evaluation is not None:
             self.on_evaluation(checkpoint_id, returns, blob, self.env_step)
+
+    def _publish_reevaluation(self, returns: List[float]) -> None:
+        """Hand the returns of a restored checkpoint's re-evaluation to on_reevaluation."""
+        checkpoint_id, returns = self._frozen_id, [float(r) for r in returns]
+        self._reevaluating = False
+        n = self._reevaluations[checkpoint_id] = self._reevaluations.get(checkpoint_id, 0) + 1
+        if self.on_reevaluation is not None:
+            self.on_reevaluation(checkpoint_id, returns, n, self.env_step)
 
     def _finish(self) -> None:
         with self._lock:

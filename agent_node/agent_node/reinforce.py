@@ -8,8 +8,16 @@ The paper's threshold-sensitivity learner, "known to have high variance": on Inv
 the discounted returns-to-go of that episode, with no baseline and no normalization (the
 estimator itself; the gamma^t weighting of the exact discounted gradient is left out, as is
 common practice). A truncated episode has no critic to bootstrap from, so its returns-to-go
-are of the observed rewards. Evaluation episodes play the mean action, are not learned from and
-their transitions are dropped (they are not samples of the stochastic policy).
+are of the observed rewards.
+
+Evaluation episodes sample from the frozen policy (the paper's Algorithm 1 evaluates with the
+training action selection), so they are on-policy samples of the policy that was just
+checkpointed. With ``learn_from_eval`` they are kept and, when the phase ends
+(:meth:`Reinforce.end_evaluation`), learned from: one gradient step per evaluation episode,
+in the order played, exactly the step a training episode would have made. The first step is
+on-policy; each later one is on data of the policy one step older (RMSProp moves each
+parameter by about ``lr`` per step, so M = 20 steps drift by about 20 lr). Noise-free (mean
+action) evaluation episodes are never learned from: they are not samples of the policy.
 
 This class implements :class:`agent_node.learner.Learner` directly.
 """
@@ -38,6 +46,8 @@ class ReinforceConfig:
     """Hidden widths of the policy mean."""
     log_std: float = 0.0
     """Initial log standard deviation (learned)."""
+    learn_from_eval: bool = True
+    """Learn from (sampled) evaluation episodes when their phase ends."""
 
 
 def returns_to_go(rewards, discount: float) -> np.ndarray:
@@ -84,6 +94,8 @@ class Reinforce:
         self._obs: List[np.ndarray] = []
         self._actions: List[np.ndarray] = []
         self._rewards: List[float] = []
+        #: Evaluation episodes kept for :meth:`end_evaluation`: (obs, actions, rewards).
+        self._eval_episodes: List[Tuple[List, List, List]] = []
 
     @torch.no_grad()
     def act(self, obs, deterministic: bool) -> np.ndarray:
@@ -108,17 +120,31 @@ class Reinforce:
         return {}
 
     def end_episode(self, train: bool) -> Dict[str, torch.Tensor]:
-        """After a training episode, one policy-gradient step on it; then forget it."""
+        """
+        After a training episode, one policy-gradient step on it; an evaluation episode is
+        kept for :meth:`end_evaluation` when ``learn_from_eval``.
+        """
         metrics = {}
+        episode = (self._obs, self._actions, self._rewards)
         if train and self._rewards:
-            metrics = self._learn()
+            metrics = self._learn(*episode)
+        elif not train and self._rewards and self.config.learn_from_eval:
+            self._eval_episodes.append(episode)
         self._obs, self._actions, self._rewards = [], [], []
         return metrics
 
-    def _learn(self) -> Dict[str, torch.Tensor]:
-        obs = torch.as_tensor(np.stack(self._obs), device=self.device)
-        actions = torch.as_tensor(np.stack(self._actions), device=self.device)
-        returns = torch.as_tensor(returns_to_go(self._rewards, self.config.discount),
+    def end_evaluation(self) -> Dict[str, torch.Tensor]:
+        """After an evaluation phase: one gradient step per kept episode, in order."""
+        metrics = {}
+        episodes, self._eval_episodes = self._eval_episodes, []
+        for episode in episodes:
+            metrics = self._learn(*episode)
+        return metrics
+
+    def _learn(self, obs, actions, rewards) -> Dict[str, torch.Tensor]:
+        obs = torch.as_tensor(np.stack(obs), device=self.device)
+        actions = torch.as_tensor(np.stack(actions), device=self.device)
+        returns = torch.as_tensor(returns_to_go(rewards, self.config.discount),
                                   dtype=torch.float32, device=self.device)
         log_prob = self.policy.distribution(obs).log_prob(actions).sum(-1)
         loss = -(returns * log_prob).sum()

@@ -4,7 +4,8 @@ One gradient step of :meth:`TD3.update`:
 
 1. sample a minibatch (s, a, r, s', not_done) from the replay buffer;
 2. target action  a' = clip(pi'(s') + clip(eps, -c, c), low, high), eps ~ N(0, sigma^2)
-   (target policy smoothing; sigma and c are fractions of the action half-width);
+   (target policy smoothing; sigma and c in action units, as in the paper-era code, or
+   fractions of the action half-width with ``noise_scale='scaled'``);
 3. target          y = r + gamma * not_done * min_i Q'_i(s', a')   (clipped double Q);
 4. critic loss     sum_i MSE(Q_i(s, a), y), one optimizer over all critics;
 5. every ``policy_delay``-th update: actor loss -mean Q_1(s, pi(s)), then Polyak-average every
@@ -46,13 +47,17 @@ class TD3Config:
     hidden: Tuple[int, ...] = (400, 300)
     """Hidden widths of the actor and of each critic."""
     expl_noise: float = 0.1
-    """Exploration noise std (fraction of the action half-width) of :meth:`TD3.act`."""
+    """Exploration noise std of :meth:`TD3.act` (see :attr:`noise_scale`)."""
     twin_critics: bool = True
     """Two critics and the minimum of their targets (clipped double Q-learning)."""
     target_noise: float = 0.2
-    """Target policy smoothing noise std (fraction of the action half-width); 0 = none."""
+    """Target policy smoothing noise std (see :attr:`noise_scale`); 0 = none."""
     noise_clip: float = 0.5
-    """Clip of the smoothing noise (fraction of the action half-width)."""
+    """Clip of the smoothing noise (see :attr:`noise_scale`)."""
+    noise_scale: str = 'absolute'
+    """``'absolute'``: the three noise sizes are in action units, as in the paper-era
+    reference (sfujim/TD3, 2018: ``normal(0, 0.1)``, ``normal(0, 0.2).clamp(-0.5, 0.5)``);
+    ``'scaled'``: fractions of the action half-width (the later reference, and ours before)."""
     policy_delay: int = 2
     """Critic updates per actor and target update."""
 
@@ -97,7 +102,10 @@ class TD3:
                                                config.lr)
         # Target smoothing noise is drawn on the device, from the algorithm's own stream.
         self.noise_generator = torch.Generator(self.device).manual_seed(seed + 1)
-        self.action_scale = self.actor.action_scale
+        # The unit of the noise sizes: 1 (absolute) or the action half-width (scaled).
+        half_width = (self.high - self.low) / 2
+        self._noise_unit = half_width if config.noise_scale == 'scaled' else np.ones_like(half_width)
+        self.noise_unit = torch.as_tensor(self._noise_unit, device=self.device)
         self.action_low = torch.as_tensor(self.low, device=self.device)
         self.action_high = torch.as_tensor(self.high, device=self.device)
         #: Gradient steps so far; its phase decides the delayed actor updates.
@@ -117,7 +125,7 @@ class TD3:
         obs = torch.as_tensor(np.ravel(obs), dtype=torch.float32, device=self.device)
         action = self.actor(obs.unsqueeze(0))[0].cpu().numpy()
         if explore:
-            scale = self.config.expl_noise * (self.high - self.low) / 2
+            scale = self.config.expl_noise * self._noise_unit
             action = np.clip(action + rng.normal(0.0, scale), self.low, self.high)
         return action.astype(np.float32)
 
@@ -130,8 +138,8 @@ class TD3:
         next_actions = self.actor_target(next_obs)
         if self.config.target_noise > 0:
             noise = torch.randn(next_actions.shape, generator=self.noise_generator,
-                                device=self.device) * (self.config.target_noise * self.action_scale)
-            limit = self.config.noise_clip * self.action_scale
+                                device=self.device) * (self.config.target_noise * self.noise_unit)
+            limit = self.config.noise_clip * self.noise_unit
             noise = noise.clamp(-limit, limit)
             next_actions = (next_actions + noise).clamp(self.action_low, self.action_high)
         next_q = torch.stack([q(next_obs, next_actions) for q in self.critic_targets]).min(0).values

@@ -69,7 +69,8 @@ class TrainerNode(Node):
         if config.torch_threads > 0:
             torch.set_num_threads(config.torch_threads)
         self.loop = TrainingLoop(config, on_episode=self._on_episode,
-                                 on_evaluation=self._on_evaluation)
+                                 on_evaluation=self._on_evaluation,
+                                 on_reevaluation=self._on_reevaluation)
         self.config = self.loop.config  # resolved, and perturbed when perturb_seed is set
         self.get_logger().info(
             f'training {self.config.algo} on {self.config.env} for {self.config.total_steps} '
@@ -151,6 +152,14 @@ class TrainerNode(Node):
         self.get_logger().info(
             f'checkpoint {checkpoint_id} at step {env_step}: evaluation mean {mean:.2f} over '
             f'{len(returns)} episodes ({len(blob) / 1e6:.2f} MB published)')
+
+    def _on_reevaluation(self, checkpoint_id, returns, n, env_step):
+        self._evaluation_pub.publish(evaluation_to_msg(
+            Evaluation(checkpoint_id, tuple(returns), reevaluation=n)))
+        mean = sum(returns) / len(returns)
+        self.get_logger().info(
+            f'restored checkpoint {checkpoint_id} re-evaluated at step {env_step} '
+            f'(re-evaluation {n}): mean {mean:.2f} over {len(returns)} episodes')
 
     # -- revert service (executor thread) ---------------------------------------------------
 

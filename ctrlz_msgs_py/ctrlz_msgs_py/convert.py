@@ -19,6 +19,7 @@ from .records import (
 )
 
 _LABEL = re.compile(r'^checkpoint/(0|[1-9][0-9]{0,17})$')
+_REEVALUATION_LABEL = re.compile(r'^reevaluation/([1-9][0-9]{0,8})$')
 
 
 def checkpoint_label(checkpoint_id: int) -> str:
@@ -64,11 +65,32 @@ def episode_return_from_msg(msg: Float64) -> EpisodeReturn:
 # -- evaluation -------------------------------------------------------------------------------
 
 def evaluation_to_msg(record: Evaluation) -> Float64MultiArray:
-    """:return: The std_msgs/Float64MultiArray of an evaluation."""
+    """
+    :return: The std_msgs/Float64MultiArray of an evaluation; a re-evaluation has a second
+        dim of size 1 labelled ``reevaluation/<n>`` (the data's shape is then M x 1).
+    """
     msg = Float64MultiArray()
     _layout(msg, record.checkpoint_id, len(record.returns))
+    if record.reevaluation:
+        msg.layout.dim.append(MultiArrayDimension(
+            label=f'reevaluation/{int(record.reevaluation)}', size=1, stride=1))
     msg.data = array.array('d', record.returns)
     return msg
+
+
+def parse_reevaluation_label(layout) -> int:
+    """
+    :return: n of a ``reevaluation/<n>`` label in ``dim[1]``, or 0 when there is no dim[1].
+    :raises ContractError: If dim[1] exists with another label.
+    """
+    if len(layout.dim) < 2:
+        return 0
+    label = layout.dim[1].label
+    match = _REEVALUATION_LABEL.match(label)
+    if not match:
+        raise ContractError(f'bad dim[1] label {label[:64]!r}: expected "reevaluation/<n>", '
+                            'n >= 1')
+    return int(match.group(1))
 
 
 def evaluation_from_msg(msg: Float64MultiArray, *, max_returns: int = 100_000) -> Evaluation:
@@ -81,11 +103,13 @@ def evaluation_from_msg(msg: Float64MultiArray, *, max_returns: int = 100_000) -
     :raises ContractError: On a bad label, no returns, too many, or a non-finite return.
     """
     checkpoint_id = parse_checkpoint_label(msg.layout)
+    reevaluation = parse_reevaluation_label(msg.layout)
     if len(msg.data) > max_returns:
         raise ContractError(
             f'evaluation of checkpoint {checkpoint_id} has {len(msg.data)} returns, more than '
             f'the limit {max_returns}')
-    return Evaluation(checkpoint_id=checkpoint_id, returns=tuple(msg.data))
+    return Evaluation(checkpoint_id=checkpoint_id, returns=tuple(msg.data),
+                      reevaluation=reevaluation)
 
 
 # -- checkpoint -------------------------------------------------------------------------------

@@ -42,9 +42,14 @@ class Evaluation:
     checkpoint_id: int
     #: The evaluation episodes' returns, in the order they were run.
     returns: Tuple[float, ...]
+    #: 0 for the evaluation that comes with a new checkpoint; n >= 1 for the n-th
+    #: re-evaluation of an earlier checkpoint after a revert to it (``layout.dim[1].label ==
+    #: 'reevaluation/<n>'``), whose returns the supervisor pools into that checkpoint's record.
+    reevaluation: int = 0
 
     def __post_init__(self):
         _check_id(self.checkpoint_id)
+        _check_id(self.reevaluation, 'reevaluation')
         try:
             returns = tuple(float(r) for r in self.returns)
         except (TypeError, ValueError) as exc:

@@ -73,6 +73,8 @@ class Record:
     :ivar mean: Their mean, as :func:`ctrlz_ros.statistics.moments` computes it.
     :ivar env_step: The trainer's environment step at the checkpoint, if known.
     :ivar stamp: When the evaluation was received, in seconds (any clock; 0 if unknown).
+    :ivar reevaluations: How many re-evaluations (after reverts to it) are pooled into
+        ``returns``, after the first evaluation's.
     """
 
     checkpoint_id: int
@@ -80,6 +82,7 @@ class Record:
     mean: float
     env_step: Optional[int] = None
     stamp: float = 0.0
+    reevaluations: int = 0
 
     def __post_init__(self):
         # Frozen means immutable: coerce the fields and make the array read-only, so a record
@@ -92,6 +95,7 @@ class Record:
         if self.env_step is not None:
             object.__setattr__(self, 'env_step', int(self.env_step))
         object.__setattr__(self, 'stamp', float(self.stamp))
+        object.__setattr__(self, 'reevaluations', int(self.reevaluations))
 
     @classmethod
     def from_returns(cls, checkpoint_id: int, returns, env_step: Optional[int] = None,
@@ -111,7 +115,8 @@ class Record:
                 and np.array_equal(self.returns, other.returns)
                 and self.mean == other.mean
                 and self.env_step == other.env_step
-                and self.stamp == other.stamp)
+                and self.stamp == other.stamp
+                and self.reevaluations == other.reevaluations)
 
     __hash__ = None
 
@@ -182,7 +187,8 @@ class History:
         """
         history = cls(policy, k)
         for record in sorted(records, key=lambda r: r.checkpoint_id):
-            history.add(record.checkpoint_id, record.returns, record.env_step, record.stamp)
+            history.add(record.checkpoint_id, record.returns, record.env_step, record.stamp,
+                        reevaluations=record.reevaluations)
         if last_id is not None:
             last_id = _check_id(last_id)
             if history._last_id is None or last_id > history._last_id:
@@ -285,7 +291,7 @@ class History:
     # -- changes -----------------------------------------------------------------------------
 
     def add(self, checkpoint_id: int, returns, env_step: Optional[int] = None,
-            stamp: float = 0.0) -> List[int]:
+            stamp: float = 0.0, *, reevaluations: int = 0) -> List[int]:
         """
         Add a checkpoint's evaluation.
 
@@ -295,6 +301,7 @@ class History:
         :param returns: Its evaluation's episode returns, 1-D, finite.
         :param env_step: The trainer's environment step at the checkpoint, if known.
         :param stamp: When the evaluation was received, in seconds.
+        :param reevaluations: Re-evaluations already pooled into ``returns`` (a reload).
         :return: The ids evicted by ``'best_k'`` (possibly ``[checkpoint_id]`` itself), else
             ``[]``.
         :raises TypeError: If ``checkpoint_id`` is not an integer.
@@ -314,7 +321,7 @@ class History:
                 'increase')
         returns = validate_returns(returns)
         mean, variance = moments(returns)
-        record = Record(checkpoint_id, returns, mean, env_step, stamp)
+        record = Record(checkpoint_id, returns, mean, env_step, stamp, reevaluations)
 
         # Everything is validated: from here on nothing can fail but memory.
         self._append_row(record, variance)
@@ -324,6 +331,43 @@ class History:
         if self._policy == 'best_k' and self._size > self._k:
             return [self._evict_worst()]
         return []
+
+    def pool(self, checkpoint_id: int, returns) -> Record:
+        """
+        Pool a re-evaluation of a held checkpoint into its record: its returns become the
+        earlier ones followed by these, and its mean and variance follow (the winner's-curse
+        guard: a lucky first evaluation is diluted by a fresh one of the same policy).
+
+        On any error nothing changes.
+
+        :return: The new record (``best_k`` evicts nothing here: the count is unchanged; a
+            lowered mean only makes the checkpoint the first to go later).
+        :raises KeyError: If the checkpoint is not held.
+        :raises ctrlz_ros.statistics.ReturnsError: If the returns are invalid.
+        """
+        old = self.get(checkpoint_id)
+        combined = np.concatenate([old.returns, validate_returns(returns)])
+        combined = validate_returns(combined)
+        mean, variance = moments(combined)
+        record = Record(old.checkpoint_id, combined, mean, old.env_step, old.stamp,
+                        old.reevaluations + 1)
+        row = int(np.searchsorted(self._ids[:self._size], old.checkpoint_id))
+        count = combined.size
+        if count > self._previous.shape[1]:
+            self._grow_width(max(count, 2 * self._previous.shape[1]))
+        sorted_returns = np.sort(combined)
+        self._previous[row, :count] = sorted_returns
+        self._previous[row, count:] = np.nan
+        self._counts[row] = count
+        self._means[row] = mean
+        self._variances[row] = variance
+        keep = self._pooled_rows != row
+        values, rows = self._pooled_values[keep], self._pooled_rows[keep]
+        where = np.searchsorted(values, sorted_returns, side='right')
+        self._pooled_values = np.insert(values, where, sorted_returns)
+        self._pooled_rows = np.insert(rows, where, row)
+        self._records[old.checkpoint_id] = record
+        return record
 
     def _append_row(self, record: Record, variance: float) -> None:
         count = record.returns.size

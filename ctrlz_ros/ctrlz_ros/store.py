@@ -223,6 +223,7 @@ class HistoryStore:
             'mean': record.mean,
             'env_step': record.env_step,
             'stamp': record.stamp,
+            'reevaluations': record.reevaluations,
         }
         self._write(path, json.dumps(document, allow_nan=False).encode())
         return path
@@ -394,6 +395,10 @@ class HistoryStore:
         stamp = document.get('stamp', 0.0)
         if isinstance(stamp, bool) or not isinstance(stamp, (int, float)):
             raise ValueError(f'stamp {stamp!r} is not a number')
+        reevaluations = document.get('reevaluations', 0)
+        if isinstance(reevaluations, bool) or not isinstance(reevaluations, int) \
+                or reevaluations < 0:
+            raise ValueError(f'reevaluations {reevaluations!r} is not an integer >= 0')
         # The mean is recomputed, never trusted: the history ranks checkpoints by it.
         mean = moments(returns)[0]
         stored_mean = document.get('mean')
@@ -402,7 +407,7 @@ class HistoryStore:
             problems.append(
                 f'{path}: stored mean {stored_mean!r} disagrees with the returns\' mean {mean!r}; '
                 'using the latter')
-        return Record(checkpoint_id, returns, mean, env_step, float(stamp))
+        return Record(checkpoint_id, returns, mean, env_step, float(stamp), reevaluations)
 
 
 def _id(checkpoint_id) -> int:

@@ -19,7 +19,7 @@ from ctrlz_msgs_py.records import (
 import numpy as np
 
 from .decision import Decision, decide
-from .history import DuplicateCheckpointError, History, HistoryError
+from .history import DuplicateCheckpointError, History, HistoryError, Record
 from .statistics import ReturnsError
 from .store import HistoryStore
 
@@ -82,6 +82,8 @@ class Supervision:
         self._blobs: Dict[int, bytes] = {}
         self._with_weights: set = set()
         self.evaluations = 0
+        #: Re-evaluations pooled into a checkpoint's record (the winner's-curse guard).
+        self.reevaluations = 0
         self.reverts = 0
         self.failed_reverts = 0
         self.dropped = 0
@@ -106,7 +108,7 @@ class Supervision:
             records, self.history.policy, self.history.k,
             last_id=last_id if isinstance(last_id, int) else None)
         self._with_weights = set(with_checkpoint) & set(self.history.ids())
-        for name in ('evaluations', 'reverts', 'failed_reverts', 'dropped'):
+        for name in ('evaluations', 'reevaluations', 'reverts', 'failed_reverts', 'dropped'):
             value = state.get(name, 0)
             setattr(self, name, int(value) if isinstance(value, (int, float)) else 0)
         self.last_revert_target = state.get('last_revert_target')
@@ -119,7 +121,8 @@ class Supervision:
     def _save_state(self):
         if self.store is not None:
             self.store.save_state(self.namespace, {
-                'evaluations': self.evaluations, 'reverts': self.reverts,
+                'evaluations': self.evaluations, 'reevaluations': self.reevaluations,
+                'reverts': self.reverts,
                 'failed_reverts': self.failed_reverts, 'dropped': self.dropped,
                 'last_revert_target': self.last_revert_target,
                 'last_id': self.history.last_id,
@@ -152,6 +155,9 @@ class Supervision:
             unchanged.
         """
         cid = evaluation.checkpoint_id
+        if evaluation.reevaluation:
+            raise self.drop(f'evaluation of checkpoint {cid} dropped: it is re-evaluation '
+                            f'{evaluation.reevaluation} (use on_reevaluation)')
         returns = np.asarray(evaluation.returns, dtype=np.float64)
         if cid in self.history and np.array_equal(self.history.get(cid).returns, returns):
             raise Dropped(f'evaluation of checkpoint {cid} already recorded', replay=True)
@@ -183,6 +189,35 @@ class Supervision:
                                    reason=decision.reason, trigger_id=cid)
         self._save_state()
         return decision
+
+    def on_reevaluation(self, evaluation: Evaluation) -> Record:
+        """
+        Pool a re-evaluation of a held checkpoint (made by the trainer right after a revert to
+        it) into that checkpoint's record. No test is run: the policy evaluated is the
+        checkpoint itself. The n-th re-evaluation is pooled once; a replay of one already
+        pooled is dropped quietly.
+
+        :return: The checkpoint's record with the pooled returns.
+        :raises Dropped: For a checkpoint not held, a replay, or invalid returns.
+        """
+        cid, n = evaluation.checkpoint_id, evaluation.reevaluation
+        if cid not in self.history:
+            last = self.history.last_id
+            if last is not None and cid <= last:  # evicted by best_k: nothing to pool into
+                raise Dropped(f're-evaluation {n} of checkpoint {cid}: no longer held',
+                              replay=True)
+            raise self.drop(f're-evaluation {n} of checkpoint {cid} dropped: unknown checkpoint')
+        if n <= self.history.get(cid).reevaluations:
+            raise Dropped(f're-evaluation {n} of checkpoint {cid} already pooled', replay=True)
+        try:
+            record = self.history.pool(cid, evaluation.returns)
+        except ReturnsError as exc:
+            raise self.drop(f're-evaluation dropped: {exc}') from None
+        self.reevaluations += 1
+        if self.store is not None:
+            self.store.save_evaluation(self.namespace, record)
+        self._save_state()
+        return record
 
     def on_checkpoint(self, label_id: int, blob: bytes) -> int:
         """
@@ -302,6 +337,7 @@ class Supervision:
             message = (f'no evaluation for {now - self.last_evaluation_stamp:.0f} s '
                        f'(trainer stopped?); ' + message)
         extra = (('weights', str(len(self._with_weights))),
+                 ('reevaluations', str(self.reevaluations)),
                  ('last_problem', self.last_problem))
         return SupervisorStatus(
             namespace=self.namespace, level=level, message=message,

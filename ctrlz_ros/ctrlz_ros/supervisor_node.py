@@ -199,6 +199,13 @@ class SupervisorNode(Node):
         supervision = self._supervisions[ns]
         try:
             evaluation = evaluation_from_msg(msg, max_returns=self._param('max_returns'))
+            if evaluation.reevaluation:
+                record = supervision.on_reevaluation(evaluation)
+                self.get_logger().info(
+                    f'{ns or "/"}: re-evaluation {evaluation.reevaluation} of checkpoint '
+                    f'{record.checkpoint_id} pooled: mean {record.mean:.2f} over '
+                    f'{record.returns.size} returns')
+                return
             decision = supervision.on_evaluation(evaluation, stamp=time.monotonic())
         except ContractError as exc:
             self._report(ns, supervision.drop(f'evaluation dropped: {exc}'))
