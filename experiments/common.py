@@ -11,6 +11,7 @@ in a registry, so :func:`stop_all` can stop what is left on Ctrl-C or an error.
 
 from dataclasses import dataclass, fields
 import csv
+import fcntl
 import json
 import math
 import os
@@ -19,6 +20,7 @@ import re
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
@@ -323,27 +325,46 @@ def install_signal_handlers() -> None:
 
 
 class DomainPool:
-    """ROS domain ids for pairs running at the same time; never one id to two live pairs."""
+    """
+    ROS domain ids for pairs running at the same time; never one id to two live pairs, on the
+    whole machine: each id in use holds an exclusive ``flock`` on
+    ``<tempdir>/ctrlz-domains/<id>.lock``, so two runners (a grid and a test's tiny grid, the
+    demo beside a grid) skip each other's ids; the kernel releases the lock if a runner dies.
+    """
 
     def __init__(self, low: int = DOMAIN_RANGE[0], high: int = DOMAIN_RANGE[1]):
         if not 0 <= low <= high <= 232:
             raise ValueError(f'domain range {low}..{high} is not within 0..232')
         ids = list(range(low, high + 1))
-        offset = os.getpid() % len(ids)  # two runners at once are unlikely to collide
+        offset = os.getpid() % len(ids)  # spread the first choices of runners started at once
         self._free = ids[offset:] + ids[:offset]
+        self._held: Dict[int, int] = {}  # domain -> fd of its lock file
         self._lock = threading.Lock()
+        self._dir = Path(tempfile.gettempdir()) / 'ctrlz-domains'
 
     def __len__(self):
         return len(self._free)
 
     def acquire(self) -> int:
         with self._lock:
-            if not self._free:
-                raise RuntimeError('no free ROS domain id')
-            return self._free.pop(0)
+            self._dir.mkdir(exist_ok=True)
+            for domain in list(self._free):
+                fd = os.open(self._dir / f'{domain}.lock', os.O_CREAT | os.O_RDWR, 0o666)
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except OSError:  # another runner on this machine has it
+                    os.close(fd)
+                    continue
+                self._free.remove(domain)
+                self._held[domain] = fd
+                return domain
+            raise RuntimeError('no free ROS domain id')
 
     def release(self, domain: int) -> None:
         with self._lock:
+            fd = self._held.pop(domain, None)
+            if fd is not None:
+                os.close(fd)  # closing drops the flock
             self._free.append(domain)
 
 
@@ -359,12 +380,6 @@ def thread_env() -> Dict[str, str]:
     if 'OMP_NUM_THREADS' in os.environ:
         return {}
     return {'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
-
-
-def pick_domain() -> int:
-    """:return: A domain id for a single pair (the demo), from the pid."""
-    low, high = DOMAIN_RANGE
-    return low + os.getpid() % (high - low + 1)
 
 
 @dataclass

@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments.common import (  # noqa: E402
     check_nodes_installed, check_trainer_params, DECISION_RE, evaluation_points,
     install_signal_handlers,
-    log_tail, pick_domain, read_episodes, revert_points, run_pair, running_mean, stop_all, TESTS,
+    log_tail, DomainPool, read_episodes, revert_points, run_pair, running_mean, stop_all, TESTS,
     thread_env,
 )
 
@@ -269,7 +269,8 @@ def main(argv=None) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    domain = pick_domain()
+    pool = DomainPool()  # held for the process's life: no grid beside it takes this id
+    domain = pool.acquire()
     supervisor = {'test': args.test, 'threshold': args.threshold,
                   'store_dir': str((out / 'ctrlz' / 'supervisor').resolve())}
     install_signal_handlers()

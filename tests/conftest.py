@@ -23,16 +23,19 @@ if str(Path(sys.prefix)) not in os.environ.get('AMENT_PREFIX_PATH', '').split(os
     os.environ['AMENT_PREFIX_PATH'] = os.pathsep.join(
         p for p in (sys.prefix, os.environ.get('AMENT_PREFIX_PATH', '')) if p)
 
-# Fast DDS uses ports 7400 + 250 * domain + ..., so domains stay <= 232. Each pytest process
+# Fast DDS uses ports 7400 + 250 * domain + ..., so domains stay <= 232. Tests take 10..139,
+# below the experiment runner's 140..229 (experiments.common.DOMAIN_RANGE), so that a test run
+# beside a running grid never sees (or reverts) the grid's trainers. Each pytest process
 # starts at an offset from its pid so that parallel runs are unlikely to collide.
+TEST_DOMAINS = (10, 139)
 _DOMAINS = itertools.count(os.getpid() * 7)
-
 
 
 @pytest.fixture
 def domain_id():
     """A ROS domain id no other test of this run uses."""
-    return 100 + next(_DOMAINS) % 130
+    low, high = TEST_DOMAINS
+    return low + next(_DOMAINS) % (high - low + 1)
 
 
 def ros_env(domain: int) -> dict:
