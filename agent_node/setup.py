@@ -20,7 +20,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'ctrlz-trainer = agent_node.trainer_node:main',
+            'ctrlz-trainer = agent_node.trainer_main:main',
         ],
     },
 )

@@ -24,21 +24,67 @@ from ctrlz_msgs_py.convert import (
 )
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import ContractError, EpisodeReturn, Evaluation, RevertResult
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import (
+    FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
+)
 from rcl_interfaces.srv import SetParametersAtomically
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.task import Future
 from std_msgs.msg import Float64, Float64MultiArray, UInt8MultiArray
 import torch
 
-from .config import iter_fields, TrainerConfig
+from .config import ALGORITHMS, EVAL_ACTIONS, iter_fields, NOISE_SCALES, OPTIMIZERS, TrainerConfig
 from .loop import TrainingLoop
 
 #: Parameters that may change while training; every other one is fixed for the run.
 MUTABLE = ('progress_period_s',)
+
+_BIG = 2 ** 62  # int64-safe upper bound for counts that have no natural maximum
+#: Ranges shown by ``ros2 param describe`` (and checked by rclpy), mirroring the hard rules of
+#: TrainerConfig.validate, which stays the authority (e.g. it also refuses tau = 0).
+RANGES = {
+    'total_steps': (1, _BIG), 'train_episodes': (1, _BIG), 'eval_episodes': (1, _BIG),
+    'batch_size': (1, _BIG), 'policy_freq': (1, _BIG), 'buffer_size': (1, _BIG),
+    'max_local_checkpoints': (1, _BIG), 'perturb_seed': (-1, _BIG), 'torch_threads': (0, 1024),
+    'tau': (0.0, 1.0), 'expl_noise': (0.0, 1e9), 'policy_noise': (0.0, 1e9),
+    'noise_clip': (0.0, 1e9), 'progress_period_s': (0.001, 1e9),
+}
+CHOICES = {'algo': ALGORITHMS, 'optimizer': OPTIMIZERS, 'eval_actions': EVAL_ACTIONS,
+           'noise_scale': NOISE_SCALES}
+
+
+def describe(name: str, default, help_text: str) -> ParameterDescriptor:
+    """:return: The descriptor of a trainer parameter: its help, range, choices, read-only flag."""
+    descriptor = ParameterDescriptor(description=help_text, read_only=name not in MUTABLE)
+    low, high = RANGES.get(name, (None, None))
+    if isinstance(default, float) and low is not None:
+        descriptor.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                              to_value=float(high))]
+    elif isinstance(default, int) and not isinstance(default, bool) and low is not None:
+        descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
+    if name in CHOICES:
+        descriptor.additional_constraints = 'one of ' + ', '.join(CHOICES[name])
+    return descriptor
+
+
+def _doubles_accept_integers(node: Node, doubles) -> None:
+    """
+    Turn integer overrides of double parameters (``-p lr:=1``) into doubles before declaring.
+
+    rclpy types a parameter by its default and refuses an override of another type, and the
+    command line parses ``1`` as an integer. rclpy has no public hook between parsing the
+    overrides and declaring, hence the one private dict; tests/test_trainer_lifecycle.py
+    checks the behaviour, so an rclpy change shows up there.
+    """
+    overrides = getattr(node, '_parameter_overrides', {})
+    for name in doubles:
+        param = overrides.get(name)
+        if param is not None and param.type_ == Parameter.Type.INTEGER:
+            overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(param.value))
 
 
 class TrainerNode(Node):
@@ -49,9 +95,12 @@ class TrainerNode(Node):
         self._started = False
         # Registered before declaring, so that the initial values are validated too.
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        _doubles_accept_integers(self, [n for n, d, _ in iter_fields() if isinstance(d, float)])
+        # Fixed parameters are read_only: rclpy still applies their overrides at declaration
+        # (it skips the read-only check there) and refuses every later set.
         for name, default, help_text in iter_fields():
             self.declare_parameter(name, list(default) if isinstance(default, tuple) else default,
-                                   ParameterDescriptor(description=help_text))
+                                   describe(name, default, help_text))
         values = {name: self.get_parameter(name).value for name, _, _ in iter_fields()}
         config = TrainerConfig.from_dict(values).validate()
         ns = self.get_namespace()
@@ -130,12 +179,23 @@ class TrainerNode(Node):
                     f'episodes, {self.loop.reverts} reverts, {self.loop.env_step} steps in '
                     f'{elapsed:.1f} s ({self.loop.env_step / elapsed:.1f} steps/s)')
         except Exception as exc:  # a crash in learning must end the process, loudly
-            self.get_logger().fatal(f'training failed: {type(exc).__name__}: {exc}')
-            code = 1
+            if self._interrupted():
+                # Ctrl-C shut the context down under a publish: a stop, not a failure.
+                self.get_logger().debug(f'training stopped by shutdown ({exc})')
+            else:
+                self.get_logger().fatal(f'training failed: {type(exc).__name__}: {exc}')
+                code = 1
         finally:
             self.loop.close()
             self.finished.set_result(code)
-            self._wake.trigger()
+            try:
+                self._wake.trigger()
+            except Exception:  # the context is gone already: nobody is waiting
+                pass
+
+    def _interrupted(self) -> bool:
+        """:return: Whether a stop or a shutdown (Ctrl-C) is under way."""
+        return self._stop.is_set() or not self.context.ok()
 
     def _on_episode(self, record):
         self._episode_pub.publish(episode_return_to_msg(EpisodeReturn(record.ret)))
@@ -211,13 +271,23 @@ def main(args=None):
     except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
         if node is not None:
             raise
-        print(f'ctrlz trainer: {exc}', file=sys.stderr)  # a bad parameter: say which and why
-        code = 2
+        if rclpy.ok():
+            print(f'ctrlz trainer: {exc}', file=sys.stderr)  # a bad parameter: say which and why
+            code = 2
+    except Exception:
+        # rclpy's SIGINT handler shuts the context down at once, and Python raises
+        # KeyboardInterrupt only at the next bytecode: a start-up step that touches the dead
+        # context in between (create_guard_condition, a publisher) fails with RCLError.
+        if rclpy.ok():
+            raise
     finally:
-        if node is not None:
-            node.stop()
-            node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            if node is not None:
+                node.stop()
+                node.destroy_node()
+            rclpy.try_shutdown()
+        except KeyboardInterrupt:  # a second Ctrl-C while cleaning up: leave quietly
+            pass
     return code
 
 

@@ -1,0 +1,134 @@
+"""The trainer's lifecycle as a ROS user meets it: Ctrl-C at any moment, typed read-only parameters.
+
+Every test starts the real trainer (as ``ros2 run`` would) in a domain of its own and sends it a
+real SIGINT, as Ctrl-C in a terminal does.
+"""
+
+import re
+import signal
+import time
+
+from ctrlz_msgs_py import names
+from ctrlz_msgs_py.convert import evaluation_from_msg, revert_request_to_srv, revert_result_from_srv
+from ctrlz_msgs_py.qos import EVALUATION_QOS
+from ctrlz_msgs_py.records import RevertRequest
+import pytest
+from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.srv import SetParametersAtomically
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from std_msgs.msg import Float64MultiArray
+
+from conftest import wait_for
+from test_trainer_ros import params, run_argv
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+# Long evaluation phases (1 training episode, 200 evaluation ones) so a signal or a revert can
+# be aimed at one; the progress line names the phase every 0.2 s.
+PHASED = ('env:=InvertedPendulum-v5', 'algo:=td3', 'hidden:=[16, 16]', 'start_steps:=50',
+          'train_episodes:=1', 'eval_episodes:=200', 'batch_size:=16', 'progress_period_s:=0.2',
+          'total_steps:=10000000')
+
+
+def start_trainer(processes, domain, *extra, ns='/life'):
+    return processes(run_argv('agent_node', 'trainer', '-r', f'__ns:={ns}',
+                              *params(*PHASED, *extra)), domain, name='trainer')
+
+
+def assert_clean_interrupt(trainer, when: str):
+    code = trainer.stop(signal.SIGINT, timeout=30)
+    out = trainer.output()
+    assert code == 0, f'Ctrl-C {when}: exit {code}\n{out[-3000:]}'
+    for bad in ('FATAL', 'Traceback', 'RCLError', 'KeyboardInterrupt'):
+        assert bad not in out, f'Ctrl-C {when}: {bad} in the output\n{out[-3000:]}'
+
+
+def _phase_seen(trainer, phase: str) -> bool:
+    return re.search(rf'episode \d+ \({phase}\)', trainer.output()) is not None
+
+
+@pytest.mark.parametrize('delay', [0.3, 1.2, 2.5])
+def test_ctrl_c_during_start_up_exits_zero(processes, domain_id, delay):
+    trainer = start_trainer(processes, domain_id)
+    time.sleep(delay)
+    # The point is start-up: an interrupt after training began is another test's case.
+    started = 'training td3 on' in trainer.output()
+    assert_clean_interrupt(trainer, f'{delay} s into start-up')
+    if started:
+        pytest.skip(f'the trainer had finished starting within {delay} s on this machine')
+
+
+def test_ctrl_c_during_training_exits_zero_every_time(processes, domain_id):
+    # Repeated, because the old failure (a publish racing the shutdown) hit 2 times in 3.
+    for attempt in range(3):
+        trainer = start_trainer(processes, domain_id, 'train_episodes:=1000', 'eval_episodes:=1',
+                                ns=f'/life{attempt}')
+        wait_for(lambda: re.search(r'episode ([5-9]|\d\d+) \(train\)', trainer.output()), 90,
+                 'training episodes', proc=trainer)
+        assert_clean_interrupt(trainer, f'during training (attempt {attempt + 1})')
+
+
+def test_ctrl_c_during_evaluation_exits_zero(processes, domain_id):
+    trainer = start_trainer(processes, domain_id)
+    wait_for(lambda: _phase_seen(trainer, 'eval'), 90, 'an evaluation phase', proc=trainer)
+    assert_clean_interrupt(trainer, 'during an evaluation phase')
+
+
+def test_ctrl_c_with_a_revert_pending_exits_zero(processes, ros_context):
+    trainer = start_trainer(processes, ros_context.domain_id)
+    node = ros_context.node('life_observer')
+    evaluations = []
+    node.create_subscription(Float64MultiArray, names.evaluation_topic('/life'),
+                             lambda m: evaluations.append(evaluation_from_msg(m)), EVALUATION_QOS)
+    client = node.create_client(SetParametersAtomically, names.revert_service('/life'))
+    wait_for(lambda: evaluations, 120, 'the first evaluation', proc=trainer)
+    # A revert that arrives during an evaluation waits for the phase to end: it is pending.
+    seen = len(re.findall(r'\(eval\)', trainer.output()))
+    wait_for(lambda: len(re.findall(r'\(eval\)', trainer.output())) > seen + 1, 60,
+             'the next evaluation phase', proc=trainer)
+    future = client.call_async(revert_request_to_srv(RevertRequest(evaluations[0].checkpoint_id,
+                                                                   'lifecycle test')))
+    wait_for(future.done, 30, 'the revert response', proc=trainer)
+    result = revert_result_from_srv(future.result())
+    assert result.successful, result.reason
+    assert 'revert applied' not in trainer.output()  # still pending
+    assert_clean_interrupt(trainer, 'with a revert pending')
+
+
+def _call(future, what, proc):
+    wait_for(future.done, 30, what, proc=proc)
+    return future.result()
+
+
+def test_fixed_parameters_are_read_only_with_ranges_and_doubles_take_integers(processes,
+                                                                               ros_context):
+    # lr:=1 and tau:=1 are integer literals for double parameters: accepted as 1.0.
+    trainer = start_trainer(processes, ros_context.domain_id, 'lr:=1', 'tau:=1')
+    node = ros_context.node('param_observer')
+    client = AsyncParameterClient(node, '/life/ctrlz_trainer')
+    wait_for(lambda: client.services_are_ready(), 60, 'the parameter services', proc=trainer)
+
+    values = _call(client.get_parameters(['lr', 'tau']), 'get_parameters', trainer).values
+    assert [(v.type, v.double_value) for v in values] == [(ParameterType.PARAMETER_DOUBLE, 1.0)] * 2
+
+    described = _call(client.describe_parameters(['total_steps', 'tau', 'algo', 'lr',
+                                                  'progress_period_s']),
+                      'describe_parameters', trainer).descriptors
+    by_name = {d.name: d for d in described}
+    assert by_name['total_steps'].read_only and by_name['total_steps'].integer_range[0].from_value == 1
+    assert by_name['tau'].read_only and by_name['tau'].floating_point_range[0].to_value == 1.0
+    assert by_name['algo'].read_only and 'td3' in by_name['algo'].additional_constraints
+    assert by_name['lr'].read_only and 'learning rate' in by_name['lr'].description.lower()
+    assert not by_name['progress_period_s'].read_only
+
+    refused = _call(client.set_parameters([Parameter('lr', value=0.5)]), 'set lr',
+                    trainer).results[0]
+    assert not refused.successful and 'read-only' in refused.reason
+    accepted = _call(client.set_parameters([Parameter('progress_period_s', value=2.0)]),
+                     'set progress_period_s', trainer).results[0]
+    assert accepted.successful, accepted.reason
+    out_of_range = _call(client.set_parameters([Parameter('progress_period_s', value=0.0)]),
+                         'set progress_period_s 0', trainer).results[0]
+    assert not out_of_range.successful
+    assert_clean_interrupt(trainer, 'after the parameter checks')
