@@ -8,7 +8,7 @@ PACKAGES := ctrlz_msgs_py ctrlz_ros agent_node
 PYTEST_ARGS ?=
 DEMO_ARGS ?=
 
-.PHONY: venv install test test-fast bench bench-deps demo supervisor clean
+.PHONY: venv install test test-fast bench bench-deps demo supervisor colcon-venv clean
 
 $(STAMP): requirements.txt constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -39,6 +39,13 @@ bench: bench-deps
 	bash scripts/with_env.sh $(PY) benchmarks/bench_trainer.py
 	bash scripts/with_env.sh $(PY) benchmarks/bench_overhead.py
 
+# colcon in a venv of its own, for tests/test_packaging.py's colcon build (skipped without it).
+colcon-venv: .venv-colcon/bin/colcon
+.venv-colcon/bin/colcon: requirements-dev.txt
+	$(PYTHON) -m venv .venv-colcon
+	.venv-colcon/bin/pip install --quiet -r requirements-dev.txt
+	touch $@
+
 demo: install
 	bash scripts/with_env.sh $(PY) scripts/demo.py $(DEMO_ARGS)
 
@@ -46,4 +53,4 @@ supervisor: install
 	bash scripts/with_env.sh $(VENV)/lib/ctrlz_ros/supervisor
 
 clean:
-	rm -rf $(VENV) build */build */*.egg-info .pytest_cache
+	rm -rf $(VENV) .venv-colcon build */build */*.egg-info .pytest_cache

@@ -13,7 +13,11 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-torch</exec_depend>
-  <exec_depend>python3-gymnasium</exec_depend>
+  <exec_depend>python3-gymnasium-pip</exec_depend>
+  <exec_depend>python3-mujoco-pip</exec_depend>
+  <!-- only for launch/supervised_training.launch.py, which starts a supervisor too -->
+  <exec_depend>ros2launch</exec_depend>
+  <exec_depend>ctrlz_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -9,7 +9,10 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        # `ros2 run agent_node trainer` looks up <prefix>/lib/agent_node/trainer.
+        ('share/' + package_name + '/launch', ['launch/supervised_training.launch.py']),
+        ('share/' + package_name + '/config', ['config/trainer.yaml']),
+        # `ros2 run agent_node trainer` looks up <prefix>/lib/agent_node/trainer (see
+        # ctrlz_ros/setup.py for why there is no setup.cfg).
         ('lib/' + package_name, ['scripts/trainer']),
     ],
     install_requires=['setuptools'],

@@ -12,7 +12,9 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-safetensors</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- safetensors has no rosdep key (neither apt nor -pip): `pip install safetensors`, as
+       requirements.txt does; see the README's "Packaging" section. -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -13,6 +13,11 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <!-- the `ctrlz record` subcommand writes MCAP (pip packages, pulled in by this key) -->
+  <exec_depend>mcap-ros2-support</exec_depend>
+  <!-- only for launch/supervisor.launch.py -->
+  <exec_depend>ros2launch</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -10,8 +10,12 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/launch', ['launch/supervisor.launch.py']),
-        # `ros2 run ctrlz_ros supervisor` looks up <prefix>/lib/ctrlz_ros/supervisor. pip does
-        # not honour setup.cfg's install_scripts, but an executable data file keeps its mode.
+        ('share/' + package_name + '/config', ['config/supervisor.yaml']),
+        # `ros2 run ctrlz_ros supervisor` looks up <prefix>/lib/ctrlz_ros/supervisor: an
+        # executable data file (it keeps its mode) works for pip and colcon alike. There is no
+        # setup.cfg on purpose: its install_scripts=lib/<pkg> would make colcon put the console
+        # scripts there too, as duplicates with the build python's absolute shebang; without
+        # it they go to <prefix>/bin, on PATH.
         ('lib/' + package_name, ['scripts/supervisor']),
     ],
     install_requires=['setuptools'],

@@ -1,0 +1,22 @@
+# Parameters of the ctrlz supervisor, with their defaults (the README's "Supervisor parameters"
+# table says what each one means). Use it as a template:
+#   ros2 run ctrlz_ros supervisor --ros-args --params-file supervisor.yaml
+#   ros2 launch ctrlz_ros supervisor.launch.py params_file:=supervisor.yaml
+# `trainers` is absent on purpose: absent means discovery (every */ctrlz/evaluation on the
+# graph); to supervise a fixed list, add e.g.  trainers: ["/robot1", "/robot2"]
+# (rcl's parameter-file parser refuses an empty sequence, so never write trainers: []).
+/**:
+  ros__parameters:
+    test: mann_whitney
+    threshold: 0.1
+    history: all
+    k: 10
+    store_dir: ''
+    discovery_period_s: 2.0
+    diagnostics_period_s: 1.0
+    revert_attempts: 5
+    revert_backoff_s: 0.5
+    revert_timeout_s: 5.0
+    max_checkpoint_bytes: 268435456
+    max_returns: 100000
+    stale_after_s: 0.0

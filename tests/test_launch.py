@@ -1,0 +1,174 @@
+"""The launch files' parameters and the shipped parameter YAML files.
+
+``launch`` and ``launch_ros`` are not on PyPI, so the launch description itself is built only
+where they are importable (a Jazzy install). Everywhere, the parameter dicts the launch files
+hand to launch_ros (made by :mod:`ctrlz_msgs_py.launch_support`) are checked against Jazzy
+launch_ros's rules for parameter dicts (normalize_parameter_dict / evaluate_parameter_dict,
+restated below from their documented behaviour), and the real nodes start with the shipped
+YAML files plus such a dict written as launch_ros writes it (a ``/**`` params file).
+"""
+
+import importlib.util
+from pathlib import Path
+import signal
+
+from ament_index_python.packages import get_package_share_directory
+from ctrlz_msgs_py.launch_support import load_parameters, parse_argument, typed_overrides
+import pytest
+from rclpy.parameter_client import AsyncParameterClient
+import yaml
+
+from conftest import wait_for
+from test_trainer_ros import run_argv
+
+REPO = Path(__file__).resolve().parents[1]
+SUPERVISOR_YAML = REPO / 'ctrlz_ros' / 'config' / 'supervisor.yaml'
+TRAINER_YAML = REPO / 'agent_node' / 'config' / 'trainer.yaml'
+BUILTIN = {'use_sim_time', 'start_type_description_service'}  # rclpy declares these itself
+
+
+def supervisor_defaults():
+    return {'trainers': [], **load_parameters(SUPERVISOR_YAML)}  # as supervisor.launch.py
+
+
+def launch_ros_accepts(params: dict) -> None:
+    """
+    Raise TypeError where Jazzy's launch_ros would refuse a parameter dict: values must be
+    bool, int, float, str or bytes, or a non-empty sequence of one of bool, int, float, str
+    (ints and floats may mix: they become floats); nested dicts flatten with '.'.
+    """
+    for name, value in params.items():
+        if not isinstance(name, str):
+            raise TypeError(f'parameter name {name!r} is not a string')
+        if isinstance(value, dict):
+            launch_ros_accepts({f'{name}.{k}': v for k, v in value.items()})
+        elif isinstance(value, (list, tuple)):
+            kinds = {type(v) for v in value}
+            if not value or not (len(kinds) == 1 or kinds == {int, float}) \
+                    or not kinds <= {bool, int, float, str}:
+                raise TypeError(f'Expected a non-empty sequence, with items of uniform type. '
+                                f'Got inconsistent input for "{name}"')
+        elif not isinstance(value, (bool, int, float, str, bytes)):
+            raise TypeError(f'unsupported value type {type(value)} for "{name}"')
+
+
+def test_rule_checker_refuses_what_launch_ros_refuses():
+    # The old launch file's default: trainers:='[]' evaluated to an empty list.
+    with pytest.raises(TypeError, match='non-empty sequence'):
+        launch_ros_accepts({'trainers': []})
+    with pytest.raises(TypeError, match='uniform type'):
+        launch_ros_accepts({'hidden': [1, 'a']})
+    with pytest.raises(TypeError):
+        launch_ros_accepts({'x': None})
+    launch_ros_accepts({'a': [1, 2.5], 'b': ('x',), 'c': {'d': 1}})
+
+
+def test_defaults_give_discovery_mode_and_a_dict_launch_ros_accepts():
+    defaults = supervisor_defaults()
+    given = {name: '' for name in defaults}  # every argument left at its default
+    assert typed_overrides(given, defaults) == {}
+    given['trainers'] = '[]'  # the old default, typed explicitly: still discovery
+    assert typed_overrides(given, defaults) == {}
+
+
+def test_explicit_arguments_are_typed_by_the_parameter_defaults():
+    defaults = supervisor_defaults()
+    out = typed_overrides({'trainers': '["/robot1", "robot2"]', 'threshold': '0', 'k': '3',
+                           'test': 'mean', 'store_dir': '/tmp/s', 'revert_backoff_s': '1',
+                           'history': 'best_k'}, defaults)
+    launch_ros_accepts(out)
+    assert out == {'trainers': ['/robot1', 'robot2'], 'threshold': 0.0, 'k': 3, 'test': 'mean',
+                   'store_dir': '/tmp/s', 'revert_backoff_s': 1.0, 'history': 'best_k'}
+    assert isinstance(out['threshold'], float) and isinstance(out['k'], int)
+    for name, text in (('k', '3.5'), ('threshold', 'high'), ('trainers', '/robot1'),
+                       ('revert_attempts', 'true')):
+        with pytest.raises(ValueError, match=name):
+            parse_argument(name, text, defaults[name])
+
+
+def test_every_trainer_argument_types_and_launch_ros_accepts_them():
+    defaults = load_parameters(TRAINER_YAML)
+    out = typed_overrides({'hidden': '[64, 64]', 'lr': '1', 'ctrlz': 'false', 'seed': '4',
+                           'env': 'Hopper-v5', 'output_dir': ''}, defaults)
+    launch_ros_accepts(out)
+    assert out == {'hidden': [64, 64], 'lr': 1.0, 'ctrlz': False, 'seed': 4, 'env': 'Hopper-v5'}
+    launch_ros_accepts({k: v for k, v in defaults.items() if v != []})
+
+
+def test_trainer_yaml_lists_every_trainer_parameter_with_its_default():
+    from agent_node.config import iter_fields
+    expected = {n: list(d) if isinstance(d, tuple) else d for n, d, _ in iter_fields()}
+    assert load_parameters(TRAINER_YAML) == expected
+
+
+def test_yaml_files_ship_in_share_config():
+    for package, name in (('ctrlz_ros', 'supervisor.yaml'), ('agent_node', 'trainer.yaml')):
+        shipped = Path(get_package_share_directory(package)) / 'config' / name
+        assert shipped.read_text() == (REPO / package / 'config' / name).read_text()
+    for package, name in (('ctrlz_ros', 'supervisor.launch.py'),
+                          ('agent_node', 'supervised_training.launch.py')):
+        assert (Path(get_package_share_directory(package)) / 'launch' / name).is_file()
+
+
+def _write_launch_params(path: Path, params: dict) -> Path:
+    # launch_ros hands a parameter dict to the node as a temporary '/**' params file.
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
+    return path
+
+
+def _all_parameters(node, fqn, proc):
+    client = AsyncParameterClient(node, fqn)
+    wait_for(client.services_are_ready, 60, f'{fqn} parameter services', proc=proc)
+    future = client.list_parameters()
+    wait_for(future.done, 30, 'list_parameters', proc=proc)
+    names = [n for n in future.result().result.names if n not in BUILTIN]
+    future = client.get_parameters(names)
+    wait_for(future.done, 30, 'get_parameters', proc=proc)
+    from rclpy.parameter import parameter_value_to_python
+    return {n: parameter_value_to_python(v) for n, v in zip(names, future.result().values)}
+
+
+@pytest.mark.ros
+def test_supervisor_yaml_matches_the_node_and_launch_params_start_it(processes, ros_context,
+                                                                    tmp_path):
+    overrides = typed_overrides({'trainers': '["/robot1", "/robot2"]', 'threshold': '0',
+                                 'k': '4', 'history': 'best_k'}, supervisor_defaults())
+    launch_ros_accepts(overrides)
+    extra = _write_launch_params(tmp_path / 'launch_params.yaml', overrides)
+    sup = processes(run_argv('ctrlz_ros', 'supervisor', '--params-file', SUPERVISOR_YAML,
+                             '--params-file', extra), ros_context.domain_id, name='supervisor')
+    values = _all_parameters(ros_context.node('launch_observer'), '/ctrlz_supervisor', sup)
+    expected = {**load_parameters(SUPERVISOR_YAML), **overrides}
+    assert {k: list(v) if isinstance(v, list) else v for k, v in values.items()} == expected
+    assert sup.stop(signal.SIGINT) == 0
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_trainer_starts_with_the_shipped_yaml(processes, domain_id, tmp_path):
+    extra = _write_launch_params(tmp_path / 'launch_params.yaml', typed_overrides(
+        {'total_steps': '300', 'ctrlz': 'false', 'hidden': '[16]'}, load_parameters(TRAINER_YAML)))
+    trainer = processes(run_argv('agent_node', 'trainer', '--params-file', TRAINER_YAML,
+                                 '--params-file', extra), domain_id, name='trainer')
+    trainer.proc.wait(120)
+    assert trainer.proc.returncode == 0, trainer.output()
+    assert 'budget of 300 steps reached' in trainer.output()
+
+
+@pytest.mark.skipif(importlib.util.find_spec('launch_ros') is None,
+                    reason='launch_ros is not installed (not on PyPI); a Jazzy install has it')
+def test_launch_descriptions_build():  # pragma: no cover - runs only in a Jazzy install
+    from launch import LaunchContext
+    from launch.actions import DeclareLaunchArgument
+    for package, name in (('ctrlz_ros', 'supervisor.launch.py'),
+                          ('agent_node', 'supervised_training.launch.py')):
+        path = Path(get_package_share_directory(package)) / 'launch' / name
+        spec = importlib.util.spec_from_file_location(name.replace('.', '_'), path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        description = module.generate_launch_description()
+        args = {a.name for a in description.entities if isinstance(a, DeclareLaunchArgument)}
+        assert 'params_file' in args
+        context = LaunchContext()
+        for entity in description.entities:
+            entity.visit(context)  # declares defaults; the OpaqueFunction builds the nodes

@@ -1,0 +1,123 @@
+"""Packaging: what ``ros2 run``, ``rosdep`` and ``colcon`` see of the three packages.
+
+The colcon test builds the packages in a temporary workspace with colcon (``make colcon-venv``
+installs it in a venv of its own, so the build python differs from the run python, as in the
+issue's report) and starts the nodes from ``install/`` as ``ros2 run`` does.
+"""
+
+import os
+from pathlib import Path
+import shutil
+import signal
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+from ament_index_python.packages import get_package_prefix
+import pytest
+
+from conftest import NodeProcess, ros_env, wait_for
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGES = ('ctrlz_msgs_py', 'ctrlz_ros', 'agent_node')
+EXECUTABLES = {'ctrlz_msgs_py': set(), 'ctrlz_ros': {'supervisor'}, 'agent_node': {'trainer'}}
+
+# Dependency keys checked against rosdistro's rosdep/python.yaml (2026-08 snapshot) or Jazzy's
+# package list. A key not here needs the same check (and, failing it, a README note and a
+# comment in package.xml, like safetensors).
+ROS_PACKAGES = {'rclpy', 'std_msgs', 'diagnostic_msgs', 'rcl_interfaces', 'ament_index_python',
+                'ros2launch', 'ctrlz_msgs_py', 'ctrlz_ros'}
+ROSDEP_KEYS = {'python3-numpy', 'python3-yaml', 'python3-torch', 'python3-gymnasium-pip',
+               'python3-mujoco-pip', 'python3-pytest', 'mcap-ros2-support'}
+
+
+def colcon() -> str:
+    found = os.environ.get('CTRLZ_COLCON') or shutil.which('colcon')
+    local = REPO / '.venv-colcon' / 'bin' / 'colcon'
+    return found or (str(local) if local.exists() else '')
+
+
+@pytest.mark.parametrize('package', PACKAGES)
+def test_package_xml_dependencies_are_known_rosdep_keys(package):
+    root = ET.parse(REPO / package / 'package.xml').getroot()
+    keys = {e.text.strip() for e in root if e.tag.endswith('depend')}
+    assert keys, 'no dependencies read'
+    unknown = keys - ROS_PACKAGES - ROSDEP_KEYS
+    assert not unknown, f'{package}: not a vetted rosdep key: {sorted(unknown)}'
+
+
+@pytest.mark.parametrize('package', PACKAGES)
+def test_pip_install_lays_out_only_the_ros2_run_executables(package):
+    lib = Path(get_package_prefix(package)) / 'lib' / package
+    found = {p.name for p in lib.iterdir()} if lib.is_dir() else set()
+    assert found == EXECUTABLES[package]
+    for name in found:
+        assert os.access(lib / name, os.X_OK)
+        assert (lib / name).read_text().startswith('#!/usr/bin/env python3')
+    share = Path(get_package_prefix(package)) / 'share' / package
+    assert (share / 'package.xml').is_file()
+
+
+def _sourced(install: Path, command: str) -> list:
+    # As a user does: source the workspace, with the python that has rclpy first on PATH.
+    return ['bash', '-c', f'source {install}/setup.bash && exec {command}']
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_colcon_build_and_ros2_run_from_install(tmp_path, domain_id):
+    exe = colcon()
+    if not exe:
+        pytest.skip('colcon not found: run `make colcon-venv` (or set CTRLZ_COLCON, or put '
+                    'colcon on PATH) to run the colcon build test')
+    src = tmp_path / 'ws' / 'src'
+    for package in PACKAGES:
+        shutil.copytree(REPO / package, src / package,
+                        ignore=shutil.ignore_patterns('build', '*.egg-info', '__pycache__'))
+    env = dict(os.environ)
+    env.pop('AMENT_PREFIX_PATH', None)  # only the workspace, not the venv's copy
+    build = subprocess.run([exe, 'build', '--event-handlers', 'console_cohesion-'],
+                           cwd=tmp_path / 'ws', env=env, capture_output=True, text=True,
+                           timeout=600)
+    assert build.returncode == 0, build.stdout[-3000:] + build.stderr[-3000:]
+    install = tmp_path / 'ws' / 'install'
+    for package in PACKAGES:
+        lib = install / package / 'lib' / package
+        found = {p.name for p in lib.iterdir() if p.is_file()} if lib.is_dir() else set()
+        assert found == EXECUTABLES[package], f'{package}: lib holds {sorted(found)}'
+        assert (install / package / 'share' / package / 'package.xml').is_file()
+    assert (install / 'ctrlz_ros' / 'bin' / 'ctrlz-supervisor').is_file()
+    assert (install / 'ctrlz_ros' / 'share' / 'ctrlz_ros' / 'config' / 'supervisor.yaml').is_file()
+    assert (install / 'agent_node' / 'share' / 'agent_node' / 'launch'
+            / 'supervised_training.launch.py').is_file()
+
+    run_env = ros_env(domain_id)
+    run_env.pop('AMENT_PREFIX_PATH', None)
+    where = subprocess.run(_sourced(install, f'{sys.executable} -c "'
+                                    'from ament_index_python.packages import get_package_prefix;'
+                                    'import ctrlz_ros; print(get_package_prefix(\'ctrlz_ros\'));'
+                                    'print(ctrlz_ros.__file__)"'),
+                           env=run_env, capture_output=True, text=True, timeout=60)
+    assert where.returncode == 0, where.stderr
+    prefix, module = where.stdout.split()
+    assert Path(prefix) == install / 'ctrlz_ros' and module.startswith(str(install))
+
+    # ros2 run ctrlz_ros supervisor, from install/, with the shipped params file.
+    params = install / 'ctrlz_ros' / 'share' / 'ctrlz_ros' / 'config' / 'supervisor.yaml'
+    sup = NodeProcess(_sourced(install, f'{install}/ctrlz_ros/lib/ctrlz_ros/supervisor --ros-args '
+                                        f'--params-file {params} -p threshold:=0.2'),
+                      domain_id, tmp_path / 'supervisor.log', env=run_env)
+    try:
+        wait_for(lambda: 'supervising every trainer found' in sup.output(), 60,
+                 'the supervisor from install/', proc=sup)
+        assert 'threshold=0.2' in sup.output()
+    finally:
+        code = sup.stop(signal.SIGINT)
+    assert code == 0, sup.output()
+    trainer = subprocess.run(
+        _sourced(install, f'{install}/agent_node/lib/agent_node/trainer --ros-args --params-file '
+                          f'{install}/agent_node/share/agent_node/config/trainer.yaml '
+                          '-p total_steps:=300 -p ctrlz:=false -p hidden:="[16]"'),
+        env=run_env, capture_output=True, text=True, timeout=180)
+    assert trainer.returncode == 0, trainer.stdout[-2000:] + trainer.stderr[-2000:]
+    assert 'budget of 300 steps reached' in trainer.stdout + trainer.stderr
