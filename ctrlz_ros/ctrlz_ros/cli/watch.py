@@ -1,0 +1,159 @@
+"""``ctrlz watch``: a live view of the supervised trainers, with decisions as they happen.
+
+Events come from sources, each a subscription that feeds :class:`DecisionFeed`: for now the
+supervisor's ``/diagnostics`` (whose counters change when it decides) and every trainer's
+evaluations. A supervisor decision topic, when the contract gets one, is one more source:
+add a function to :data:`SOURCES` that subscribes to it and calls ``feed.decision(...)``.
+"""
+
+import datetime
+import sys
+import threading
+import time
+
+from ctrlz_msgs_py import names
+from ctrlz_msgs_py.convert import evaluation_from_msg
+from ctrlz_msgs_py.qos import EVALUATION_QOS
+from ctrlz_msgs_py.records import ContractError
+
+from .status import LEVELS, render, StatusListener
+
+
+class DecisionFeed:
+    """Turns successive statuses and evaluations into event lines (pure: no ROS)."""
+
+    def __init__(self, clock=None, keep: int = 200):
+        self._clock = clock or (lambda: datetime.datetime.now().strftime('%H:%M:%S'))
+        self._last = {}
+        self._lock = threading.Lock()
+        self.events = []
+        self._keep = keep
+
+    def _emit(self, text: str):
+        self.events.append(f'{self._clock()} {text}')
+        del self.events[:-self._keep]
+
+    def status(self, status, extra=None) -> None:
+        """A supervisor's status for one namespace: emit what changed since the last one."""
+        extra = dict(status.extra if extra is None else extra)
+        ns = status.namespace or '/'
+        with self._lock:
+            before = self._last.get(status.namespace)
+            self._last[status.namespace] = status
+            if before is None:
+                self._emit(f'{ns}: supervised, {status.checkpoints} checkpoints, '
+                           f'{status.reverts} reverts, test {status.test} threshold '
+                           f'{status.threshold:g}')
+                return
+            if status.evaluations > before.evaluations and status.last_checkpoint is not None:
+                rho = '-' if status.last_min_rho is None else f'{status.last_min_rho:.3g}'
+                verdict = ('REVERT' if status.reverts > before.reverts
+                           or status.last_revert_target != before.last_revert_target
+                           else 'keep')
+                self._emit(f'{ns}: decision on checkpoint {status.last_checkpoint}: min rho '
+                           f'{rho} vs threshold {status.threshold:g} -> {verdict}')
+            if status.reverts > before.reverts:
+                self._emit(f'{ns}: revert to checkpoint {status.last_revert_target} accepted '
+                           f'by the trainer ({status.reverts} so far)')
+            if status.failed_reverts > before.failed_reverts:
+                problem = extra.get('last_problem', '') or status.message
+                self._emit(f'{ns}: revert FAILED ({problem})')
+            if status.level != before.level:
+                self._emit(f'{ns}: level {LEVELS.get(status.level, status.level)}: '
+                           f'{status.message}')
+
+    def evaluation(self, namespace: str, evaluation) -> None:
+        """An evaluation a trainer published."""
+        mean = sum(evaluation.returns) / len(evaluation.returns)
+        kind = f're-evaluation {evaluation.reevaluation}' if evaluation.reevaluation else \
+            'evaluation'
+        with self._lock:
+            self._emit(f'{namespace or "/"}: {kind} of checkpoint {evaluation.checkpoint_id}: '
+                       f'mean {mean:.2f} over {len(evaluation.returns)} episodes')
+
+    def decision(self, namespace: str, text: str) -> None:
+        """A decision read from a dedicated decision topic (for a future source)."""
+        with self._lock:
+            self._emit(f'{namespace or "/"}: {text}')
+
+    def drain(self, since: int):
+        with self._lock:
+            return self.events[since:], len(self.events)
+
+
+def _diagnostics_source(session, feed, state):
+    state['listener'] = StatusListener(
+        session.node, on_status=lambda s, msg: feed.status(s, {v.key: v.value for v in msg.values}))
+
+
+def _evaluations_source(session, feed, state):
+    from std_msgs.msg import Float64MultiArray
+    subscribed = state.setdefault('evaluations', set())
+    wanted = state['namespaces'] or session.namespaces()
+    for ns in wanted:
+        if ns in subscribed:
+            continue
+        subscribed.add(ns)
+
+        def on_msg(msg, ns=ns):
+            try:
+                feed.evaluation(ns, evaluation_from_msg(msg))
+            except ContractError:
+                pass
+
+        session.node.create_subscription(Float64MultiArray, names.evaluation_topic(ns), on_msg,
+                                         EVALUATION_QOS)
+
+
+#: Sources set up once; REFRESHED ones are called again as trainers appear on the graph.
+SOURCES = (_diagnostics_source,)
+REFRESHED = (_evaluations_source,)
+
+
+def run(args) -> int:
+    from .session import Session, wait
+    feed = DecisionFeed()
+    live = sys.stdout.isatty() and not args.plain
+    with Session('ctrlz_watch') as session:
+        state = {'namespaces': [names.normalize_namespace(ns) for ns in args.namespaces]}
+        for source in SOURCES + REFRESHED:
+            source(session, feed, state)
+        listener = state['listener']
+        wait(lambda: listener.first_at, args.timeout,
+             'no ctrlz supervisor published on /diagnostics')
+        seen, started, refreshed = 0, time.monotonic(), time.monotonic()
+        try:
+            while args.duration <= 0 or time.monotonic() - started < args.duration:
+                if time.monotonic() - refreshed > 2.0:
+                    for source in REFRESHED:
+                        source(session, feed, state)
+                    refreshed = time.monotonic()
+                new, seen = feed.drain(seen)
+                if live:
+                    statuses = listener.snapshot().values()
+                    sys.stdout.write('\x1b[H\x1b[2J' + render(statuses) + '\n\n'
+                                     + '\n'.join(feed.events[-20:]) + '\n')
+                else:
+                    for line in new:
+                        print(line)
+                sys.stdout.flush()
+                time.sleep(0.25 if not live else 0.5)
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+def add_parser(sub):
+    p = sub.add_parser('watch', help='live view with decisions as they happen',
+                       description='Show the supervised trainers and, as they happen, '
+                       'evaluations, decisions (keep or revert), reverts and failures. Ctrl-C '
+                       'ends it.')
+    p.add_argument('namespaces', nargs='*', metavar='NS',
+                   help='trainer namespaces whose evaluations to show (default: all found)')
+    p.add_argument('--plain', action='store_true',
+                   help='print event lines only, no full-screen view (default when not a tty)')
+    p.add_argument('--duration', type=float, default=0.0,
+                   help='stop after this many seconds (default: until Ctrl-C)')
+    p.add_argument('--timeout', type=float, default=10.0,
+                   help='seconds to wait for a supervisor (default 10)')
+    p.set_defaults(run=run)

@@ -1,0 +1,288 @@
+"""The ``ctrlz`` operator CLI: its pure parts, then every subcommand against real nodes.
+
+Each subcommand runs as the console script (``.venv/bin/ctrlz``), in the test's own domain,
+against the real supervisor process and a stand-in trainer in the test process.
+"""
+
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+from ctrlz_msgs_py import names
+from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint
+from ctrlz_msgs_py.convert import checkpoint_to_msg, episode_return_to_msg, evaluation_to_msg
+from ctrlz_msgs_py.qos import EPISODE_RETURN_QOS
+from ctrlz_msgs_py.records import EpisodeReturn, Evaluation, SupervisorStatus
+from ctrlz_ros.cli import export as cli_export
+from ctrlz_ros.cli import CliError
+from ctrlz_ros.cli.record import dependencies, message_definition
+from ctrlz_ros.cli.status import render
+from ctrlz_ros.cli.watch import DecisionFeed
+import numpy as np
+import pytest
+from std_msgs.msg import Float64, Float64MultiArray
+
+from conftest import ros_env, wait_for
+from standin import DiagnosticsListener, StandInTrainer
+from test_supervisor_ros import feed, start
+
+CTRLZ = str(Path(sys.executable).parent / 'ctrlz')
+GOOD = [100.0 + i for i in range(10)]
+BAD = [1.0 + 0.1 * i for i in range(10)]
+
+
+def ctrlz(domain, *args, timeout=60):
+    return subprocess.run([CTRLZ, *map(str, args)], env=ros_env(domain), capture_output=True,
+                          text=True, timeout=timeout)
+
+
+# -- pure parts -------------------------------------------------------------------------------
+
+def test_status_table_lists_each_trainer():
+    table = render([SupervisorStatus('/b', level=1, message='retrying', checkpoints=3,
+                                     reverts=1, best_checkpoint=0, last_checkpoint=2,
+                                     last_min_rho=0.0125),
+                    SupervisorStatus('/a', checkpoints=1)])
+    lines = table.splitlines()
+    assert lines[0].split()[:3] == ['NAMESPACE', 'LEVEL', 'CHECKPOINTS']
+    assert lines[1].split()[:3] == ['/a', 'OK', '1']
+    assert lines[2].split() == ['/b', 'WARN', '3', '0', '2', '0.0125', '1', '0', 'retrying']
+
+
+def test_decision_feed_turns_status_changes_into_decisions():
+    feed_ = DecisionFeed(clock=lambda: 't')
+    base = dict(namespace='/r', test='mann_whitney', threshold=0.1)
+    feed_.status(SupervisorStatus(**base, checkpoints=1, evaluations=1, last_checkpoint=0))
+    feed_.status(SupervisorStatus(**base, checkpoints=2, evaluations=2, last_checkpoint=1,
+                                  last_min_rho=0.6))
+    feed_.status(SupervisorStatus(**base, checkpoints=3, evaluations=3, last_checkpoint=2,
+                                  last_min_rho=0.0, reverts=1, last_revert_target=0))
+    feed_.status(SupervisorStatus(**base, checkpoints=3, evaluations=3, last_checkpoint=2,
+                                  reverts=1, failed_reverts=1, level=2, message='gave up'),
+                 {'last_problem': 'no response'})
+    feed_.evaluation('/r', Evaluation(3, (1.0, 3.0)))
+    assert feed_.events == [
+        't /r: supervised, 1 checkpoints, 0 reverts, test mann_whitney threshold 0.1',
+        't /r: decision on checkpoint 1: min rho 0.6 vs threshold 0.1 -> keep',
+        't /r: decision on checkpoint 2: min rho 0 vs threshold 0.1 -> REVERT',
+        't /r: revert to checkpoint 0 accepted by the trainer (1 so far)',
+        't /r: revert FAILED (no response)',
+        't /r: level ERROR: gave up',
+        't /r: evaluation of checkpoint 3: mean 2.00 over 2 episodes',
+    ]
+
+
+def test_actor_tensors_take_the_actor_module_without_its_prefix():
+    tensors = {'actor/net.0.weight': np.ones(2), 'actor_target/net.0.weight': np.zeros(2),
+               'actor_optimizer/json': np.zeros(3, np.uint8), 'td3/n_updates': np.zeros(1)}
+    module, state = cli_export.actor_tensors(tensors)
+    assert module == 'actor' and list(state) == ['net.0.weight']
+    assert cli_export.actor_tensors({'policy/mu.weight': np.ones(1)})[0] == 'policy'
+    with pytest.raises(CliError, match='has: critic'):
+        cli_export.actor_tensors({'critic/w': np.ones(1)})
+
+
+def test_schema_text_is_the_msg_with_its_dependencies_as_rosbag2_writes_it():
+    assert dependencies('std_msgs', 'MultiArrayLayout layout\nfloat64[] data\n'
+                        'builtin_interfaces/Time stamp # c\nstring<=5 s\nint32 X=3\n') == [
+        'std_msgs/msg/MultiArrayLayout', 'builtin_interfaces/msg/Time']
+    text = message_definition('std_msgs/msg/Float64MultiArray')
+    sections = text.split('=' * 80 + '\n')
+    assert sections[0].rstrip().splitlines()[-1].split()[:2] == ['float64[]', 'data']
+    assert [s.splitlines()[0] for s in sections[1:]] == ['MSG: std_msgs/MultiArrayLayout',
+                                                         'MSG: std_msgs/MultiArrayDimension']
+
+
+def test_every_subcommand_has_help():
+    for command in ('status', 'watch', 'revert', 'history', 'export', 'record'):
+        out = subprocess.run([CTRLZ, command, '--help'], capture_output=True, text=True,
+                             timeout=60)
+        assert out.returncode == 0 and f'usage: ctrlz {command}' in out.stdout
+
+
+# -- against real nodes -----------------------------------------------------------------------
+
+
+
+@pytest.mark.ros
+def test_status_and_watch_say_clearly_when_no_supervisor_answers(domain_id):
+    for args in (('status', '--timeout', '1'), ('watch', '--plain', '--timeout', '1')):
+        out = ctrlz(domain_id, *args)
+        assert out.returncode == 3
+        assert 'no ctrlz supervisor published on /diagnostics within 1 s' in out.stderr
+        assert f'ROS_DOMAIN_ID={domain_id}' in out.stderr and 'Traceback' not in out.stderr
+
+
+@pytest.mark.ros
+def test_status_shows_the_supervised_trainers(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/c1", "/c2"]')
+    node = ros_context.node('cli_status')
+    trainer = StandInTrainer(node, '/c1')
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'the supervisor subscribed', proc=sup)
+    feed(trainer, diag, sup, 0, GOOD)
+    feed(trainer, diag, sup, 1, GOOD)
+    out = ctrlz(ros_context.domain_id, 'status')
+    assert out.returncode == 0, out.stderr
+    rows = {line.split()[0]: line.split() for line in out.stdout.splitlines()[1:]}
+    assert set(rows) == {'/c1', '/c2'}
+    assert rows['/c1'][1:5] == ['OK', '2', '1', '1'] and rows['/c2'][2] == '0'
+
+
+@pytest.mark.ros
+def test_watch_shows_evaluations_and_the_revert_decision(processes, ros_context, tmp_path):
+    domain = ros_context.domain_id
+    sup = start(processes, domain, 'trainers:=["/w1"]', 'threshold:=0.2')
+    node = ros_context.node('cli_watch')
+    trainer = StandInTrainer(node, '/w1')
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'the supervisor subscribed', proc=sup)
+    watch = processes([CTRLZ, 'watch', '--plain', '/w1'], domain, name='watch')
+    wait_for(lambda: '/w1: supervised' in watch.output(), 30, 'watch started', proc=watch)
+    wait_for(lambda: trainer.evaluation_pub.get_subscription_count() >= 2, 30,
+             'watch subscribed to evaluations', proc=watch)
+    feed(trainer, diag, sup, 0, GOOD)
+    feed(trainer, diag, sup, 1, BAD)  # collapse: min rho 0 < 0.2, revert to 0
+    wait_for(lambda: trainer.reverts(), 30, 'the revert call', proc=sup)
+    wait_for(lambda: 'revert to checkpoint 0 accepted' in watch.output(), 30,
+             'the revert in the watch view', proc=watch)
+    out = watch.output()
+    assert '/w1: evaluation of checkpoint 1: mean 1.45 over 10 episodes' in out
+    assert 'decision on checkpoint 1: min rho 0 vs threshold 0.2 -> REVERT' in out
+    assert watch.stop(signal.SIGINT) == 0 and 'Traceback' not in watch.output()
+
+
+@pytest.mark.ros
+def test_revert_accepted_refused_and_unanswered(ros_context):
+    domain = ros_context.domain_id
+    node = ros_context.node('cli_revert')
+    trainer = StandInTrainer(node, '/r1', refuse_first=1)
+    out = ctrlz(domain, 'revert', '/r1', 3, '--reason', 'operator says so')
+    assert out.returncode == 1 and 'refused: busy (scripted refusal)' in out.stderr
+    out = ctrlz(domain, 'revert', 'r1', 3, '--reason', 'operator says so', '--sha256', 'ab' * 32)
+    assert out.returncode == 0, out.stderr
+    assert '/r1: revert to checkpoint 3 accepted: scheduled' in out.stdout
+    call = trainer.reverts()[-1]
+    assert (call.checkpoint_id, call.reason, call.sha256) == (3, 'operator says so', 'ab' * 32)
+    out = ctrlz(domain, 'revert', '/nobody', 0, '--timeout', '1')
+    assert out.returncode == 3 and 'no trainer serves /nobody/ctrlz/revert within 1 s' in out.stderr
+    out = ctrlz(domain, 'revert', '/r1', -1)
+    assert out.returncode == 2 and 'checkpoint_id must be >= 0' in out.stderr
+
+
+def _checkpoint(checkpoint_id: int):
+    rng = np.random.default_rng(checkpoint_id)
+    tensors = {'actor/net.0.weight': rng.standard_normal((4, 3)).astype(np.float32),
+               'actor/net.0.bias': rng.standard_normal(4).astype(np.float32),
+               'actor_target/net.0.weight': np.zeros((4, 3), np.float32),
+               'critic/net.0.weight': np.ones((2, 2), np.float32)}
+    meta = CheckpointMeta(checkpoint_id, 'cli-run', 100 * checkpoint_id, 'td3',
+                          extra={'config': '{"algo": "td3"}'})
+    return tensors, encode_checkpoint(tensors, meta)
+
+
+@pytest.mark.ros
+def test_history_and_export_read_the_supervisors_store(processes, ros_context, tmp_path):
+    import torch
+    from safetensors.numpy import load_file, safe_open
+
+    store = tmp_path / 'store'
+    domain = ros_context.domain_id
+    sup = start(processes, domain, 'trainers:=["/h1"]', 'threshold:=0.0', f'store_dir:={store}')
+    node = ros_context.node('cli_store')
+    trainer = StandInTrainer(node, '/h1')
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'the supervisor subscribed', proc=sup)
+    published = {}
+    for cid, returns in enumerate((GOOD, BAD, [50.0] * 5)):
+        published[cid], blob = _checkpoint(cid)
+        before = diag.get('/h1')
+        count = 0 if before is None else before.evaluations
+        trainer.checkpoint_pub.publish(checkpoint_to_msg(cid, blob))
+        trainer.evaluate(cid, returns, weights=False)
+        wait_for(lambda: (s := diag.get('/h1')) is not None and s.evaluations > count
+                 and int(dict(s.extra)['weights']) > cid, 30, f'checkpoint {cid} stored', proc=sup)
+
+    out = ctrlz(domain, 'history', '/h1', '--store', store)
+    assert out.returncode == 0, out.stderr
+    rows = [line.split() for line in out.stdout.splitlines()[1:4]]
+    assert [r[:4] for r in rows] == [['0', '104.5000', '10', '0'], ['1', '1.4500', '10', '0'],
+                                     ['2', '50.0000', '5', '0']]
+    assert rows[0][-1] == '*' and rows[1][-1] == 'yes'
+    assert 'best mean: checkpoint 0' in out.stdout
+
+    out_file, pt_file = tmp_path / 'actor.safetensors', tmp_path / 'actor.pt'
+    out = ctrlz(domain, 'export', '--store', store, '/h1', 2, out_file, '--pt', pt_file)
+    assert out.returncode == 0, out.stderr
+    exported = load_file(out_file)
+    assert set(exported) == {'net.0.weight', 'net.0.bias'}
+    for key, value in exported.items():
+        assert np.array_equal(value, published[2][f'actor/{key}'])
+    with safe_open(out_file, 'np') as f:
+        assert f.metadata()['ctrlz.checkpoint_id'] == '2' and f.metadata()['ctrlz.module'] == 'actor'
+    state = torch.load(pt_file, weights_only=True)
+    assert np.array_equal(state['net.0.bias'].numpy(), published[2]['actor/net.0.bias'])
+
+    missing = ctrlz(domain, 'export', '--store', store, '/h1', 9, out_file)
+    assert missing.returncode == 1 and 'no stored weights for checkpoint 9 of /h1' in missing.stderr
+    absent = ctrlz(domain, 'history', '/nope', '--store', store)
+    assert absent.returncode == 1 and '/nope is not in the store' in absent.stderr
+    assert '/h1' in absent.stderr
+    nostore = ctrlz(domain, 'history', '/h1', '--store', tmp_path / 'none')
+    assert nostore.returncode == 1 and 'no store at' in nostore.stderr
+
+
+@pytest.mark.ros
+def test_record_writes_mcap_that_decodes_to_what_was_published(processes, ros_context, tmp_path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rclpy.serialization import deserialize_message
+
+    domain = ros_context.domain_id
+    sup = start(processes, domain, 'trainers:=["/m1"]', 'threshold:=0.0')
+    node = ros_context.node('cli_record')
+    trainer = StandInTrainer(node, '/m1')
+    returns_pub = node.create_publisher(Float64, names.episode_return_topic('/m1'),
+                                        EPISODE_RETURN_QOS)
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'the supervisor subscribed', proc=sup)
+    path = tmp_path / 'run.mcap'
+    rec = processes([CTRLZ, 'record', path, '/m1', '--checkpoints'], domain, name='record')
+    wait_for(lambda: trainer.checkpoint_pub.get_subscription_count() >= 2
+             and returns_pub.get_subscription_count() >= 1, 30, 'the recorder subscribed',
+             proc=rec)
+    sent_returns = [1.5, -2.25, 3.0]
+    for value in sent_returns:
+        returns_pub.publish(episode_return_to_msg(EpisodeReturn(value)))
+    evaluations = [(0, GOOD), (1, [7.0, 8.0])]
+    for cid, returns in evaluations:
+        feed(trainer, diag, sup, cid, returns)
+    sent = [evaluation_to_msg(Evaluation(cid, tuple(r))) for cid, r in evaluations]
+    wait_for(lambda: (s := diag.get('/m1')) is not None and s.evaluations == 2, 30, 'diagnostics')
+    time.sleep(1.0)  # a few more /diagnostics messages
+    assert rec.stop(signal.SIGINT) == 0, rec.output()
+    assert '/m1/ctrlz/evaluation: 2' in rec.output()
+
+    by_topic, raw, schemas = {}, {}, {}
+    with open(path, 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            assert schema.encoding == 'ros2msg' and channel.message_encoding == 'cdr'
+            schemas[channel.topic] = schema.name
+            by_topic.setdefault(channel.topic, []).append(decoded)
+            raw.setdefault(channel.topic, []).append(message.data)
+    assert schemas['/m1/ctrlz/evaluation'] == 'std_msgs/msg/Float64MultiArray'
+    got = [(m.layout.dim[0].label, list(m.data)) for m in by_topic['/m1/ctrlz/evaluation']]
+    assert got == [(f'checkpoint/{cid}', list(r)) for cid, r in evaluations]
+    # The recorded bytes are the CDR the publisher sent: rclpy reads them back to the same
+    # messages (byte equality would compare CDR alignment padding, which is unspecified).
+    assert [deserialize_message(data, Float64MultiArray)
+            for data in raw['/m1/ctrlz/evaluation']] == sent
+    assert [m.data for m in by_topic['/m1/ctrlz/episode_return']] == sent_returns
+    assert [m.layout.dim[0].label for m in by_topic['/m1/ctrlz/checkpoint']] == [
+        'checkpoint/0', 'checkpoint/1']
+    statuses = [s for m in by_topic['/diagnostics'] for s in m.status]
+    assert statuses and statuses[-1].name == 'ctrlz supervisor: /m1'
+    assert {kv.key: kv.value for kv in statuses[-1].values}['evaluations'] == '2'
