@@ -1,0 +1,53 @@
+"""The conformance kit (ctrlz_msgs_py.testing): the real trainer passes, each flaw fails."""
+
+import pytest
+from ctrlz_msgs_py import testing
+from ctrlz_msgs_py.testing import ConformanceFailure, ctrlz_probe  # noqa: F401 (fixture)
+
+from broken_trainer import BrokenTrainer, FLAWS
+from test_trainer_ros import params, run_argv
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def ctrlz_domain_id(domain_id):
+    return domain_id  # the kit's probe in this test's own domain
+
+
+@pytest.mark.slow
+def test_agent_node_trainer_passes_every_check(processes, ctrlz_domain_id, ctrlz_probe):
+    trainer = processes(run_argv('agent_node', 'trainer', '-r', '__ns:=/conform', *params(
+        'env:=InvertedPendulum-v5', 'algo:=td3', 'hidden:=[16, 16]', 'start_steps:=100',
+        'train_episodes:=3', 'eval_episodes:=3', 'batch_size:=16', 'total_steps:=10000000')),
+        ctrlz_domain_id, name='trainer')
+    probe = ctrlz_probe('/conform', timeout=180)
+    testing.check_trainer(probe)
+    assert probe.episode_returns
+    assert trainer.alive() and 'revert applied' in trainer.output()
+
+
+def test_a_correct_stand_in_passes_every_check(ros_context, ctrlz_probe):
+    BrokenTrainer(ros_context.node('standin'), '/ok', flaw=None)
+    testing.check_trainer(ctrlz_probe('/ok', timeout=20))
+
+
+EXPECTED = {
+    'bad_label': 'invalid evaluation: bad label',
+    'ids_not_increasing': 'ids must strictly increase',
+    'corrupt_checkpoint': 'invalid checkpoint',
+    'label_mismatch': 'carries ctrlz.checkpoint_id',
+    'accepts_unknown': 'unknown checkpoint 1000001 was accepted',
+    'ignores_sha256': 'with a wrong sha256 was accepted',
+    'refuses_all': 'known checkpoint 1 was refused',
+    'no_reason': 'refused without a reason',
+    'never_restores': 'timed out after 5 s waiting for a re-evaluation of the restored',
+    'cut_reevaluation': 'episodes cut or missing',
+}
+
+
+@pytest.mark.parametrize('flaw', FLAWS)
+def test_each_flaw_fails_its_check(ros_context, ctrlz_probe, flaw):
+    BrokenTrainer(ros_context.node('broken'), '/broken', flaw=flaw)
+    with pytest.raises(ConformanceFailure, match=EXPECTED[flaw]):
+        testing.check_trainer(ctrlz_probe('/broken', timeout=5))
