@@ -11,6 +11,9 @@ setup(
         ('share/' + package_name, ['package.xml']),
     ],
     install_requires=['setuptools'],
+    # colcon test then runs pytest here, which finds nothing: the suite runs under ctrlz_ros
+    # (its pytest.ini). Without it colcon's unittest discovery would import testing.py.
+    extras_require={'test': ['pytest']},
     zip_safe=True,
     maintainer='ctrlz developers',
     maintainer_email='dev@ctrlz.invalid',

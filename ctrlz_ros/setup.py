@@ -19,6 +19,8 @@ setup(
         ('lib/' + package_name, ['scripts/supervisor']),
     ],
     install_requires=['setuptools'],
+    # `colcon test` runs pytest for packages that declare it; here, the whole suite (pytest.ini).
+    extras_require={'test': ['pytest']},
     zip_safe=True,
     maintainer='ctrlz developers',
     maintainer_email='dev@ctrlz.invalid',

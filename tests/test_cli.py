@@ -5,6 +5,7 @@ against the real supervisor process and a stand-in trainer in the test process.
 """
 
 from pathlib import Path
+import shutil
 import signal
 import subprocess
 import sys
@@ -28,7 +29,10 @@ from conftest import ros_env, wait_for
 from standin import DiagnosticsListener, StandInTrainer
 from test_supervisor_ros import feed, start
 
+# The venv's console script (pip route), else the one on PATH (a sourced colcon workspace).
 CTRLZ = str(Path(sys.executable).parent / 'ctrlz')
+if not Path(CTRLZ).exists():
+    CTRLZ = shutil.which('ctrlz') or CTRLZ
 GOOD = [100.0 + i for i in range(10)]
 BAD = [1.0 + 0.1 * i for i in range(10)]
 
