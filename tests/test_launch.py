@@ -110,6 +110,13 @@ def test_yaml_files_ship_in_share_config():
         assert (Path(get_package_share_directory(package)) / 'launch' / name).is_file()
 
 
+def test_launch_files_compile():
+    # Without launch_ros they cannot be imported here; they must at least be valid Python.
+    for path in (REPO / 'ctrlz_ros' / 'launch' / 'supervisor.launch.py',
+                 REPO / 'agent_node' / 'launch' / 'supervised_training.launch.py'):
+        compile(path.read_text(), str(path), 'exec')
+
+
 def _write_launch_params(path: Path, params: dict) -> Path:
     # launch_ros hands a parameter dict to the node as a temporary '/**' params file.
     path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))

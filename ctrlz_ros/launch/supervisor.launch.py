@@ -35,7 +35,7 @@ def supervisor_node(arguments: dict, namespace: str, params_file: str, log_level
     return Node(package=PACKAGE, executable='supervisor', name='ctrlz_supervisor',
                 namespace=namespace, output='screen',
                 parameters=[params_file, overrides] if overrides else [params_file],
-                arguments=['--ros-args', '--log-level', log_level])
+                ros_arguments=['--log-level', log_level])
 
 
 def _launch_setup(context):
