@@ -290,3 +290,38 @@ def test_record_writes_mcap_that_decodes_to_what_was_published(processes, ros_co
     statuses = [s for m in by_topic['/diagnostics'] for s in m.status]
     assert statuses and statuses[-1].name == 'ctrlz supervisor: /m1'
     assert {kv.key: kv.value for kv in statuses[-1].values}['evaluations'] == '2'
+
+
+@pytest.mark.parametrize('algo', ['td3', 'reinforce'])
+def test_exported_actor_loads_into_the_trainers_own_network(tmp_path, algo):
+    # A real learner's checkpoint, as the trainer encodes it and the supervisor stores it.
+    import gymnasium as gym
+    import torch
+    from agent_node.config import TrainerConfig
+    from agent_node.learner import make_learner
+    from agent_node.networks import Actor, GaussianPolicy
+    from ctrlz_ros.cli.main import main
+    from ctrlz_ros.store import HistoryStore
+    from safetensors.torch import load_file
+
+    env = gym.make('InvertedPendulum-v5')
+    config = TrainerConfig(algo=algo, hidden=(8, 8), reinforce_hidden=(8, 8))
+    learner = make_learner(config, env.observation_space, env.action_space)
+    blob = encode_checkpoint(learner.state_tensors(), CheckpointMeta(0, 'run', 0, algo))
+    HistoryStore(tmp_path / 'store').save_checkpoint('/e1', 0, blob)
+    assert main(['export', '--store', str(tmp_path / 'store'), '/e1', '0',
+                 str(tmp_path / 'actor.safetensors')]) == 0
+    low, high = env.action_space.low, env.action_space.high
+    obs = torch.randn(5, env.observation_space.shape[0])
+    if algo == 'td3':
+        fresh, original = Actor(4, 1, (8, 8), low, high), learner.agent.actor
+    else:
+        fresh = GaussianPolicy(4, 1, (8, 8), low, high, config.reinforce_log_std)
+        original = learner.policy
+    fresh.load_state_dict(load_file(tmp_path / 'actor.safetensors'), strict=True)
+    with torch.no_grad():
+        if algo == 'td3':
+            assert torch.equal(fresh(obs), original(obs))
+        else:
+            assert all(torch.equal(a, b) for a, b in zip(fresh.state_dict().values(),
+                                                         original.state_dict().values()))
