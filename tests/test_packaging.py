@@ -63,9 +63,8 @@ def _sourced(install: Path, command: str) -> list:
     return ['bash', '-c', f'source {install}/setup.bash && exec {command}']
 
 
-@pytest.mark.ros
-@pytest.mark.slow
-def test_colcon_build_and_ros2_run_from_install(tmp_path, domain_id):
+def colcon_build(tmp_path, *options) -> Path:
+    """Build the three packages in a fresh workspace; check lib/<pkg>; return install/."""
     exe = colcon()
     if not exe:
         pytest.skip('colcon not found: run `make colcon-venv` (or set CTRLZ_COLCON, or put '
@@ -76,7 +75,7 @@ def test_colcon_build_and_ros2_run_from_install(tmp_path, domain_id):
                         ignore=shutil.ignore_patterns('build', '*.egg-info', '__pycache__'))
     env = dict(os.environ)
     env.pop('AMENT_PREFIX_PATH', None)  # only the workspace, not the venv's copy
-    build = subprocess.run([exe, 'build', '--event-handlers', 'console_cohesion-'],
+    build = subprocess.run([exe, 'build', *options, '--event-handlers', 'console_cohesion-'],
                            cwd=tmp_path / 'ws', env=env, capture_output=True, text=True,
                            timeout=600)
     assert build.returncode == 0, build.stdout[-3000:] + build.stderr[-3000:]
@@ -86,6 +85,19 @@ def test_colcon_build_and_ros2_run_from_install(tmp_path, domain_id):
         found = {p.name for p in lib.iterdir() if p.is_file()} if lib.is_dir() else set()
         assert found == EXECUTABLES[package], f'{package}: lib holds {sorted(found)}'
         assert (install / package / 'share' / package / 'package.xml').is_file()
+    return install
+
+
+@pytest.mark.slow
+def test_colcon_symlink_install_lays_out_the_same(tmp_path):
+    install = colcon_build(tmp_path, '--symlink-install')
+    assert (install / 'ctrlz_ros' / 'bin' / 'ctrlz').is_file()
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_colcon_build_and_ros2_run_from_install(tmp_path, domain_id):
+    install = colcon_build(tmp_path)
     assert (install / 'ctrlz_ros' / 'bin' / 'ctrlz-supervisor').is_file()
     assert (install / 'ctrlz_ros' / 'share' / 'ctrlz_ros' / 'config' / 'supervisor.yaml').is_file()
     assert (install / 'agent_node' / 'share' / 'agent_node' / 'launch'
