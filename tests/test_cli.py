@@ -120,6 +120,22 @@ def test_status_and_watch_say_clearly_when_no_supervisor_answers(domain_id):
 
 
 @pytest.mark.ros
+def test_record_says_when_nothing_arrives_and_still_writes_a_valid_file(domain_id, tmp_path):
+    from mcap.reader import make_reader
+    path = tmp_path / 'empty.mcap'
+    out = ctrlz(domain_id, 'record', path, '/none', '--duration', '2.5', '--timeout', '1')
+    assert out.returncode == 0, out.stderr
+    assert 'nothing received in 1 s' in out.stderr and f'ROS_DOMAIN_ID={domain_id}' in out.stderr
+    with open(path, 'rb') as f:
+        summary = make_reader(f).get_summary()
+    assert summary.statistics.message_count == 0
+    assert {c.topic for c in summary.channels.values()} == {
+        '/diagnostics', '/none/ctrlz/evaluation', '/none/ctrlz/episode_return'}
+    bad = ctrlz(domain_id, 'record', tmp_path / 'x.bag')
+    assert bad.returncode == 1 and 'must end in .mcap' in bad.stderr
+
+
+@pytest.mark.ros
 def test_status_shows_the_supervised_trainers(processes, ros_context):
     sup = start(processes, ros_context.domain_id, 'trainers:=["/c1", "/c2"]')
     node = ros_context.node('cli_status')

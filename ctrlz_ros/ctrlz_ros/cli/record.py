@@ -9,6 +9,7 @@ arrived (raw subscriptions: nothing is decoded and re-encoded). Foxglove opens t
 
 import importlib
 from pathlib import Path
+import sys
 import time
 
 from ctrlz_msgs_py import names
@@ -143,7 +144,7 @@ class Recorder:
 
 
 def run(args) -> int:
-    from .session import Session
+    from .session import Session, where
     if not args.out.endswith('.mcap'):
         raise CliError(f'{args.out}: the output file must end in .mcap', FAILED)
     namespaces = [names.normalize_namespace(ns) for ns in args.namespaces]
@@ -153,10 +154,16 @@ def run(args) -> int:
             recorder = Recorder(session.node, args.out, namespaces, args.checkpoints)
             which = ', '.join(n or '/' for n in namespaces) or 'every trainer found'
             print(f'recording to {args.out} ({which}); Ctrl-C stops', flush=True)
-            started = time.monotonic()
+            started, warned = time.monotonic(), False
             try:
                 while args.duration <= 0 or time.monotonic() - started < args.duration:
                     recorder.refresh(session.namespaces())
+                    if not warned and time.monotonic() - started > args.timeout \
+                            and not sum(recorder.counts.values()):
+                        # Like ros2 bag record, keep waiting; but say why the file stays empty.
+                        print(f'ctrlz record: nothing received in {args.timeout:g} s ({where()}); '
+                              'still recording', file=sys.stderr, flush=True)
+                        warned = True
                     time.sleep(0.5)
             except KeyboardInterrupt:
                 pass
@@ -180,4 +187,6 @@ def add_parser(sub):
                    help='record the checkpoint topic too (megabytes per message)')
     p.add_argument('--duration', type=float, default=0.0,
                    help='stop after this many seconds (default: until Ctrl-C)')
+    p.add_argument('--timeout', type=float, default=10.0,
+                   help='warn when nothing has arrived after this many seconds (default 10)')
     p.set_defaults(run=run)
