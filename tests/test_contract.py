@@ -248,3 +248,17 @@ def test_status_round_trip():
     msg = status_to_msg(record)
     assert msg.name == 'ctrlz supervisor: /r1' and msg.hardware_id == '/r1'
     assert status_from_msg(msg) == record
+
+
+def test_reevaluation_label_round_trips_and_bad_ones_are_refused():
+    msg = evaluation_to_msg(Evaluation(4, (1.0, 2.0), reevaluation=3))
+    assert [d.label for d in msg.layout.dim] == ['checkpoint/4', 'reevaluation/3']
+    assert evaluation_from_msg(msg) == Evaluation(4, (1.0, 2.0), reevaluation=3)
+    plain = evaluation_to_msg(Evaluation(4, (1.0, 2.0)))
+    assert len(plain.layout.dim) == 1 and evaluation_from_msg(plain).reevaluation == 0
+    for label in ('reevaluation/0', 'reevaluation/-1', 'reevaluation/x', 'run/abc', ''):
+        msg.layout.dim[1].label = label
+        with pytest.raises(ContractError):
+            evaluation_from_msg(msg)
+    with pytest.raises(ContractError):
+        Evaluation(1, (1.0,), reevaluation=-1)

@@ -158,6 +158,18 @@ def test_random_operations_match_brute_force(policy, k):
                 history.add(bad, [1.0])
             assert_same(snapshot(history), before)
             continue
+        if action < 0.2 and len(history):
+            # A re-evaluation pooled into a held checkpoint.
+            cid = int(rng.choice(history.ids()))
+            extra = rng.integers(0, 6, size=int(rng.integers(1, 9))) * 1.5
+            old = expected[cid]
+            record = history.pool(cid, extra)
+            expected[cid] = Record(cid, np.concatenate([old.returns, extra]),
+                                   moments(np.concatenate([old.returns, extra]))[0],
+                                   old.env_step, old.stamp, old.reevaluations + 1)
+            assert record == expected[cid] and record.reevaluations == old.reevaluations + 1
+            assert_consistent(history, expected.values())
+            continue
         next_id += int(rng.integers(1, 4))
         count = int(rng.integers(1, 30 if step > 60 else 9))
         # Small integers: many ties within and across checkpoints.
@@ -241,3 +253,15 @@ def test_record_validation_and_equality():
 def test_bad_policy_rejected(policy, k):
     with pytest.raises(ValueError):
         History(policy, k)
+
+
+def test_pool_refuses_unknown_ids_and_bad_returns_and_changes_nothing():
+    history = History()
+    history.add(0, [1.0, 2.0])
+    before = snapshot(history)
+    with pytest.raises(KeyError):
+        history.pool(1, [1.0])
+    with pytest.raises(ReturnsError):
+        history.pool(0, [float('nan')])
+    assert_same(snapshot(history), before)
+    assert history.pool(0, [3.0]).returns.tolist() == [1.0, 2.0, 3.0]

@@ -338,3 +338,86 @@ def test_steps_per_second_and_progress():
     progress = loop.progress()
     assert progress['env_step'] == 20 and progress['done'] and loop.steps_per_second > 0
     assert math.isfinite(loop.last_return)
+
+
+# --- the evidence issue's protocol: Algorithm 1's evaluation, no warm-up checkpoints,
+# --- REINFORCE learning from evaluation episodes, re-evaluation of revert targets
+
+PROTOCOL = dict(warmup_checkpoints=False, eval_actions='explore', learn_from_eval=True,
+                reevaluate_reverts=True)
+
+
+def test_defaults_are_the_papers_evaluation_and_the_guards():
+    c = TrainerConfig()
+    assert (c.eval_actions, c.learn_from_eval, c.warmup_checkpoints, c.reevaluate_reverts,
+            c.noise_scale) == ('explore', True, False, True, 'absolute')
+
+
+def test_evaluation_explores_as_algorithm_1_and_keeps_its_transitions():
+    loop, rec = make(small(total_steps=15, eval_actions='explore'))
+    loop.run()
+    assert [r.phase for r in rec.episodes] == ['train', 'train', 'eval']
+    with torch.no_grad():
+        greedy = loop.learner.agent.actor(torch.as_tensor(loop.buffer.obs[10:15])).numpy()
+    # the evaluation's actions are the frozen actor's plus Gaussian noise, and are kept
+    noise = loop.buffer.actions[10:15] - greedy
+    assert loop.buffer.size == 15 and np.all(np.abs(noise) > 1e-6)
+    assert np.all(np.abs(noise) < 0.1 * 6)  # absolute std 0.1, within 6 sigma
+
+
+def test_no_checkpoint_before_the_first_gradient_step():
+    # start_steps=10 = the first block of 2 episodes: nothing is learned by its end
+    loop, rec = make(small(total_steps=40, warmup_checkpoints=False))
+    loop.run()
+    assert [r.phase for r in rec.episodes] == ['train'] * 4 + ['eval'] + ['train'] * 2 + ['eval']
+    assert [(e[0], e[3]) for e in rec.evaluations] == [(0, 25), (1, 40)]
+    assert decode_checkpoint(rec.evaluations[0][2]).tensors['td3/n_updates'][0] > 0
+    loop, rec = make(small(total_steps=40, warmup_checkpoints=True))
+    loop.run()
+    assert [e[3] for e in rec.evaluations] == [15, 30]  # the first one frozen at step 10
+    assert decode_checkpoint(rec.evaluations[0][2]).tensors['td3/n_updates'][0] == 0
+
+
+def test_reinforce_learns_from_sampled_evaluation_episodes():
+    base = dict(MECHANICS, algo='reinforce', reinforce_hidden=(8,), train_episodes=3,
+                eval_episodes=2, total_steps=300, eval_actions='explore')
+    loop, rec = make(TrainerConfig(**dict(base, learn_from_eval=True)))
+    loop.run()
+    counted = sum(r.phase == 'train' for r in rec.episodes) + 2 * len(rec.evaluations)
+    assert len(rec.evaluations) > 0 and loop.learner.n_updates == counted
+    # the checkpoint is the policy before those steps: they come after the phase
+    first = decode_checkpoint(rec.evaluations[0][2]).tensors['reinforce/n_updates'][0]
+    assert first == 3
+    # noise-free evaluation episodes are not samples of the policy: never learned from
+    loop, rec = make(TrainerConfig(**dict(base, learn_from_eval=True,
+                                          eval_actions='deterministic')))
+    loop.run()
+    assert loop.learner.n_updates == sum(r.phase == 'train' for r in rec.episodes)
+
+
+def test_a_revert_re_evaluates_the_restored_checkpoint():
+    loop, rec = make(small(total_steps=200, reevaluate_reverts=True, eval_episodes=2))
+    step_until(loop, lambda: len(rec.evaluations) == 1)   # checkpoint 0 at step 20
+    assert loop.request_revert(0)[0]
+    step_until(loop, lambda: loop.reverts == 1)
+    saved = decode_checkpoint(rec.evaluations[0][2]).tensors
+    assert loop.phase == 'eval' and equal_states(agent_state(loop), saved)
+    step_until(loop, lambda: len(rec.reevaluations) == 1)
+    checkpoint_id, returns, n, env_step = rec.reevaluations[0]
+    assert (checkpoint_id, n, len(returns)) == (0, 1, 2)
+    reeval = [r for r in rec.episodes if r.env_step > 20][:2]
+    assert [(r.phase, r.checkpoint_id) for r in reeval] == [('eval', 0), ('eval', 0)]
+    assert [r.ret for r in reeval] == returns and reeval[0].reverted_before
+    assert equal_states(agent_state(loop), saved)  # no updates while re-evaluating
+    assert loop.phase == 'train' and loop.next_checkpoint_id == 1  # no new checkpoint id
+    # a second revert to the same checkpoint is its second re-evaluation
+    assert loop.request_revert(0)[0]
+    step_until(loop, lambda: len(rec.reevaluations) == 2)
+    assert rec.reevaluations[1][:1] == (0,) and rec.reevaluations[1][2] == 2
+    loop, rec = make(small(total_steps=200, reevaluate_reverts=False, eval_episodes=2))
+    step_until(loop, lambda: len(rec.evaluations) == 1)
+    loop.request_revert(0)
+    step_until(loop, lambda: loop.reverts == 1)
+    assert loop.phase == 'train'
+    loop.run()
+    assert rec.reevaluations == []

@@ -156,3 +156,20 @@ def test_initialization_is_seeded_and_leaves_global_rng_alone():
     torch.manual_seed(42)
     make(cfg, seed=3)
     assert torch.equal(torch.rand(1), expected_next)
+
+
+def test_noise_is_absolute_by_default_or_scaled_by_the_half_width():
+    # actions in [-2, 2]: absolute std 0.5 vs scaled std 0.5 * 2
+    low, high = np.array([-2.0], np.float32), np.array([2.0], np.float32)
+    stds = {}
+    for scale in ('absolute', 'scaled'):
+        td3 = TD3(3, 1, low, high, TD3Config.td3(hidden=(5, 4), expl_noise=0.5,
+                                                 noise_scale=scale), seed=0)
+        rng = np.random.default_rng(0)
+        obs = np.zeros(3, np.float32)
+        greedy = td3.act(obs, explore=False, rng=rng)
+        assert abs(greedy[0]) < 1.0  # away from the clip, so the spread is the noise's
+        samples = np.array([td3.act(obs, explore=True, rng=rng)[0] for _ in range(4000)])
+        stds[scale] = float(np.std(samples[np.abs(samples) < 2.0] - greedy[0]))
+        assert np.allclose(td3.noise_unit.numpy(), 1.0 if scale == 'absolute' else 2.0)
+    assert abs(stds['absolute'] - 0.5) < 0.05 and stds['scaled'] > 0.75

@@ -145,3 +145,29 @@ def test_an_id_evicted_before_a_restart_stays_refused(tmp_path):
     with pytest.raises(Dropped):
         again.on_evaluation(ev(1, 50))
     assert again.history.ids() == [0] and again.history.last_id == 1
+
+
+def test_reevaluation_is_pooled_once_and_dilutes_a_lucky_checkpoint(tmp_path):
+    s = Supervision('/r1', store=HistoryStore(tmp_path))
+    s.on_evaluation(ev(0, 0))
+    s.on_evaluation(ev(1, 100))            # lucky
+    s.on_evaluation(ev(2, 10))
+    plan = s.plan
+    record = s.on_reevaluation(Evaluation(1, tuple(float(j) for j in range(20)), reevaluation=1))
+    assert record.returns.size == 40 and record.reevaluations == 1 and s.reevaluations == 1
+    assert s.history.get(1).mean == pytest.approx((109.5 + 9.5) / 2)
+    assert s.evaluations == 3 and s.plan is plan  # no test on a re-evaluation
+    with pytest.raises(Dropped) as replay:       # transient-local replay
+        s.on_reevaluation(Evaluation(1, (1.0,), reevaluation=1))
+    assert replay.value.replay and s.dropped == 0
+    with pytest.raises(Dropped) as unknown:
+        s.on_reevaluation(Evaluation(7, (1.0,), reevaluation=1))
+    assert not unknown.value.replay and s.dropped == 1
+    with pytest.raises(Dropped):                 # a re-evaluation is not a new checkpoint
+        s.on_evaluation(Evaluation(3, (1.0,), reevaluation=1))
+    # persisted: a restarted supervisor has the pooled record and the counter
+    again = Supervision('/r1', store=HistoryStore(tmp_path))
+    assert again.history.get(1) == s.history.get(1) and again.reevaluations == 1
+    with pytest.raises(Dropped) as replay:
+        again.on_reevaluation(Evaluation(1, (1.0,), reevaluation=1))
+    assert replay.value.replay
