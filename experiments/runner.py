@@ -862,8 +862,8 @@ def cmd_report(args) -> int:
                  f'`{u}`' for u in unfinished) if unfinished else '') + '.', '',
              'Definitions:', '',
              '- **mean lifetime return**: the mean return over all of a run\'s *training* '
-             'episodes (with exploration noise; evaluation episodes are noise-free and are '
-             'left out, as in the paper); mean over seeds with a 95% percentile-bootstrap CI '
+             'episodes (with exploration noise; evaluation episodes, of frozen and often '
+             'reverted-to policies, are left out, as in the paper); mean over seeds with a 95% percentile-bootstrap CI '
              f'over seeds ({reps} resamples, seeded).',
              '- **P(improvement)**: rliable\'s probability of improvement of the variant over '
              'the baseline, P(X > Y) + 0.5 P(X = Y) with X, Y the seeds\' mean lifetime '
