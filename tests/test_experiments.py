@@ -260,7 +260,28 @@ def test_grid_validation(tmp_path):
                 {'supervisor': {'threshold': 0.2}}):
         with pytest.raises(runner.GridError):
             load(**bad)
-    for name in ('threshold', 'high_lr', 'randomized'):  # the shipped grids are valid
+    # a labelled variant gets its own trainer and supervisor parameters
+    _, runs = load(variants=['baseline', 'ctrlz-mann_whitney:paper@0.05'],
+                   per_variant={'ctrlz-mann_whitney:paper@0.05': {
+                       'trainer': {'eval_actions': 'deterministic'},
+                       'supervisor': {'history': 'best_k', 'k': 3}}})
+    paper = [r for r in runs if r.variant.supervised][0]
+    assert paper.trainer['eval_actions'] == 'deterministic' and paper.variant.threshold == 0.05
+    assert paper.supervisor == {'history': 'best_k', 'k': 3, 'test': 'mann_whitney',
+                                'threshold': 0.05}
+    assert 'eval_actions' not in [r for r in runs if not r.variant.supervised][0].trainer
+    assert paper.variant.family == 'ctrlz-mann_whitney:paper'
+    for bad in ({'per_variant': {'ctrlz-mean': {}}},                       # not in the grid
+                {'variants': ['ctrlz-mean:x'], 'per_variant': {'ctrlz-mean:x': {'seed': 1}}},
+                {'variants': ['ctrlz-mean:x'],
+                 'per_variant': {'ctrlz-mean:x': {'trainer': {'seed': 1}}}},  # runner's key
+                {'variants': ['ctrlz-mean:x'],
+                 'per_variant': {'ctrlz-mean:x': {'trainer': {'eval_actions': 'nope'}}}},
+                {'variants': ['ctrlz-mean:bad label']}):
+        with pytest.raises(runner.GridError):
+            load(**bad)
+    for name in ('threshold', 'high_lr', 'randomized', 'ablation', 'before/threshold',
+                 'before/high_lr', 'before/randomized'):  # the shipped grids are valid
         _, runs = runner.load_grid(REPO / 'experiments' / 'grids' / f'{name}.json')
         assert runs
 
