@@ -39,11 +39,13 @@ def test_resolved_fills_per_algorithm_and_env_defaults(algo, env, lr, discount, 
     assert r.resolved() == r
 
 
-def test_resolved_keeps_explicit_values_and_treats_nan_lr_as_default():
+def test_resolved_keeps_explicit_values_and_lr_has_a_real_default():
     r = TrainerConfig(lr=0.002, discount=0.9, start_steps=5).resolved()
     assert (r.lr, r.discount, r.start_steps) == (0.002, 0.9, 5)
-    assert TrainerConfig(lr=math.nan).resolved().lr == 1e-3
-    assert TrainerConfig(lr=0.0).resolved().lr == 1e-3
+    assert TrainerConfig().lr == 1e-3
+    for bad in (math.nan, 0.0, -1.0, math.inf):
+        with pytest.raises(ValueError, match='lr'):
+            TrainerConfig(lr=bad).validate()
 
 
 @pytest.mark.parametrize('changes,word', [

@@ -8,11 +8,11 @@ environment's) default", filled in by :meth:`TrainerConfig.resolved`:
 =================  ========  ==========================================================
 field              sentinel  resolved to
 =================  ========  ==========================================================
-``lr``             <= 0, NaN  1e-3 for td3/ddpg (Fujimoto et al. 2018); 1e-3 for reinforce
 ``discount``       < 0       0.99 for td3/ddpg; 0.95 for reinforce (the paper)
 ``start_steps``    < 0       10,000 on HalfCheetah and Ant, 1,000 elsewhere; 0 for reinforce
 =================  ========  ==========================================================
 
+``lr`` has a plain default, 1e-3 for every algorithm: Fujimoto et al.'s for TD3/DDPG.
 REINFORCE's learning rate is not given in the paper (its threshold study "uses the same learning
 rate perturbations" as the high-learning-rate experiment, i.e. twice the default, set explicitly
 with ``lr=0.002``). 1e-3 with RMSProp is a sensible default: RMSProp normalizes the gradient's
@@ -93,8 +93,8 @@ class TrainerConfig:
 
     # --- learning hyperparameters (perturbed by perturb.py) ------------------------------
     lr: float = _option(
-        -1.0, 'Learning rate of every optimizer; <= 0 or NaN = algorithm default (1e-3 for '
-        'td3/ddpg as in Fujimoto et al. 2018, 1e-3 for reinforce).')
+        1e-3, 'Learning rate of every optimizer (Fujimoto et al. 2018: 1e-3 for td3/ddpg; the '
+        'same for reinforce; lr:=0.002 for the high-learning-rate experiment).')
     optimizer: str = _option(
         'rmsprop', "Optimizer: 'rmsprop' (the paper: no momentum) or 'adam' (Fujimoto et al.), "
         'PyTorch defaults otherwise.')
@@ -159,13 +159,11 @@ class TrainerConfig:
         """
         Fill in the per-algorithm and per-environment defaults of sentinel fields.
 
-        :return: A copy whose ``lr``, ``discount`` and ``start_steps`` are actual values;
+        :return: A copy whose ``discount`` and ``start_steps`` are actual values;
             resolving twice changes nothing.
         """
         off_policy = self.algo in ('td3', 'ddpg')
         changes: Dict[str, Any] = {}
-        if not self.lr > 0:  # also catches NaN
-            changes['lr'] = 1e-3
         if self.discount < 0:
             changes['discount'] = 0.99 if off_policy else 0.95
         if not off_policy:
@@ -214,7 +212,7 @@ class TrainerConfig:
             need(self.eval_episodes <= self.train_episodes,
                  f'rolling evaluation needs eval_episodes ({self.eval_episodes}) <= '
                  f'train_episodes ({self.train_episodes})')
-        need(math.isnan(self.lr) or math.isfinite(self.lr), f'lr must be finite, got {self.lr}')
+        need(math.isfinite(self.lr) and self.lr > 0, f'lr must be > 0 and finite, got {self.lr}')
         need(self.batch_size >= 1, f'batch_size must be >= 1, got {self.batch_size}')
         need(0.0 < self.tau <= 1.0, f'tau must be in (0, 1], got {self.tau}')
         need(self.discount < 1.0 and math.isfinite(self.discount),
