@@ -73,6 +73,12 @@ class StandInTrainer:
         self.evaluation_pub.publish(evaluation_to_msg(Evaluation(checkpoint_id, tuple(returns))))
 
 
+    def reevaluate(self, checkpoint_id: int, returns, n: int):
+        """Publish the n-th re-evaluation of a checkpoint (as a trainer does after a revert)."""
+        self.evaluation_pub.publish(evaluation_to_msg(
+            Evaluation(checkpoint_id, tuple(returns), reevaluation=n)))
+
+
 class DiagnosticsListener:
     """Keeps the latest ctrlz status of every trainer seen on /diagnostics."""
 

@@ -96,6 +96,27 @@ def test_collapse_gives_exactly_one_revert_to_the_best_checkpoint(processes, ros
     assert status.last_revert_target == 3
 
 
+def test_reevaluation_of_a_revert_target_is_pooled_and_dilutes_its_luck(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', 'threshold:=0.1')
+    node = ros_context.node('standin')
+    trainer = StandInTrainer(node, '/r1')
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    lucky = [r + 100.0 for r in IMPROVING[1]]
+    for i, returns in enumerate([IMPROVING[0], lucky, IMPROVING[2]]):
+        feed(trainer, diag, sup, i, returns)
+    wait_for(lambda: trainer.reverts(), 30, 'a revert to the lucky checkpoint', proc=sup)
+    assert trainer.reverts()[0].checkpoint_id == 1
+    # The restored checkpoint is evaluated again: its record pools both, and is no test.
+    trainer.reevaluate(1, IMPROVING[1], 1)
+    status = until_status(diag, '/r1', lambda s: dict(s.extra)['reevaluations'] == '1', sup)
+    assert status.evaluations == 3 and status.checkpoints == 3 and len(trainer.reverts()) == 1
+    # Against the pooled record, a policy as good as checkpoint 2 is no longer a collapse.
+    feed(trainer, diag, sup, 3, IMPROVING[2])
+    status = until_status(diag, '/r1', lambda s: s.evaluations == 4, sup)
+    assert status.last_min_rho >= 0.1 and len(trainer.reverts()) == 1
+
+
 def test_two_trainers_are_supervised_independently(processes, ros_context):
     # No trainers given: the supervisor discovers both on the graph.
     sup = start(processes, ros_context.domain_id, 'discovery_period_s:=0.2')
