@@ -343,14 +343,10 @@ def test_steps_per_second_and_progress():
 # --- the evidence issue's protocol: Algorithm 1's evaluation, no warm-up checkpoints,
 # --- REINFORCE learning from evaluation episodes, re-evaluation of revert targets
 
-PROTOCOL = dict(warmup_checkpoints=False, eval_actions='explore', learn_from_eval=True,
-                reevaluate_reverts=True)
-
-
 def test_defaults_are_the_papers_evaluation_and_the_guards():
     c = TrainerConfig()
     assert (c.eval_actions, c.learn_from_eval, c.warmup_checkpoints, c.reevaluate_reverts,
-            c.noise_scale) == ('explore', True, False, True, 'absolute')
+            c.noise_scale) == ('explore', True, False, False, 'absolute')
 
 
 def test_evaluation_explores_as_algorithm_1_and_keeps_its_transitions():

@@ -81,10 +81,12 @@ class TrainerConfig:
         'first gradient step (during the start_steps random warm-up of td3/ddpg). False: the '
         'first checkpoint is the first block of train_episodes that ends after learning began.')
     reevaluate_reverts: bool = _option(
-        True, "Winner's-curse guard: right after a revert is applied, evaluate the restored "
+        False, "Winner's-curse guard: right after a revert is applied, evaluate the restored "
         'checkpoint again (eval_episodes episodes) and publish it as a re-evaluation of the '
-        'same id; the supervisor pools the returns into that checkpoint\'s record. False = '
-        "the paper's rule: a checkpoint keeps the returns of its one evaluation.")
+        'same id; the supervisor pools the returns into that checkpoint record. False (the '
+        "default, and the paper's rule): a checkpoint keeps the returns of its one evaluation; "
+        'the ablation (docs/results/ablation) found no gain from the guard once evaluation is '
+        'sampled.')
     rolling: bool = _option(
         False, 'Rolling evaluation: no evaluation episodes; every train_episodes training '
         'episodes, freeze a checkpoint whose evaluation sample is the returns of the last '
