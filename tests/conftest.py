@@ -131,9 +131,9 @@ class _ContextBox:
         self.context, self.executor, self.domain_id = context, executor, domain_id
         self.nodes = []
 
-    def node(self, name: str):
+    def node(self, name: str, namespace: str = ''):
         from rclpy.node import Node
-        node = Node(name, context=self.context)
+        node = Node(name, namespace=namespace, context=self.context)
         self.nodes.append(node)
         self.executor.add_node(node)
         return node

@@ -1,0 +1,273 @@
+"""The trainer side of the ctrlz contract, for any training loop: :class:`TrainerLink`.
+
+A learner that is not ours (a CleanRL-style loop, Stable-Baselines3 through
+:mod:`ctrlz_msgs_py.sb3`, a robot's own code) becomes supervisable with three calls::
+
+    link = TrainerLink('/robot1')                        # or TrainerLink(node) to share one
+    ...
+    link.publish_evaluation(returns, state_tensors)      # after each evaluation of M episodes
+    ...
+    revert = link.take_revert()                          # at an episode boundary
+    if revert is not None:
+        load_my_state(revert.tensors)
+        link.confirm_restored(revert, my_state_tensors())  # checks the restore is bitwise
+
+It owns the publishers, the revert service and their QoS, the checkpoint ids, the run id, the
+encoding (safetensors with the content sha256) and the local retention of revert targets. The
+revert service runs on the node's executor and only schedules: the learning loop is never
+blocked and decides itself when to restore (the paper: never mid-episode). Requests are
+checked against the local checkpoints (and the sha256 when given); a repeated request for the
+checkpoint already scheduled, or just restored with nothing newer published, succeeds and
+changes nothing, so a supervisor that retries after an outage causes at most one revert.
+
+It imports rclpy and the message types, and never torch: state arrives as numpy arrays (see
+:mod:`ctrlz_msgs_py.torch_state` to flatten torch modules and optimizers).
+"""
+
+import json
+import secrets
+import threading
+from typing import Any, Dict, Mapping, NamedTuple, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from . import names
+from .codec import (
+    CheckpointMeta, content_sha256, decode_checkpoint, decode_checkpoint_meta, encode_checkpoint,
+)
+from .convert import (
+    checkpoint_to_msg, episode_return_to_msg, evaluation_to_msg, revert_request_from_srv,
+    revert_result_to_srv,
+)
+from .qos import CHECKPOINT_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS
+from .records import ContractError, EpisodeReturn, Evaluation, RevertResult
+from .retention import LocalCheckpoint, LocalCheckpoints
+
+#: How much of a string from the network goes into a log line or a reply.
+_MAX_ECHO = 200
+
+
+class Revert(NamedTuple):
+    """A revert the supervisor asked for, ready to restore."""
+
+    checkpoint_id: int
+    #: The checkpoint's learning state, by name (decoded and sha256-verified).
+    tensors: Dict[str, np.ndarray]
+    sha256: str
+    reason: str
+
+
+class TrainerLink:
+    """
+    The contract's publishers and revert service for one trainer namespace.
+
+    :param node_or_namespace: An rclpy Node to attach to (the caller spins it), or a namespace
+        such as ``'/robot1'``: the link then creates its own node (initializing rclpy if
+        needed) and spins it in a daemon thread.
+    :param run_id: The run's id in every checkpoint; empty = ``<algorithm>-<random hex>``.
+    :param algorithm: The checkpoint metadata's ``algorithm``.
+    :param max_local_checkpoints: Revert targets kept (the lowest mean evaluation goes first,
+        never the newest).
+    """
+
+    def __init__(self, node_or_namespace: Union[Any, str], *, run_id: str = '',
+                 algorithm: str = 'custom', max_local_checkpoints: int = 100):
+        import rclpy
+        from rcl_interfaces.srv import SetParametersAtomically
+        from rclpy.executors import SingleThreadedExecutor
+        from std_msgs.msg import Float64, Float64MultiArray, UInt8MultiArray
+
+        self._executor = self._thread = None
+        self._owns_init = False
+        if isinstance(node_or_namespace, str):
+            if not rclpy.ok():
+                rclpy.init()
+                self._owns_init = True
+            self.node = rclpy.create_node('ctrlz_trainer_link',
+                                          namespace=names.normalize_namespace(node_or_namespace)
+                                          or '/')
+            self._executor = SingleThreadedExecutor()
+            self._executor.add_node(self.node)
+            self._thread = threading.Thread(target=self._executor.spin, name='ctrlz-link',
+                                            daemon=True)
+        else:
+            self.node = node_or_namespace
+        ns = self.node.get_namespace()
+        self.namespace = '' if ns == '/' else ns
+        self.algorithm = algorithm
+        self.run_id = run_id or f'{algorithm}-{secrets.token_hex(4)}'
+        self._log = self.node.get_logger()
+        self._lock = threading.Lock()  # guards everything the service callback touches
+        self._checkpoints = LocalCheckpoints(max_local_checkpoints)
+        self._pending: Optional[Tuple[LocalCheckpoint, str]] = None
+        self._restored: Optional[int] = None  # the last restored id, until a newer checkpoint
+        self._reevaluations: Dict[int, int] = {}
+        self.next_checkpoint_id = 0
+        #: The checkpoint the current policy derives from (-1 before the first).
+        self.checkpoint_id = -1
+        #: Reverts restored (confirmed) so far.
+        self.reverts = 0
+
+        self._episode_pub = self.node.create_publisher(
+            Float64, names.episode_return_topic(self.namespace), EPISODE_RETURN_QOS)
+        self._evaluation_pub = self.node.create_publisher(
+            Float64MultiArray, names.evaluation_topic(self.namespace), EVALUATION_QOS)
+        self._checkpoint_pub = self.node.create_publisher(
+            UInt8MultiArray, names.checkpoint_topic(self.namespace), CHECKPOINT_QOS)
+        self._service = self.node.create_service(
+            SetParametersAtomically, names.revert_service(self.namespace), self._on_revert)
+        if self._thread is not None:
+            self._thread.start()
+
+    # -- publishing (the learning loop's thread) ----------------------------------------------
+
+    def publish_episode_return(self, value: float) -> None:
+        """Publish one finished episode's return (for plots and operators)."""
+        self._episode_pub.publish(episode_return_to_msg(EpisodeReturn(float(value))))
+
+    def publish_evaluation(self, returns: Sequence[float], state_tensors: Mapping[str, Any], *,
+                           env_step: int = 0, extra: Optional[Mapping[str, str]] = None) -> int:
+        """
+        Publish an evaluation of the frozen policy and its checkpoint (weights first, so that
+        the supervisor holds them when it judges the evaluation), and keep it as a revert target.
+
+        :param returns: The M evaluation episodes' returns (finite).
+        :param state_tensors: The learning state evaluated, by name (numpy arrays).
+        :param env_step: The trainer's environment steps so far.
+        :param extra: More string metadata for the checkpoint.
+        :return: The new checkpoint's id.
+        :raises ContractError: On non-finite returns or state the codec cannot hold.
+        """
+        returns = tuple(float(r) for r in returns)
+        with self._lock:
+            checkpoint_id = self.next_checkpoint_id
+        evaluation = Evaluation(checkpoint_id, returns)  # validates before anything is kept
+        mean = float(np.mean(returns))
+        meta = CheckpointMeta(checkpoint_id, self.run_id, int(env_step), self.algorithm, extra={
+            **dict(extra or {}), 'eval_returns': json.dumps(list(returns)),
+            'mean_return': repr(mean), 'derived_from': str(self.checkpoint_id)})
+        blob = encode_checkpoint(state_tensors, meta)
+        entry = LocalCheckpoint(checkpoint_id, blob, decode_checkpoint_meta(blob).sha256, mean,
+                                int(env_step))
+        with self._lock:
+            self._checkpoints.add(entry)
+            self.next_checkpoint_id = checkpoint_id + 1
+            self._restored = None
+        self.checkpoint_id = checkpoint_id
+        self._checkpoint_pub.publish(checkpoint_to_msg(checkpoint_id, blob))
+        self._evaluation_pub.publish(evaluation_to_msg(evaluation))
+        return checkpoint_id
+
+    def publish_reevaluation(self, checkpoint_id: int, returns: Sequence[float]) -> int:
+        """
+        Publish a re-evaluation of a restored checkpoint (the supervisor pools it into that
+        checkpoint's record).
+
+        :return: n, this checkpoint's re-evaluation count.
+        """
+        n = self._reevaluations.get(checkpoint_id, 0) + 1
+        self._evaluation_pub.publish(evaluation_to_msg(
+            Evaluation(checkpoint_id, tuple(float(r) for r in returns), reevaluation=n)))
+        self._reevaluations[checkpoint_id] = n
+        return n
+
+    # -- reverts --------------------------------------------------------------------------------
+
+    @property
+    def pending_revert(self) -> Optional[int]:
+        """The id of the revert scheduled and not yet taken, if any."""
+        with self._lock:
+            return None if self._pending is None else self._pending[0].checkpoint_id
+
+    def take_revert(self) -> Optional[Revert]:
+        """
+        Take the scheduled revert, if any, to restore now (call it at an episode boundary).
+
+        :return: The checkpoint's state, decoded and verified, or None.
+        """
+        with self._lock:
+            pending, self._pending = self._pending, None
+        if pending is None:
+            return None
+        entry, reason = pending
+        return Revert(entry.checkpoint_id, decode_checkpoint(entry.blob).tensors, entry.sha256,
+                      reason)
+
+    def confirm_restored(self, revert: Revert, restored_tensors: Mapping[str, Any]) -> None:
+        """
+        Record that ``revert`` was restored, after checking that the learner's state now
+        hashes to the checkpoint's sha256 (a bitwise restore).
+
+        :raises RuntimeError: If the restored state differs from the checkpoint.
+        """
+        restored = content_sha256(restored_tensors)
+        if restored != revert.sha256:
+            raise RuntimeError(f'restore of checkpoint {revert.checkpoint_id} is not exact: '
+                               f'sha256 {restored[:12]}... != {revert.sha256[:12]}...')
+        with self._lock:
+            self._restored = revert.checkpoint_id
+        self.checkpoint_id = revert.checkpoint_id
+        self.reverts += 1
+        self._log.warning(f'revert applied: checkpoint {revert.checkpoint_id} restored '
+                          f'(state sha256 {restored[:16]} verified)')
+
+    def request_revert(self, checkpoint_id: int, sha256: str = '',
+                       reason: str = '') -> Tuple[bool, str]:
+        """
+        Schedule a revert to a local checkpoint (what the service does; thread-safe).
+
+        :return: ``(accepted, reason)``; accepted means scheduled (or already done).
+        """
+        with self._lock:
+            entry = self._checkpoints.get(checkpoint_id)
+            if entry is None:
+                return False, (f'unknown checkpoint {checkpoint_id}; local checkpoints: '
+                               f'{self._checkpoints.describe_ids()}')
+            if sha256 and sha256 != entry.sha256:
+                return False, (f'checkpoint {checkpoint_id} sha256 mismatch: asked for '
+                               f'{sha256[:12]}..., local is {entry.sha256[:12]}...')
+            if self._pending is not None and self._pending[0].checkpoint_id == checkpoint_id:
+                return True, f'revert to checkpoint {checkpoint_id} is already scheduled'
+            if self._pending is None and self._restored == checkpoint_id:
+                return True, f'checkpoint {checkpoint_id} is already restored'
+            replaced, self._pending = self._pending, (entry, reason)
+        note = '' if replaced is None else \
+            f' (replaces the pending revert to {replaced[0].checkpoint_id})'
+        return True, f'revert to checkpoint {checkpoint_id} scheduled{note}'
+
+    def _on_revert(self, request, response):
+        try:
+            revert = revert_request_from_srv(request)
+        except ContractError as exc:
+            self._log.warning(f'revert refused: {str(exc)[:_MAX_ECHO]}')
+            return revert_result_to_srv(RevertResult(False, str(exc)[:_MAX_ECHO]), response)
+        ok, why = self.request_revert(revert.checkpoint_id, revert.sha256,
+                                      revert.reason[:_MAX_ECHO])
+        (self._log.info if ok else self._log.error)(
+            f'revert to checkpoint {revert.checkpoint_id}: {why}'
+            + (f' (requested because: {revert.reason[:_MAX_ECHO]})' if revert.reason else ''))
+        return revert_result_to_srv(RevertResult(ok, why), response)
+
+    # -- shutdown -------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Remove the service and publishers (and the own node, executor and rclpy init)."""
+        import rclpy
+
+        if self._executor is not None:
+            self._executor.shutdown(timeout_sec=1.0)
+            self._thread.join(timeout=2.0)
+            self.node.destroy_node()
+            if self._owns_init:
+                rclpy.try_shutdown()
+        else:
+            for entity in (self._service,):
+                self.node.destroy_service(entity)
+            for pub in (self._episode_pub, self._evaluation_pub, self._checkpoint_pub):
+                self.node.destroy_publisher(pub)
+
+    def __enter__(self) -> 'TrainerLink':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

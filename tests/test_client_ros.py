@@ -1,0 +1,107 @@
+"""Integration: a user's own training loop (TrainerLink) and Stable-Baselines3 (CtrlZCallback)
+supervised by the real supervisor process over DDS."""
+
+import numpy as np
+import pytest
+
+from ctrlz_msgs_py.client import TrainerLink
+from ctrlz_msgs_py.codec import content_sha256
+
+from conftest import wait_for
+from standin import DiagnosticsListener
+from test_supervisor_ros import start, until_status
+
+pytestmark = pytest.mark.ros
+
+
+def state(value: float):
+    return {'actor/w': np.full((4, 3), value, np.float32), 'steps': np.array([int(value)])}
+
+
+def test_trainer_link_publishes_and_restores_a_revert_bitwise(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/user"]', 'threshold:=0.1')
+    node = ros_context.node('my_loop', namespace='/user')
+    link = TrainerLink(node, run_id='user-run', algorithm='cleanrl-ppo')
+    diag = DiagnosticsListener(node)
+    wait_for(lambda: link._evaluation_pub.get_subscription_count() > 0, 30,
+             'supervisor subscribed', proc=sup)
+    for i in range(4):  # improving
+        assert link.publish_evaluation([10.0 * i + j for j in range(5)], state(i),
+                                       env_step=100 * i) == i
+        until_status(diag, '/user', lambda s, i=i: s.evaluations == i + 1, sup)
+    link.publish_evaluation([-100.0] * 5, state(-1), env_step=500)  # collapse
+    wait_for(lambda: link.pending_revert is not None, 30, 'a revert request', proc=sup)
+    assert link.pending_revert == 3  # the best earlier checkpoint
+    revert = link.take_revert()
+    assert revert.checkpoint_id == 3 and link.pending_revert is None
+    assert all(np.array_equal(revert.tensors[k], v) for k, v in state(3).items())
+    assert revert.sha256 == content_sha256(state(3)) and 'rho' in revert.reason
+    with pytest.raises(RuntimeError, match='not exact'):
+        link.confirm_restored(revert, state(2))
+    link.confirm_restored(revert, state(3))
+    assert (link.reverts, link.checkpoint_id) == (1, 3)
+    # a retried request is idempotent; unknown ids and wrong hashes are refused
+    assert link.request_revert(3) == (True, 'checkpoint 3 is already restored')
+    assert link.pending_revert is None
+    assert not link.request_revert(99)[0]
+    assert not link.request_revert(2, sha256='0' * 64)[0]
+    status = until_status(diag, '/user', lambda s: s.reverts == 1, sup)
+    assert status.last_revert_target == 3 and status.checkpoints == 5
+
+
+def test_sb3_td3_collapse_from_a_learning_rate_spike_is_caught_and_restored(
+        processes, ros_context):
+    gym = pytest.importorskip('gymnasium')
+    sb3 = pytest.importorskip('stable_baselines3', reason='the sb3 extra is not installed')
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.noise import NormalActionNoise
+    from ctrlz_msgs_py.sb3 import CtrlZCallback
+
+    torch.set_num_threads(1)
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/sb3"]', 'threshold:=0.1')
+    node = ros_context.node('sb3_loop', namespace='/sb3')
+    link = TrainerLink(node, algorithm='sb3-td3')
+    wait_for(lambda: link._evaluation_pub.get_subscription_count() > 0, 30,
+             'supervisor subscribed', proc=sup)
+    model = sb3.TD3('MlpPolicy', gym.make('InvertedPendulum-v5'), learning_starts=200,
+                    batch_size=64, policy_kwargs=dict(net_arch=[64, 64]), seed=0,
+                    action_noise=NormalActionNoise(np.zeros(1), 0.1 * np.ones(1)))
+    # Past the early dip of learning first (every learner's returns fall to ~2 right after
+    # learning starts here): supervised from there, Ctrl-Z would pin it to its warm-up policy.
+    model.learn(1500)
+    ctrlz = CtrlZCallback(link, gym.make('InvertedPendulum-v5'), train_episodes=10,
+                          eval_episodes=5, seed=0)
+    schedule = model.lr_schedule
+    restored = []
+
+    class Spike(BaseCallback):
+        """Once the policy has learned (an evaluation mean >= 20), a learning-rate spike
+        (0.05, 50x) until Ctrl-Z reverts; then the spike ends."""
+
+        def _on_step(self):
+            if model.lr_schedule is schedule and not restored and any(
+                    np.mean(r) >= 20 for _, r in ctrlz.evaluations):
+                self.spike_from = len(ctrlz.evaluations)
+                model.lr_schedule = lambda _: 0.05
+            if link.reverts and model.lr_schedule is not schedule:
+                restored.append(link.checkpoint_id)  # the revert target, just restored
+                model.lr_schedule = schedule
+            return not (restored and len(ctrlz.evaluations) > self.spike_from + 1)
+
+    spike = Spike()
+    model.learn(6_000, callback=[ctrlz, spike], reset_num_timesteps=False)
+    assert restored, f'no revert: evaluations {[(i, np.mean(r)) for i, r in ctrlz.evaluations]}'
+    target = restored[0]
+    means = {i: np.mean(r) for i, r in ctrlz.evaluations}
+    collapsed = [i for i in means if i >= spike.spike_from and means[i] < 10]
+    assert collapsed, f'the spike did not collapse the policy: {means}'
+    # back to a good checkpoint from before the collapse (possibly frozen early in the spike)
+    assert means[target] >= 10 and target < min(collapsed)
+    assert ctrlz.eval_steps > 0 and model.replay_buffer.size() > model.num_timesteps
+    assert all(decode_meta(link, i) > 1500 for i, _ in ctrlz.evaluations)
+
+
+def decode_meta(link, checkpoint_id):
+    from ctrlz_msgs_py.codec import decode_checkpoint_meta
+    return decode_checkpoint_meta(link._checkpoints.get(checkpoint_id).blob).env_step
