@@ -40,7 +40,7 @@ bench: bench-deps
 	bash scripts/with_env.sh $(PY) benchmarks/bench_overhead.py
 
 demo: install
-	bash scripts/with_env.sh $(PY) scripts/demo.py $(DEMO_ARGS)
+	bash scripts/with_env.sh $(PY) -m scripts.demo $(DEMO_ARGS)
 
 supervisor: install
 	bash scripts/with_env.sh $(VENV)/lib/ctrlz_ros/supervisor

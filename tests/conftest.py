@@ -1,20 +1,21 @@
 """Shared fixtures: an isolated ROS domain per test, real node processes, their cleanup.
 
 Every test that touches ROS gets a ROS_DOMAIN_ID of its own (so concurrent test runs on one
-machine do not see each other) and keeps DDS discovery on localhost. Processes started by a
-test are stopped by the fixture, whatever the test's outcome.
+machine do not see each other) and keeps DDS discovery on localhost. Node processes are
+started by the tooling's launcher (:class:`experiments.launch.NodeProcess`), as the runner and
+the demo start theirs, and stopped by the fixture whatever the test's outcome.
 """
 
 import itertools
 import os
 from pathlib import Path
-import signal
-import subprocess
 import sys
 import threading
 import time
 
 import pytest
+
+from experiments.launch import NodeProcess
 
 # Never multicast off this machine, whatever the caller's shell says.
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -24,7 +25,7 @@ if str(Path(sys.prefix)) not in os.environ.get('AMENT_PREFIX_PATH', '').split(os
         p for p in (sys.prefix, os.environ.get('AMENT_PREFIX_PATH', '')) if p)
 
 # Fast DDS uses ports 7400 + 250 * domain + ..., so domains stay <= 232. Tests take 10..139,
-# below the experiment runner's 140..229 (experiments.common.DOMAIN_RANGE), so that a test run
+# below the experiment runner's 140..229 (experiments.launch.DOMAIN_RANGE), so that a test run
 # beside a running grid never sees (or reverts) the grid's trainers. Each pytest process
 # starts at an offset from its pid so that parallel runs are unlikely to collide.
 TEST_DOMAINS = (10, 139)
@@ -38,64 +39,19 @@ def domain_id():
     return low + next(_DOMAINS) % (high - low + 1)
 
 
-def ros_env(domain: int) -> dict:
-    """:return: The environment for a node process in ``domain``."""
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(domain)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['PYTHONUNBUFFERED'] = '1'
-    # The installed scripts start with `#!/usr/bin/env python3`: make it this interpreter.
-    env['PATH'] = os.pathsep.join([str(Path(sys.executable).parent), env.get('PATH', '')])
-    return env
-
-
-class NodeProcess:
-    """A node started as its own process, with its output captured to a file."""
-
-    def __init__(self, argv, domain: int, log_path: Path, env=None):
-        self.argv = [str(a) for a in argv]
-        self.log_path = log_path
-        self._log = open(log_path, 'wb')
-        self.proc = subprocess.Popen(self.argv, env=env or ros_env(domain), stdout=self._log,
-                                     stderr=subprocess.STDOUT, start_new_session=True)
-
-    def output(self) -> str:
-        if not self._log.closed:
-            self._log.flush()
-        return self.log_path.read_text(errors='replace')
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def stop(self, sig=signal.SIGINT, timeout: float = 10.0) -> int:
-        """Stop it (SIGINT, as Ctrl-C would), escalating to SIGKILL; return the exit code."""
-        if self.proc.poll() is None:
-            try:
-                os.killpg(self.proc.pid, sig)
-            except ProcessLookupError:
-                pass
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(5)
-        self._log.close()
-        return self.proc.returncode
-
-
 @pytest.fixture
 def processes(tmp_path):
     """Start node processes; every one is stopped when the test ends."""
     started = []
 
     def start(argv, domain, name='node', env=None):
-        proc = NodeProcess(argv, domain, tmp_path / f'{name}-{len(started)}.log', env)
+        proc = NodeProcess(argv, tmp_path / f'{name}-{len(started)}.log', domain, env)
         started.append(proc)
         return proc
 
     yield start
     for proc in started:
-        proc.stop()
+        proc.stop(timeout=10.0)
 
 
 @pytest.fixture

@@ -19,13 +19,15 @@ import time
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from experiments import runner  # noqa: E402
-from experiments.common import (  # noqa: E402
-    format_value, parse_variant, read_episodes, running_mean,
+from experiments.episodes import read_episodes, running_mean
+from experiments.grid import GridError, load_grid
+from experiments.params import format_value
+from experiments.stats import (
+    bootstrap_mean, bootstrap_poi, probability_of_improvement, rng_for,
 )
+from experiments.variants import parse_variant
+
+REPO = Path(__file__).resolve().parents[1]
 
 pytestmark = pytest.mark.ros
 
@@ -50,7 +52,8 @@ def cli_env():
 
 
 def cli(*args, timeout=120):
-    return subprocess.run([sys.executable, *map(str, args)], cwd=REPO, env=cli_env(),
+    """Run ``python -m <args>`` from the repository root, as the README does."""
+    return subprocess.run([sys.executable, '-m', *map(str, args)], cwd=REPO, env=cli_env(),
                           capture_output=True, text=True, timeout=timeout)
 
 
@@ -80,12 +83,12 @@ def grid_run(tmp_path_factory):
     base = tmp_path_factory.mktemp('grid')
     grid = write_grid(base / 'tiny.json', TINY_GRID)
     out = base / 'runs'
-    proc = cli(RUNNER_PATH, 'run', grid, '--out', out, '--jobs', '2', '--status-period', '5')
+    proc = cli(RUNNER, 'run', grid, '--out', out, '--jobs', '2', '--status-period', '5')
     return grid, out, proc
 
 
-RUNNER_PATH = REPO / 'experiments' / 'runner.py'
-DEMO_PATH = REPO / 'scripts' / 'demo.py'
+RUNNER = 'experiments'
+DEMO = 'scripts.demo'
 
 
 def test_grid_runs_complete_with_their_files(grid_run):
@@ -138,7 +141,7 @@ def test_resume_reruns_only_the_unfinished_run(grid_run):
     names = ('done.json', 'episodes.csv', 'trainer.log')
     before = {(d, n): (d / n).stat().st_mtime_ns for d in others for n in names}
 
-    proc = cli(RUNNER_PATH, 'run', grid, '--out', out, '--jobs', '2')
+    proc = cli(RUNNER, 'run', grid, '--out', out, '--jobs', '2')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert '3 already done, 1 to run' in proc.stdout
     assert proc.stdout.count('start  ') == 1 and f'start  {RUN_DIRS[3]}' in proc.stdout
@@ -149,9 +152,9 @@ def test_resume_reruns_only_the_unfinished_run(grid_run):
     assert len(ep) > 3 and np.all(np.diff(ep.env_step) > 0)
 
     # a third invocation has nothing to do; different settings are refused, not mixed in
-    again = cli(RUNNER_PATH, 'run', grid, '--out', out)
+    again = cli(RUNNER, 'run', grid, '--out', out)
     assert again.returncode == 0 and '0 to run' in again.stdout
-    changed = cli(RUNNER_PATH, 'run', grid, '--out', out, '--steps', '500')
+    changed = cli(RUNNER, 'run', grid, '--out', out, '--steps', '500')
     assert changed.returncode == 2 and 'other settings' in changed.stderr
 
 
@@ -159,7 +162,7 @@ def test_report_renders_every_variant(grid_run, tmp_path):
     grid, out, first = grid_run
     assert first.returncode == 0
     report = tmp_path / 'report'
-    proc = cli(RUNNER_PATH, 'report', out, '--out', report, '--reps', '2000')
+    proc = cli(RUNNER, 'report', out, '--out', report, '--reps', '2000')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     for name in ('curves_InvertedPendulum-v5_ddpg.png', 'lifetime_return.png',
                  'probability_of_improvement.png'):
@@ -185,7 +188,7 @@ def test_demo_smoke(tmp_path):
     out = tmp_path / 'demo'
     # DDPG with tiny networks: the default REINFORCE would finish 1200 steps in a fraction of a
     # second, before the live lines this test looks for have anything to show.
-    proc = cli(DEMO_PATH, '--algo', 'ddpg', '--steps', str(STEPS), '--hidden', '16', '16',
+    proc = cli(DEMO, '--algo', 'ddpg', '--steps', str(STEPS), '--hidden', '16', '16',
                '--start-steps', '100',
                '--train-episodes', '3', '--eval-episodes', '2', '--out', out, timeout=150)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -204,7 +207,7 @@ def test_failed_run_is_reported_and_the_others_go_on(tmp_path):
         'envs': ['NoSuchEnv-v0', 'InvertedPendulum-v5'], 'algos': ['ddpg'], 'seeds': [0],
         'variants': ['baseline'], 'trainer': {**TINY_TRAINER, 'total_steps': 150}})
     out = tmp_path / 'runs'
-    proc = cli(RUNNER_PATH, 'run', grid, '--out', out, '--jobs', '2')
+    proc = cli(RUNNER, 'run', grid, '--out', out, '--jobs', '2')
     assert proc.returncode == 1
     assert 'FAILED NoSuchEnv-v0/ddpg/baseline/seed0' in proc.stdout
     assert 'trainer.log (tail)' in proc.stdout  # the failed run's log is shown
@@ -217,7 +220,7 @@ def test_ctrl_c_stops_every_process(tmp_path):
         'envs': ['InvertedPendulum-v5'], 'algos': ['ddpg'], 'seeds': [0],
         'variants': ['ctrlz-mann_whitney'], 'trainer': {**TINY_TRAINER, 'total_steps': 10 ** 6}})
     out = tmp_path / 'runs'
-    proc = subprocess.Popen([sys.executable, RUNNER_PATH, 'run', grid, '--out', out], cwd=REPO,
+    proc = subprocess.Popen([sys.executable, '-m', RUNNER, 'run', grid, '--out', out], cwd=REPO,
                             env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     try:
@@ -243,7 +246,7 @@ def test_ctrl_c_stops_every_process(tmp_path):
 
 def test_grid_validation(tmp_path):
     def load(**changes):
-        return runner.load_grid(write_grid(tmp_path / 'g.json', {**TINY_GRID, **changes}))
+        return load_grid(write_grid(tmp_path / 'g.json', {**TINY_GRID, **changes}))
 
     grid, runs = load(variants=['baseline', 'ctrlz-gaussian@0.05', 'ctrlz-rolling'],
                       perturb=True, seeds=3)
@@ -258,7 +261,7 @@ def test_grid_validation(tmp_path):
                 {'trainer': {'env': 'Hopper-v5'}}, {'trainer': {'no_such_field': 1}},
                 {'trainer': {'train_episodes': 0}}, {'seeds': []}, {'typo_key': 1},
                 {'supervisor': {'threshold': 0.2}}):
-        with pytest.raises(runner.GridError):
+        with pytest.raises(GridError):
             load(**bad)
     # a labelled variant gets its own trainer and supervisor parameters
     _, runs = load(variants=['baseline', 'ctrlz-mann_whitney:paper@0.05'],
@@ -278,11 +281,11 @@ def test_grid_validation(tmp_path):
                 {'variants': ['ctrlz-mean:x'],
                  'per_variant': {'ctrlz-mean:x': {'trainer': {'eval_actions': 'nope'}}}},
                 {'variants': ['ctrlz-mean:bad label']}):
-        with pytest.raises(runner.GridError):
+        with pytest.raises(GridError):
             load(**bad)
     for name in ('threshold', 'high_lr', 'randomized', 'ablation', 'before/threshold',
                  'before/high_lr', 'before/randomized'):  # the shipped grids are valid
-        _, runs = runner.load_grid(REPO / 'experiments' / 'grids' / f'{name}.json')
+        _, runs = load_grid(REPO / 'experiments' / 'grids' / f'{name}.json')
         assert runs
 
 
@@ -300,19 +303,19 @@ def test_variants_and_parameter_formatting():
 
 
 def test_statistics():
-    poi = runner.probability_of_improvement
+    poi = probability_of_improvement
     assert poi([2, 3], [1, 1]) == 1.0 and poi([1, 1], [2, 3]) == 0.0
     assert poi([1, 2], [1, 2]) == 0.5  # ties count one half (rliable)
     assert poi([3], [1, 3, 5]) == pytest.approx((1 + 0.5) / 3)
     rng = np.random.default_rng(0)
     x, y = rng.normal(1.0, 1.0, 10), rng.normal(0.0, 1.0, 10)
-    point, lo, hi = runner.bootstrap_poi([(x, y)], 4000, runner._rng(0, 'a'))
+    point, lo, hi = bootstrap_poi([(x, y)], 4000, rng_for(0, 'a'))
     assert point == poi(x, y) and lo <= point <= hi and 0 <= lo and hi <= 1
-    again = runner.bootstrap_poi([(x, y)], 4000, runner._rng(0, 'a'))
+    again = bootstrap_poi([(x, y)], 4000, rng_for(0, 'a'))
     assert again == (point, lo, hi)  # seeded
-    m, lo, hi = runner.bootstrap_mean([x], 4000, runner._rng(0, 'b'))
+    m, lo, hi = bootstrap_mean([x], 4000, rng_for(0, 'b'))
     assert m == pytest.approx(x.mean()) and lo < m < hi
     # stratified over two tasks: the aggregate is the mean of the per-task means
-    m2, lo2, hi2 = runner.bootstrap_mean([x, y + 100], 4000, runner._rng(0, 'c'))
+    m2, lo2, hi2 = bootstrap_mean([x, y + 100], 4000, rng_for(0, 'c'))
     assert m2 == pytest.approx((x.mean() + y.mean() + 100) / 2) and lo2 < m2 < hi2
     assert list(running_mean(np.array([1.0, 3.0, 5.0, 7.0]), 2)) == [1.0, 2.0, 4.0, 6.0]

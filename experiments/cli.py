@@ -1,0 +1,110 @@
+"""The command line: ``python -m experiments run GRID --out DIR`` and ``python -m experiments
+report DIR``.
+
+``run`` starts every run of the grid (envs x algos x seeds x variants) as two ROS 2 processes,
+the trainer and, except for the baseline, a supervisor, in a ROS domain of the pair's own, up
+to ``--jobs`` pairs at a time (see :mod:`experiments.runs`; the grid format is in
+:mod:`experiments.grid`). ``report`` reads the finished runs and writes plots, ``runs.csv``,
+``episodes_tidy.csv`` and ``results.md`` (see :mod:`experiments.report`). Each node process
+gets ``OMP_NUM_THREADS=1`` unless the caller set it (:func:`experiments.pair.thread_env`).
+"""
+
+import argparse
+from pathlib import Path
+import shutil
+import sys
+from typing import Tuple
+
+from experiments import grid as grid_file
+from experiments import runs
+from experiments.launch import check_nodes_installed, DOMAIN_RANGE, DomainPool
+from experiments.params import trainer_command
+from experiments.report import write_report
+
+
+def cmd_run(args) -> int:
+    """The ``run`` command. :return: 0, 1 if any run failed, 2 on a bad grid, 130 on Ctrl-C."""
+    console = runs.Console()
+    try:
+        grid, specs = grid_file.load_grid(args.grid, steps=args.steps)
+        check_nodes_installed()  # before anything starts
+    except (grid_file.GridError, LookupError, OSError) as exc:
+        print(f'runner: {exc}', file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    plan = runs.plan(specs, out)
+    if plan.changed and not args.rerun_changed:
+        print(f'runner: {len(plan.changed)} finished run(s) in {out} were made with other '
+              f'settings than {args.grid} now asks for, e.g. {plan.changed[0].label}; use '
+              'another --out, or --rerun-changed to redo them', file=sys.stderr)
+        return 2
+    todo = plan.todo + plan.changed
+    if args.dry_run:
+        for spec in todo:
+            print(f'{spec.label}: ' + ' '.join(trainer_command(spec.namespace, spec.trainer)))
+        print(f'{len(specs)} runs: {len(plan.skipped)} done, {len(todo)} to run')
+        return 0
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(args.grid, out / 'grid.json')  # the grid of the latest invocation
+    pool = DomainPool(*args.domains)
+    jobs = runs.default_jobs(args.jobs, pool, len(todo))
+    console.say(f'{grid.get("name", Path(args.grid).stem)}: {len(specs)} runs, '
+                f'{len(plan.skipped)} already done, {len(todo)} to run, {jobs} at a time '
+                f'-> {out}')
+    return runs.run_all(todo, len(specs), len(plan.skipped), out, pool, jobs, console,
+                        args.timeout, args.keep_checkpoints, args.status_period)
+
+
+def cmd_report(args) -> int:
+    """The ``report`` command. :return: 0, or 1 if there is no finished run."""
+    dst = Path(args.out) if args.out else Path(args.dir) / 'report'
+    return write_report(Path(args.dir), dst, args.window, args.reps, args.bootstrap_seed)
+
+
+def _parse_domains(text: str) -> Tuple[int, int]:
+    try:
+        low, high = (int(x) for x in text.split('-'))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected LOW-HIGH, got {text!r}') from None
+    return low, high
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog='python -m experiments',
+        description='Run a grid of ctrlz experiments, and report on them.',
+        epilog=__doc__.split('\n\n', 1)[1] + '\n' + grid_file.__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest='command', required=True)
+    run = sub.add_parser('run', help='run (or resume) every run of a grid')
+    run.add_argument('grid', help='grid file (JSON), e.g. experiments/grids/high_lr.json')
+    run.add_argument('--out', required=True, help='directory of the runs')
+    run.add_argument('--jobs', type=int, default=None,
+                     help='runs at a time (default: os.cpu_count())')
+    run.add_argument('--steps', type=int, default=None,
+                     help='override total_steps of every run')
+    run.add_argument('--timeout', type=float, default=0.0,
+                     help='wall-clock limit of one run in seconds (0: none)')
+    run.add_argument('--domains', type=_parse_domains, default=DOMAIN_RANGE,
+                     help='range LOW-HIGH of ROS domain ids for the pairs, one per running '
+                          f'pair (default {DOMAIN_RANGE[0]}-{DOMAIN_RANGE[1]})')
+    run.add_argument('--status-period', type=float, default=60.0,
+                     help='seconds between overall progress lines (default 60)')
+    run.add_argument('--keep-checkpoints', action='store_true',
+                     help="keep the supervisor store's checkpoint blobs of finished runs")
+    run.add_argument('--rerun-changed', action='store_true',
+                     help='redo finished runs whose settings differ from the grid')
+    run.add_argument('--dry-run', action='store_true', help='list the runs to do and stop')
+    rep = sub.add_parser('report', help='plots and tables of the finished runs')
+    rep.add_argument('dir', help='directory of the runs (the --out of run)')
+    rep.add_argument('--out', default=None, help='report directory (default: DIR/report)')
+    rep.add_argument('--window', type=int, default=10,
+                     help='running-mean window of the learning curves, in episodes')
+    rep.add_argument('--reps', type=int, default=10000, help='bootstrap resamples')
+    rep.add_argument('--bootstrap-seed', type=int, default=0)
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    return cmd_run(args) if args.command == 'run' else cmd_report(args)

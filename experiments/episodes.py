@@ -1,0 +1,168 @@
+"""A run's ``episodes.csv`` (the trainer writes one row per finished episode), read whole or as
+it grows, and what a run's episodes say: its evaluations, its reverts, its summary."""
+
+import csv
+from dataclasses import dataclass, field
+import math
+from pathlib import Path
+from typing import Dict, List, NamedTuple, Optional, Tuple
+
+import numpy as np
+
+from experiments.files import Tail
+
+#: The trainer's header (agent_node.loop writes it).
+EPISODE_COLUMNS = ('env_step', 'episode', 'phase', 'return', 'length', 'checkpoint', 'reverted')
+
+
+class EpisodeRow(NamedTuple):
+    """One row of episodes.csv."""
+
+    env_step: int    #: total env steps (evaluation included) when the episode ended
+    episode: int
+    phase: str       #: 'train' or 'eval'
+    ret: float
+    length: int
+    checkpoint: int  #: train: the checkpoint trained from; eval: the one evaluated
+    reverted: int    #: 1 on the first episode after a revert was applied
+
+
+def parse_row(row: List[str]) -> Optional[EpisodeRow]:
+    """:return: The row, or None for a malformed one (such as a partial last line)."""
+    if len(row) != len(EPISODE_COLUMNS) or row[2] not in ('train', 'eval'):
+        return None
+    try:
+        return EpisodeRow(int(row[0]), int(row[1]), row[2], float(row[3]), int(row[4]),
+                          int(row[5]), int(row[6]))
+    except ValueError:
+        return None
+
+
+@dataclass
+class Episodes:
+    """A run's episodes.csv as arrays (the fields of :class:`EpisodeRow`), one entry each."""
+
+    env_step: np.ndarray
+    episode: np.ndarray
+    phase: np.ndarray
+    ret: np.ndarray
+    length: np.ndarray
+    checkpoint: np.ndarray
+    reverted: np.ndarray
+
+    def __len__(self):
+        return len(self.env_step)
+
+    @property
+    def train(self) -> np.ndarray:
+        return self.phase == 'train'
+
+    @property
+    def eval(self) -> np.ndarray:
+        return self.phase == 'eval'
+
+
+def read_episodes(path: Path) -> Episodes:
+    """
+    Read an episodes.csv, also one being written: a partial last line (or any malformed
+    row) is skipped. A missing file reads as no episodes.
+
+    :raises ValueError: If the header is not the trainer's.
+    """
+    rows = []
+    try:
+        with open(path, newline='') as f:
+            reader = csv.reader(f)
+            header = next(reader, None)
+            if header is not None and tuple(header) != EPISODE_COLUMNS:
+                raise ValueError(f'{path}: unexpected header {header}')
+            rows = [r for r in map(parse_row, reader) if r is not None]
+    except FileNotFoundError:
+        pass
+    cols = list(zip(*rows)) if rows else [()] * len(EPISODE_COLUMNS)
+    dtypes = (np.int64, np.int64, '<U5', float, np.int64, np.int64, np.int64)
+    return Episodes(*(np.asarray(c, dtype=t) for c, t in zip(cols, dtypes)))
+
+
+class EpisodeTail:
+    """The episodes of a growing episodes.csv not returned before (the header is skipped)."""
+
+    def __init__(self, path: Path):
+        self._tail = Tail(path)
+
+    def rows(self) -> List[EpisodeRow]:
+        rows = (parse_row(r) for r in csv.reader(self._tail.lines()))
+        return [r for r in rows if r is not None]
+
+
+def evaluation_points(ep: Episodes) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    :return: ``(env_step, mean return, checkpoint id)`` of every complete evaluation (its
+        episodes grouped by checkpoint id; the step is that of its last episode).
+    """
+    steps, means, ids = [], [], []
+    mask = ep.eval
+    if not mask.any():
+        return np.array([], dtype=np.int64), np.array([]), np.array([], dtype=np.int64)
+    cps, st, rets = ep.checkpoint[mask], ep.env_step[mask], ep.ret[mask]
+    # consecutive runs of one id: an evaluation phase
+    boundaries = np.flatnonzero(np.diff(cps)) + 1
+    for chunk in np.split(np.arange(len(cps)), boundaries):
+        steps.append(st[chunk[-1]])
+        means.append(rets[chunk].mean())
+        ids.append(cps[chunk[0]])
+    return np.asarray(steps), np.asarray(means), np.asarray(ids)
+
+
+def revert_points(ep: Episodes) -> List[Tuple[int, int]]:
+    """:return: ``(env_step at which it was applied, checkpoint restored)`` of every revert."""
+    idx = np.flatnonzero(ep.reverted == 1)
+    return [(int(ep.env_step[i] - ep.length[i]), int(ep.checkpoint[i])) for i in idx]
+
+
+def running_mean(values: np.ndarray, window: int) -> np.ndarray:
+    """:return: The trailing mean over the last ``window`` values (fewer at the start)."""
+    values = np.asarray(values, dtype=float)
+    if len(values) == 0:
+        return values
+    window = max(1, int(window))
+    csum = np.cumsum(np.insert(values, 0, 0.0))
+    idx = np.arange(1, len(values) + 1)
+    lo = np.maximum(0, idx - window)
+    return (csum[idx] - csum[lo]) / (idx - lo)
+
+
+@dataclass
+class Summary:
+    """What a run's episodes say, in one place for the runner, the report and the demo."""
+
+    episodes: int
+    train_episodes: int
+    eval_episodes: int
+    env_steps: int             #: the last episode's env_step (0 without episodes)
+    eval_steps: int            #: env steps spent in evaluation episodes
+    reverts: List[Tuple[int, int]]  #: :func:`revert_points`
+    lifetime: float            #: mean return of the training episodes (NaN without any)
+    evaluations: int = 0       #: evaluation phases (re-evaluations included)
+    eval_means: Dict[int, float] = field(default_factory=dict)  #: checkpoint -> latest mean
+    #: ``(checkpoint, mean, env_step)`` of the highest evaluation mean (ties: the newest id,
+    #: as the supervisor breaks them), None without evaluations
+    best: Optional[Tuple[int, float, int]] = None
+
+
+def summarize(ep: Episodes) -> Summary:
+    """:return: The :class:`Summary` of a run's episodes."""
+    train = ep.train
+    steps, means, ids = evaluation_points(ep)
+    best = None
+    if len(means):
+        i = int(max(range(len(means)), key=lambda k: (means[k], ids[k])))
+        best = (int(ids[i]), float(means[i]), int(steps[i]))
+    return Summary(
+        episodes=int(len(ep)), train_episodes=int(train.sum()),
+        eval_episodes=int((~train).sum()),
+        env_steps=int(ep.env_step[-1]) if len(ep) else 0,
+        eval_steps=int(ep.length[~train].sum()), reverts=revert_points(ep),
+        lifetime=float(ep.ret[train].mean()) if train.any() else math.nan,
+        evaluations=len(means),
+        eval_means=dict(zip(ids.tolist(), means.tolist())), best=best)

@@ -1,0 +1,203 @@
+"""A grid file, checked and expanded into its runs (envs x algos x seeds x variants).
+
+A grid file (JSON)::
+
+    {
+      "name": "high_lr",                            # optional
+      "envs": ["InvertedPendulum-v5", "Reacher-v5"],
+      "algos": ["ddpg"],
+      "seeds": [0, 1, 2, 3, 4],                     # or a count: 5 means 0..4
+      "variants": ["baseline", "ctrlz-mann_whitney", "ctrlz-mean", "ctrlz-rolling",
+                   "ctrlz-mann_whitney@0.05"],      # @t: threshold t (default 0.1)
+      "perturb": false,                             # true: perturb_seed = seed
+      "trainer": {"total_steps": 20000, "lr": 0.002, "train_episodes": 30,
+                  "eval_episodes": 20},             # any TrainerConfig field
+      "per_env": {"Reacher-v5": {"total_steps": 50000}},   # optional overrides
+      "per_algo": {"reinforce": {"lr": 0.002}},            # optional overrides
+      "per_variant": {"ctrlz-mann_whitney:paper": {         # optional overrides by variant
+          "trainer": {"eval_actions": "deterministic"}, "supervisor": {}}},
+      "supervisor": {"history": "all"}              # optional extra supervisor parameters
+    }
+
+Variants: ``baseline`` (trainer ``ctrlz:=false``, no supervisor); ``ctrlz-mann_whitney``,
+``ctrlz-gaussian``, ``ctrlz-mean`` (trainer + supervisor with that test); ``ctrlz-rolling``
+(trainer ``rolling:=true`` + Mann-Whitney supervisor; ``ctrlz-rolling-<test>`` for another
+test); any of them with ``:<label>`` (a configuration of its own, from ``per_variant``) and
+``@<threshold>``.
+"""
+
+import json
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple
+
+from experiments.params import check_trainer_params, namespace_for
+from experiments.variants import parse_variant, Variant
+
+#: Trainer parameters the runner sets itself (from the grid's axes and the run directory).
+RUNNER_TRAINER_KEYS = ('env', 'algo', 'seed', 'ctrlz', 'rolling', 'perturb_seed', 'output_dir')
+#: Supervisor parameters the runner sets itself (from the variant and the run directory).
+RUNNER_SUPERVISOR_KEYS = ('trainers', 'test', 'threshold', 'store_dir')
+GRID_KEYS = ('name', 'description', 'envs', 'algos', 'seeds', 'variants', 'perturb', 'trainer',
+             'per_env', 'per_algo', 'per_variant', 'supervisor', 'notes')
+
+
+class GridError(ValueError):
+    """A grid file that cannot be run, with the reason."""
+
+
+class RunSpec:
+    """One run of the grid: what to start, and where its files go."""
+
+    def __init__(self, env: str, algo: str, variant: Variant, seed: int, trainer: Dict,
+                 supervisor: Optional[Dict]):
+        self.env, self.algo, self.variant, self.seed = env, algo, variant, seed
+        self.trainer, self.supervisor = trainer, supervisor
+
+    @property
+    def rel_dir(self) -> Path:
+        return Path(self.env.replace('/', '_')) / self.algo / self.variant.name / f'seed{self.seed}'
+
+    @property
+    def label(self) -> str:
+        return str(self.rel_dir)
+
+    @property
+    def namespace(self) -> str:
+        return namespace_for('ctrlz', self.env, self.algo, self.variant.name, f's{self.seed}')
+
+    def to_dict(self) -> Dict:
+        """:return: What identifies the run (paths excluded: a moved directory still resumes)."""
+        return {'env': self.env, 'algo': self.algo, 'variant': self.variant.name,
+                'seed': self.seed, 'threshold': self.variant.threshold,
+                'test': self.variant.test, 'rolling': self.variant.rolling,
+                'trainer': self.trainer, 'supervisor': self.supervisor}
+
+
+def load_grid(path: Path, steps: Optional[int] = None) -> Tuple[Dict, List[RunSpec]]:
+    """
+    Read a grid file and expand it into runs, ordered seed-major (all methods of seed 0
+    first), so that a partial grid already compares every method on the same seeds.
+
+    :param steps: Overrides ``total_steps`` of every run (``--steps``).
+    :raises GridError: On anything that would make a run fail to start.
+    """
+    grid = _read(path)
+    envs, algos = _as_list(grid, 'envs'), _as_list(grid, 'algos')
+    seeds, variants = _seeds(grid), _variants(grid)
+    perturb = grid.get('perturb', False)
+    if not isinstance(perturb, bool):
+        raise GridError('"perturb" must be true or false')
+    overrides = _overrides(grid, envs, algos, {v.name for v in variants})
+    if steps is not None and steps < 1:
+        raise GridError('--steps must be >= 1')
+    checked: set = set()  # trainer parameter sets already validated (grids repeat them)
+    runs = [_run(env, algo, variant, seed, overrides, perturb, steps, checked)
+            for seed in seeds for env in envs for algo in algos for variant in variants]
+    return grid, runs
+
+
+def _read(path: Path) -> Dict:
+    try:
+        grid = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise GridError(f'cannot read grid {path}: {exc}') from None
+    if not isinstance(grid, dict):
+        raise GridError('a grid file is a JSON object')
+    unknown = sorted(set(grid) - set(GRID_KEYS))
+    if unknown:
+        raise GridError(f'unknown grid key(s): {", ".join(unknown)} (known: {", ".join(GRID_KEYS)})')
+    return grid
+
+
+def _as_list(grid: Dict, key: str) -> List:
+    value = grid.get(key)
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not value:
+        raise GridError(f'"{key}" must be a non-empty list')
+    return value
+
+
+def _seeds(grid: Dict) -> List[int]:
+    seeds = grid.get('seeds')
+    if isinstance(seeds, int) and not isinstance(seeds, bool):
+        seeds = list(range(seeds))
+    if not isinstance(seeds, list) or not seeds or not all(
+            isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds):
+        raise GridError('"seeds" must be a count or a non-empty list of integers >= 0')
+    if len(set(seeds)) != len(seeds):
+        raise GridError('"seeds" has duplicates')
+    return seeds
+
+
+def _variants(grid: Dict) -> List[Variant]:
+    try:
+        variants = [parse_variant(v) for v in _as_list(grid, 'variants')]
+    except ValueError as exc:
+        raise GridError(str(exc)) from None
+    if len({v.name for v in variants}) != len(variants):
+        raise GridError('"variants" has duplicates')
+    return variants
+
+
+def _overrides(grid: Dict, envs: List, algos: List, variant_names: set) -> Dict:
+    """:return: The grid's parameter objects, checked: ``trainer``, ``per_env``, ``per_algo``,
+    ``supervisor``, and ``per_variant`` split into ``variant_trainer`` / ``variant_sup``."""
+    out = {name: grid.get(name, {}) for name in ('trainer', 'per_env', 'per_algo',
+                                                 'supervisor', 'per_variant')}
+    for name, value in out.items():
+        if not isinstance(value, dict):
+            raise GridError(f'"{name}" must be an object')
+    for name, axis in (('per_env', envs), ('per_algo', algos)):
+        for key, value in out[name].items():
+            if key not in axis:
+                raise GridError(f'"{name}" names {key!r}, which is not in the grid')
+            if not isinstance(value, dict):
+                raise GridError(f'"{name}"[{key!r}] must be an object')
+    for key, value in out['per_variant'].items():
+        if key not in variant_names:
+            raise GridError(f'"per_variant" names {key!r}, which is not in the grid')
+        if not isinstance(value, dict) or set(value) - {'trainer', 'supervisor'} or not all(
+                isinstance(part, dict) for part in value.values()):
+            raise GridError(f'"per_variant"[{key!r}] must be an object with "trainer" and/or '
+                            '"supervisor" objects')
+    out['variant_trainer'] = {k: v.get('trainer', {}) for k, v in out['per_variant'].items()}
+    out['variant_sup'] = {k: v.get('supervisor', {}) for k, v in out['per_variant'].items()}
+    _check_not_runners(out)
+    return out
+
+
+def _check_not_runners(over: Dict) -> None:
+    for params in [over['trainer'], *over['per_env'].values(), *over['per_algo'].values(),
+                   *over['variant_trainer'].values()]:
+        taken = sorted(set(params) & set(RUNNER_TRAINER_KEYS))
+        if taken:
+            raise GridError(f'trainer parameter(s) {", ".join(taken)} are set by the runner '
+                            '(use the grid axes, "perturb" and --out)')
+    taken = sorted(set(over['supervisor']).union(*over['variant_sup'].values())
+                   & set(RUNNER_SUPERVISOR_KEYS))
+    if taken:
+        raise GridError(f'supervisor parameter(s) {", ".join(taken)} are set by the runner '
+                        '(use the variant names)')
+
+
+def _run(env: str, algo: str, variant: Variant, seed: int, over: Dict, perturb: bool,
+         steps: Optional[int], checked: set) -> RunSpec:
+    trainer = {'progress_period_s': 5.0, **over['trainer'], **over['per_env'].get(env, {}),
+               **over['per_algo'].get(algo, {}), **over['variant_trainer'].get(variant.name, {})}
+    if steps is not None:
+        trainer['total_steps'] = steps
+    trainer.update({'env': env, 'algo': algo, 'seed': seed,
+                    'perturb_seed': seed if perturb else -1, **variant.trainer_params()})
+    key = json.dumps(trainer, sort_keys=True)
+    if key not in checked:
+        try:
+            check_trainer_params(trainer)
+        except (ValueError, TypeError) as exc:
+            raise GridError(f'{env}/{algo}/{variant.name}: {exc}') from None
+        checked.add(key)
+    sup = variant.supervisor_params()
+    if sup is not None:
+        sup = {**over['supervisor'], **over['variant_sup'].get(variant.name, {}), **sup}
+    return RunSpec(env, algo, variant, seed, trainer, sup)
+

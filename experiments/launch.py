@@ -1,0 +1,280 @@
+"""One node launcher: start a ctrlz node as ``ros2 run`` does, in a ROS domain of its own, wait
+until it is on the graph, and stop it with a bounded escalation.
+
+The experiment runner, the demo and the test fixtures (``tests/conftest.py``) all start their
+nodes here.
+
+- **Found** as ``ros2 run`` finds it: ``get_package_prefix(pkg)/lib/<pkg>/<exe>``, the ament
+  index under the venv prefix (:func:`executable`).
+- **Environment** (:func:`node_env`): the ``ROS_DOMAIN_ID`` given, discovery on localhost only
+  (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``), the venv's ``bin`` first on ``PATH`` (the
+  node scripts start with ``#!/usr/bin/env python3``) and the venv on ``AMENT_PREFIX_PATH``.
+- **On the graph** (:meth:`NodeProcess.wait_on_graph`): a hidden probe node of our own in the
+  same domain sees the node's name.
+- **Stop** (:meth:`NodeProcess.stop`): SIGINT (as Ctrl-C), then SIGTERM, then SIGKILL, each
+  after a bounded wait, to the node's process group (it runs in a session of its own).
+  :func:`stop_all` stops whatever this process started and is still running.
+- **Domains**: a runner takes ids from :class:`DomainPool` (140..229, one machine-wide
+  ``flock`` per id in use); the tests take 10..139 (``tests/conftest.py``), so that a test run
+  beside a running grid never sees the grid's trainers.
+"""
+
+import fcntl
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from typing import Dict, List, Mapping, Optional, Sequence
+
+#: Default range of ROS domain ids handed to trainer/supervisor pairs (Fast DDS: 0..232).
+DOMAIN_RANGE = (140, 229)
+
+
+# --- where a node is, and its environment ------------------------------------------------
+
+def executable(package: str, name: str) -> Path:
+    """:return: ``<prefix>/lib/<package>/<name>``, exactly what ``ros2 run`` starts."""
+    from ament_index_python.packages import get_package_prefix
+    path = Path(get_package_prefix(package)) / 'lib' / package / name
+    if not os.access(path, os.X_OK):
+        raise FileNotFoundError(f'{path} is missing or not executable; run `make install`')
+    return path
+
+
+def node_argv(package: str, name: str, *ros_args: str) -> List[str]:
+    """:return: The command line of ``ros2 run package name --ros-args *ros_args``."""
+    return [str(executable(package, name)), '--ros-args', *ros_args]
+
+
+def check_nodes_installed() -> None:
+    """
+    Check that both node executables are where ``ros2 run`` looks.
+
+    :raises LookupError: If a package is not in the ament index.
+    :raises OSError: If an executable is missing.
+    """
+    executable('agent_node', 'trainer')
+    executable('ctrlz_ros', 'supervisor')
+
+
+def node_env(domain: int, extra: Optional[Mapping[str, str]] = None) -> Dict[str, str]:
+    """:return: The environment of a node process in ROS domain ``domain``, plus ``extra``."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(int(domain))
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    env['RCUTILS_COLORIZED_OUTPUT'] = '0'
+    bin_dir = str(Path(sys.executable).parent)
+    path = env.get('PATH', '')
+    if not path.split(os.pathsep)[:1] == [bin_dir]:
+        env['PATH'] = os.pathsep.join(p for p in (bin_dir, path) if p)
+    prefixes = env.get('AMENT_PREFIX_PATH', '').split(os.pathsep)
+    if sys.prefix not in prefixes:
+        env['AMENT_PREFIX_PATH'] = os.pathsep.join(p for p in [sys.prefix, *prefixes] if p)
+    env.update(extra or {})
+    return env
+
+
+# --- a node process ----------------------------------------------------------------------
+
+_LIVE: set = set()
+_LIVE_LOCK = threading.Lock()
+#: rclpy's init and shutdown of the graph probes, one at a time (runner threads probe at once).
+_PROBE_LOCK = threading.Lock()
+
+
+class NodeProcess:
+    """
+    A node in a process (and session) of its own, stdout and stderr to ``log_path``.
+
+    :param env: The whole environment; default :func:`node_env` of ``domain``.
+    """
+
+    def __init__(self, argv: Sequence[str], log_path: Path, domain: int,
+                 env: Optional[Mapping[str, str]] = None, cwd: Optional[Path] = None):
+        self.argv = [str(a) for a in argv]
+        self.log_path = Path(log_path)
+        self.domain = int(domain)
+        self._log = open(self.log_path, 'wb')
+        with _LIVE_LOCK:
+            self.proc = subprocess.Popen(
+                self.argv, env=dict(env) if env is not None else node_env(domain),
+                stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                start_new_session=True, cwd=cwd)
+            _LIVE.add(self)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def poll(self) -> Optional[int]:
+        return self.proc.poll()
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def output(self) -> str:
+        """:return: Everything the node has written so far."""
+        if not self._log.closed:
+            self._log.flush()
+        try:
+            return self.log_path.read_text(errors='replace')
+        except OSError:
+            return ''
+
+    def wait_on_graph(self, node: str, namespace: str = '/', timeout: float = 30.0,
+                      stop: Optional[threading.Event] = None) -> bool:
+        """
+        Wait until the node ``namespace``/``node`` is on the graph of this process's domain.
+
+        :return: True once it is; False if the process exited, ``stop`` was set or ``timeout``
+            seconds passed first.
+        """
+        deadline = time.monotonic() + timeout
+        with _GraphProbe(self.domain) as probe:
+            while not probe.sees(node, namespace):
+                if not self.alive() or (stop is not None and stop.is_set()):
+                    return False
+                if time.monotonic() > deadline:
+                    return False
+                time.sleep(0.1)
+        return True
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 15.0,
+             escalate_s: float = 5.0) -> Optional[int]:
+        """
+        Stop it: ``sig`` (SIGINT, as Ctrl-C), after ``timeout`` s SIGTERM, after ``escalate_s``
+        more SIGKILL. :return: The exit code (None only if even SIGKILL did not end it).
+        """
+        steps = [(sig, timeout)] + [(s, escalate_s) for s in (signal.SIGTERM, signal.SIGKILL)
+                                    if s != sig]
+        for step_sig, wait_s in steps:
+            if self.proc.poll() is not None:
+                break
+            self._signal(step_sig)
+            try:
+                self.proc.wait(wait_s)
+            except subprocess.TimeoutExpired:
+                continue
+        if not self._log.closed:
+            self._log.close()
+        with _LIVE_LOCK:
+            _LIVE.discard(self)
+        return self.proc.poll()
+
+    def _signal(self, sig: int) -> None:
+        try:
+            os.killpg(self.proc.pid, sig)  # its own session: the group is the node (and kids)
+        except (ProcessLookupError, PermissionError):
+            try:
+                self.proc.send_signal(sig)
+            except ProcessLookupError:
+                pass
+
+
+class _GraphProbe:
+    """A hidden rclpy node in ``domain``, only to look at the graph; gone on exit."""
+
+    def __init__(self, domain: int):
+        self.domain = domain
+
+    def __enter__(self):
+        import rclpy
+        from rclpy.signals import SignalHandlerOptions
+        # Read by rmw at init: the probe, like every process here, discovers on localhost only.
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        with _PROBE_LOCK:
+            self._context = rclpy.Context()
+            # No signal handlers: Ctrl-C stays the caller's KeyboardInterrupt, in any thread.
+            rclpy.init(context=self._context, domain_id=self.domain,
+                       signal_handler_options=SignalHandlerOptions.NO)
+            self._node = rclpy.create_node('_ctrlz_launch_probe', context=self._context,
+                                           enable_rosout=False, start_parameter_services=False)
+        return self
+
+    def sees(self, node: str, namespace: str) -> bool:
+        return (node, namespace) in self._node.get_node_names_and_namespaces()
+
+    def __exit__(self, *exc):
+        import rclpy
+        with _PROBE_LOCK:
+            self._node.destroy_node()
+            rclpy.try_shutdown(context=self._context)
+        return False
+
+
+def stop_all(timeout: float = 10.0) -> None:
+    """Stop every process started here that is still running (SIGINT to all at once first)."""
+    with _LIVE_LOCK:
+        live = list(_LIVE)
+    for proc in live:
+        if proc.alive():
+            proc._signal(signal.SIGINT)
+    deadline = time.monotonic() + timeout
+    for proc in live:
+        try:
+            proc.proc.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+        proc.stop(timeout=1.0, escalate_s=2.0)
+
+
+def install_signal_handlers() -> None:
+    """Turn SIGTERM and SIGHUP into KeyboardInterrupt, so that cleanup runs on them too."""
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f'signal {signum}')
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        try:
+            signal.signal(sig, handler)
+        except (ValueError, OSError):  # not the main thread, or not supported
+            pass
+
+
+# --- ROS domains -------------------------------------------------------------------------
+
+class DomainPool:
+    """
+    ROS domain ids for pairs running at the same time; never one id to two live pairs, on the
+    whole machine: each id in use holds an exclusive ``flock`` on
+    ``<tempdir>/ctrlz-domains/<id>.lock``, so two runners (a grid and a test's tiny grid, the
+    demo beside a grid) skip each other's ids; the kernel releases the lock if a runner dies.
+    """
+
+    def __init__(self, low: int = DOMAIN_RANGE[0], high: int = DOMAIN_RANGE[1]):
+        if not 0 <= low <= high <= 232:
+            raise ValueError(f'domain range {low}..{high} is not within 0..232')
+        ids = list(range(low, high + 1))
+        offset = os.getpid() % len(ids)  # spread the first choices of runners started at once
+        self._free = ids[offset:] + ids[:offset]
+        self._held: Dict[int, int] = {}  # domain -> fd of its lock file
+        self._lock = threading.Lock()
+        self._dir = Path(tempfile.gettempdir()) / 'ctrlz-domains'
+
+    def __len__(self):
+        return len(self._free)
+
+    def acquire(self) -> int:
+        with self._lock:
+            self._dir.mkdir(exist_ok=True)
+            for domain in list(self._free):
+                fd = os.open(self._dir / f'{domain}.lock', os.O_CREAT | os.O_RDWR, 0o666)
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except OSError:  # another runner on this machine has it
+                    os.close(fd)
+                    continue
+                self._free.remove(domain)
+                self._held[domain] = fd
+                return domain
+            raise RuntimeError('no free ROS domain id')
+
+    def release(self, domain: int) -> None:
+        with self._lock:
+            fd = self._held.pop(domain, None)
+            if fd is not None:
+                os.close(fd)  # closing drops the flock
+            self._free.append(domain)

@@ -1,0 +1,170 @@
+"""The report on a directory of finished runs: what each run scored, the statistics over seeds,
+and the files (:func:`write_report`).
+
+It writes to REPORT_DIR
+
+- ``episodes_tidy.csv``: env, algo, variant, seed, env_step, phase, return (all episodes);
+- ``runs.csv``: one row per run (mean lifetime return, reverts, steps, eval steps, wall);
+- ``curves_<env>_<algo>.png``: training-episode returns against total env steps
+  (evaluation steps included), the running mean over ``window`` episodes of each seed
+  interpolated on a common grid, mean over seeds with a band of +-0.5 std;
+- ``lifetime_return.png``: mean lifetime return (mean over a run's training episodes,
+  never evaluation episodes) per env and variant with 95% bootstrap CIs over seeds;
+- ``probability_of_improvement.png``: P(variant > baseline) per env and aggregated over
+  envs, with 95% stratified-bootstrap CIs;
+- ``threshold_sensitivity.png`` when variants differ only in threshold;
+- ``results.md``: the tables and figures.
+
+The figures are in :mod:`experiments.figures`, the tables in :mod:`experiments.tables`, the
+statistics in :mod:`experiments.stats`.
+"""
+
+import json
+import math
+from pathlib import Path
+import sys
+from typing import Dict, List, Tuple
+
+import numpy as np
+
+from experiments import figures, tables
+from experiments.episodes import read_episodes, summarize
+from experiments.runs import read_done
+from experiments.stats import bootstrap_mean, bootstrap_poi, rng_for
+from experiments.variants import parse_variant, variant_order
+
+Key = Tuple[str, str, str]  # (env, algo, variant)
+CI = Tuple[float, float, float]  # (point, low, high)
+
+
+class Run:
+    """A finished run as the report sees it."""
+
+    def __init__(self, run_dir: Path, done: Dict):
+        spec = done['spec']
+        self.dir = run_dir
+        self.env, self.algo, self.variant = spec['env'], spec['algo'], spec['variant']
+        self.seed = int(spec['seed'])
+        self.threshold = spec.get('threshold')
+        self.done = done
+        self.episodes = ep = read_episodes(run_dir / 'episodes.csv')
+        summary = summarize(ep)
+        self.train_steps = ep.env_step[ep.train]
+        self.train_returns = ep.ret[ep.train]
+        self.lifetime = summary.lifetime
+        self.eval_steps = summary.eval_steps
+        self.reverts = len(summary.reverts)
+        config = _config_in_force(run_dir)
+        self.lr = config.get('lr', spec['trainer'].get('lr'))
+        self.total_steps = int(config.get('total_steps') or spec['trainer'].get('total_steps')
+                               or summary.env_steps)
+        self.wall_s = float(done.get('wall_s', math.nan))
+
+    @property
+    def key(self) -> Key:
+        return self.env, self.algo, self.variant
+
+
+def _config_in_force(run_dir: Path) -> Dict:
+    """:return: The trainer's resolved config from its config.json ({} if unreadable)."""
+    try:
+        config = json.loads((run_dir / 'config.json').read_text())
+    except (OSError, ValueError):
+        return {}
+    if isinstance(config.get('config'), dict):  # {"config": resolved, "base_config": ...}
+        config = config['config']
+    return config
+
+
+def load_runs(out: Path) -> Tuple[List[Run], List[str]]:
+    """:return: The finished runs under ``out`` and the directories of unfinished ones."""
+    runs, unfinished = [], []
+    for seed_dir in sorted(p for p in Path(out).rglob('seed*') if p.is_dir()):
+        if not (seed_dir / 'run.json').exists() and not (seed_dir / 'done.json').exists():
+            continue
+        done = read_done(seed_dir)
+        if done is None:
+            unfinished.append(str(seed_dir.relative_to(out)))
+            continue
+        run = Run(seed_dir, done)
+        if math.isnan(run.lifetime):
+            unfinished.append(str(seed_dir.relative_to(out)) + ' (no training episodes)')
+            continue
+        runs.append(run)
+    return runs, unfinished
+
+
+class Results:
+    """The runs grouped by (env, algo, variant), and the statistics over their seeds."""
+
+    def __init__(self, runs: List[Run], reps: int, seed: int):
+        self.runs, self.reps, self.seed = runs, reps, seed
+        self.envs = sorted({r.env for r in runs})
+        self.algos = sorted({r.algo for r in runs})
+        self.variants = variant_order(r.variant for r in runs)
+        self.others = [v for v in self.variants if v != 'baseline']
+        self.by_key: Dict[Key, List[Run]] = {}
+        for r in sorted(runs, key=lambda r: r.seed):
+            self.by_key.setdefault(r.key, []).append(r)
+        #: mean lifetime return with its CI over seeds
+        self.lifetime: Dict[Key, CI] = {
+            key: bootstrap_mean([np.array([r.lifetime for r in lst])], reps,
+                                rng_for(seed, 'lifetime', *key))
+            for key, lst in self.by_key.items()}
+        self.poi, self.poi_aggregate = self._probability_of_improvement()
+        self.sweeps = self._threshold_sweeps()
+
+    def scores(self, env: str, algo: str, variant: str) -> np.ndarray:
+        """:return: The seeds' mean lifetime returns."""
+        return np.array([r.lifetime for r in self.by_key.get((env, algo, variant), [])])
+
+    def _probability_of_improvement(self):
+        """:return: P(variant > baseline) per (env, algo, variant), and per (algo, variant)
+        over envs with the number of envs."""
+        poi: Dict[Key, CI] = {}
+        aggregate: Dict[Tuple[str, str], Tuple[float, float, float, int]] = {}
+        for algo in self.algos:
+            for v in self.others:
+                pairs = []
+                for env in self.envs:
+                    x, y = self.scores(env, algo, v), self.scores(env, algo, 'baseline')
+                    if len(x) and len(y):
+                        poi[(env, algo, v)] = bootstrap_poi(
+                            [(x, y)], self.reps, rng_for(self.seed, 'poi', env, algo, v))
+                        pairs.append((x, y))
+                if pairs:
+                    aggregate[(algo, v)] = (*bootstrap_poi(
+                        pairs, self.reps, rng_for(self.seed, 'poi-aggregate', algo, v)),
+                        len(pairs))
+        return poi, aggregate
+
+    def _threshold_sweeps(self) -> Dict[str, List[str]]:
+        """:return: Variant families with two or more thresholds, and their variants."""
+        families: Dict[str, List[str]] = {}
+        for v in self.others:
+            families.setdefault(parse_variant(v).family, []).append(v)
+        return {fam: vs for fam, vs in families.items()
+                if len({parse_variant(v).threshold for v in vs}) >= 2}
+
+
+def write_report(src: Path, dst: Path, window: int, reps: int, seed: int) -> int:
+    """Write the report on the finished runs under ``src`` to ``dst``. :return: 0, or 1 if
+    there is no finished run."""
+    src = Path(src)
+    runs, unfinished = load_runs(src)
+    if not runs:
+        print(f'report: no finished run under {src}', file=sys.stderr)
+        return 1
+    dst = Path(dst)
+    dst.mkdir(parents=True, exist_ok=True)
+    tables.write_episodes_tidy(runs, dst / 'episodes_tidy.csv')
+    tables.write_runs_csv(runs, dst / 'runs.csv')
+    res = Results(runs, reps, seed)
+    made = figures.learning_curves(res, dst, window)
+    made += [f for f in (figures.lifetime_return(res, dst),
+                         figures.probability_of_improvement(res, dst),
+                         figures.threshold_sensitivity(res, dst)) if f is not None]
+    tables.write_results_md(res, made, src, unfinished, dst / 'results.md')
+    print(f'report: {len(runs)} runs -> {dst}/results.md'
+          + (f' ({len(unfinished)} unfinished left out)' if unfinished else ''))
+    return 0
