@@ -8,7 +8,7 @@ PACKAGES := ctrlz_msgs_py ctrlz_ros agent_node
 PYTEST_ARGS ?=
 DEMO_ARGS ?=
 
-.PHONY: venv install test test-fast bench bench-deps demo supervisor clean
+.PHONY: venv install lint test test-fast bench bench-deps demo supervisor clean
 
 $(STAMP): requirements.txt constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -22,10 +22,14 @@ venv: $(STAMP)
 install: $(STAMP)
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation --force-reinstall $(addprefix ./,$(PACKAGES))
 
-test: install
+# ruff (pinned) with the rules in ruff.toml; it runs before the tests.
+lint: $(STAMP)
+	$(PY) -m ruff check .
+
+test: install lint
 	bash scripts/with_env.sh $(PY) -m pytest $(PYTEST_ARGS)
 
-test-fast: install
+test-fast: install lint
 	bash scripts/with_env.sh $(PY) -m pytest -m "not ros" $(PYTEST_ARGS)
 
 # Benchmarks print figures; they are not tests. bench-deps adds Stable-Baselines3 for the

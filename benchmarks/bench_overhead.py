@@ -54,7 +54,8 @@ def one_run(args, domain, supervised, workdir):
                              timeout=3600)
         match = DONE.search(out.stdout + out.stderr)
         if out.returncode != 0 or not match:
-            raise SystemExit(f'trainer failed ({out.returncode}):\n{(out.stdout + out.stderr)[-3000:]}')
+            raise SystemExit(f'trainer failed ({out.returncode}):\n'
+                             f'{(out.stdout + out.stderr)[-3000:]}')
         return float(match.group(3))
     finally:
         if sup is not None:

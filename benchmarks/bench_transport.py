@@ -80,7 +80,8 @@ def bench_checkpoint(node, domain, repeats, size_mb, workdir):
             n = size_mb * 1024 * 1024 // 4
             times = []
             for i in range(repeats + 1):  # the first is a warm-up
-                blob = encode_checkpoint({'actor.weight': rng.standard_normal(n).astype(np.float32)},
+                weights = rng.standard_normal(n).astype(np.float32)
+                blob = encode_checkpoint({'actor.weight': weights},
                                          CheckpointMeta(i, 'bench', i, 'bench'))
                 ev_pub.publish(evaluation_to_msg(Evaluation(i, (float(i),) * 20)))
                 wait(lambda: (store / 'bench' / 'evaluations' / f'{i:010d}.json').exists(), 30,

@@ -105,7 +105,8 @@ def _read(path: Path) -> Dict:
         raise GridError('a grid file is a JSON object')
     unknown = sorted(set(grid) - set(GRID_KEYS))
     if unknown:
-        raise GridError(f'unknown grid key(s): {", ".join(unknown)} (known: {", ".join(GRID_KEYS)})')
+        raise GridError(f'unknown grid key(s): {", ".join(unknown)} '
+                        f'(known: {", ".join(GRID_KEYS)})')
     return grid
 
 

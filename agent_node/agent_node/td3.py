@@ -104,7 +104,8 @@ class TD3:
         self.noise_generator = torch.Generator(self.device).manual_seed(seed + 1)
         # The unit of the noise sizes: 1 (absolute) or the action half-width (scaled).
         half_width = (self.high - self.low) / 2
-        self._noise_unit = half_width if config.noise_scale == 'scaled' else np.ones_like(half_width)
+        self._noise_unit = (half_width if config.noise_scale == 'scaled'
+                            else np.ones_like(half_width))
         self.noise_unit = torch.as_tensor(self._noise_unit, device=self.device)
         self.action_low = torch.as_tensor(self.low, device=self.device)
         self.action_high = torch.as_tensor(self.high, device=self.device)

@@ -84,7 +84,8 @@ class TrainerNode(Node):
                 f'hyperparameters perturbed with seed {self.loop.perturb_seed}: '
                 + ', '.join(f'{k} x{v:.3f}' for k, v in self.loop.perturb_factors.items()))
         if self.config.output_dir:
-            self.get_logger().info(f'episodes are recorded in {self.config.output_dir}/episodes.csv')
+            self.get_logger().info(
+                f'episodes are recorded in {self.config.output_dir}/episodes.csv')
 
         #: Done when training ends; its result is the process exit code.
         self.finished = Future()

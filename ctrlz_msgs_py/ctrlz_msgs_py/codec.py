@@ -108,7 +108,8 @@ def encode_checkpoint(tensors: Mapping[str, np.ndarray], meta: CheckpointMeta) -
     metadata = {}
     for key, value in meta.extra.items():
         if key.startswith(_PREFIX):
-            raise CheckpointError(f'extra metadata key {key!r} uses the reserved prefix {_PREFIX!r}')
+            raise CheckpointError(
+                f'extra metadata key {key!r} uses the reserved prefix {_PREFIX!r}')
         if not isinstance(value, str):
             raise CheckpointError(f'extra metadata {key!r} must be a string')
         metadata[key] = value

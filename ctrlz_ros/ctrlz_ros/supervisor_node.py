@@ -84,7 +84,8 @@ class SupervisorNode(Node):
 
         return dict([
             # An empty list has no type of its own: declare the type, read unset as [].
-            declare('trainers', Parameter.Type.STRING_ARRAY, 'trainer namespaces to supervise, e.g. ["/robot1"]; empty: '
+            declare('trainers', Parameter.Type.STRING_ARRAY,
+                    'trainer namespaces to supervise, e.g. ["/robot1"]; empty: '
                     'discover every */ctrlz/evaluation topic and keep discovering',
                     read_only=True),
             declare('test', 'mann_whitney', 'continual-improvement test: ' + ', '.join(TESTS)),
@@ -177,7 +178,8 @@ class SupervisorNode(Node):
         policy = self._param('history')
         self._supervisions[ns] = Supervision(
             ns, test=self._test, threshold=self._threshold, policy=policy,
-            k=self._param('k') if policy == 'best_k' else None, store=self._store, max_attempts=self._param('revert_attempts'),
+            k=self._param('k') if policy == 'best_k' else None, store=self._store,
+            max_attempts=self._param('revert_attempts'),
             backoff_s=self._param('revert_backoff_s'), logger=self.get_logger())
         self._subscriptions_by_ns[ns] = (
             self.create_subscription(Float64MultiArray, names.evaluation_topic(ns),
@@ -187,7 +189,8 @@ class SupervisorNode(Node):
                                      lambda msg, ns=ns: self._on_checkpoint(ns, msg),
                                      CHECKPOINT_QOS),
         )
-        self._revert_clients[ns] = self.create_client(SetParametersAtomically, names.revert_service(ns))
+        self._revert_clients[ns] = self.create_client(SetParametersAtomically,
+                                                      names.revert_service(ns))
 
     def _report(self, ns: str, dropped: Dropped):
         if dropped.replay:

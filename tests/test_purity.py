@@ -1,0 +1,56 @@
+"""The pure modules stay pure: importing one pulls in no rclpy (and, for the supervisor core and
+the contract, no torch), whatever another module's import happened to load first.
+
+Each package's modules are imported one after the other in a fresh interpreter, and
+``sys.modules`` is checked after each import, so the first module that pulls in a forbidden
+package is the one named.
+"""
+
+import json
+from pathlib import Path
+import subprocess
+import sys
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+#: package -> (its pure modules, the packages none of them may import)
+PURE = {
+    'ctrlz_msgs_py': (('ctrlz_msgs_py', 'ctrlz_msgs_py.names', 'ctrlz_msgs_py.records',
+                       'ctrlz_msgs_py.codec', 'ctrlz_msgs_py.convert'),  # not qos: rclpy's
+                      ('rclpy', 'torch')),
+    'ctrlz_ros': (('ctrlz_ros.statistics', 'ctrlz_ros.decision', 'ctrlz_ros.history',
+                   'ctrlz_ros.store', 'ctrlz_ros.supervision'),
+                  ('rclpy', 'torch')),
+    'agent_node': (('agent_node.config', 'agent_node.perturb', 'agent_node.networks',
+                    'agent_node.buffer', 'agent_node.checkpointing', 'agent_node.td3',
+                    'agent_node.reinforce', 'agent_node.learner', 'agent_node.loop'),
+                   ('rclpy',)),
+    # the tooling imports rclpy only to look at the graph, inside the launcher's probe
+    'experiments': (('experiments.cli', 'experiments.report', 'experiments.live',
+                     'scripts.demo'),
+                    ('rclpy', 'torch')),
+}
+
+PROBE = """
+import importlib, json, sys
+modules, forbidden = json.loads(sys.argv[1])
+for name in modules:
+    importlib.import_module(name)
+    loaded = [f for f in forbidden if f in sys.modules]
+    if loaded:
+        print(json.dumps([name, loaded]))
+        break
+"""
+
+
+@pytest.mark.parametrize('package', sorted(PURE))
+def test_pure_modules_import_no_rclpy_or_torch(package):
+    modules, forbidden = PURE[package]
+    proc = subprocess.run([sys.executable, '-c', PROBE, json.dumps([modules, forbidden])],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    if proc.stdout.strip():
+        name, loaded = json.loads(proc.stdout)
+        pytest.fail(f'importing {name} loads {", ".join(loaded)}')
