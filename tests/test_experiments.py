@@ -21,6 +21,7 @@ import pytest
 
 from experiments.episodes import read_episodes, running_mean
 from experiments.grid import GridError, load_grid
+from experiments.launch import node_argv, NodeProcess
 from experiments.params import format_value
 from experiments.stats import (
     bootstrap_mean, bootstrap_poi, probability_of_improvement, rng_for,
@@ -240,6 +241,45 @@ def test_ctrl_c_stops_every_process(tmp_path):
     assert 'interrupted' in output
     assert not processes_mentioning(str(out)), 'node processes left running after Ctrl-C'
     assert not (csv_path.parent / 'done.json').exists()
+
+
+# --- the launcher -------------------------------------------------------------------------
+
+def test_launcher_waits_for_the_node_on_the_graph_and_stops_it(tmp_path, domain_id):
+    sup = NodeProcess(node_argv('ctrlz_ros', 'supervisor'), tmp_path / 'sup.log', domain_id)
+    try:
+        assert sup.wait_on_graph('ctrlz_supervisor', '/', timeout=30), sup.output()
+        assert not sup.wait_on_graph('no_such_node', '/', timeout=0.5)
+    finally:
+        assert sup.stop() == 0  # SIGINT is enough: a clean exit
+    assert sup.poll() == 0
+
+
+IGNORES = 'import signal, time\n{}\nprint("ready", flush=True)\ntime.sleep(120)'
+
+
+def stubborn(tmp_path, name, *signals):
+    """A process that ignores ``signals``, once it says so."""
+    code = IGNORES.format('\n'.join(f'signal.signal(signal.{s}, signal.SIG_IGN)'
+                                    for s in signals))
+    proc = NodeProcess([sys.executable, '-c', code], tmp_path / f'{name}.log', domain=10)
+    deadline = time.monotonic() + 30
+    while 'ready' not in proc.output():
+        assert proc.alive() and time.monotonic() < deadline
+        time.sleep(0.05)
+    return proc
+
+
+def test_launcher_stop_escalates_within_its_bounds(tmp_path):
+    deaf = stubborn(tmp_path, 'deaf', 'SIGINT')
+    t0 = time.monotonic()
+    assert deaf.stop(timeout=0.5, escalate_s=2.0) == -signal.SIGTERM
+    deafer = stubborn(tmp_path, 'deafer', 'SIGINT', 'SIGTERM')
+    assert deafer.stop(timeout=0.5, escalate_s=0.5) == -signal.SIGKILL
+    assert time.monotonic() - t0 < 10
+    gone = NodeProcess([sys.executable, '-c', 'pass'], tmp_path / 'gone.log', domain=10)
+    assert not gone.wait_on_graph('anything', timeout=30)  # it exited: no 30 s wait
+    assert gone.stop() == 0
 
 
 # --- pure parts: grid validation, statistics, formatting -----------------------------------
