@@ -39,9 +39,9 @@ bench-deps: install
 
 bench: bench-deps
 	bash scripts/with_env.sh $(PY) benchmarks/bench_decision.py
-	bash scripts/with_env.sh $(PY) benchmarks/bench_transport.py
+	bash scripts/with_env.sh $(PY) -m benchmarks.bench_transport
 	bash scripts/with_env.sh $(PY) benchmarks/bench_trainer.py
-	bash scripts/with_env.sh $(PY) benchmarks/bench_overhead.py
+	bash scripts/with_env.sh $(PY) -m benchmarks.bench_overhead
 
 demo: install
 	bash scripts/with_env.sh $(PY) -m scripts.demo $(DEMO_ARGS)

@@ -7,32 +7,21 @@ to disk and testing every evaluation), one with nobody listening. The figure is 
 training time (its closing log line: steps over the wall time of the training loop), so start-up
 is excluded. Arms alternate, A B A B ..., and the ratio of medians is printed.
 
-Run: ``bash scripts/with_env.sh .venv/bin/python benchmarks/bench_overhead.py`` (after
-``make install``). The target is a ratio of at least 0.99.
+Run from the repository root: ``bash scripts/with_env.sh .venv/bin/python -m
+benchmarks.bench_overhead`` (after ``make install``); the nodes start with the tooling's
+launcher (:mod:`experiments.launch`). The target is a ratio of at least 0.99.
 """
 
 import argparse
 import os
 from pathlib import Path
 import re
-import signal
 import statistics
-import subprocess
-import sys
 import tempfile
 
-from ament_index_python.packages import get_package_prefix
+from experiments.launch import node_argv, NodeProcess
 
 DONE = re.compile(r'(\d+) steps in ([\d.]+) s \(([\d.]+) steps/s\)')
-
-
-def exe(pkg, name):
-    return str(Path(get_package_prefix(pkg)) / 'lib' / pkg / name)
-
-
-def env_for(domain):
-    return dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-                PATH=os.pathsep.join([str(Path(sys.executable).parent), os.environ['PATH']]))
 
 
 def one_run(args, domain, supervised, workdir):
@@ -41,26 +30,25 @@ def one_run(args, domain, supervised, workdir):
               'seed:=0', 'progress_period_s:=30.0']
     sup = None
     if supervised:
-        sup = subprocess.Popen(
-            [exe('ctrlz_ros', 'supervisor'), '--ros-args', '-p', 'trainers:=["/bench"]',
-             '-p', f'store_dir:={workdir}/store-{domain}'],
-            env=env_for(domain), stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
-            start_new_session=True)
+        sup = NodeProcess(node_argv('ctrlz_ros', 'supervisor', '-p', 'trainers:=["/bench"]',
+                                    '-p', f'store_dir:={workdir}/store-{domain}'),
+                          Path(workdir) / f'supervisor-{domain}.log', domain)
+    trainer = None
     try:
-        argv = [exe('agent_node', 'trainer'), '--ros-args', '-r', '__ns:=/bench']
-        for p in params:
-            argv += ['-p', p]
-        out = subprocess.run(argv, env=env_for(domain), capture_output=True, text=True,
-                             timeout=3600)
-        match = DONE.search(out.stdout + out.stderr)
-        if out.returncode != 0 or not match:
-            raise SystemExit(f'trainer failed ({out.returncode}):\n'
-                             f'{(out.stdout + out.stderr)[-3000:]}')
+        argv = node_argv('agent_node', 'trainer', '-r', '__ns:=/bench',
+                         *[arg for p in params for arg in ('-p', p)])
+        trainer = NodeProcess(argv, Path(workdir) / 'trainer.log', domain)
+        trainer.proc.wait(3600)
+        output = trainer.output()
+        match = DONE.search(output)
+        if trainer.poll() != 0 or not match:
+            raise SystemExit(f'trainer failed ({trainer.poll()}):\n{output[-3000:]}')
         return float(match.group(3))
     finally:
+        if trainer is not None:
+            trainer.stop()
         if sup is not None:
-            os.killpg(sup.pid, signal.SIGINT)
-            sup.wait(20)
+            sup.stop(timeout=20.0)
 
 
 def main():

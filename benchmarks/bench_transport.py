@@ -7,21 +7,19 @@
 2. revert: a ``<ns>/ctrlz/revert`` call from this process to a real trainer node process that
    is training (InvertedPendulum-v5, small networks), from ``call_async`` to the response.
 
-Run: ``bash scripts/with_env.sh python benchmarks/bench_transport.py`` (after ``make install``).
+Run from the repository root: ``bash scripts/with_env.sh .venv/bin/python -m
+benchmarks.bench_transport`` (after ``make install``); the nodes start with the tooling's
+launcher (:mod:`experiments.launch`).
 """
 
 import argparse
 import os
 from pathlib import Path
-import signal
 import statistics
-import subprocess
-import sys
 import tempfile
 import threading
 import time
 
-from ament_index_python.packages import get_package_prefix
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint
 from ctrlz_msgs_py.convert import (
@@ -35,25 +33,16 @@ from rclpy.executors import SingleThreadedExecutor
 from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
+from experiments.launch import node_argv, NodeProcess
 
-def start(pkg, exe, params, domain, log):
-    argv = [str(Path(get_package_prefix(pkg)) / 'lib' / pkg / exe), '--ros-args']
-    for p in params:
-        argv += ['-p', p]
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PATH=os.pathsep.join([str(Path(sys.executable).parent), os.environ['PATH']]))
-    return subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True)
+
+def start(pkg, exe, params, domain, log_path):
+    argv = node_argv(pkg, exe, *[arg for p in params for arg in ('-p', p)])
+    return NodeProcess(argv, log_path, domain)
 
 
 def stop(proc):
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+    proc.stop(timeout=10.0)
 
 
 def wait(predicate, timeout, what):
@@ -66,63 +55,62 @@ def wait(predicate, timeout, what):
 
 def bench_checkpoint(node, domain, repeats, size_mb, workdir):
     store = Path(workdir) / 'store'
-    with open(Path(workdir) / 'supervisor.log', 'wb') as log:
-        sup = start('ctrlz_ros', 'supervisor',
-                    ['trainers:=["/bench"]', f'store_dir:={store}', 'threshold:=0.0'], domain, log)
-        try:
-            ev_pub = node.create_publisher(Float64MultiArray, names.evaluation_topic('/bench'),
-                                           EVALUATION_QOS)
-            ck_pub = node.create_publisher(UInt8MultiArray, names.checkpoint_topic('/bench'),
-                                           CHECKPOINT_QOS)
-            wait(lambda: ck_pub.get_subscription_count() and ev_pub.get_subscription_count(),
-                 30, 'the supervisor')
-            rng = np.random.default_rng(0)
-            n = size_mb * 1024 * 1024 // 4
-            times = []
-            for i in range(repeats + 1):  # the first is a warm-up
-                weights = rng.standard_normal(n).astype(np.float32)
-                blob = encode_checkpoint({'actor.weight': weights},
-                                         CheckpointMeta(i, 'bench', i, 'bench'))
-                ev_pub.publish(evaluation_to_msg(Evaluation(i, (float(i),) * 20)))
-                wait(lambda: (store / 'bench' / 'evaluations' / f'{i:010d}.json').exists(), 30,
-                     f'evaluation {i}')
-                msg = checkpoint_to_msg(i, blob)
-                path = store / 'bench' / 'checkpoints' / f'{i:010d}.safetensors'
-                t0 = time.perf_counter()
-                ck_pub.publish(msg)
-                wait(path.exists, 30, f'checkpoint {i}')
-                if i:
-                    times.append(time.perf_counter() - t0)
-            assert path.stat().st_size == len(blob)
-            return times, len(blob)
-        finally:
-            stop(sup)
+    sup = start('ctrlz_ros', 'supervisor',
+                ['trainers:=["/bench"]', f'store_dir:={store}', 'threshold:=0.0'], domain,
+                Path(workdir) / 'supervisor.log')
+    try:
+        ev_pub = node.create_publisher(Float64MultiArray, names.evaluation_topic('/bench'),
+                                       EVALUATION_QOS)
+        ck_pub = node.create_publisher(UInt8MultiArray, names.checkpoint_topic('/bench'),
+                                       CHECKPOINT_QOS)
+        wait(lambda: ck_pub.get_subscription_count() and ev_pub.get_subscription_count(),
+             30, 'the supervisor')
+        rng = np.random.default_rng(0)
+        n = size_mb * 1024 * 1024 // 4
+        times = []
+        for i in range(repeats + 1):  # the first is a warm-up
+            weights = rng.standard_normal(n).astype(np.float32)
+            blob = encode_checkpoint({'actor.weight': weights},
+                                     CheckpointMeta(i, 'bench', i, 'bench'))
+            ev_pub.publish(evaluation_to_msg(Evaluation(i, (float(i),) * 20)))
+            wait(lambda: (store / 'bench' / 'evaluations' / f'{i:010d}.json').exists(), 30,
+                 f'evaluation {i}')
+            msg = checkpoint_to_msg(i, blob)
+            path = store / 'bench' / 'checkpoints' / f'{i:010d}.safetensors'
+            t0 = time.perf_counter()
+            ck_pub.publish(msg)
+            wait(path.exists, 30, f'checkpoint {i}')
+            if i:
+                times.append(time.perf_counter() - t0)
+        assert path.stat().st_size == len(blob)
+        return times, len(blob)
+    finally:
+        stop(sup)
 
 
 def bench_revert(node, domain, repeats, workdir):
     out = Path(workdir) / 'trainer'
-    with open(Path(workdir) / 'trainer.log', 'wb') as log:
-        trainer = start('agent_node', 'trainer', [
-            'env:=InvertedPendulum-v5', 'algo:=td3', 'total_steps:=1000000', 'train_episodes:=2',
-            'eval_episodes:=2', 'hidden:=[32, 32]', 'start_steps:=100', f'output_dir:={out}',
-        ], domain, log)
-        try:
-            client = node.create_client(SetParametersAtomically, names.revert_service('/'))
-            wait(client.service_is_ready, 60, 'the trainer revert service')
-            times, answers = [], set()
-            for i in range(repeats + 1):
-                # An unknown checkpoint id: answered (refused) at once, training goes on.
-                request = revert_request_to_srv(RevertRequest(10 ** 9 + i, 'latency benchmark'))
-                t0 = time.perf_counter()
-                future = client.call_async(request)
-                wait(future.done, 30, 'a revert response')
-                if i:
-                    times.append(time.perf_counter() - t0)
-                answers.add(revert_result_from_srv(future.result()).successful)
-            assert trainer.poll() is None, 'trainer died'
-            return times, answers
-        finally:
-            stop(trainer)
+    trainer = start('agent_node', 'trainer', [
+        'env:=InvertedPendulum-v5', 'algo:=td3', 'total_steps:=1000000', 'train_episodes:=2',
+        'eval_episodes:=2', 'hidden:=[32, 32]', 'start_steps:=100', f'output_dir:={out}',
+    ], domain, Path(workdir) / 'trainer.log')
+    try:
+        client = node.create_client(SetParametersAtomically, names.revert_service('/'))
+        wait(client.service_is_ready, 60, 'the trainer revert service')
+        times, answers = [], set()
+        for i in range(repeats + 1):
+            # An unknown checkpoint id: answered (refused) at once, training goes on.
+            request = revert_request_to_srv(RevertRequest(10 ** 9 + i, 'latency benchmark'))
+            t0 = time.perf_counter()
+            future = client.call_async(request)
+            wait(future.done, 30, 'a revert response')
+            if i:
+                times.append(time.perf_counter() - t0)
+            answers.add(revert_result_from_srv(future.result()).successful)
+        assert trainer.poll() is None, 'trainer died'
+        return times, answers
+    finally:
+        stop(trainer)
 
 
 def main():
