@@ -35,10 +35,12 @@ def _colors(variants: Sequence[str]) -> Dict[str, str]:
     return out
 
 
-def _save(fig, path: Path) -> None:
+def _save(fig, dst: Path, name: str, title: str) -> Figure:
+    """Write ``fig`` to ``dst/name`` and close it. :return: ``(title, name)``."""
     fig.tight_layout()
-    fig.savefig(path, dpi=120, bbox_inches='tight')
+    fig.savefig(dst / name, dpi=120, bbox_inches='tight')
     _pyplot().close(fig)
+    return title, name
 
 
 def _safe(name: str) -> str:
@@ -80,9 +82,8 @@ def learning_curves(res, dst: Path, window: int) -> List[Figure]:
             ax.set_title(f'{env} — {algo}: mean over seeds ± 0.5 std')
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8)
-            name = f'curves_{_safe(env)}_{_safe(algo)}.png'
-            _save(fig, dst / name)
-            made.append((f'Learning curves: {env}, {algo}', name))
+            made.append(_save(fig, dst, f'curves_{_safe(env)}_{_safe(algo)}.png',
+                              f'Learning curves: {env}, {algo}'))
     return made
 
 
@@ -120,8 +121,8 @@ def lifetime_return(res, dst: Path) -> Figure:
             ax.grid(axis='y', alpha=0.3)
             if j == 0:
                 ax.set_ylabel('mean lifetime return\n(training episodes, 95% CI)')
-    _save(fig, dst / 'lifetime_return.png')
-    return 'Mean lifetime return (95% bootstrap CIs over seeds)', 'lifetime_return.png'
+    return _save(fig, dst, 'lifetime_return.png',
+                 'Mean lifetime return (95% bootstrap CIs over seeds)')
 
 
 def probability_of_improvement(res, dst: Path) -> Optional[Figure]:
@@ -147,8 +148,8 @@ def probability_of_improvement(res, dst: Path) -> Optional[Figure]:
     ax.set_yticklabels([r[0] for r in reversed(rows)], fontsize=7)
     ax.set_xlim(-0.02, 1.02)
     ax.set_xlabel('P(variant > baseline), seeds\' mean lifetime returns (95% CI)')
-    _save(fig, dst / 'probability_of_improvement.png')
-    return 'Probability of improvement over baseline', 'probability_of_improvement.png'
+    return _save(fig, dst, 'probability_of_improvement.png',
+                 'Probability of improvement over baseline')
 
 
 def threshold_sensitivity(res, dst: Path) -> Optional[Figure]:
@@ -176,8 +177,7 @@ def threshold_sensitivity(res, dst: Path) -> Optional[Figure]:
         ax.set_title(f'{env} — {algo}', fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    _save(fig, dst / 'threshold_sensitivity.png')
-    return 'Threshold sensitivity', 'threshold_sensitivity.png'
+    return _save(fig, dst, 'threshold_sensitivity.png', 'Threshold sensitivity')
 
 
 def demo_plot(path: Path, title: str, ctrlz: Episodes, baseline: Optional[Episodes],
