@@ -32,12 +32,12 @@ def one_run(args, domain, supervised, workdir):
     if supervised:
         sup = NodeProcess(node_argv('ctrlz_ros', 'supervisor', '-p', 'trainers:=["/bench"]',
                                     '-p', f'store_dir:={workdir}/store-{domain}'),
-                          Path(workdir) / f'supervisor-{domain}.log', domain)
+                          domain, Path(workdir) / f'supervisor-{domain}.log')
     trainer = None
     try:
         argv = node_argv('agent_node', 'trainer', '-r', '__ns:=/bench',
                          *[arg for p in params for arg in ('-p', p)])
-        trainer = NodeProcess(argv, Path(workdir) / 'trainer.log', domain)
+        trainer = NodeProcess(argv, domain, Path(workdir) / 'trainer.log')
         trainer.proc.wait(3600)
         output = trainer.output()
         match = DONE.search(output)

@@ -38,7 +38,7 @@ from experiments.launch import node_argv, NodeProcess
 
 def start(pkg, exe, params, domain, log_path):
     argv = node_argv(pkg, exe, *[arg for p in params for arg in ('-p', p)])
-    return NodeProcess(argv, log_path, domain)
+    return NodeProcess(argv, domain, log_path)
 
 
 def stop(proc):

@@ -94,7 +94,7 @@ class NodeProcess:
     :param env: The whole environment; default :func:`node_env` of ``domain``.
     """
 
-    def __init__(self, argv: Sequence[str], log_path: Path, domain: int,
+    def __init__(self, argv: Sequence[str], domain: int, log_path: Path,
                  env: Optional[Mapping[str, str]] = None, cwd: Optional[Path] = None):
         self.argv = [str(a) for a in argv]
         self.log_path = Path(log_path)

@@ -73,7 +73,7 @@ def run_pair(run_dir: Path, namespace: str, trainer_params: Mapping,
         if supervisor_params is not None:
             supervisor = NodeProcess(
                 supervisor_command({'trainers': [namespace], **supervisor_params}),
-                run_dir / 'supervisor.log', domain, env, cwd=run_dir)
+                domain, run_dir / 'supervisor.log', env, cwd=run_dir)
             supervisor.wait_on_graph('ctrlz_supervisor', '/', supervisor_ready_timeout_s,
                                      stop_event)
             if not supervisor.alive():
@@ -82,7 +82,7 @@ def run_pair(run_dir: Path, namespace: str, trainer_params: Mapping,
             error = 'interrupted'
         if error is None:
             trainer = NodeProcess(trainer_command(namespace, trainer_params),
-                                  run_dir / 'trainer.log', domain, env, cwd=run_dir)
+                                  domain, run_dir / 'trainer.log', env, cwd=run_dir)
             error = _watch(trainer, supervisor, stop_event, t0, timeout_s, on_tick, tick_s)
     finally:
         trainer_rc = trainer.stop() if trainer is not None else None

@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from experiments.launch import NodeProcess
+from experiments.launch import node_env, NodeProcess  # tests import NodeProcess from here too
 
 # Never multicast off this machine, whatever the caller's shell says.
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -39,13 +39,18 @@ def domain_id():
     return low + next(_DOMAINS) % (high - low + 1)
 
 
+def ros_env(domain: int) -> dict:
+    """:return: The environment for a node process in ``domain`` (the launcher's)."""
+    return node_env(domain)
+
+
 @pytest.fixture
 def processes(tmp_path):
     """Start node processes; every one is stopped when the test ends."""
     started = []
 
     def start(argv, domain, name='node', env=None):
-        proc = NodeProcess(argv, tmp_path / f'{name}-{len(started)}.log', domain, env)
+        proc = NodeProcess(argv, domain, tmp_path / f'{name}-{len(started)}.log', env)
         started.append(proc)
         return proc
 

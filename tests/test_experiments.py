@@ -246,7 +246,7 @@ def test_ctrl_c_stops_every_process(tmp_path):
 # --- the launcher -------------------------------------------------------------------------
 
 def test_launcher_waits_for_the_node_on_the_graph_and_stops_it(tmp_path, domain_id):
-    sup = NodeProcess(node_argv('ctrlz_ros', 'supervisor'), tmp_path / 'sup.log', domain_id)
+    sup = NodeProcess(node_argv('ctrlz_ros', 'supervisor'), domain_id, tmp_path / 'sup.log')
     try:
         assert sup.wait_on_graph('ctrlz_supervisor', '/', timeout=30), sup.output()
         assert not sup.wait_on_graph('no_such_node', '/', timeout=0.5)
@@ -262,7 +262,7 @@ def stubborn(tmp_path, name, *signals):
     """A process that ignores ``signals``, once it says so."""
     code = IGNORES.format('\n'.join(f'signal.signal(signal.{s}, signal.SIG_IGN)'
                                     for s in signals))
-    proc = NodeProcess([sys.executable, '-c', code], tmp_path / f'{name}.log', domain=10)
+    proc = NodeProcess([sys.executable, '-c', code], 10, tmp_path / f'{name}.log')
     deadline = time.monotonic() + 30
     while 'ready' not in proc.output():
         assert proc.alive() and time.monotonic() < deadline
@@ -277,7 +277,7 @@ def test_launcher_stop_escalates_within_its_bounds(tmp_path):
     deafer = stubborn(tmp_path, 'deafer', 'SIGINT', 'SIGTERM')
     assert deafer.stop(timeout=0.5, escalate_s=0.5) == -signal.SIGKILL
     assert time.monotonic() - t0 < 10
-    gone = NodeProcess([sys.executable, '-c', 'pass'], tmp_path / 'gone.log', domain=10)
+    gone = NodeProcess([sys.executable, '-c', 'pass'], 10, tmp_path / 'gone.log')
     assert not gone.wait_on_graph('anything', timeout=30)  # it exited: no 30 s wait
     assert gone.stop() == 0
 
