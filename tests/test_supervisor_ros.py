@@ -8,6 +8,7 @@ from ament_index_python.packages import get_package_prefix
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.convert import checkpoint_label
 from ctrlz_msgs_py.records import LEVEL_ERROR
+from experiments.launch import node_argv
 import pytest
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt8MultiArray
 
@@ -21,11 +22,7 @@ IMPROVING = [[10.0 * i + j for j in range(20)] for i in range(6)]
 
 def supervisor_argv(*params: str):
     """Exactly what `ros2 run ctrlz_ros supervisor --ros-args ...` runs."""
-    exe = Path(get_package_prefix('ctrlz_ros')) / 'lib' / 'ctrlz_ros' / 'supervisor'
-    argv = [str(exe), '--ros-args']
-    for p in params:
-        argv += ['-p', p]
-    return argv
+    return node_argv('ctrlz_ros', 'supervisor', *[arg for p in params for arg in ('-p', p)])
 
 
 def start(processes, domain, *params, name='supervisor'):

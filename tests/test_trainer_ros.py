@@ -2,11 +2,9 @@
 
 import csv
 import json
-from pathlib import Path
 import re
 import threading
 
-from ament_index_python.packages import get_package_prefix
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import decode_checkpoint
 from ctrlz_msgs_py.convert import (
@@ -14,6 +12,7 @@ from ctrlz_msgs_py.convert import (
 )
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import RevertRequest
+from experiments.launch import node_argv
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParametersAtomically
@@ -26,10 +25,6 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 SMALL = ('env:=InvertedPendulum-v5', 'algo:=td3', 'hidden:=[32, 32]', 'start_steps:=100',
          'train_episodes:=3', 'eval_episodes:=2', 'batch_size:=32', 'progress_period_s:=1.0')
-
-
-def run_argv(pkg, exe, *args):
-    return [str(Path(get_package_prefix(pkg)) / 'lib' / pkg / exe), '--ros-args', *args]
 
 
 def params(*values):
@@ -69,11 +64,11 @@ def call(node, client, request, timeout=30.0):
 def test_trainer_publishes_serves_bitwise_revert_and_refuses_garbage(processes, ros_context,
                                                                      tmp_path):
     domain = ros_context.domain_id
-    sup = processes(run_argv('ctrlz_ros', 'supervisor',
+    sup = processes(node_argv('ctrlz_ros', 'supervisor',
                              *params('trainers:=["/t1"]', 'threshold:=0.0',
                                      'diagnostics_period_s:=0.2')), domain, name='supervisor')
     out = tmp_path / 'run'
-    trainer = processes(run_argv('agent_node', 'trainer', '-r', '__ns:=/t1',
+    trainer = processes(node_argv('agent_node', 'trainer', '-r', '__ns:=/t1',
                                  *params(*SMALL, 'total_steps:=1000000', 'seed:=3',
                                          f'output_dir:={out}')), domain, name='trainer')
     node = ros_context.node('observer')
@@ -135,7 +130,7 @@ def test_trainer_publishes_serves_bitwise_revert_and_refuses_garbage(processes, 
 
 def test_trainer_stops_at_its_budget_and_exits_zero(processes, domain_id, tmp_path):
     out = tmp_path / 'run'
-    trainer = processes(run_argv('agent_node', 'trainer',
+    trainer = processes(node_argv('agent_node', 'trainer',
                                  *params(*SMALL, 'total_steps:=400', 'ctrlz:=false',
                                          f'output_dir:={out}')), domain_id, name='trainer')
     trainer.proc.wait(120)
@@ -148,7 +143,7 @@ def test_trainer_stops_at_its_budget_and_exits_zero(processes, domain_id, tmp_pa
 
 
 def test_trainer_refuses_a_bad_parameter(processes, domain_id):
-    trainer = processes(run_argv('agent_node', 'trainer', *params('algo:=ppo')), domain_id,
+    trainer = processes(node_argv('agent_node', 'trainer', *params('algo:=ppo')), domain_id,
                         name='trainer')
     trainer.proc.wait(60)
     assert trainer.proc.returncode != 0
