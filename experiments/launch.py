@@ -107,10 +107,6 @@ class NodeProcess:
                 start_new_session=True, cwd=cwd)
             _LIVE.add(self)
 
-    @property
-    def pid(self) -> int:
-        return self.proc.pid
-
     def poll(self) -> Optional[int]:
         return self.proc.poll()
 
