@@ -19,9 +19,10 @@ import time
 import numpy as np
 import pytest
 
-from experiments.episodes import read_episodes, running_mean
+from experiments.episodes import EpisodeTail, read_episodes, running_mean, summarize
 from experiments.grid import GridError, load_grid
 from experiments.launch import node_argv, NodeProcess
+from experiments.logs import live_event, supervisor_decisions
 from experiments.params import format_value
 from experiments.stats import (
     bootstrap_mean, bootstrap_poi, probability_of_improvement, rng_for,
@@ -359,3 +360,33 @@ def test_statistics():
     m2, lo2, hi2 = bootstrap_mean([x, y + 100], 4000, rng_for(0, 'c'))
     assert m2 == pytest.approx((x.mean() + y.mean() + 100) / 2) and lo2 < m2 < hi2
     assert list(running_mean(np.array([1.0, 3.0, 5.0, 7.0]), 2)) == [1.0, 2.0, 4.0, 6.0]
+
+
+def test_episodes_as_they_grow_and_their_summary(tmp_path):
+    path = tmp_path / 'episodes.csv'
+    tail = EpisodeTail(path)
+    assert tail.rows() == []  # no file yet
+    path.write_text('env_step,episode,phase,return,length,checkpoint,reverted\n'
+                    '10,0,train,1.5,10,-1,0\n20,1,eval,3.0,10,0,0\n30,2,ev')
+    assert [(r.env_step, r.phase) for r in tail.rows()] == [(10, 'train'), (20, 'eval')]
+    with open(path, 'a') as f:  # the partial line completes; a revert to 0; 2 ties 0
+        f.write('al,1.0,10,1,0\n45,3,train,2.0,15,0,1\n55,4,eval,3.0,10,2,0\n')
+    rows = tail.rows()
+    assert [r.env_step for r in rows] == [30, 45, 55] and rows[1].reverted == 1
+    s = summarize(read_episodes(path))
+    assert (s.episodes, s.train_episodes, s.eval_steps, s.env_steps) == (5, 2, 30, 55)
+    assert s.reverts == [(30, 0)] and s.lifetime == pytest.approx(1.75)
+    assert s.evaluations == 3 and s.best == (2, 3.0, 55)  # ties go to the newest checkpoint
+
+
+def test_the_one_log_parser():
+    log = ('[INFO] [1.0] [ctrlz_supervisor]: /demo: checkpoint 3 evaluated (min rho 0.02 vs 1): '
+           'rho below threshold -> revert to checkpoint 1\n'
+           '[INFO] [2.0] [ctrlz_supervisor]: /demo: checkpoint 4 evaluated (min rho 0.5 vs 1): '
+           'improving\n[INFO] [3.0] [ctrlz_supervisor]: discovered trainer /demo')
+    decisions = supervisor_decisions(log)
+    assert [(d['checkpoint'], d['revert_to']) for d in decisions] == [(3, 1), (4, None)]
+    lines = log.splitlines()
+    assert live_event('supervisor', lines[0]).endswith('-> REVERT to checkpoint 1')
+    assert live_event('supervisor', lines[2]) is None
+    assert live_event('trainer', '[ERROR] [4.0] [ctrlz_trainer]: boom') == '  trainer: boom'
