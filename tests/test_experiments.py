@@ -19,13 +19,17 @@ import time
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from experiments import runner  # noqa: E402
-from experiments.common import (  # noqa: E402
-    format_value, parse_variant, read_episodes, running_mean,
+from experiments.episodes import EpisodeTail, read_episodes, running_mean, summarize
+from experiments.grid import GridError, load_grid
+from experiments.launch import node_argv, NodeProcess
+from experiments.logs import live_event, supervisor_decisions
+from experiments.params import format_value
+from experiments.stats import (
+    bootstrap_mean, bootstrap_poi, probability_of_improvement, rng_for,
 )
+from experiments.variants import parse_variant
+
+REPO = Path(__file__).resolve().parents[1]
 
 pytestmark = pytest.mark.ros
 
@@ -50,7 +54,8 @@ def cli_env():
 
 
 def cli(*args, timeout=120):
-    return subprocess.run([sys.executable, *map(str, args)], cwd=REPO, env=cli_env(),
+    """Run ``python -m <args>`` from the repository root, as the README does."""
+    return subprocess.run([sys.executable, '-m', *map(str, args)], cwd=REPO, env=cli_env(),
                           capture_output=True, text=True, timeout=timeout)
 
 
@@ -80,12 +85,12 @@ def grid_run(tmp_path_factory):
     base = tmp_path_factory.mktemp('grid')
     grid = write_grid(base / 'tiny.json', TINY_GRID)
     out = base / 'runs'
-    proc = cli(RUNNER_PATH, 'run', grid, '--out', out, '--jobs', '2', '--status-period', '5')
+    proc = cli(RUNNER, 'run', grid, '--out', out, '--jobs', '2', '--status-period', '5')
     return grid, out, proc
 
 
-RUNNER_PATH = REPO / 'experiments' / 'runner.py'
-DEMO_PATH = REPO / 'scripts' / 'demo.py'
+RUNNER = 'experiments'
+DEMO = 'scripts.demo'
 
 
 def test_grid_runs_complete_with_their_files(grid_run):
@@ -138,7 +143,7 @@ def test_resume_reruns_only_the_unfinished_run(grid_run):
     names = ('done.json', 'episodes.csv', 'trainer.log')
     before = {(d, n): (d / n).stat().st_mtime_ns for d in others for n in names}
 
-    proc = cli(RUNNER_PATH, 'run', grid, '--out', out, '--jobs', '2')
+    proc = cli(RUNNER, 'run', grid, '--out', out, '--jobs', '2')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert '3 already done, 1 to run' in proc.stdout
     assert proc.stdout.count('start  ') == 1 and f'start  {RUN_DIRS[3]}' in proc.stdout
@@ -149,9 +154,9 @@ def test_resume_reruns_only_the_unfinished_run(grid_run):
     assert len(ep) > 3 and np.all(np.diff(ep.env_step) > 0)
 
     # a third invocation has nothing to do; different settings are refused, not mixed in
-    again = cli(RUNNER_PATH, 'run', grid, '--out', out)
+    again = cli(RUNNER, 'run', grid, '--out', out)
     assert again.returncode == 0 and '0 to run' in again.stdout
-    changed = cli(RUNNER_PATH, 'run', grid, '--out', out, '--steps', '500')
+    changed = cli(RUNNER, 'run', grid, '--out', out, '--steps', '500')
     assert changed.returncode == 2 and 'other settings' in changed.stderr
 
 
@@ -159,7 +164,7 @@ def test_report_renders_every_variant(grid_run, tmp_path):
     grid, out, first = grid_run
     assert first.returncode == 0
     report = tmp_path / 'report'
-    proc = cli(RUNNER_PATH, 'report', out, '--out', report, '--reps', '2000')
+    proc = cli(RUNNER, 'report', out, '--out', report, '--reps', '2000')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     for name in ('curves_InvertedPendulum-v5_ddpg.png', 'lifetime_return.png',
                  'probability_of_improvement.png'):
@@ -185,7 +190,7 @@ def test_demo_smoke(tmp_path):
     out = tmp_path / 'demo'
     # DDPG with tiny networks: the default REINFORCE would finish 1200 steps in a fraction of a
     # second, before the live lines this test looks for have anything to show.
-    proc = cli(DEMO_PATH, '--algo', 'ddpg', '--steps', str(STEPS), '--hidden', '16', '16',
+    proc = cli(DEMO, '--algo', 'ddpg', '--steps', str(STEPS), '--hidden', '16', '16',
                '--start-steps', '100',
                '--train-episodes', '3', '--eval-episodes', '2', '--out', out, timeout=150)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -204,7 +209,7 @@ def test_failed_run_is_reported_and_the_others_go_on(tmp_path):
         'envs': ['NoSuchEnv-v0', 'InvertedPendulum-v5'], 'algos': ['ddpg'], 'seeds': [0],
         'variants': ['baseline'], 'trainer': {**TINY_TRAINER, 'total_steps': 150}})
     out = tmp_path / 'runs'
-    proc = cli(RUNNER_PATH, 'run', grid, '--out', out, '--jobs', '2')
+    proc = cli(RUNNER, 'run', grid, '--out', out, '--jobs', '2')
     assert proc.returncode == 1
     assert 'FAILED NoSuchEnv-v0/ddpg/baseline/seed0' in proc.stdout
     assert 'trainer.log (tail)' in proc.stdout  # the failed run's log is shown
@@ -217,7 +222,7 @@ def test_ctrl_c_stops_every_process(tmp_path):
         'envs': ['InvertedPendulum-v5'], 'algos': ['ddpg'], 'seeds': [0],
         'variants': ['ctrlz-mann_whitney'], 'trainer': {**TINY_TRAINER, 'total_steps': 10 ** 6}})
     out = tmp_path / 'runs'
-    proc = subprocess.Popen([sys.executable, RUNNER_PATH, 'run', grid, '--out', out], cwd=REPO,
+    proc = subprocess.Popen([sys.executable, '-m', RUNNER, 'run', grid, '--out', out], cwd=REPO,
                             env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     try:
@@ -239,11 +244,50 @@ def test_ctrl_c_stops_every_process(tmp_path):
     assert not (csv_path.parent / 'done.json').exists()
 
 
+# --- the launcher -------------------------------------------------------------------------
+
+def test_launcher_waits_for_the_node_on_the_graph_and_stops_it(tmp_path, domain_id):
+    sup = NodeProcess(node_argv('ctrlz_ros', 'supervisor'), domain_id, tmp_path / 'sup.log')
+    try:
+        assert sup.wait_on_graph('ctrlz_supervisor', '/', timeout=30), sup.output()
+        assert not sup.wait_on_graph('no_such_node', '/', timeout=0.5)
+    finally:
+        assert sup.stop() == 0  # SIGINT is enough: a clean exit
+    assert sup.poll() == 0
+
+
+IGNORES = 'import signal, time\n{}\nprint("ready", flush=True)\ntime.sleep(120)'
+
+
+def stubborn(tmp_path, name, *signals):
+    """A process that ignores ``signals``, once it says so."""
+    code = IGNORES.format('\n'.join(f'signal.signal(signal.{s}, signal.SIG_IGN)'
+                                    for s in signals))
+    proc = NodeProcess([sys.executable, '-c', code], 10, tmp_path / f'{name}.log')
+    deadline = time.monotonic() + 30
+    while 'ready' not in proc.output():
+        assert proc.alive() and time.monotonic() < deadline
+        time.sleep(0.05)
+    return proc
+
+
+def test_launcher_stop_escalates_within_its_bounds(tmp_path):
+    deaf = stubborn(tmp_path, 'deaf', 'SIGINT')
+    t0 = time.monotonic()
+    assert deaf.stop(timeout=0.5, escalate_s=2.0) == -signal.SIGTERM
+    deafer = stubborn(tmp_path, 'deafer', 'SIGINT', 'SIGTERM')
+    assert deafer.stop(timeout=0.5, escalate_s=0.5) == -signal.SIGKILL
+    assert time.monotonic() - t0 < 10
+    gone = NodeProcess([sys.executable, '-c', 'pass'], 10, tmp_path / 'gone.log')
+    assert not gone.wait_on_graph('anything', timeout=30)  # it exited: no 30 s wait
+    assert gone.stop() == 0
+
+
 # --- pure parts: grid validation, statistics, formatting -----------------------------------
 
 def test_grid_validation(tmp_path):
     def load(**changes):
-        return runner.load_grid(write_grid(tmp_path / 'g.json', {**TINY_GRID, **changes}))
+        return load_grid(write_grid(tmp_path / 'g.json', {**TINY_GRID, **changes}))
 
     grid, runs = load(variants=['baseline', 'ctrlz-gaussian@0.05', 'ctrlz-rolling'],
                       perturb=True, seeds=3)
@@ -258,7 +302,7 @@ def test_grid_validation(tmp_path):
                 {'trainer': {'env': 'Hopper-v5'}}, {'trainer': {'no_such_field': 1}},
                 {'trainer': {'train_episodes': 0}}, {'seeds': []}, {'typo_key': 1},
                 {'supervisor': {'threshold': 0.2}}):
-        with pytest.raises(runner.GridError):
+        with pytest.raises(GridError):
             load(**bad)
     # a labelled variant gets its own trainer and supervisor parameters
     _, runs = load(variants=['baseline', 'ctrlz-mann_whitney:paper@0.05'],
@@ -278,11 +322,11 @@ def test_grid_validation(tmp_path):
                 {'variants': ['ctrlz-mean:x'],
                  'per_variant': {'ctrlz-mean:x': {'trainer': {'eval_actions': 'nope'}}}},
                 {'variants': ['ctrlz-mean:bad label']}):
-        with pytest.raises(runner.GridError):
+        with pytest.raises(GridError):
             load(**bad)
     for name in ('threshold', 'high_lr', 'randomized', 'ablation', 'before/threshold',
                  'before/high_lr', 'before/randomized'):  # the shipped grids are valid
-        _, runs = runner.load_grid(REPO / 'experiments' / 'grids' / f'{name}.json')
+        _, runs = load_grid(REPO / 'experiments' / 'grids' / f'{name}.json')
         assert runs
 
 
@@ -300,19 +344,49 @@ def test_variants_and_parameter_formatting():
 
 
 def test_statistics():
-    poi = runner.probability_of_improvement
+    poi = probability_of_improvement
     assert poi([2, 3], [1, 1]) == 1.0 and poi([1, 1], [2, 3]) == 0.0
     assert poi([1, 2], [1, 2]) == 0.5  # ties count one half (rliable)
     assert poi([3], [1, 3, 5]) == pytest.approx((1 + 0.5) / 3)
     rng = np.random.default_rng(0)
     x, y = rng.normal(1.0, 1.0, 10), rng.normal(0.0, 1.0, 10)
-    point, lo, hi = runner.bootstrap_poi([(x, y)], 4000, runner._rng(0, 'a'))
+    point, lo, hi = bootstrap_poi([(x, y)], 4000, rng_for(0, 'a'))
     assert point == poi(x, y) and lo <= point <= hi and 0 <= lo and hi <= 1
-    again = runner.bootstrap_poi([(x, y)], 4000, runner._rng(0, 'a'))
+    again = bootstrap_poi([(x, y)], 4000, rng_for(0, 'a'))
     assert again == (point, lo, hi)  # seeded
-    m, lo, hi = runner.bootstrap_mean([x], 4000, runner._rng(0, 'b'))
+    m, lo, hi = bootstrap_mean([x], 4000, rng_for(0, 'b'))
     assert m == pytest.approx(x.mean()) and lo < m < hi
     # stratified over two tasks: the aggregate is the mean of the per-task means
-    m2, lo2, hi2 = runner.bootstrap_mean([x, y + 100], 4000, runner._rng(0, 'c'))
+    m2, lo2, hi2 = bootstrap_mean([x, y + 100], 4000, rng_for(0, 'c'))
     assert m2 == pytest.approx((x.mean() + y.mean() + 100) / 2) and lo2 < m2 < hi2
     assert list(running_mean(np.array([1.0, 3.0, 5.0, 7.0]), 2)) == [1.0, 2.0, 4.0, 6.0]
+
+
+def test_episodes_as_they_grow_and_their_summary(tmp_path):
+    path = tmp_path / 'episodes.csv'
+    tail = EpisodeTail(path)
+    assert tail.rows() == []  # no file yet
+    path.write_text('env_step,episode,phase,return,length,checkpoint,reverted\n'
+                    '10,0,train,1.5,10,-1,0\n20,1,eval,3.0,10,0,0\n30,2,ev')
+    assert [(r.env_step, r.phase) for r in tail.rows()] == [(10, 'train'), (20, 'eval')]
+    with open(path, 'a') as f:  # the partial line completes; a revert to 0; 2 ties 0
+        f.write('al,1.0,10,1,0\n45,3,train,2.0,15,0,1\n55,4,eval,3.0,10,2,0\n')
+    rows = tail.rows()
+    assert [r.env_step for r in rows] == [30, 45, 55] and rows[1].reverted == 1
+    s = summarize(read_episodes(path))
+    assert (s.episodes, s.train_episodes, s.eval_steps, s.env_steps) == (5, 2, 30, 55)
+    assert s.reverts == [(30, 0)] and s.lifetime == pytest.approx(1.75)
+    assert s.evaluations == 3 and s.best == (2, 3.0, 55)  # ties go to the newest checkpoint
+
+
+def test_the_one_log_parser():
+    log = ('[INFO] [1.0] [ctrlz_supervisor]: /demo: checkpoint 3 evaluated (min rho 0.02 vs 1): '
+           'rho below threshold -> revert to checkpoint 1\n'
+           '[INFO] [2.0] [ctrlz_supervisor]: /demo: checkpoint 4 evaluated (min rho 0.5 vs 1): '
+           'improving\n[INFO] [3.0] [ctrlz_supervisor]: discovered trainer /demo')
+    decisions = supervisor_decisions(log)
+    assert [(d['checkpoint'], d['revert_to']) for d in decisions] == [(3, 1), (4, None)]
+    lines = log.splitlines()
+    assert live_event('supervisor', lines[0]).endswith('-> REVERT to checkpoint 1')
+    assert live_event('supervisor', lines[2]) is None
+    assert live_event('trainer', '[ERROR] [4.0] [ctrlz_trainer]: boom') == '  trainer: boom'
