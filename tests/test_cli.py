@@ -241,7 +241,8 @@ def test_history_and_export_read_the_supervisors_store(processes, ros_context, t
     for key, value in exported.items():
         assert np.array_equal(value, published[2][f'actor/{key}'])
     with safe_open(out_file, 'np') as f:
-        assert f.metadata()['ctrlz.checkpoint_id'] == '2' and f.metadata()['ctrlz.module'] == 'actor'
+        metadata = f.metadata()
+    assert metadata['ctrlz.checkpoint_id'] == '2' and metadata['ctrlz.module'] == 'actor'
     state = torch.load(pt_file, weights_only=True)
     assert np.array_equal(state['net.0.bias'].numpy(), published[2]['actor/net.0.bias'])
 

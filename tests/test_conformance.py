@@ -1,11 +1,15 @@
-"""The conformance kit (ctrlz_msgs_py.testing): the real trainer passes, each flaw fails."""
+"""The conformance kit (ctrlz_msgs_py.testing): the real trainer passes, each flaw fails.
 
-import pytest
+The kit's fixtures come in as users get them: ``pytest_plugins`` in tests/conftest.py.
+"""
+
 from ctrlz_msgs_py import testing
-from ctrlz_msgs_py.testing import ConformanceFailure, ctrlz_probe  # noqa: F401 (fixture)
+from ctrlz_msgs_py.testing import ConformanceFailure
+from experiments.launch import node_argv
+import pytest
 
 from broken_trainer import BrokenTrainer, FLAWS
-from test_trainer_ros import params, run_argv
+from test_trainer_ros import params
 
 pytestmark = pytest.mark.ros
 
@@ -17,9 +21,11 @@ def ctrlz_domain_id(domain_id):
 
 @pytest.mark.slow
 def test_agent_node_trainer_passes_every_check(processes, ctrlz_domain_id, ctrlz_probe):
-    trainer = processes(run_argv('agent_node', 'trainer', '-r', '__ns:=/conform', *params(
+    trainer = processes(node_argv('agent_node', 'trainer', '-r', '__ns:=/conform', *params(
         'env:=InvertedPendulum-v5', 'algo:=td3', 'hidden:=[16, 16]', 'start_steps:=100',
-        'train_episodes:=3', 'eval_episodes:=3', 'batch_size:=16', 'total_steps:=10000000')),
+        'train_episodes:=3', 'eval_episodes:=3', 'batch_size:=16', 'total_steps:=10000000',
+        # the contract shows a restore only through the re-evaluation of the restored checkpoint
+        'reevaluate_reverts:=true')),
         ctrlz_domain_id, name='trainer')
     probe = ctrlz_probe('/conform', timeout=180)
     testing.check_trainer(probe)

@@ -14,12 +14,13 @@ import signal
 
 from ament_index_python.packages import get_package_share_directory
 from ctrlz_msgs_py.launch_support import load_parameters, parse_argument, typed_overrides
+from experiments.launch import node_argv
 import pytest
 from rclpy.parameter_client import AsyncParameterClient
 import yaml
 
 from conftest import wait_for
-from test_trainer_ros import run_argv
+
 
 REPO = Path(__file__).resolve().parents[1]
 SUPERVISOR_YAML = REPO / 'ctrlz_ros' / 'config' / 'supervisor.yaml'
@@ -143,7 +144,7 @@ def test_supervisor_yaml_matches_the_node_and_launch_params_start_it(processes, 
                                  'k': '4', 'history': 'best_k'}, supervisor_defaults())
     launch_ros_accepts(overrides)
     extra = _write_launch_params(tmp_path / 'launch_params.yaml', overrides)
-    sup = processes(run_argv('ctrlz_ros', 'supervisor', '--params-file', SUPERVISOR_YAML,
+    sup = processes(node_argv('ctrlz_ros', 'supervisor', '--params-file', SUPERVISOR_YAML,
                              '--params-file', extra), ros_context.domain_id, name='supervisor')
     values = _all_parameters(ros_context.node('launch_observer'), '/ctrlz_supervisor', sup)
     expected = {**load_parameters(SUPERVISOR_YAML), **overrides}
@@ -156,7 +157,7 @@ def test_supervisor_yaml_matches_the_node_and_launch_params_start_it(processes, 
 def test_trainer_starts_with_the_shipped_yaml(processes, domain_id, tmp_path):
     extra = _write_launch_params(tmp_path / 'launch_params.yaml', typed_overrides(
         {'total_steps': '300', 'ctrlz': 'false', 'hidden': '[16]'}, load_parameters(TRAINER_YAML)))
-    trainer = processes(run_argv('agent_node', 'trainer', '--params-file', TRAINER_YAML,
+    trainer = processes(node_argv('agent_node', 'trainer', '--params-file', TRAINER_YAML,
                                  '--params-file', extra), domain_id, name='trainer')
     trainer.proc.wait(120)
     assert trainer.proc.returncode == 0, trainer.output()

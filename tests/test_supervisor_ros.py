@@ -8,6 +8,7 @@ from ament_index_python.packages import get_package_prefix
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.convert import checkpoint_label
 from ctrlz_msgs_py.records import LEVEL_ERROR
+from experiments.launch import node_argv
 import pytest
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt8MultiArray
 
@@ -21,11 +22,7 @@ IMPROVING = [[10.0 * i + j for j in range(20)] for i in range(6)]
 
 def supervisor_argv(*params: str):
     """Exactly what `ros2 run ctrlz_ros supervisor --ros-args ...` runs."""
-    exe = Path(get_package_prefix('ctrlz_ros')) / 'lib' / 'ctrlz_ros' / 'supervisor'
-    argv = [str(exe), '--ros-args']
-    for p in params:
-        argv += ['-p', p]
-    return argv
+    return node_argv('ctrlz_ros', 'supervisor', *[arg for p in params for arg in ('-p', p)])
 
 
 def start(processes, domain, *params, name='supervisor'):
@@ -94,6 +91,27 @@ def test_collapse_gives_exactly_one_revert_to_the_best_checkpoint(processes, ros
     assert calls[0].rho == pytest.approx(0.0)
     assert 'checkpoint 3' in calls[0].reason
     assert status.last_revert_target == 3
+
+
+def test_reevaluation_of_a_revert_target_is_pooled_and_dilutes_its_luck(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', 'threshold:=0.1')
+    node = ros_context.node('standin')
+    trainer = StandInTrainer(node, '/r1')
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    lucky = [r + 100.0 for r in IMPROVING[1]]
+    for i, returns in enumerate([IMPROVING[0], lucky, IMPROVING[2]]):
+        feed(trainer, diag, sup, i, returns)
+    wait_for(lambda: trainer.reverts(), 30, 'a revert to the lucky checkpoint', proc=sup)
+    assert trainer.reverts()[0].checkpoint_id == 1
+    # The restored checkpoint is evaluated again: its record pools both, and is no test.
+    trainer.reevaluate(1, IMPROVING[1], 1)
+    status = until_status(diag, '/r1', lambda s: dict(s.extra)['reevaluations'] == '1', sup)
+    assert status.evaluations == 3 and status.checkpoints == 3 and len(trainer.reverts()) == 1
+    # Against the pooled record, a policy as good as checkpoint 2 is no longer a collapse.
+    feed(trainer, diag, sup, 3, IMPROVING[2])
+    status = until_status(diag, '/r1', lambda s: s.evaluations == 4, sup)
+    assert status.last_min_rho >= 0.1 and len(trainer.reverts()) == 1
 
 
 def test_two_trainers_are_supervised_independently(processes, ros_context):

@@ -12,6 +12,7 @@ from ctrlz_msgs_py import names
 from ctrlz_msgs_py.convert import evaluation_from_msg, revert_request_to_srv, revert_result_from_srv
 from ctrlz_msgs_py.qos import EVALUATION_QOS
 from ctrlz_msgs_py.records import RevertRequest
+from experiments.launch import node_argv
 import pytest
 from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import SetParametersAtomically
@@ -20,7 +21,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from std_msgs.msg import Float64MultiArray
 
 from conftest import wait_for
-from test_trainer_ros import params, run_argv
+from test_trainer_ros import params
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -32,7 +33,7 @@ PHASED = ('env:=InvertedPendulum-v5', 'algo:=td3', 'hidden:=[16, 16]', 'start_st
 
 
 def start_trainer(processes, domain, *extra, ns='/life'):
-    return processes(run_argv('agent_node', 'trainer', '-r', f'__ns:={ns}',
+    return processes(node_argv('agent_node', 'trainer', '-r', f'__ns:={ns}',
                               *params(*PHASED, *extra)), domain, name='trainer')
 
 
@@ -116,7 +117,8 @@ def test_fixed_parameters_are_read_only_with_ranges_and_doubles_take_integers(pr
                                                   'progress_period_s']),
                       'describe_parameters', trainer).descriptors
     by_name = {d.name: d for d in described}
-    assert by_name['total_steps'].read_only and by_name['total_steps'].integer_range[0].from_value == 1
+    assert by_name['total_steps'].read_only
+    assert by_name['total_steps'].integer_range[0].from_value == 1
     assert by_name['tau'].read_only and by_name['tau'].floating_point_range[0].to_value == 1.0
     assert by_name['algo'].read_only and 'td3' in by_name['algo'].additional_constraints
     assert by_name['lr'].read_only and 'learning rate' in by_name['lr'].description.lower()

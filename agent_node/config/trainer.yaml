@@ -14,9 +14,9 @@
     eval_actions: explore
     learn_from_eval: true
     warmup_checkpoints: false
-    reevaluate_reverts: true
+    reevaluate_reverts: false
     rolling: false
-    lr: -1.0
+    lr: 0.001
     optimizer: rmsprop
     batch_size: 100
     tau: 0.005

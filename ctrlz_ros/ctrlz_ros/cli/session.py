@@ -14,8 +14,9 @@ from . import CliError, NO_ANSWER
 
 def where() -> str:
     """:return: The ROS domain and discovery range, for "nothing answered" messages."""
-    return (f'ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0 (unset)")}, '
-            f'ROS_AUTOMATIC_DISCOVERY_RANGE={os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "unset")}')
+    domain = os.environ.get('ROS_DOMAIN_ID', '0 (unset)')
+    scope = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'unset')
+    return f'ROS_DOMAIN_ID={domain}, ROS_AUTOMATIC_DISCOVERY_RANGE={scope}'
 
 
 class Session:
