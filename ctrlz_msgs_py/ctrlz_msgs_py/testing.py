@@ -92,6 +92,9 @@ class TrainerProbe:
                                  self._on_return, EPISODE_RETURN_QOS)
         self._client = node.create_client(SetParametersAtomically,
                                           names.revert_service(self.namespace))
+        #: ``(checkpoint id, evaluation messages seen when it was asked)`` of the last revert
+        #: :func:`check_revert_accepts_known_id` had accepted, for :func:`check_revert_restores`.
+        self.accepted: Optional[tuple] = None
 
     def _on_evaluation(self, msg):
         try:
@@ -133,8 +136,7 @@ class TrainerProbe:
         return [e for e in self.snapshot()[0] if isinstance(e, Evaluation) and not e.reevaluation]
 
     def known_checkpoints(self) -> Dict[int, Checkpoint]:
-        return {i: c for e in self.snapshot()[1] if not isinstance(e, ContractError)
-                for i, c in [e]}
+        return dict(e for e in self.snapshot()[1] if not isinstance(e, ContractError))
 
 
 def check_evaluations(probe: TrainerProbe, count: int = 2,
@@ -221,20 +223,24 @@ def check_revert_accepts_known_id(probe: TrainerProbe) -> int:
     """A revert to the newest checkpoint (with its sha256 when seen) is accepted; its id."""
     target = _newest(probe)
     known = probe.known_checkpoints().get(target)
+    since = len(probe.snapshot()[0])
     result = probe.revert(target, known.meta.sha256 if known is not None else '')
     if not result.successful:
         raise ConformanceFailure(f'{probe.namespace or "/"}: a revert to the known checkpoint '
                                  f'{target} was refused: {result.reason!r}')
+    probe.accepted = (target, since)
     return target
 
 
-def check_revert_restores(probe: TrainerProbe, checkpoint_id: int, since: int,
-                          timeout: Optional[float] = None) -> Evaluation:
+def check_revert_restores(probe: TrainerProbe, timeout: Optional[float] = None) -> Evaluation:
     """
-    After an accepted revert to ``checkpoint_id`` (``since`` = evaluation messages seen at the
-    call), the trainer re-evaluates it over as many whole episodes as its first evaluation,
-    with at most one other evaluation (the phase in progress) before.
+    After the revert :func:`check_revert_accepts_known_id` had accepted, the trainer
+    re-evaluates the checkpoint over as many whole episodes as its first evaluation, with at
+    most one other evaluation (the phase in progress) before.
     """
+    if probe.accepted is None:
+        raise ConformanceFailure('run check_revert_accepts_known_id first: no accepted revert')
+    checkpoint_id, since = probe.accepted
     first = {e.checkpoint_id: e for e in probe.first_evaluations()}.get(checkpoint_id)
 
     def arrived():
@@ -271,10 +277,9 @@ def check_trainer(probe: TrainerProbe, *, weights: bool = True, restore: bool = 
         check_checkpoints(probe)
     check_revert_refuses_unknown_id(probe)
     check_revert_refuses_wrong_sha256(probe)
-    since = len(probe.snapshot()[0])
-    target = check_revert_accepts_known_id(probe)
+    check_revert_accepts_known_id(probe)
     if restore:
-        check_revert_restores(probe, target, since)
+        check_revert_restores(probe)
 
 
 # -- pytest fixtures (``pytest_plugins = ['ctrlz_msgs_py.testing']``) --------------------------
