@@ -8,7 +8,7 @@ PACKAGES := ctrlz_msgs_py ctrlz_ros agent_node
 PYTEST_ARGS ?=
 DEMO_ARGS ?=
 
-.PHONY: venv install lint test test-fast bench bench-deps demo supervisor clean
+.PHONY: venv sb3-deps install lint test test-fast bench bench-deps demo supervisor clean
 
 $(STAMP): requirements.txt constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -16,6 +16,15 @@ $(STAMP): requirements.txt constraints.txt
 	touch $@
 
 venv: $(STAMP)
+
+# The optional Stable-Baselines3 extra (ctrlz_msgs_py.sb3): the tests use it, so `make test`
+# installs it; the runtime does not need it.
+SB3_STAMP := $(VENV)/.ctrlz-sb3
+$(SB3_STAMP): requirements-sb3.txt $(STAMP)
+	$(PY) -m pip install --quiet -r requirements-sb3.txt -c constraints.txt
+	touch $@
+
+sb3-deps: $(SB3_STAMP)
 
 # The three ament_python packages, installed (not editable) so that data_files lay out
 # the ament index and lib/<pkg>/<exe> under the venv prefix, exactly as colcon would.
@@ -26,7 +35,7 @@ install: $(STAMP)
 lint: $(STAMP)
 	$(PY) -m ruff check .
 
-test: install lint
+test: install lint sb3-deps
 	bash scripts/with_env.sh $(PY) -m pytest $(PYTEST_ARGS)
 
 test-fast: install lint

@@ -390,3 +390,9 @@ def test_the_one_log_parser():
     assert live_event('supervisor', lines[0]).endswith('-> REVERT to checkpoint 1')
     assert live_event('supervisor', lines[2]) is None
     assert live_event('trainer', '[ERROR] [4.0] [ctrlz_trainer]: boom') == '  trainer: boom'
+
+
+def test_readme_examples_are_the_shipped_files():
+    readme = (REPO / 'README.md').read_text()
+    for name in ('own_loop.py', 'sb3_td3.py'):
+        assert (REPO / 'examples' / name).read_text().rstrip() in readme, name

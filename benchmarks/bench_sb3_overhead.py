@@ -1,0 +1,116 @@
+#!/usr/bin/env python3
+"""Stable-Baselines3 TD3's steps/s with CtrlZCallback and a real supervisor attached, against
+the same model without them.
+
+Both arms train the same SB3 TD3 (400-300 networks, batch 100, one update per step, one torch
+thread) in this process. The supervised arm adds :class:`ctrlz_msgs_py.sb3.CtrlZCallback`
+(N=30, M=20 by default) publishing through a :class:`ctrlz_msgs_py.client.TrainerLink` to a
+real supervisor process in a ROS domain of its own. Its figure excludes the evaluation
+episodes, as the issue asks: training steps over (wall time - time spent evaluating), so what
+is measured is the cost of the callback, the publishing and the supervisor on training. Arms
+alternate A B A B ..., and the ratio of medians is printed. The target is a ratio of at least
+0.97.
+
+Run from the repository root (after ``make install sb3-deps``)::
+
+    bash scripts/with_env.sh .venv/bin/python -m benchmarks.bench_sb3_overhead --steps 6000
+"""
+
+import argparse
+import os
+from pathlib import Path
+import statistics
+import tempfile
+import threading
+import time
+
+import gymnasium as gym
+import numpy as np
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from stable_baselines3 import TD3
+from stable_baselines3.common.noise import NormalActionNoise
+import torch
+
+from ctrlz_msgs_py.client import TrainerLink
+from ctrlz_msgs_py.sb3 import CtrlZCallback
+from experiments.launch import DomainPool, node_argv, NodeProcess
+
+
+class TimedCallback(CtrlZCallback):
+    """CtrlZCallback that also measures the wall time of its evaluations (to exclude them)."""
+
+    eval_seconds = 0.0
+
+    def _evaluate(self):
+        start = time.perf_counter()
+        super()._evaluate()
+        self.eval_seconds += time.perf_counter() - start
+
+
+def one_run(args, supervised: bool, workdir: Path, domain: int) -> float:
+    torch.set_num_threads(1)
+    env = gym.make(args.env)
+    act_dim = env.action_space.shape[0]
+    model = TD3('MlpPolicy', env, learning_starts=1000, batch_size=100, train_freq=1,
+                gradient_steps=1, policy_kwargs=dict(net_arch=[400, 300]), seed=0,
+                action_noise=NormalActionNoise(np.zeros(act_dim), 0.1 * np.ones(act_dim)))
+    if not supervised:
+        start = time.perf_counter()
+        model.learn(args.steps)
+        return args.steps / (time.perf_counter() - start)
+
+    sup = NodeProcess(node_argv('ctrlz_ros', 'supervisor', '-p', 'trainers:=["/bench"]',
+                                '-p', f'store_dir:={workdir}/store-{domain}'),
+                      domain, workdir / f'supervisor-{domain}.log')
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    executor = SingleThreadedExecutor(context=context)
+    try:
+        node = rclpy.create_node('bench_sb3', namespace='/bench', context=context)
+        executor.add_node(node)
+        threading.Thread(target=executor.spin, daemon=True).start()
+        link = TrainerLink(node, algorithm='sb3-td3')
+        callback = TimedCallback(link, gym.make(args.env), train_episodes=args.train_episodes,
+                                 eval_episodes=args.eval_episodes, seed=0)
+        start = time.perf_counter()
+        model.learn(args.steps, callback=callback)
+        elapsed = time.perf_counter() - start - callback.eval_seconds
+        print(f'  supervised: {len(callback.evaluations)} evaluations, {callback.eval_steps} '
+              f'evaluation steps in {callback.eval_seconds:.1f} s (excluded), '
+              f'{link.reverts} reverts', flush=True)
+        return args.steps / elapsed
+    finally:
+        executor.shutdown()
+        rclpy.try_shutdown(context=context)
+        sup.stop(timeout=20.0)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--env', default='Hopper-v5')
+    parser.add_argument('--steps', type=int, default=6000)
+    parser.add_argument('--train-episodes', type=int, default=30)
+    parser.add_argument('--eval-episodes', type=int, default=20)
+    parser.add_argument('--pairs', type=int, default=2)
+    args = parser.parse_args()
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    pool = DomainPool()
+    domain = pool.acquire()
+    plain, supervised = [], []
+    with tempfile.TemporaryDirectory(prefix='ctrlz-bench-sb3-') as tmp:
+        for pair in range(args.pairs):
+            plain.append(one_run(args, False, Path(tmp), domain))
+            print(f'pair {pair}: SB3 TD3 alone {plain[-1]:.1f} steps/s', flush=True)
+            supervised.append(one_run(args, True, Path(tmp), domain))
+            print(f'pair {pair}: with CtrlZCallback + supervisor {supervised[-1]:.1f} steps/s '
+                  '(evaluation excluded)', flush=True)
+    a, b = statistics.median(plain), statistics.median(supervised)
+    print(f'{args.env}, {args.steps} steps, N={args.train_episodes}, M={args.eval_episodes}: '
+          f'alone {a:.1f} steps/s, supervised {b:.1f} steps/s, ratio {b / a:.3f} '
+          '(target >= 0.97)')
+    pool.release(domain)
+
+
+if __name__ == '__main__':
+    main()
