@@ -104,4 +104,4 @@ def test_sb3_td3_collapse_from_a_learning_rate_spike_is_caught_and_restored(
 
 def decode_meta(link, checkpoint_id):
     from ctrlz_msgs_py.codec import decode_checkpoint_meta
-    return decode_checkpoint_meta(link._checkpoints.get(checkpoint_id).blob).env_step
+    return decode_checkpoint_meta(link.targets.get(checkpoint_id).blob).env_step

@@ -406,7 +406,10 @@ def test_a_revert_re_evaluates_the_restored_checkpoint():
     assert [r.ret for r in reeval] == returns and reeval[0].reverted_before
     assert equal_states(agent_state(loop), saved)  # no updates while re-evaluating
     assert loop.phase == 'train' and loop.next_checkpoint_id == 1  # no new checkpoint id
-    # a second revert to the same checkpoint is its second re-evaluation
+    # asked again with nothing newer kept: already restored, nothing happens (idempotent)
+    assert loop.request_revert(0) == (True, 'checkpoint 0 is already restored')
+    # after the next checkpoint, a second revert to it is its second re-evaluation
+    step_until(loop, lambda: len(rec.evaluations) == 2)
     assert loop.request_revert(0)[0]
     step_until(loop, lambda: len(rec.reevaluations) == 2)
     assert rec.reevaluations[1][:1] == (0,) and rec.reevaluations[1][2] == 2

@@ -59,7 +59,6 @@ import json
 import math
 import os
 import secrets
-import threading
 import time
 from collections import deque
 from typing import Callable, Dict, List, NamedTuple, Optional, Tuple
@@ -72,7 +71,9 @@ from ctrlz_msgs_py.codec import (
     encode_checkpoint,
 )
 
-from .checkpointing import LocalCheckpoint, LocalCheckpoints, Tensors
+from ctrlz_msgs_py.retention import RevertTargets
+
+from .checkpointing import LocalCheckpoint, Tensors
 from .config import TrainerConfig
 from .learner import make_learner
 from .networks import resolve_device
@@ -172,8 +173,9 @@ class TrainingLoop:
                                     self.device)
         #: The replay buffer (None for REINFORCE); kept across reverts.
         self.buffer = getattr(self.learner, 'buffer', None)
-        self.checkpoints = LocalCheckpoints(cfg.max_local_checkpoints)
-        self._lock = threading.Lock()  # guards checkpoints, _pending and done
+        #: The local checkpoints and the scheduled revert (thread-safe, shared rules with
+        #: every trainer: :class:`ctrlz_msgs_py.retention.RevertTargets`).
+        self.checkpoints = RevertTargets(cfg.max_local_checkpoints)
 
         self.env_step = 0          #: environment steps so far, evaluation included
         self.episode = 0           #: finished (reported) episodes
@@ -197,7 +199,6 @@ class TrainingLoop:
         self._reevaluating = False
         self._reevaluations: Dict[int, int] = {}  #: re-evaluations made, by checkpoint id
         self._explore_eval = cfg.eval_actions == 'explore'
-        self._pending: Optional[LocalCheckpoint] = None
         self._reverted_before = False
         self._stop_requested = False
         self._obs = None
@@ -290,39 +291,21 @@ class TrainingLoop:
         :return: ``(accepted, reason)``; accepted means scheduled for the next episode
             boundary followed by a training episode, not yet applied.
         """
-        if isinstance(checkpoint_id, bool) or not isinstance(checkpoint_id, (int, np.integer)):
-            return False, f'checkpoint id must be an integer, got {checkpoint_id!r}'
-        checkpoint_id = int(checkpoint_id)
-        with self._lock:
-            if self.done:
-                return False, 'training has finished'
-            entry = self.checkpoints.get(checkpoint_id)
-            if entry is None:
-                return False, (f'unknown checkpoint {checkpoint_id}; local checkpoints: '
-                               f'{self.checkpoints.describe_ids()}')
-            if sha256 and sha256 != entry.sha256:
-                return False, (f'checkpoint {checkpoint_id} sha256 mismatch: asked for '
-                               f'{sha256[:12]}..., local is {entry.sha256[:12]}...')
-            replaced, self._pending = self._pending, entry
-        note = '' if replaced is None else \
-            f' (replaces the pending revert to {replaced.checkpoint_id})'
-        return True, f'revert to checkpoint {checkpoint_id} scheduled for the next episode ' \
-                     f'boundary{note}'
+        return self.checkpoints.request(checkpoint_id, sha256)
 
     @property
     def pending_revert(self) -> Optional[int]:
         """The id of the revert scheduled and not yet applied, if any."""
-        pending = self._pending
-        return None if pending is None else pending.checkpoint_id
+        return self.checkpoints.pending
 
     def _apply_pending_revert(self) -> None:
         # Only between episodes (callers), and only before a training episode.
-        if self.phase != TRAIN or self._pending is None:
+        if self.phase != TRAIN or self.checkpoints.pending is None:
             return
-        with self._lock:
-            entry, self._pending = self._pending, None
-        if entry is None:
+        taken = self.checkpoints.take()
+        if taken is None:
             return
+        entry = taken[0]
         self.learner.load_state_tensors(decode_checkpoint(entry.blob).tensors)
         # Check the restore is bitwise: the learner's state must hash to the checkpoint's.
         restored = content_sha256(self.learner.state_tensors())
@@ -330,6 +313,7 @@ class TrainingLoop:
             raise RuntimeError(f'restore of checkpoint {entry.checkpoint_id} is not exact: '
                                f'sha256 {restored[:12]}... != {entry.sha256[:12]}...')
         self.last_restored_sha256 = restored
+        self.checkpoints.restored(entry.checkpoint_id)
         self.checkpoint_id = entry.checkpoint_id
         if self.config.rolling:
             # The rolling sample must come from the restored policy's window only.
@@ -429,8 +413,7 @@ class TrainingLoop:
         blob = encode_checkpoint(self._frozen, meta)
         entry = LocalCheckpoint(checkpoint_id, blob, decode_checkpoint_meta(blob).sha256,
                                 mean_return, self.env_step)
-        with self._lock:
-            self.checkpoints.add(entry)
+        self.checkpoints.add(entry)
         self._frozen = None
         self.checkpoint_id = checkpoint_id
         if self.on_evaluation is not None:
@@ -445,11 +428,10 @@ class TrainingLoop:
             self.on_reevaluation(checkpoint_id, returns, n, self.env_step)
 
     def _finish(self) -> None:
-        with self._lock:
-            if self.done:
-                return
-            self.done = True
-            self._pending = None
+        if self.done:
+            return
+        self.done = True
+        self.checkpoints.close()
         if self._csv is not None:
             self._csv.close()
             self._csv = None

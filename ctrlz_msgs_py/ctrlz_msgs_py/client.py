@@ -41,7 +41,7 @@ from .convert import (
 )
 from .qos import CHECKPOINT_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS
 from .records import ContractError, EpisodeReturn, Evaluation, RevertResult
-from .retention import LocalCheckpoint, LocalCheckpoints
+from .retention import LocalCheckpoint, RevertTargets
 
 #: How much of a string from the network goes into a log line or a reply.
 _MAX_ECHO = 200
@@ -97,10 +97,8 @@ class TrainerLink:
         self.algorithm = algorithm
         self.run_id = run_id or f'{algorithm}-{secrets.token_hex(4)}'
         self._log = self.node.get_logger()
-        self._lock = threading.Lock()  # guards everything the service callback touches
-        self._checkpoints = LocalCheckpoints(max_local_checkpoints)
-        self._pending: Optional[Tuple[LocalCheckpoint, str]] = None
-        self._restored: Optional[int] = None  # the last restored id, until a newer checkpoint
+        #: The local checkpoints and the scheduled revert, with the rules every trainer shares.
+        self.targets = RevertTargets(max_local_checkpoints)
         self._reevaluations: Dict[int, int] = {}
         self.next_checkpoint_id = 0
         #: The checkpoint the current policy derives from (-1 before the first).
@@ -139,8 +137,7 @@ class TrainerLink:
         :raises ContractError: On non-finite returns or state the codec cannot hold.
         """
         returns = tuple(float(r) for r in returns)
-        with self._lock:
-            checkpoint_id = self.next_checkpoint_id
+        checkpoint_id = self.next_checkpoint_id
         evaluation = Evaluation(checkpoint_id, returns)  # validates before anything is kept
         mean = float(np.mean(returns))
         meta = CheckpointMeta(checkpoint_id, self.run_id, int(env_step), self.algorithm, extra={
@@ -149,10 +146,8 @@ class TrainerLink:
         blob = encode_checkpoint(state_tensors, meta)
         entry = LocalCheckpoint(checkpoint_id, blob, decode_checkpoint_meta(blob).sha256, mean,
                                 int(env_step))
-        with self._lock:
-            self._checkpoints.add(entry)
-            self.next_checkpoint_id = checkpoint_id + 1
-            self._restored = None
+        self.targets.add(entry)
+        self.next_checkpoint_id = checkpoint_id + 1
         self.checkpoint_id = checkpoint_id
         self._checkpoint_pub.publish(checkpoint_to_msg(checkpoint_id, blob))
         self._evaluation_pub.publish(evaluation_to_msg(evaluation))
@@ -176,8 +171,7 @@ class TrainerLink:
     @property
     def pending_revert(self) -> Optional[int]:
         """The id of the revert scheduled and not yet taken, if any."""
-        with self._lock:
-            return None if self._pending is None else self._pending[0].checkpoint_id
+        return self.targets.pending
 
     def take_revert(self) -> Optional[Revert]:
         """
@@ -185,8 +179,7 @@ class TrainerLink:
 
         :return: The checkpoint's state, decoded and verified, or None.
         """
-        with self._lock:
-            pending, self._pending = self._pending, None
+        pending = self.targets.take()
         if pending is None:
             return None
         entry, reason = pending
@@ -204,8 +197,7 @@ class TrainerLink:
         if restored != revert.sha256:
             raise RuntimeError(f'restore of checkpoint {revert.checkpoint_id} is not exact: '
                                f'sha256 {restored[:12]}... != {revert.sha256[:12]}...')
-        with self._lock:
-            self._restored = revert.checkpoint_id
+        self.targets.restored(revert.checkpoint_id)
         self.checkpoint_id = revert.checkpoint_id
         self.reverts += 1
         self._log.warning(f'revert applied: checkpoint {revert.checkpoint_id} restored '
@@ -218,22 +210,7 @@ class TrainerLink:
 
         :return: ``(accepted, reason)``; accepted means scheduled (or already done).
         """
-        with self._lock:
-            entry = self._checkpoints.get(checkpoint_id)
-            if entry is None:
-                return False, (f'unknown checkpoint {checkpoint_id}; local checkpoints: '
-                               f'{self._checkpoints.describe_ids()}')
-            if sha256 and sha256 != entry.sha256:
-                return False, (f'checkpoint {checkpoint_id} sha256 mismatch: asked for '
-                               f'{sha256[:12]}..., local is {entry.sha256[:12]}...')
-            if self._pending is not None and self._pending[0].checkpoint_id == checkpoint_id:
-                return True, f'revert to checkpoint {checkpoint_id} is already scheduled'
-            if self._pending is None and self._restored == checkpoint_id:
-                return True, f'checkpoint {checkpoint_id} is already restored'
-            replaced, self._pending = self._pending, (entry, reason)
-        note = '' if replaced is None else \
-            f' (replaces the pending revert to {replaced[0].checkpoint_id})'
-        return True, f'revert to checkpoint {checkpoint_id} scheduled{note}'
+        return self.targets.request(checkpoint_id, sha256, reason)
 
     def _on_revert(self, request, response):
         try:

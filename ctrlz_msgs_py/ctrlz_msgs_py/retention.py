@@ -1,10 +1,14 @@
 """A trainer's bounded history of its own checkpoints: the revert targets it can restore.
 
-Pure Python: used by the ctrlz trainer and by :class:`ctrlz_msgs_py.client.TrainerLink`.
+Pure Python and numpy: used by the ctrlz trainer and by
+:class:`ctrlz_msgs_py.client.TrainerLink`.
 """
 
 import math
-from typing import Dict, List, NamedTuple, Optional
+import threading
+from typing import Dict, List, NamedTuple, Optional, Tuple
+
+import numpy as np
 
 
 class LocalCheckpoint(NamedTuple):
@@ -75,3 +79,92 @@ class LocalCheckpoints:
             if i is not None:
                 start = prev = i
         return ', '.join(parts)
+
+
+class RevertTargets:
+    """
+    The trainer side of a revert, shared by every trainer (ours and
+    :class:`ctrlz_msgs_py.client.TrainerLink`): the local checkpoints, the one revert scheduled
+    among them, and the rules for a request. Thread-safe: the revert service calls
+    :meth:`request` from the executor while the learning loop calls the rest.
+
+    Rules: an unknown id or a wrong sha256 is refused with a reason; a new request replaces a
+    scheduled one; a repeated request for the checkpoint already scheduled, or for the one just
+    restored with nothing newer kept since, succeeds and changes nothing (idempotent), so a
+    supervisor retrying after an outage causes at most one revert; after :meth:`close` every
+    request is refused.
+
+    :param max_count: Local checkpoints kept (see :class:`LocalCheckpoints`).
+    """
+
+    def __init__(self, max_count: int):
+        self.checkpoints = LocalCheckpoints(max_count)
+        self._lock = threading.Lock()
+        self._pending: Optional[Tuple[LocalCheckpoint, str]] = None
+        self._restored: Optional[int] = None
+        self._closed = False
+
+    def add(self, entry: LocalCheckpoint) -> List[int]:
+        """Keep a new checkpoint. :return: The ids evicted to stay within the bound."""
+        with self._lock:
+            self._restored = None
+            return self.checkpoints.add(entry)
+
+    def get(self, checkpoint_id: int) -> Optional[LocalCheckpoint]:
+        with self._lock:
+            return self.checkpoints.get(checkpoint_id)
+
+    def __len__(self) -> int:
+        return len(self.checkpoints)
+
+    def request(self, checkpoint_id, sha256: str = '', reason: str = '') -> Tuple[bool, str]:
+        """
+        Schedule a revert (never blocks on training).
+
+        :return: ``(accepted, reason)``; accepted means scheduled (or already done).
+        """
+        if isinstance(checkpoint_id, bool) or not isinstance(checkpoint_id, (int, np.integer)):
+            return False, f'checkpoint id must be an integer, got {checkpoint_id!r}'
+        checkpoint_id = int(checkpoint_id)
+        with self._lock:
+            if self._closed:
+                return False, 'training has finished'
+            entry = self.checkpoints.get(checkpoint_id)
+            if entry is None:
+                return False, (f'unknown checkpoint {checkpoint_id}; local checkpoints: '
+                               f'{self.checkpoints.describe_ids()}')
+            if sha256 and sha256 != entry.sha256:
+                return False, (f'checkpoint {checkpoint_id} sha256 mismatch: asked for '
+                               f'{sha256[:12]}..., local is {entry.sha256[:12]}...')
+            if self._pending is not None and self._pending[0].checkpoint_id == checkpoint_id:
+                return True, f'revert to checkpoint {checkpoint_id} is already scheduled'
+            if self._pending is None and self._restored == checkpoint_id:
+                return True, f'checkpoint {checkpoint_id} is already restored'
+            replaced, self._pending = self._pending, (entry, reason)
+        note = '' if replaced is None else \
+            f' (replaces the pending revert to {replaced[0].checkpoint_id})'
+        return True, (f'revert to checkpoint {checkpoint_id} scheduled for the next episode '
+                      f'boundary{note}')
+
+    @property
+    def pending(self) -> Optional[int]:
+        """The id of the revert scheduled and not yet taken, if any."""
+        pending = self._pending
+        return None if pending is None else pending[0].checkpoint_id
+
+    def take(self) -> Optional[Tuple[LocalCheckpoint, str]]:
+        """:return: The scheduled revert's checkpoint and reason (now unscheduled), or None."""
+        with self._lock:
+            pending, self._pending = self._pending, None
+            return pending
+
+    def restored(self, checkpoint_id: int) -> None:
+        """Record that a checkpoint was restored (a repeated request for it is then a no-op)."""
+        with self._lock:
+            self._restored = checkpoint_id
+
+    def close(self) -> None:
+        """Refuse every later request and drop the scheduled one."""
+        with self._lock:
+            self._closed = True
+            self._pending = None
