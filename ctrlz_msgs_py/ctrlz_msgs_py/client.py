@@ -68,10 +68,13 @@ class TrainerLink:
     :param algorithm: The checkpoint metadata's ``algorithm``.
     :param max_local_checkpoints: Revert targets kept (the lowest mean evaluation goes first,
         never the newest).
+    :param targets: Share these :class:`RevertTargets` (a trainer that keeps and restores its
+        checkpoints itself, as ours does) instead of making new ones.
     """
 
     def __init__(self, node_or_namespace: Union[Any, str], *, run_id: str = '',
-                 algorithm: str = 'custom', max_local_checkpoints: int = 100):
+                 algorithm: str = 'custom', max_local_checkpoints: int = 100,
+                 targets: Optional[RevertTargets] = None):
         import rclpy
         from rcl_interfaces.srv import SetParametersAtomically
         from rclpy.executors import SingleThreadedExecutor
@@ -98,7 +101,7 @@ class TrainerLink:
         self.run_id = run_id or f'{algorithm}-{secrets.token_hex(4)}'
         self._log = self.node.get_logger()
         #: The local checkpoints and the scheduled revert, with the rules every trainer shares.
-        self.targets = RevertTargets(max_local_checkpoints)
+        self.targets = targets if targets is not None else RevertTargets(max_local_checkpoints)
         self._reevaluations: Dict[int, int] = {}
         self.next_checkpoint_id = 0
         #: The checkpoint the current policy derives from (-1 before the first).
@@ -152,6 +155,17 @@ class TrainerLink:
         self._checkpoint_pub.publish(checkpoint_to_msg(checkpoint_id, blob))
         self._evaluation_pub.publish(evaluation_to_msg(evaluation))
         return checkpoint_id
+
+    def publish_encoded(self, checkpoint_id: int, returns: Sequence[float], blob: bytes) -> None:
+        """
+        Publish a checkpoint the trainer encoded and keeps itself (in the shared
+        :attr:`targets`), then its evaluation: for trainers with their own metadata and ids.
+        """
+        evaluation = Evaluation(checkpoint_id, tuple(float(r) for r in returns))
+        self.checkpoint_id = checkpoint_id
+        self.next_checkpoint_id = max(self.next_checkpoint_id, checkpoint_id + 1)
+        self._checkpoint_pub.publish(checkpoint_to_msg(checkpoint_id, blob))
+        self._evaluation_pub.publish(evaluation_to_msg(evaluation))
 
     def publish_reevaluation(self, checkpoint_id: int, returns: Sequence[float]) -> int:
         """
