@@ -3,6 +3,9 @@
 The kit's fixtures come in as users get them: ``pytest_plugins`` in tests/conftest.py.
 """
 
+from pathlib import Path
+import sys
+
 from ctrlz_msgs_py import testing
 from ctrlz_msgs_py.testing import ConformanceFailure
 from experiments.launch import node_argv
@@ -57,3 +60,14 @@ def test_each_flaw_fails_its_check(ros_context, ctrlz_probe, flaw):
     BrokenTrainer(ros_context.node('broken'), '/broken', flaw=flaw)
     with pytest.raises(ConformanceFailure, match=EXPECTED[flaw]):
         testing.check_trainer(ctrlz_probe('/broken', timeout=5))
+
+
+@pytest.mark.slow
+def test_the_own_loop_example_passes_the_checks_it_can_show(processes, ctrlz_domain_id,
+                                                             ctrlz_probe):
+    # examples/own_loop.py (TrainerLink) does not re-evaluate a restored checkpoint, so the
+    # restore itself is not visible on the contract: every other check applies.
+    example = Path(__file__).resolve().parents[1] / 'examples' / 'own_loop.py'
+    loop = processes([sys.executable, example], ctrlz_domain_id, name='own_loop')
+    testing.check_trainer(ctrlz_probe('/robot1', timeout=180), restore=False)
+    assert loop.alive(), loop.output()

@@ -234,9 +234,14 @@ class TrainerLink:
             return revert_result_to_srv(RevertResult(False, str(exc)[:_MAX_ECHO]), response)
         ok, why = self.request_revert(revert.checkpoint_id, revert.sha256,
                                       revert.reason[:_MAX_ECHO])
-        (self._log.info if ok else self._log.error)(
-            f'revert to checkpoint {revert.checkpoint_id}: {why}'
-            + (f' (requested because: {revert.reason[:_MAX_ECHO]})' if revert.reason else ''))
+        line = (f'revert to checkpoint {revert.checkpoint_id}: {why}'
+                + (f' (requested because: {revert.reason[:_MAX_ECHO]})' if revert.reason else ''))
+        # One call site per severity: rclpy refuses ("Logger severity cannot be changed between
+        # calls") a second severity from the same line, which killed the spin thread here.
+        if ok:
+            self._log.info(line)
+        else:
+            self._log.error(line)
         return revert_result_to_srv(RevertResult(ok, why), response)
 
     # -- shutdown -------------------------------------------------------------------------------
