@@ -3,7 +3,7 @@
 Time one Ctrl-Z decision against a long history, and check it against scipy.
 
 Builds a History of ``--checkpoints`` evaluations of ``--returns`` returns each, then times
-:func:`ctrlz_ros.decision.decide` for each test (median and p95 over ``--repeats`` decisions),
+:func:`ctrlz_ros.decision.decide` for each test (median, p95, p99 over ``--repeats`` decisions),
 beside the generic matrix form :func:`ctrlz_ros.statistics.rho` and a Python loop over
 ``scipy.stats.mannwhitneyu`` computing U / (n m), and checks that all give the same rho.
 
@@ -14,6 +14,7 @@ Run with the package installed, or from the repository root with ``PYTHONPATH=ct
 """
 
 import argparse
+import os
 from pathlib import Path
 import sys
 import time
@@ -44,7 +45,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--checkpoints', type=int, default=1000, help='history size K')
     parser.add_argument('--returns', type=int, default=20, help='returns per evaluation M')
-    parser.add_argument('--repeats', type=int, default=200, help='timed decisions per test')
+    parser.add_argument('--repeats', type=int, default=1000, help='timed decisions per test')
     parser.add_argument('--test', choices=TESTS + ('all',), default='all')
     parser.add_argument('--scipy-repeats', type=int, default=5,
                         help='timed runs of the (slow) scipy loop')
@@ -65,7 +66,8 @@ def main(argv=None):
 
     print(f'history: {args.checkpoints} checkpoints x {args.returns} returns, '
           f'{args.repeats} decisions per test')
-    print(f'{"test":<14}{"decide median":>15}{"decide p95":>12}{"rho(matrix) median":>20}')
+    print(f'load average: {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
+    print(f'{"test":<14}{"decide median":>15}{"p95":>11}{"p99":>11}{"rho(matrix) median":>20}')
     medians = {}
     for test in tests:
         for current in currents[:3]:  # warm up
@@ -73,8 +75,8 @@ def main(argv=None):
         durations = timed(lambda c: decide(new_id, c, history, test=test), currents)
         generic = timed(lambda c: rho(test, c, previous, counts), currents)
         medians[test] = np.median(durations)
-        print(f'{test:<14}{np.median(durations):>12.1f} us{np.percentile(durations, 95):>9.1f} us'
-              f'{np.median(generic):>17.1f} us')
+        print(f'{test:<14}{np.median(durations):>12.1f} us{np.percentile(durations, 95):>8.1f} us'
+              f'{np.percentile(durations, 99):>8.1f} us{np.median(generic):>17.1f} us')
         # The fast path used by decide() and the generic matrix form agree.
         fast = rho_against_history(test, currents[0], history)[1]
         assert np.allclose(fast, rho(test, currents[0], previous, counts), rtol=1e-12,

@@ -20,7 +20,6 @@ Pure numpy and the standard library: no rclpy, no torch, no scipy.
 """
 
 import math
-import threading
 from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
@@ -318,7 +317,8 @@ def rho_mann_whitney_pooled(current, values, rows, counts, *,
 
     The earlier evaluations come as one sorted array of all their returns, ``values``, with
     ``rows[j]`` the evaluation ``values[j]`` belongs to. Then the rank of every earlier return
-    among the current ones is a cumulative sum and the per-evaluation U a weighted bincount:
+    among the current ones is a run of equal levels and the per-evaluation U a weighted
+    bincount:
     ``O(N + n log N)`` without data-dependent branches, several times faster than searching
     each earlier return (:func:`rho_mann_whitney`, whose binary searches mispredict).
     :meth:`ctrlz_ros.history.History.pooled` keeps this form up to date.
@@ -339,35 +339,27 @@ def rho_mann_whitney_pooled(current, values, rows, counts, *,
         _check_pooled(values, rows, counts)
     n = current.size
     size = values.size
-    marks, levels, weights = _scratch(size)
-    # With the current returns' insertion points in the sorted pool, #(c <= values[j]) counts
-    # the left points at or before j and #(c < values[j]) the right ones: a cumulative sum of
-    # marks. Points at the very end (c above every earlier return) mark nothing.
-    points = np.concatenate((np.searchsorted(values, current, side='left'),
-                             np.searchsorted(values, current, side='right')))
-    marks.fill(0)
-    np.add.at(marks, points[points < size], 1)
-    # Integer cumsum (a float one is several times slower), then float weights for bincount;
-    # all in reused buffers: fresh 100 kB arrays cost page faults that dominate otherwise.
-    np.cumsum(marks, out=levels)
-    np.copyto(weights, levels)
-    summed = np.bincount(rows, weights=weights, minlength=counts.size)
+    # With the current returns' 2n insertion points in the sorted pool (left and right, for
+    # ties), values[j]'s level #(points <= j) = #(c < values[j]) + #(c <= values[j]) is a step
+    # function of j: the points cut the pool into 2n + 1 runs of levels 0, 1, ..., 2n. np.repeat
+    # writes those runs directly (a vectorised fill), where a cumulative sum of marks was a
+    # sequential pass; the per-evaluation sums of levels are then one weighted bincount.
+    bounds = np.empty(2 * n + 2, dtype=np.intp)
+    bounds[0], bounds[-1] = 0, size
+    bounds[1:n + 1] = values.searchsorted(current, side='left')
+    bounds[n + 1:-1] = values.searchsorted(current, side='right')
+    bounds[1:-1].sort()
+    runs = bounds[1:] - bounds[:-1]
+    levels = (_LEVELS[:2 * n + 1] if 2 * n < _LEVELS.size
+              else np.arange(2 * n + 1, dtype=np.float64)).repeat(runs)
+    # Integer-valued float64 sums (exact below 2**53), so equal rationals give bit-equal rho.
+    summed = np.bincount(rows, weights=levels, minlength=counts.size)
     # Each earlier return's share of 2U is 2n - (#(c < p) + #(c <= p)); see rho_mann_whitney.
     return (2.0 * n * counts - summed) / (2.0 * n * counts)
 
 
-_SCRATCH = threading.local()
-
-
-def _scratch(size: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return this thread's reusable int64, int64 and float64 buffers of length ``size``."""
-    buffers = getattr(_SCRATCH, 'buffers', None)
-    if buffers is None or buffers[0].size < size:
-        capacity = max(size, 1024, 0 if buffers is None else 2 * buffers[0].size)
-        buffers = (np.empty(capacity, np.int64), np.empty(capacity, np.int64),
-                   np.empty(capacity, np.float64))
-        _SCRATCH.buffers = buffers
-    return tuple(buffer[:size] for buffer in buffers)
+#: Run levels 0, 1, 2, ... as float64, for the usual evaluation sizes (2n + 1 of them).
+_LEVELS = np.arange(1025, dtype=np.float64)
 
 
 def _check_pooled(values: np.ndarray, rows: np.ndarray, counts: np.ndarray) -> None:
