@@ -45,12 +45,12 @@ def run_ours(algo: str, env_id: str, steps: int, start_steps: int, seed: int):
                       lr=LR, optimizer='rmsprop', batch_size=BATCH, hidden=NET,
                       expl_noise=NOISE, start_steps=start_steps, run_id='bench'),
         on_episode=lambda record: returns.append(record.ret))
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     loop.run()
-    elapsed = time.perf_counter() - start
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
     loop.close()
     assert loop.updates == steps - start_steps, (loop.updates, steps - start_steps)
-    return steps / elapsed, returns
+    return steps / elapsed, returns, steps / cpu
 
 
 def run_sb3(algo: str, env_id: str, steps: int, start_steps: int, seed: int):
@@ -71,12 +71,12 @@ def run_sb3(algo: str, env_id: str, steps: int, start_steps: int, seed: int):
                     target_noise_clip=0.5, **common)
     else:
         model = DDPG('MlpPolicy', env, **common)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=steps)
-    elapsed = time.perf_counter() - start
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
     returns = [info['r'] for info in model.ep_info_buffer]  # the last 100 episodes
     env.close()
-    return steps / elapsed, returns
+    return steps / elapsed, returns, steps / cpu
 
 
 def main(argv=None):
@@ -87,7 +87,7 @@ def main(argv=None):
     parser.add_argument('--start-steps', type=int, default=1000,
                         help='random warm-up steps, without updates (Fujimoto et al.: 1000)')
     parser.add_argument('--seed', type=int, default=0)
-    parser.add_argument('--repeats', type=int, default=1, help='runs per side; the best counts')
+    parser.add_argument('--repeats', type=int, default=3, help='runs per side; the best counts')
     args = parser.parse_args(argv)
     if args.steps <= args.start_steps:
         parser.error('--steps must exceed --start-steps')
@@ -99,6 +99,7 @@ def main(argv=None):
     print(f'python {platform.python_version()}, torch {torch.__version__}, '
           f'stable-baselines3 {stable_baselines3.__version__}, {platform.processor() or "cpu"}')
 
+    print(f'load average before: {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
     rows = []
     for algo in args.algos:
         ours, sb3 = [], []
@@ -106,16 +107,22 @@ def main(argv=None):
             ours.append(run_ours(algo, args.env, args.steps, args.start_steps, args.seed))
             sb3.append(run_sb3(algo, args.env, args.steps, args.start_steps, args.seed))
         best_ours, best_sb3 = max(ours, key=lambda r: r[0]), max(sb3, key=lambda r: r[0])
-        rows.append((algo, best_ours, best_sb3))
+        rows.append((algo, best_ours, best_sb3, max(r[2] for r in ours), max(r[2] for r in sb3)))
+        print(f'{algo}: ours ' + ', '.join(f'{r[0]:.1f}' for r in ours) + ' steps/s; SB3 '
+              + ', '.join(f'{r[0]:.1f}' for r in sb3), flush=True)
 
     print()
+    print(f'load average after: {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
     print(f'{"algo":<6}{"ours steps/s":>14}{"SB3 steps/s":>14}{"ratio":>8}'
+          f'{"ours /cpu-s":>13}{"SB3 /cpu-s":>12}{"ratio":>8}'
           f'{"ours last-10 return":>22}{"SB3 last-10 return":>21}')
-    for algo, (ours_rate, ours_returns), (sb3_rate, sb3_returns) in rows:
+    for algo, (ours_rate, ours_returns, _), (sb3_rate, sb3_returns, _), ours_cpu, sb3_cpu in rows:
         print(f'{algo:<6}{ours_rate:>14.1f}{sb3_rate:>14.1f}{ours_rate / sb3_rate:>8.2f}'
+              f'{ours_cpu:>13.1f}{sb3_cpu:>12.1f}{ours_cpu / sb3_cpu:>8.2f}'
               f'{np.mean(ours_returns[-10:]):>22.1f}{np.mean(sb3_returns[-10:]):>21.1f}')
-    print('ratio = ours / SB3 (above 1: ours is faster). Returns are of training episodes '
-          '(with exploration noise), a sanity check only at this length.')
+    print('ratio = ours / SB3 (above 1: ours is faster); best of the repeats per side. '
+          '/cpu-s: steps per second of process CPU time, less sensitive to other load. '
+          'Returns are of training episodes (with exploration noise), a sanity check only.')
 
 
 if __name__ == '__main__':

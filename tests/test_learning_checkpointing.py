@@ -65,9 +65,10 @@ def test_round_trip_is_bitwise_including_targets_and_optimizers(make_config, opt
     fresh.load_state_tensors(through_bytes(trained.state_tensors()))
     assert_same_state(trained, fresh)
     names = set(trained.state_tensors())
-    for part in ('actor/', 'actor_target/', 'critics/1.', 'critic_targets/1.',
+    for part in ('actor/', 'actor_target/', 'critics/weights.', 'critic_targets/biases.',
                  'actor_optimizer/state/', 'critic_optimizer/state/', 'critic_optimizer/json'):
-        assert any(n.startswith(part) for n in names) or cfg.twin_critics is False, part
+        assert any(n.startswith(part) for n in names), part
+    assert trained.state_tensors()['critics/weights.0'].shape[0] == (2 if cfg.twin_critics else 1)
 
 
 @pytest.mark.parametrize('optimizer', ['rmsprop', 'adam'])
@@ -115,12 +116,16 @@ def test_reinforce_round_trip_and_continuation():
 def test_loading_another_learners_checkpoint_is_refused():
     td3 = TD3(3, 2, LOW, HIGH, TD3Config.td3(hidden=(6, 5)), seed=0)
     ddpg = TD3(3, 2, LOW, HIGH, TD3Config.ddpg(hidden=(6, 5)), seed=0)
-    with pytest.raises(ValueError, match='unexpected critic_targets/1'):
+    # The twin critics are one two-member ensemble, DDPG's critic a one-member one.
+    before = {k: v.copy() for k, v in ddpg.state_tensors().items()}
+    with pytest.raises(ValueError, match='critics/weights.0 has shape'):
         ddpg.load_state_tensors(td3.state_tensors())
-    with pytest.raises(ValueError, match='missing'):
+    after = ddpg.state_tensors()  # refused before anything was loaded
+    assert all(np.array_equal(before[k], after[k]) for k in before)
+    with pytest.raises(ValueError, match='shape'):
         td3.load_state_tensors(ddpg.state_tensors())
     wide = TD3(3, 2, LOW, HIGH, TD3Config.td3(hidden=(7, 5)), seed=0)
-    with pytest.raises(RuntimeError):
+    with pytest.raises(ValueError, match='shape'):
         wide.load_state_tensors(td3.state_tensors())
 
 

@@ -8,6 +8,7 @@ import torch
 import torch.nn.functional as F
 
 from agent_node.buffer import ReplayBuffer
+from agent_node.networks import Critic, CriticEnsemble, seeded
 from agent_node.td3 import TD3, TD3Config
 
 torch.set_num_threads(1)
@@ -47,14 +48,14 @@ def test_td3_target_is_clipped_double_q_with_clipped_smoothing_noise():
 
     scale = torch.as_tensor((HIGH - LOW) / 2)
     with torch.no_grad():  # shift the second target critic so that neither is always the min
-        gap = td3.critic_targets[0](batch.next_obs, batch.actions) - td3.critic_targets[1](
-            batch.next_obs, batch.actions)
-        td3.critic_targets[1].net[-1].bias += gap.median()
+        gap = td3.critic_targets.member(batch.next_obs, batch.actions, 0) - \
+            td3.critic_targets.member(batch.next_obs, batch.actions, 1)
+        td3.critic_targets.biases[-1][1] += gap.median()
     pi = td3.actor_target(batch.next_obs)
     noise = (torch.randn(pi.shape, generator=g) * 3.0 * scale).clamp(-0.5 * scale, 0.5 * scale)
     a_next = torch.max(torch.min(pi + noise, torch.as_tensor(HIGH)), torch.as_tensor(LOW))
-    q1 = td3.critic_targets[0](batch.next_obs, a_next)
-    q2 = td3.critic_targets[1](batch.next_obs, a_next)
+    q1 = td3.critic_targets.member(batch.next_obs, a_next, 0)
+    q2 = td3.critic_targets.member(batch.next_obs, a_next, 1)
     expected = batch.rewards + 0.99 * batch.not_done * torch.min(q1, q2)
 
     y = td3.target_q(batch.next_obs, batch.rewards, batch.not_done)
@@ -74,7 +75,8 @@ def test_critic_loss_is_sum_of_both_mse_against_the_target():
     saved = td3.noise_generator.get_state()
     y = td3.target_q(batch.next_obs, batch.rewards, batch.not_done)
     td3.noise_generator.set_state(saved)
-    expected = sum(F.mse_loss(q(batch.obs, batch.actions), y) for q in td3.critics)
+    expected = sum(F.mse_loss(td3.critics.member(batch.obs, batch.actions, i), y)
+                   for i in range(len(td3.critics)))
     metrics = td3.update(buf)
     assert torch.allclose(metrics['critic_loss'], expected, atol=1e-6)
     assert 'actor_loss' not in metrics  # first update of a delay-2 schedule
@@ -86,8 +88,8 @@ def test_ddpg_has_one_critic_and_no_target_noise():
     batch = buffer().sample(16)
     state = ddpg.noise_generator.get_state()
     y = ddpg.target_q(batch.next_obs, batch.rewards, batch.not_done)
-    expected = batch.rewards + 0.99 * batch.not_done * ddpg.critic_targets[0](
-        batch.next_obs, ddpg.actor_target(batch.next_obs))
+    expected = batch.rewards + 0.99 * batch.not_done * ddpg.critic_targets.member(
+        batch.next_obs, ddpg.actor_target(batch.next_obs), 0)
     assert torch.allclose(y, expected, atol=1e-6, rtol=0)
     assert torch.equal(ddpg.noise_generator.get_state(), state)  # no noise was drawn
     with pytest.raises(TypeError):
@@ -156,3 +158,22 @@ def test_initialization_is_seeded_and_leaves_global_rng_alone():
     torch.manual_seed(42)
     make(cfg, seed=3)
     assert torch.equal(torch.rand(1), expected_next)
+
+
+def test_critic_ensemble_is_the_critics_it_replaces():
+    # Built under one seed, the ensemble's members are the Critic modules that the same seed
+    # builds one after the other (same init draws), and give the same Q values.
+    with seeded(5):
+        ensemble = CriticEnsemble(3, 2, (5, 4), 2)
+    with seeded(5):
+        critics = [Critic(3, 2, (5, 4)) for _ in range(2)]
+    obs, action = torch.randn(7, 3), torch.randn(7, 2)
+    q = ensemble(obs, action)
+    assert q.shape == (2, 7, 1) and len(ensemble) == 2
+    for i, critic in enumerate(critics):
+        linears = [m for m in critic.net if isinstance(m, torch.nn.Linear)]
+        for weight, bias, linear in zip(ensemble.weights, ensemble.biases, linears):
+            assert torch.equal(weight[i], linear.weight.t()) and torch.equal(bias[i, 0], linear.bias)
+        expected = critic(obs, action)
+        assert torch.allclose(q[i], expected, atol=1e-6)
+        assert torch.allclose(ensemble.member(obs, action, i), expected, atol=1e-6)

@@ -34,6 +34,11 @@ class ReplayBuffer:
     :param capacity: Transitions kept; older ones are overwritten.
     :param rng: The buffer's own generator, used for sampling only.
     :param device: Where sampled batches go.
+
+    One preallocated float32 row per transition, ``[obs, action, reward, next_obs, not_done]``,
+    so a minibatch is one gather of rows (and, on a GPU, one host-to-device copy) whose
+    columns are the batch's tensors, as views. ``obs``, ``actions``, ``rewards``, ``next_obs``
+    and ``not_done`` are numpy views of those columns.
     """
 
     def __init__(self, obs_dim: int, act_dim: int, capacity: int, rng: np.random.Generator,
@@ -43,11 +48,15 @@ class ReplayBuffer:
         self.capacity = int(capacity)
         self.rng = rng
         self.device = torch.device(device)
-        self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
-        self.actions = np.zeros((capacity, act_dim), dtype=np.float32)
-        self.rewards = np.zeros((capacity, 1), dtype=np.float32)
-        self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
-        self.not_done = np.zeros((capacity, 1), dtype=np.float32)
+        o, a = int(obs_dim), int(act_dim)
+        # Column offsets of each field within a row.
+        self._cols = (0, o, o + a, o + a + 1, 2 * o + a + 1, 2 * o + a + 2)
+        # np.zeros maps pages lazily: a 1e6-transition buffer costs memory only as it fills.
+        self.storage = np.zeros((self.capacity, self._cols[-1]), dtype=np.float32)
+        self._storage_t = torch.from_numpy(self.storage)  # the same memory, for index_select
+        names = ('obs', 'actions', 'rewards', 'next_obs', 'not_done')
+        for name, begin, end in zip(names, self._cols[:-1], self._cols[1:]):
+            setattr(self, name, self.storage[:, begin:end])
         self.pos = 0    #: where the next transition goes
         self.size = 0   #: transitions stored (<= capacity)
 
@@ -56,13 +65,14 @@ class ReplayBuffer:
 
     def add(self, obs, action, reward: float, next_obs, terminated: bool) -> None:
         """Store one transition; ``terminated`` only, a truncation is not an end of the future."""
-        i = self.pos
-        self.obs[i] = np.ravel(obs)
-        self.actions[i] = np.ravel(action)
-        self.rewards[i] = reward
-        self.next_obs[i] = np.ravel(next_obs)
-        self.not_done[i] = 0.0 if terminated else 1.0
-        self.pos = (i + 1) % self.capacity
+        row = self.storage[self.pos]
+        c = self._cols
+        row[c[0]:c[1]] = np.ravel(obs)
+        row[c[1]:c[2]] = np.ravel(action)
+        row[c[2]] = reward
+        row[c[3]:c[4]] = np.ravel(next_obs)
+        row[c[4]] = 0.0 if terminated else 1.0
+        self.pos = (self.pos + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
     def sample(self, batch_size: int) -> ReplayBatch:
@@ -72,6 +82,9 @@ class ReplayBuffer:
         """
         if self.size == 0:
             raise ValueError('cannot sample from an empty replay buffer')
-        idx = self.rng.integers(0, self.size, size=batch_size)
-        return ReplayBatch(*(torch.from_numpy(a[idx]).to(self.device) for a in (
-            self.obs, self.actions, self.rewards, self.next_obs, self.not_done)))
+        idx = torch.from_numpy(self.rng.integers(0, self.size, size=batch_size))
+        rows = torch.index_select(self._storage_t, 0, idx)
+        if self.device.type != 'cpu':
+            rows = rows.to(self.device, non_blocking=False)
+        c = self._cols
+        return ReplayBatch(*(rows[:, begin:end] for begin, end in zip(c[:-1], c[1:])))

@@ -90,8 +90,8 @@ def load_state_tensors(tensors: Mapping[str, np.ndarray],
     :param optimizers: The same names as when saved.
     :param counters: The counter names expected.
     :return: The counters' saved values by name.
-    :raises ValueError: If names are missing or unexpected (another algorithm or architecture);
-        torch raises on a shape mismatch.
+    :raises ValueError: If names are missing or unexpected, or shapes differ (another algorithm
+        or architecture), before anything is loaded.
     """
     counters = tuple(counters)
     expected = set(counters)
@@ -112,6 +112,14 @@ def load_state_tensors(tensors: Mapping[str, np.ndarray],
             + (f'unexpected {", ".join(unexpected[:5])}{" ..." if len(unexpected) > 5 else ""}'
                if unexpected else ''))
 
+    # Shapes too, before anything is loaded: a mismatch must not leave a learner half restored
+    # (e.g. DDPG's one-member critic ensemble against TD3's two).
+    for name, module in modules.items():
+        for key, value in module.state_dict().items():
+            saved = tuple(np.shape(tensors[f'{name}/{key}']))
+            if saved != (tuple(value.shape) or (1,)):
+                raise ValueError(f'checkpoint does not match this learner: {name}/{key} has '
+                                 f'shape {saved}, this learner {tuple(value.shape)}')
     for name, module in modules.items():
         prefix = f'{name}/'
         current = module.state_dict()

@@ -60,6 +60,57 @@ class Critic(nn.Module):
         return self.net(torch.cat([obs, action], dim=-1))
 
 
+class CriticEnsemble(nn.Module):
+    """
+    ``n`` critics Q_i(s, a) (as :class:`Critic`) evaluated as one batched network.
+
+    Layer ``l`` of every member is one stacked weight ``weights[l]`` of shape
+    ``(n, n_in, n_out)`` and bias ``biases[l]`` of shape ``(n, 1, n_out)``, so the twin critics
+    of TD3 take one ``baddbmm`` per layer, forward and backward, instead of one ``addmm`` per
+    critic and layer (half the kernel calls and autograd nodes, the same arithmetic). Each
+    member is initialized exactly as a :class:`Critic` built in its place would be (same
+    layers, same order of random draws), so a seed gives the same networks as before.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], n: int):
+        super().__init__()
+        members = [mlp([obs_dim + act_dim, *hidden, 1]) for _ in range(n)]
+        linears = [[m for m in member if isinstance(m, nn.Linear)] for member in members]
+        with torch.no_grad():
+            # nn.Linear keeps (out, in); stacked (in, out) so that x @ W needs no transpose.
+            self.weights = nn.ParameterList(
+                torch.stack([member[i].weight.t() for member in linears]).contiguous()
+                for i in range(len(linears[0])))
+            self.biases = nn.ParameterList(
+                torch.stack([member[i].bias[None] for member in linears]).contiguous()
+                for i in range(len(linears[0])))
+        self.n = n
+
+    def __len__(self) -> int:
+        return self.n
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """:return: ``(n, batch, 1)``: every member's Q(s, a) on the same batch."""
+        x = torch.cat([obs, action], dim=-1)
+        x = x.expand(self.n, *x.shape)
+        last = len(self.weights) - 1
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            x = torch.baddbmm(bias, x, weight)
+            if i < last:
+                x = torch.relu(x)
+        return x
+
+    def member(self, obs: torch.Tensor, action: torch.Tensor, index: int = 0) -> torch.Tensor:
+        """:return: ``(batch, 1)``: Q_index(s, a) alone (the actor's objective uses Q_1)."""
+        x = torch.cat([obs, action], dim=-1)
+        last = len(self.weights) - 1
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            x = torch.addmm(bias[index], x, weight[index])
+            if i < last:
+                x = torch.relu(x)
+        return x
+
+
 class GaussianPolicy(nn.Module):
     """
     REINFORCE's stochastic policy N(mu(s), diag(sigma^2)).
@@ -91,10 +142,12 @@ def make_optimizer(name: str, params: Iterable[torch.nn.Parameter], lr: float):
     :param params: The parameters to optimize.
     :param lr: The learning rate.
     """
+    # foreach: one multi-tensor kernel per step of the update rule over all parameters, not a
+    # Python loop of kernels per parameter; the same arithmetic, element by element.
     if name == 'rmsprop':
-        return torch.optim.RMSprop(params, lr=lr)
+        return torch.optim.RMSprop(params, lr=lr, foreach=True)
     if name == 'adam':
-        return torch.optim.Adam(params, lr=lr)
+        return torch.optim.Adam(params, lr=lr, foreach=True)
     raise ValueError(f"unknown optimizer {name!r}: 'rmsprop' or 'adam'")
 
 

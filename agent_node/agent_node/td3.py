@@ -11,6 +11,12 @@ One gradient step of :meth:`TD3.update`:
 5. every ``policy_delay``-th update: actor loss -mean Q_1(s, pi(s)), then Polyak-average every
    target network with rate tau.
 
+For speed (the same arithmetic, see ``tests/test_learning_reference.py``): the critics are one
+batched :class:`~agent_node.networks.CriticEnsemble` (one ``baddbmm`` per layer for both), the
+optimizers step all parameters with multi-tensor kernels, the actor's gradient is taken with
+respect to the actor's parameters only (the critic's weight gradients of step 5 were computed
+and thrown away before), and no value is read back from the device during an update.
+
 DDPG as configured in :meth:`TD3Config.ddpg`: one critic (so the min is that critic), no
 target smoothing (sigma = 0, and no noise is drawn), delay 1 — the DDPG variant Fujimoto et al.
 compare against (400-300 networks, lr 1e-3 for both, batch 100, targets updated every step).
@@ -22,12 +28,10 @@ from typing import Dict, Tuple
 
 import numpy as np
 import torch
-from torch import nn
-import torch.nn.functional as F
 
 from . import checkpointing
 from .buffer import ReplayBuffer
-from .networks import Actor, Critic, make_optimizer, seeded, soft_update
+from .networks import Actor, CriticEnsemble, make_optimizer, seeded, soft_update
 
 
 @dataclass(frozen=True)
@@ -93,8 +97,8 @@ class TD3:
         n_critics = 2 if config.twin_critics else 1
         with seeded(seed):
             self.actor = Actor(obs_dim, act_dim, config.hidden, low, high).to(self.device)
-            self.critics = nn.ModuleList(
-                Critic(obs_dim, act_dim, config.hidden) for _ in range(n_critics)).to(self.device)
+            self.critics = CriticEnsemble(obs_dim, act_dim, config.hidden,
+                                          n_critics).to(self.device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_targets = copy.deepcopy(self.critics).requires_grad_(False)
         self.actor_optimizer = make_optimizer(config.optimizer, self.actor.parameters(), config.lr)
@@ -108,12 +112,15 @@ class TD3:
         self.noise_unit = torch.as_tensor(self._noise_unit, device=self.device)
         self.action_low = torch.as_tensor(self.low, device=self.device)
         self.action_high = torch.as_tensor(self.high, device=self.device)
+        self._noise_std = config.target_noise * self.noise_unit
+        self._noise_limit = config.noise_clip * self.noise_unit
+        self._actor_params = list(self.actor.parameters())
         #: Gradient steps so far; its phase decides the delayed actor updates.
         self.n_updates = 0
 
     # --- acting --------------------------------------------------------------------------
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def act(self, obs, explore: bool, rng: np.random.Generator) -> np.ndarray:
         """
         :param obs: One observation.
@@ -138,11 +145,10 @@ class TD3:
         next_actions = self.actor_target(next_obs)
         if self.config.target_noise > 0:
             noise = torch.randn(next_actions.shape, generator=self.noise_generator,
-                                device=self.device) * (self.config.target_noise * self.noise_unit)
-            limit = self.config.noise_clip * self.noise_unit
-            noise = noise.clamp(-limit, limit)
+                                device=self.device) * self._noise_std
+            noise = noise.clamp(-self._noise_limit, self._noise_limit)
             next_actions = (next_actions + noise).clamp(self.action_low, self.action_high)
-        next_q = torch.stack([q(next_obs, next_actions) for q in self.critic_targets]).min(0).values
+        next_q = self.critic_targets(next_obs, next_actions).amin(0)
         return rewards + self.config.discount * not_done * next_q
 
     def update(self, buffer: ReplayBuffer) -> Dict[str, torch.Tensor]:
@@ -156,21 +162,38 @@ class TD3:
         batch = buffer.sample(self.config.batch_size)
         self.n_updates += 1
         y = self.target_q(batch.next_obs, batch.rewards, batch.not_done)
-        critic_loss = sum(F.mse_loss(q(batch.obs, batch.actions), y) for q in self.critics)
+        metrics = {'critic_loss': self.critic_step(batch.obs, batch.actions, y)}
+        if self.n_updates % self.config.policy_delay == 0:
+            metrics['actor_loss'] = self.actor_step(batch.obs)
+            self.update_targets()
+        return metrics
+
+    def critic_step(self, obs: torch.Tensor, actions: torch.Tensor,
+                    y: torch.Tensor) -> torch.Tensor:
+        """One optimizer step on sum_i MSE(Q_i(s, a), y); :return: the loss, detached."""
+        q = self.critics(obs, actions)  # (n_critics, batch, 1)
+        # Each critic's mean squared error, summed over critics (as sum_i F.mse_loss).
+        critic_loss = (q - y).square().mean(dim=(1, 2)).sum()
         self.critic_optimizer.zero_grad()
         critic_loss.backward()
         self.critic_optimizer.step()
-        metrics = {'critic_loss': critic_loss.detach()}
+        return critic_loss.detach()
 
-        if self.n_updates % self.config.policy_delay == 0:
-            actor_loss = -self.critics[0](batch.obs, self.actor(batch.obs)).mean()
-            self.actor_optimizer.zero_grad()
-            actor_loss.backward()
-            self.actor_optimizer.step()
-            soft_update(self.actor_target, self.actor, self.config.tau)
-            soft_update(self.critic_targets, self.critics, self.config.tau)
-            metrics['actor_loss'] = actor_loss.detach()
-        return metrics
+    def actor_step(self, obs: torch.Tensor) -> torch.Tensor:
+        """One optimizer step on -mean Q_1(s, pi(s)); :return: the loss, detached."""
+        actor_loss = -self.critics.member(obs, self.actor(obs), 0).mean()
+        # Gradients for the actor's parameters only: the critic's are not wanted here.
+        grads = torch.autograd.grad(actor_loss, self._actor_params)
+        for param, grad in zip(self._actor_params, grads):
+            param.grad = grad
+        self.actor_optimizer.step()
+        return actor_loss.detach()
+
+    @torch.no_grad()
+    def update_targets(self) -> None:
+        """Polyak-average every target network towards its online network with rate tau."""
+        soft_update(self.actor_target, self.actor, self.config.tau)
+        soft_update(self.critic_targets, self.critics, self.config.tau)
 
     # --- checkpoints ---------------------------------------------------------------------
 

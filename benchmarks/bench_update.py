@@ -1,0 +1,77 @@
+#!/usr/bin/env python3
+"""Per-update time split of our TD3 and DDPG: sample / targets / critic / actor / soft update.
+
+Paper configuration (Hopper-v5 sizes: 11 observations, 3 actions; 400-300, batch 100,
+RMSProp, one torch thread), a replay buffer of 20,000 random transitions. Each phase is timed
+around the same calls :meth:`agent_node.td3.TD3.update` makes; the actor and soft update run
+every ``policy_delay``-th update and are reported per update (i.e. averaged over all).
+
+    python benchmarks/bench_update.py --updates 1000
+"""
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, 'agent_node'))
+
+from agent_node.buffer import ReplayBuffer  # noqa: E402
+from agent_node.td3 import TD3, TD3Config  # noqa: E402
+
+
+def split(algo: str, updates: int, warmup: int = 50):
+    make = TD3Config.td3 if algo == 'td3' else TD3Config.ddpg
+    agent = TD3(11, 3, -np.ones(3, np.float32), np.ones(3, np.float32), make(), seed=0)
+    rng = np.random.default_rng(0)
+    buffer = ReplayBuffer(11, 3, 1_000_000, np.random.default_rng(1))
+    for i in range(20_000):
+        buffer.add(rng.normal(size=11), rng.uniform(-1, 1, 3), rng.normal(), rng.normal(size=11),
+                   i % 50 == 0)
+    times = dict(sample=0.0, targets=0.0, critic=0.0, actor=0.0, soft=0.0)
+    clock = time.perf_counter
+    for u in range(warmup + updates):
+        if u == warmup:
+            times = dict.fromkeys(times, 0.0)
+        t0 = clock()
+        batch = buffer.sample(agent.config.batch_size)
+        t1 = clock()
+        agent.n_updates += 1
+        y = agent.target_q(batch.next_obs, batch.rewards, batch.not_done)
+        t2 = clock()
+        agent.critic_step(batch.obs, batch.actions, y)
+        t3 = clock()
+        times['sample'] += t1 - t0
+        times['targets'] += t2 - t1
+        times['critic'] += t3 - t2
+        if agent.n_updates % agent.config.policy_delay == 0:
+            agent.actor_step(batch.obs)
+            t4 = clock()
+            agent.update_targets()
+            times['actor'] += t4 - t3
+            times['soft'] += clock() - t4
+    return {k: 1e3 * v / updates for k, v in times.items()}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--updates', type=int, default=1000)
+    parser.add_argument('--repeats', type=int, default=3, help='the best total counts')
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    print(f'torch {torch.__version__}, 1 thread; ms per update (best of {args.repeats} '
+          f'runs of {args.updates} updates)')
+    for algo in ('td3', 'ddpg'):
+        best = min((split(algo, args.updates) for _ in range(args.repeats)),
+                   key=lambda t: sum(t.values()))
+        print(f'{algo:<5}' + ''.join(f'{k} {v:6.3f}  ' for k, v in best.items())
+              + f'total {sum(best.values()):6.3f}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
