@@ -90,6 +90,8 @@ class Reinforce:
                                          config.log_std).to(self.device)
         self.optimizer = make_optimizer(config.optimizer, self.policy.parameters(), config.lr)
         self.generator = torch.Generator(self.device).manual_seed(seed + 1)
+        self._act_dim = int(act_dim)
+        self._layers = None  # numpy views of the policy for act(), on a CPU
         self.n_updates = 0
         self._obs: List[np.ndarray] = []
         self._actions: List[np.ndarray] = []
@@ -97,22 +99,52 @@ class Reinforce:
         #: Evaluation episodes kept for :meth:`end_evaluation`: (obs, actions, rewards).
         self._eval_episodes: List[Tuple[List, List, List]] = []
 
-    @torch.no_grad()
     def act(self, obs, deterministic: bool) -> np.ndarray:
         """
         :return: The mean action if ``deterministic``, else a sample (not clipped: the loop
             clips what the environment gets; :meth:`observe` wants the sample back).
         """
-        obs = torch.as_tensor(np.ravel(obs), dtype=torch.float32, device=self.device)
-        mean = self.policy.mean(obs.unsqueeze(0))[0]
+        obs = np.asarray(obs, dtype=np.float32).ravel()
+        if self._layers is None and self.device.type == 'cpu':
+            self._layers = self._numpy_views()
+        if self._layers is not None:
+            mean = self._numpy_mean(obs)
+        else:
+            with torch.no_grad():
+                mean = self.policy.mean(torch.as_tensor(obs, device=self.device)[None])[0]
+                mean = mean.cpu().numpy()
         if deterministic:
-            return mean.cpu().numpy()
-        noise = torch.randn(mean.shape, generator=self.generator, device=self.device)
-        return (mean + self.policy.log_std.exp() * noise).cpu().numpy()
+            return mean
+        return mean + np.exp(self._layers[-1] if self._layers is not None else
+                             self.policy.log_std.detach().cpu().numpy()) * self._noise()
+
+    # On a CPU, one observation through a 32-32 MLP costs far less in numpy than the dozen
+    # torch dispatches of nn.Module calls (half of REINFORCE's time per step went there).
+
+    def _numpy_views(self):
+        """numpy views of the policy's parameters: in-place optimizer steps and loads show."""
+        linears = [m for m in self.policy.mean.net if isinstance(m, torch.nn.Linear)]
+        views = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears]
+        return (views, self.policy.mean.action_scale.numpy(),
+                self.policy.mean.action_bias.numpy(), self.policy.log_std.detach().numpy())
+
+    def _numpy_mean(self, obs: np.ndarray) -> np.ndarray:
+        views, scale, bias, _ = self._layers
+        x = obs
+        for i, (weight, b) in enumerate(views):
+            x = weight @ x + b
+            if i < len(views) - 1:
+                np.maximum(x, 0.0, out=x)
+        return np.tanh(x) * scale + bias
+
+    def _noise(self) -> np.ndarray:
+        """The next standard normal draw of the action noise, from the policy's generator."""
+        return torch.randn(self._act_dim, generator=self.generator, device=self.device).numpy(
+            force=True)
 
     def observe(self, obs, action, reward, next_obs, terminated, truncated) -> None:
-        self._obs.append(np.ravel(obs).astype(np.float32))
-        self._actions.append(np.ravel(action).astype(np.float32))
+        self._obs.append(np.array(obs, dtype=np.float32).ravel())
+        self._actions.append(np.array(action, dtype=np.float32).ravel())
         self._rewards.append(float(reward))
 
     def update(self, n: int) -> Dict[str, torch.Tensor]:
