@@ -2,7 +2,7 @@
 """Per-update time split of our TD3 and DDPG: sample / targets / critic / actor / soft update.
 
 Paper configuration (Hopper-v5 sizes: 11 observations, 3 actions; 400-300, batch 100,
-RMSProp, one torch thread), a replay buffer of 20,000 random transitions. Each phase is timed
+RMSProp, one torch thread), a replay buffer of 20,000 random transitions. Each phase is timed in thread CPU time
 around the same calls :meth:`agent_node.td3.TD3.update` makes; the actor and soft update run
 every ``policy_delay``-th update and are reported per update (i.e. averaged over all).
 
@@ -33,7 +33,7 @@ def split(algo: str, updates: int, warmup: int = 50):
         buffer.add(rng.normal(size=11), rng.uniform(-1, 1, 3), rng.normal(), rng.normal(size=11),
                    i % 50 == 0)
     times = dict(sample=0.0, targets=0.0, critic=0.0, actor=0.0, soft=0.0)
-    clock = time.perf_counter
+    clock = time.thread_time  # CPU time of this thread: other load on the machine barely shows
     for u in range(warmup + updates):
         if u == warmup:
             times = dict.fromkeys(times, 0.0)
@@ -61,8 +61,11 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--updates', type=int, default=1000)
     parser.add_argument('--repeats', type=int, default=3, help='the best total counts')
+    parser.add_argument('--flush-denormal', action='store_true')
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
+    if args.flush_denormal:
+        torch.set_flush_denormal(True)
     print(f'torch {torch.__version__}, 1 thread; ms per update (best of {args.repeats} '
           f'runs of {args.updates} updates)')
     for algo in ('td3', 'ddpg'):

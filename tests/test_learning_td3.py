@@ -177,3 +177,28 @@ def test_critic_ensemble_is_the_critics_it_replaces():
         expected = critic(obs, action)
         assert torch.allclose(q[i], expected, atol=1e-6)
         assert torch.allclose(ensemble.member(obs, action, i), expected, atol=1e-6)
+
+
+def test_static_tensor_update_of_the_cuda_graph_path_is_the_eager_update():
+    # GraphedUpdate draws indices and noise before it runs the update on fixed tensors (what a
+    # CUDA graph replays); run eagerly on a CPU it must equal TD3.update exactly.
+    from agent_node.cuda_graphs import GraphedUpdate
+
+    def device_buffer():
+        rng = np.random.default_rng(100)
+        buf = ReplayBuffer(3, 2, 1000, np.random.default_rng(0), device_sampling=True)
+        for i in range(64):
+            buf.add(rng.normal(size=3), rng.uniform(LOW, HIGH), rng.normal(),
+                    rng.normal(size=3), terminated=(i % 4 == 0))
+        return buf
+
+    cfg = TD3Config.td3(hidden=(5, 4), batch_size=8)
+    eager, graphed = make(cfg), make(cfg)
+    buf_eager, buf_graphed = device_buffer(), device_buffer()
+    static = GraphedUpdate(graphed, use_graphs=False)
+    for _ in range(4):
+        a, b = eager.update(buf_eager), static.update(buf_graphed)
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert same(params(eager.actor) + params(eager.critic_targets),
+                params(graphed.actor) + params(graphed.critic_targets))
+    assert eager.n_updates == graphed.n_updates == 4

@@ -135,19 +135,22 @@ class GaussianPolicy(nn.Module):
         return self.mean(obs)
 
 
-def make_optimizer(name: str, params: Iterable[torch.nn.Parameter], lr: float):
+def make_optimizer(name: str, params: Iterable[torch.nn.Parameter], lr: float,
+                   capturable: bool = False):
     """
     :param name: ``'rmsprop'`` (the paper, "to isolate ... without the influence of momentum")
         or ``'adam'`` (Fujimoto et al.); PyTorch's default constants otherwise.
     :param params: The parameters to optimize.
     :param lr: The learning rate.
+    :param capturable: Keep the step counts on the parameters' device, so that a CUDA graph
+        can capture the step (see :mod:`agent_node.cuda_graphs`).
     """
     # foreach: one multi-tensor kernel per step of the update rule over all parameters, not a
     # Python loop of kernels per parameter; the same arithmetic, element by element.
     if name == 'rmsprop':
-        return torch.optim.RMSprop(params, lr=lr, foreach=True)
+        return torch.optim.RMSprop(params, lr=lr, foreach=True, capturable=capturable)
     if name == 'adam':
-        return torch.optim.Adam(params, lr=lr, foreach=True)
+        return torch.optim.Adam(params, lr=lr, foreach=True, capturable=capturable)
     raise ValueError(f"unknown optimizer {name!r}: 'rmsprop' or 'adam'")
 
 

@@ -24,7 +24,7 @@ compare against (400-300 networks, lr 1e-3 for both, batch 100, targets updated 
 
 import copy
 from dataclasses import dataclass
-from typing import Dict, Tuple
+from typing import Dict, Optional, Tuple
 
 import numpy as np
 import torch
@@ -64,6 +64,9 @@ class TD3Config:
     ``'scaled'``: fractions of the action half-width (the later reference, and ours before)."""
     policy_delay: int = 2
     """Critic updates per actor and target update."""
+    cuda_graphs: bool = True
+    """On a CUDA device, replay each update as a captured CUDA graph (see
+    :mod:`agent_node.cuda_graphs`); False: eager kernels. Ignored on a CPU."""
 
     @classmethod
     def td3(cls, **hyperparameters) -> 'TD3Config':
@@ -101,9 +104,11 @@ class TD3:
                                           n_critics).to(self.device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_targets = copy.deepcopy(self.critics).requires_grad_(False)
-        self.actor_optimizer = make_optimizer(config.optimizer, self.actor.parameters(), config.lr)
+        graphs = config.cuda_graphs and self.device.type == 'cuda'
+        self.actor_optimizer = make_optimizer(config.optimizer, self.actor.parameters(), config.lr,
+                                              capturable=graphs)
         self.critic_optimizer = make_optimizer(config.optimizer, self.critics.parameters(),
-                                               config.lr)
+                                               config.lr, capturable=graphs)
         # Target smoothing noise is drawn on the device, from the algorithm's own stream.
         self.noise_generator = torch.Generator(self.device).manual_seed(seed + 1)
         # The unit of the noise sizes: 1 (absolute) or the action half-width (scaled).
@@ -117,6 +122,10 @@ class TD3:
         self._actor_params = list(self.actor.parameters())
         #: Gradient steps so far; its phase decides the delayed actor updates.
         self.n_updates = 0
+        self._graphed = None
+        if graphs:
+            from .cuda_graphs import GraphedUpdate
+            self._graphed = GraphedUpdate(self)
 
     # --- acting --------------------------------------------------------------------------
 
@@ -140,12 +149,19 @@ class TD3:
 
     @torch.no_grad()
     def target_q(self, next_obs: torch.Tensor, rewards: torch.Tensor,
-                 not_done: torch.Tensor) -> torch.Tensor:
-        """The TD target y = r + gamma * not_done * min_i Q'_i(s', a') (see the module doc)."""
+                 not_done: torch.Tensor, noise: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """
+        The TD target y = r + gamma * not_done * min_i Q'_i(s', a') (see the module doc).
+
+        :param noise: Standard normal draws for the smoothing noise, one per target action;
+            None draws them from :attr:`noise_generator` (a CUDA graph passes them in).
+        """
         next_actions = self.actor_target(next_obs)
         if self.config.target_noise > 0:
-            noise = torch.randn(next_actions.shape, generator=self.noise_generator,
-                                device=self.device) * self._noise_std
+            if noise is None:
+                noise = torch.randn(next_actions.shape, generator=self.noise_generator,
+                                    device=self.device)
+            noise = noise * self._noise_std
             noise = noise.clamp(-self._noise_limit, self._noise_limit)
             next_actions = (next_actions + noise).clamp(self.action_low, self.action_high)
         next_q = self.critic_targets(next_obs, next_actions).amin(0)
@@ -159,6 +175,8 @@ class TD3:
         :return: ``critic_loss`` and, on delayed steps, ``actor_loss``, as detached 0-dim
             tensors (no device synchronization unless the caller reads them).
         """
+        if self._graphed is not None:
+            return self._graphed.update(buffer)
         batch = buffer.sample(self.config.batch_size)
         self.n_updates += 1
         y = self.target_q(batch.next_obs, batch.rewards, batch.not_done)
@@ -215,3 +233,5 @@ class TD3:
         counters = checkpointing.load_state_tensors(tensors, modules, optimizers,
                                                     ('td3/n_updates',))
         self.n_updates = counters['td3/n_updates']
+        if self._graphed is not None:  # the optimizers' state tensors are new ones
+            self._graphed.reset()
