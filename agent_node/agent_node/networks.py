@@ -49,6 +49,32 @@ class Actor(nn.Module):
         return torch.tanh(self.net(obs)) * self.action_scale + self.action_bias
 
 
+class NumpyActor:
+    """
+    An :class:`Actor`'s forward pass for one observation in numpy, on a CPU.
+
+    For one observation, a dozen torch dispatches through ``nn.Module`` calls cost several
+    times the arithmetic; numpy on views of the same parameters does not. The views share the
+    tensors' memory, so in-place optimizer steps and checkpoint loads (``copy_``) show at once.
+    """
+
+    def __init__(self, actor: Actor):
+        linears = [m for m in actor.net if isinstance(m, nn.Linear)]
+        self.layers = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears]
+        self.scale = actor.action_scale.numpy()
+        self.bias = actor.action_bias.numpy()
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """:param obs: One flat float32 observation. :return: The action, float32."""
+        x = obs
+        last = len(self.layers) - 1
+        for i, (weight, bias) in enumerate(self.layers):
+            x = weight @ x + bias
+            if i < last:
+                np.maximum(x, 0.0, out=x)
+        return np.tanh(x) * self.scale + self.bias
+
+
 class Critic(nn.Module):
     """Action value Q(s, a): an MLP on the concatenated state and action."""
 

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from . import checkpointing
-from .networks import GaussianPolicy, make_optimizer, seeded
+from .networks import GaussianPolicy, make_optimizer, NumpyActor, seeded
 
 
 @dataclass(frozen=True)
@@ -91,7 +91,11 @@ class Reinforce:
         self.optimizer = make_optimizer(config.optimizer, self.policy.parameters(), config.lr)
         self.generator = torch.Generator(self.device).manual_seed(seed + 1)
         self._act_dim = int(act_dim)
-        self._layers = None  # numpy views of the policy for act(), on a CPU
+        # On a CPU, act() runs the mean in numpy views of the parameters (half of REINFORCE's
+        # time per step went to torch dispatch for one observation through a 32-32 MLP).
+        self._numpy_mean = NumpyActor(self.policy.mean) if self.device.type == 'cpu' else None
+        self._log_std = (self.policy.log_std.detach().numpy() if self._numpy_mean is not None
+                         else None)
         self.n_updates = 0
         self._obs: List[np.ndarray] = []
         self._actions: List[np.ndarray] = []
@@ -105,37 +109,17 @@ class Reinforce:
             clips what the environment gets; :meth:`observe` wants the sample back).
         """
         obs = np.asarray(obs, dtype=np.float32).ravel()
-        if self._layers is None and self.device.type == 'cpu':
-            self._layers = self._numpy_views()
-        if self._layers is not None:
+        if self._numpy_mean is not None:
             mean = self._numpy_mean(obs)
+            std = np.exp(self._log_std)
         else:
             with torch.no_grad():
                 mean = self.policy.mean(torch.as_tensor(obs, device=self.device)[None])[0]
                 mean = mean.cpu().numpy()
+                std = self.policy.log_std.exp().cpu().numpy()
         if deterministic:
             return mean
-        return mean + np.exp(self._layers[-1] if self._layers is not None else
-                             self.policy.log_std.detach().cpu().numpy()) * self._noise()
-
-    # On a CPU, one observation through a 32-32 MLP costs far less in numpy than the dozen
-    # torch dispatches of nn.Module calls (half of REINFORCE's time per step went there).
-
-    def _numpy_views(self):
-        """numpy views of the policy's parameters: in-place optimizer steps and loads show."""
-        linears = [m for m in self.policy.mean.net if isinstance(m, torch.nn.Linear)]
-        views = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears]
-        return (views, self.policy.mean.action_scale.numpy(),
-                self.policy.mean.action_bias.numpy(), self.policy.log_std.detach().numpy())
-
-    def _numpy_mean(self, obs: np.ndarray) -> np.ndarray:
-        views, scale, bias, _ = self._layers
-        x = obs
-        for i, (weight, b) in enumerate(views):
-            x = weight @ x + b
-            if i < len(views) - 1:
-                np.maximum(x, 0.0, out=x)
-        return np.tanh(x) * scale + bias
+        return mean + std * self._noise()
 
     def _noise(self) -> np.ndarray:
         """The next standard normal draw of the action noise, from the policy's generator."""

@@ -31,7 +31,7 @@ import torch
 
 from . import checkpointing
 from .buffer import ReplayBuffer
-from .networks import Actor, CriticEnsemble, make_optimizer, seeded, soft_update
+from .networks import Actor, CriticEnsemble, make_optimizer, NumpyActor, seeded, soft_update
 
 
 @dataclass(frozen=True)
@@ -122,6 +122,8 @@ class TD3:
         self._actor_params = list(self.actor.parameters())
         #: Gradient steps so far; its phase decides the delayed actor updates.
         self.n_updates = 0
+        # One observation: numpy on views of the actor's weights, a fraction of torch's dispatch.
+        self._numpy_actor = NumpyActor(self.actor) if self.device.type == 'cpu' else None
         self._graphed = None
         if graphs:
             from .cuda_graphs import GraphedUpdate
@@ -129,7 +131,7 @@ class TD3:
 
     # --- acting --------------------------------------------------------------------------
 
-    @torch.inference_mode()
+    @torch.no_grad()
     def act(self, obs, explore: bool, rng: np.random.Generator) -> np.ndarray:
         """
         :param obs: One observation.
@@ -138,8 +140,11 @@ class TD3:
         :param rng: The caller's generator for the exploration noise.
         :return: An action within the bounds.
         """
-        obs = torch.as_tensor(np.ravel(obs), dtype=torch.float32, device=self.device)
-        action = self.actor(obs.unsqueeze(0))[0].cpu().numpy()
+        if self._numpy_actor is not None:
+            action = self._numpy_actor(np.asarray(obs, dtype=np.float32).ravel())
+        else:
+            obs = torch.as_tensor(np.ravel(obs), dtype=torch.float32, device=self.device)
+            action = self.actor(obs.unsqueeze(0))[0].cpu().numpy()
         if explore:
             scale = self.config.expl_noise * self._noise_unit
             action = np.clip(action + rng.normal(0.0, scale), self.low, self.high)
