@@ -219,7 +219,7 @@ def _normal_cdf(z: np.ndarray) -> np.ndarray:
     ``np.vectorize``; no scipy needed.
     """
     scaled = (z * (-1.0 / _SQRT2)).tolist()
-    return 0.5 * np.array([math.erfc(x) for x in scaled], dtype=np.float64)
+    return 0.5 * np.fromiter(map(math.erfc, scaled), dtype=np.float64, count=len(scaled))
 
 
 def rho_gaussian(current, previous, counts, *, check: bool = True) -> np.ndarray:
