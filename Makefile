@@ -37,6 +37,9 @@ bench: bench-deps
 	bash scripts/with_env.sh $(PY) benchmarks/bench_decision.py
 	bash scripts/with_env.sh $(PY) benchmarks/bench_transport.py
 	bash scripts/with_env.sh $(PY) benchmarks/bench_trainer.py
+	bash scripts/with_env.sh $(PY) benchmarks/bench_update.py
+	bash scripts/with_env.sh $(PY) benchmarks/bench_reinforce.py
+	bash scripts/with_env.sh $(PY) benchmarks/bench_gpu.py
 	bash scripts/with_env.sh $(PY) benchmarks/bench_overhead.py
 
 demo: install
