@@ -2,9 +2,10 @@
 """Per-update time split of our TD3 and DDPG: sample / targets / critic / actor / soft update.
 
 Paper configuration (Hopper-v5 sizes: 11 observations, 3 actions; 400-300, batch 100,
-RMSProp, one torch thread), a replay buffer of 20,000 random transitions. Each phase is timed in thread CPU time
-around the same calls :meth:`agent_node.td3.TD3.update` makes; the actor and soft update run
-every ``policy_delay``-th update and are reported per update (i.e. averaged over all).
+RMSProp, one torch thread), a replay buffer of 20,000 random transitions. Each phase is timed
+in thread CPU time (other load on a shared machine shows less than in wall time) around the same
+calls :meth:`agent_node.td3.TD3.update` makes; the actor and soft update run every
+``policy_delay``-th update and are reported per update (i.e. averaged over all).
 
     python benchmarks/bench_update.py --updates 1000
 """
