@@ -8,6 +8,7 @@ import torch
 import torch.nn.functional as F
 
 from agent_node.buffer import ReplayBuffer
+from agent_node.networks import Critic, CriticEnsemble, seeded
 from agent_node.td3 import TD3, TD3Config
 
 torch.set_num_threads(1)
@@ -47,14 +48,14 @@ def test_td3_target_is_clipped_double_q_with_clipped_smoothing_noise():
 
     scale = torch.as_tensor((HIGH - LOW) / 2)
     with torch.no_grad():  # shift the second target critic so that neither is always the min
-        gap = td3.critic_targets[0](batch.next_obs, batch.actions) - td3.critic_targets[1](
-            batch.next_obs, batch.actions)
-        td3.critic_targets[1].net[-1].bias += gap.median()
+        gap = td3.critic_targets.member(batch.next_obs, batch.actions, 0) - \
+            td3.critic_targets.member(batch.next_obs, batch.actions, 1)
+        td3.critic_targets.biases[-1][1] += gap.median()
     pi = td3.actor_target(batch.next_obs)
     noise = (torch.randn(pi.shape, generator=g) * 3.0 * scale).clamp(-0.5 * scale, 0.5 * scale)
     a_next = torch.max(torch.min(pi + noise, torch.as_tensor(HIGH)), torch.as_tensor(LOW))
-    q1 = td3.critic_targets[0](batch.next_obs, a_next)
-    q2 = td3.critic_targets[1](batch.next_obs, a_next)
+    q1 = td3.critic_targets.member(batch.next_obs, a_next, 0)
+    q2 = td3.critic_targets.member(batch.next_obs, a_next, 1)
     expected = batch.rewards + 0.99 * batch.not_done * torch.min(q1, q2)
 
     y = td3.target_q(batch.next_obs, batch.rewards, batch.not_done)
@@ -74,7 +75,8 @@ def test_critic_loss_is_sum_of_both_mse_against_the_target():
     saved = td3.noise_generator.get_state()
     y = td3.target_q(batch.next_obs, batch.rewards, batch.not_done)
     td3.noise_generator.set_state(saved)
-    expected = sum(F.mse_loss(q(batch.obs, batch.actions), y) for q in td3.critics)
+    expected = sum(F.mse_loss(td3.critics.member(batch.obs, batch.actions, i), y)
+                   for i in range(len(td3.critics)))
     metrics = td3.update(buf)
     assert torch.allclose(metrics['critic_loss'], expected, atol=1e-6)
     assert 'actor_loss' not in metrics  # first update of a delay-2 schedule
@@ -86,8 +88,8 @@ def test_ddpg_has_one_critic_and_no_target_noise():
     batch = buffer().sample(16)
     state = ddpg.noise_generator.get_state()
     y = ddpg.target_q(batch.next_obs, batch.rewards, batch.not_done)
-    expected = batch.rewards + 0.99 * batch.not_done * ddpg.critic_targets[0](
-        batch.next_obs, ddpg.actor_target(batch.next_obs))
+    expected = batch.rewards + 0.99 * batch.not_done * ddpg.critic_targets.member(
+        batch.next_obs, ddpg.actor_target(batch.next_obs), 0)
     assert torch.allclose(y, expected, atol=1e-6, rtol=0)
     assert torch.equal(ddpg.noise_generator.get_state(), state)  # no noise was drawn
     with pytest.raises(TypeError):
@@ -173,3 +175,48 @@ def test_noise_is_absolute_by_default_or_scaled_by_the_half_width():
         stds[scale] = float(np.std(samples[np.abs(samples) < 2.0] - greedy[0]))
         assert np.allclose(td3.noise_unit.numpy(), 1.0 if scale == 'absolute' else 2.0)
     assert abs(stds['absolute'] - 0.5) < 0.05 and stds['scaled'] > 0.75
+
+
+def test_critic_ensemble_is_the_critics_it_replaces():
+    # Built under one seed, the ensemble's members are the Critic modules that the same seed
+    # builds one after the other (same init draws), and give the same Q values.
+    with seeded(5):
+        ensemble = CriticEnsemble(3, 2, (5, 4), 2)
+    with seeded(5):
+        critics = [Critic(3, 2, (5, 4)) for _ in range(2)]
+    obs, action = torch.randn(7, 3), torch.randn(7, 2)
+    q = ensemble(obs, action)
+    assert q.shape == (2, 7, 1) and len(ensemble) == 2
+    for i, critic in enumerate(critics):
+        linears = [m for m in critic.net if isinstance(m, torch.nn.Linear)]
+        for weight, bias, linear in zip(ensemble.weights, ensemble.biases, linears):
+            assert torch.equal(weight[i], linear.weight.t())
+            assert torch.equal(bias[i, 0], linear.bias)
+        expected = critic(obs, action)
+        assert torch.allclose(q[i], expected, atol=1e-6)
+        assert torch.allclose(ensemble.member(obs, action, i), expected, atol=1e-6)
+
+
+def test_static_tensor_update_of_the_cuda_graph_path_is_the_eager_update():
+    # GraphedUpdate draws indices and noise before it runs the update on fixed tensors (what a
+    # CUDA graph replays); run eagerly on a CPU it must equal TD3.update exactly.
+    from agent_node.cuda_graphs import GraphedUpdate
+
+    def device_buffer():
+        rng = np.random.default_rng(100)
+        buf = ReplayBuffer(3, 2, 1000, np.random.default_rng(0), device_sampling=True)
+        for i in range(64):
+            buf.add(rng.normal(size=3), rng.uniform(LOW, HIGH), rng.normal(),
+                    rng.normal(size=3), terminated=(i % 4 == 0))
+        return buf
+
+    cfg = TD3Config.td3(hidden=(5, 4), batch_size=8)
+    eager, graphed = make(cfg), make(cfg)
+    buf_eager, buf_graphed = device_buffer(), device_buffer()
+    static = GraphedUpdate(graphed, use_graphs=False)
+    for _ in range(4):
+        a, b = eager.update(buf_eager), static.update(buf_graphed)
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert same(params(eager.actor) + params(eager.critic_targets),
+                params(graphed.actor) + params(graphed.critic_targets))
+    assert eager.n_updates == graphed.n_updates == 4

@@ -49,6 +49,32 @@ class Actor(nn.Module):
         return torch.tanh(self.net(obs)) * self.action_scale + self.action_bias
 
 
+class NumpyActor:
+    """
+    An :class:`Actor`'s forward pass for one observation in numpy, on a CPU.
+
+    For one observation, a dozen torch dispatches through ``nn.Module`` calls cost several
+    times the arithmetic; numpy on views of the same parameters does not. The views share the
+    tensors' memory, so in-place optimizer steps and checkpoint loads (``copy_``) show at once.
+    """
+
+    def __init__(self, actor: Actor):
+        linears = [m for m in actor.net if isinstance(m, nn.Linear)]
+        self.layers = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in linears]
+        self.scale = actor.action_scale.numpy()
+        self.bias = actor.action_bias.numpy()
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """:param obs: One flat float32 observation. :return: The action, float32."""
+        x = obs
+        last = len(self.layers) - 1
+        for i, (weight, bias) in enumerate(self.layers):
+            x = weight @ x + bias
+            if i < last:
+                np.maximum(x, 0.0, out=x)
+        return np.tanh(x) * self.scale + self.bias
+
+
 class Critic(nn.Module):
     """Action value Q(s, a): an MLP on the concatenated state and action."""
 
@@ -58,6 +84,57 @@ class Critic(nn.Module):
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([obs, action], dim=-1))
+
+
+class CriticEnsemble(nn.Module):
+    """
+    ``n`` critics Q_i(s, a) (as :class:`Critic`) evaluated as one batched network.
+
+    Layer ``l`` of every member is one stacked weight ``weights[l]`` of shape
+    ``(n, n_in, n_out)`` and bias ``biases[l]`` of shape ``(n, 1, n_out)``, so the twin critics
+    of TD3 take one ``baddbmm`` per layer, forward and backward, instead of one ``addmm`` per
+    critic and layer (half the kernel calls and autograd nodes, the same arithmetic). Each
+    member is initialized exactly as a :class:`Critic` built in its place would be (same
+    layers, same order of random draws), so a seed gives the same networks as before.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], n: int):
+        super().__init__()
+        members = [mlp([obs_dim + act_dim, *hidden, 1]) for _ in range(n)]
+        linears = [[m for m in member if isinstance(m, nn.Linear)] for member in members]
+        with torch.no_grad():
+            # nn.Linear keeps (out, in); stacked (in, out) so that x @ W needs no transpose.
+            self.weights = nn.ParameterList(
+                torch.stack([member[i].weight.t() for member in linears]).contiguous()
+                for i in range(len(linears[0])))
+            self.biases = nn.ParameterList(
+                torch.stack([member[i].bias[None] for member in linears]).contiguous()
+                for i in range(len(linears[0])))
+        self.n = n
+
+    def __len__(self) -> int:
+        return self.n
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """:return: ``(n, batch, 1)``: every member's Q(s, a) on the same batch."""
+        x = torch.cat([obs, action], dim=-1)
+        x = x.expand(self.n, *x.shape)
+        last = len(self.weights) - 1
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            x = torch.baddbmm(bias, x, weight)
+            if i < last:
+                x = torch.relu(x)
+        return x
+
+    def member(self, obs: torch.Tensor, action: torch.Tensor, index: int = 0) -> torch.Tensor:
+        """:return: ``(batch, 1)``: Q_index(s, a) alone (the actor's objective uses Q_1)."""
+        x = torch.cat([obs, action], dim=-1)
+        last = len(self.weights) - 1
+        for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
+            x = torch.addmm(bias[index], x, weight[index])
+            if i < last:
+                x = torch.relu(x)
+        return x
 
 
 class GaussianPolicy(nn.Module):
@@ -84,17 +161,22 @@ class GaussianPolicy(nn.Module):
         return self.mean(obs)
 
 
-def make_optimizer(name: str, params: Iterable[torch.nn.Parameter], lr: float):
+def make_optimizer(name: str, params: Iterable[torch.nn.Parameter], lr: float,
+                   capturable: bool = False):
     """
     :param name: ``'rmsprop'`` (the paper, "to isolate ... without the influence of momentum")
         or ``'adam'`` (Fujimoto et al.); PyTorch's default constants otherwise.
     :param params: The parameters to optimize.
     :param lr: The learning rate.
+    :param capturable: Keep the step counts on the parameters' device, so that a CUDA graph
+        can capture the step (see :mod:`agent_node.cuda_graphs`).
     """
+    # foreach: one multi-tensor kernel per step of the update rule over all parameters, not a
+    # Python loop of kernels per parameter; the same arithmetic, element by element.
     if name == 'rmsprop':
-        return torch.optim.RMSprop(params, lr=lr)
+        return torch.optim.RMSprop(params, lr=lr, foreach=True, capturable=capturable)
     if name == 'adam':
-        return torch.optim.Adam(params, lr=lr)
+        return torch.optim.Adam(params, lr=lr, foreach=True, capturable=capturable)
     raise ValueError(f"unknown optimizer {name!r}: 'rmsprop' or 'adam'")
 
 

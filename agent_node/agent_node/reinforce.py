@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from . import checkpointing
-from .networks import GaussianPolicy, make_optimizer, seeded
+from .networks import GaussianPolicy, make_optimizer, NumpyActor, seeded
 
 
 @dataclass(frozen=True)
@@ -90,6 +90,12 @@ class Reinforce:
                                          config.log_std).to(self.device)
         self.optimizer = make_optimizer(config.optimizer, self.policy.parameters(), config.lr)
         self.generator = torch.Generator(self.device).manual_seed(seed + 1)
+        self._act_dim = int(act_dim)
+        # On a CPU, act() runs the mean in numpy views of the parameters (half of REINFORCE's
+        # time per step went to torch dispatch for one observation through a 32-32 MLP).
+        self._numpy_mean = NumpyActor(self.policy.mean) if self.device.type == 'cpu' else None
+        self._log_std = (self.policy.log_std.detach().numpy() if self._numpy_mean is not None
+                         else None)
         self.n_updates = 0
         self._obs: List[np.ndarray] = []
         self._actions: List[np.ndarray] = []
@@ -97,22 +103,32 @@ class Reinforce:
         #: Evaluation episodes kept for :meth:`end_evaluation`: (obs, actions, rewards).
         self._eval_episodes: List[Tuple[List, List, List]] = []
 
-    @torch.no_grad()
     def act(self, obs, deterministic: bool) -> np.ndarray:
         """
         :return: The mean action if ``deterministic``, else a sample (not clipped: the loop
             clips what the environment gets; :meth:`observe` wants the sample back).
         """
-        obs = torch.as_tensor(np.ravel(obs), dtype=torch.float32, device=self.device)
-        mean = self.policy.mean(obs.unsqueeze(0))[0]
+        obs = np.asarray(obs, dtype=np.float32).ravel()
+        if self._numpy_mean is not None:
+            mean = self._numpy_mean(obs)
+            std = np.exp(self._log_std)
+        else:
+            with torch.no_grad():
+                mean = self.policy.mean(torch.as_tensor(obs, device=self.device)[None])[0]
+                mean = mean.cpu().numpy()
+                std = self.policy.log_std.exp().cpu().numpy()
         if deterministic:
-            return mean.cpu().numpy()
-        noise = torch.randn(mean.shape, generator=self.generator, device=self.device)
-        return (mean + self.policy.log_std.exp() * noise).cpu().numpy()
+            return mean
+        return mean + std * self._noise()
+
+    def _noise(self) -> np.ndarray:
+        """The next standard normal draw of the action noise, from the policy's generator."""
+        return torch.randn(self._act_dim, generator=self.generator, device=self.device).numpy(
+            force=True)
 
     def observe(self, obs, action, reward, next_obs, terminated, truncated) -> None:
-        self._obs.append(np.ravel(obs).astype(np.float32))
-        self._actions.append(np.ravel(action).astype(np.float32))
+        self._obs.append(np.array(obs, dtype=np.float32).ravel())
+        self._actions.append(np.array(action, dtype=np.float32).ravel())
         self._rewards.append(float(reward))
 
     def update(self, n: int) -> Dict[str, torch.Tensor]:
