@@ -8,7 +8,7 @@ PACKAGES := ctrlz_msgs_py ctrlz_ros agent_node
 PYTEST_ARGS ?=
 DEMO_ARGS ?=
 
-.PHONY: venv sb3-deps install lint test test-fast bench bench-deps demo supervisor clean
+.PHONY: venv sb3-deps ray-deps install lint test test-fast bench bench-deps demo supervisor clean
 
 $(STAMP): requirements.txt constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,15 @@ $(SB3_STAMP): requirements-sb3.txt $(STAMP)
 
 sb3-deps: $(SB3_STAMP)
 
+# The optional Ray extra (python -m experiments run --backend ray): the default install stays
+# lean; `make test` installs it so that the Ray backend's test runs.
+RAY_STAMP := $(VENV)/.ctrlz-ray
+$(RAY_STAMP): requirements-ray.txt $(STAMP)
+	$(PY) -m pip install --quiet -r requirements-ray.txt -c constraints.txt
+	touch $@
+
+ray-deps: $(RAY_STAMP)
+
 # The three ament_python packages, installed (not editable) so that data_files lay out
 # the ament index and lib/<pkg>/<exe> under the venv prefix, exactly as colcon would.
 install: $(STAMP)
@@ -35,7 +44,7 @@ install: $(STAMP)
 lint: $(STAMP)
 	$(PY) -m ruff check .
 
-test: install lint sb3-deps
+test: install lint sb3-deps ray-deps
 	bash scripts/with_env.sh $(PY) -m pytest $(PYTEST_ARGS)
 
 test-fast: install lint

@@ -4,9 +4,11 @@ report DIR``.
 ``run`` starts every run of the grid (envs x algos x seeds x variants) as two ROS 2 processes,
 the trainer and, except for the baseline, a supervisor, in a ROS domain of the pair's own, up
 to ``--jobs`` pairs at a time (see :mod:`experiments.runs`; the grid format is in
-:mod:`experiments.grid`). ``report`` reads the finished runs and writes plots, ``runs.csv``,
-``episodes_tidy.csv`` and ``results.md`` (see :mod:`experiments.report`). Each node process
-gets ``OMP_NUM_THREADS=1`` unless the caller set it (:func:`experiments.pair.thread_env`).
+:mod:`experiments.grid`), or with ``--backend ray`` each run as one Ray task, on a local Ray
+instance or the cluster at ``--address`` (see :mod:`experiments.ray_backend`). ``report``
+reads the finished runs and writes plots, ``runs.csv``, ``episodes_tidy.csv`` and
+``results.md`` (see :mod:`experiments.report`). Each node process gets ``OMP_NUM_THREADS=1``
+unless the caller set it (:func:`experiments.pair.thread_env`).
 """
 
 import argparse
@@ -16,7 +18,7 @@ import sys
 from typing import Tuple
 
 from experiments import grid as grid_file
-from experiments import runs
+from experiments import ray_backend, runs
 from experiments.launch import check_nodes_installed, DOMAIN_RANGE, DomainPool
 from experiments.params import trainer_command
 from experiments.report import write_report
@@ -25,6 +27,14 @@ from experiments.report import write_report
 def cmd_run(args) -> int:
     """The ``run`` command. :return: 0, 1 if any run failed, 2 on a bad grid, 130 on Ctrl-C."""
     console = runs.Console()
+    misplaced = [flag for flag, value in (('--address', args.address), ('--ray-cpus',
+                 args.ray_cpus), ('--shared-out', args.shared_out)) if value is not None]
+    if args.backend != 'ray' and misplaced:
+        print(f'runner: {", ".join(misplaced)} only go with --backend ray', file=sys.stderr)
+        return 2
+    if args.ray_cpus is not None and args.ray_cpus < 1:
+        print('runner: --ray-cpus must be >= 1', file=sys.stderr)
+        return 2
     try:
         grid, specs = grid_file.load_grid(args.grid, steps=args.steps)
         check_nodes_installed()  # before anything starts
@@ -44,13 +54,25 @@ def cmd_run(args) -> int:
             print(f'{spec.label}: ' + ' '.join(trainer_command(spec.namespace, spec.trainer)))
         print(f'{len(specs)} runs: {len(plan.skipped)} done, {len(todo)} to run')
         return 0
+    if args.backend == 'ray' and todo:
+        try:
+            ray_backend.import_ray()
+        except RuntimeError as exc:
+            print(f'runner: {exc}', file=sys.stderr)
+            return 2
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(args.grid, out / 'grid.json')  # the grid of the latest invocation
+    name = grid.get('name', Path(args.grid).stem)
+    header = f'{name}: {len(specs)} runs, {len(plan.skipped)} already done, {len(todo)} to run'
+    if args.backend == 'ray':
+        console.say(f'{header}, on Ray -> {out}')
+        return ray_backend.run_all(
+            todo, len(specs), len(plan.skipped), out, console, args.timeout,
+            args.keep_checkpoints, args.status_period, address=args.address,
+            cpus=args.ray_cpus, shared_out=args.shared_out, domains=args.domains)
     pool = DomainPool(*args.domains)
     jobs = runs.default_jobs(args.jobs, pool, len(todo))
-    console.say(f'{grid.get("name", Path(args.grid).stem)}: {len(specs)} runs, '
-                f'{len(plan.skipped)} already done, {len(todo)} to run, {jobs} at a time '
-                f'-> {out}')
+    console.say(f'{header}, {jobs} at a time -> {out}')
     return runs.run_all(todo, len(specs), len(plan.skipped), out, pool, jobs, console,
                         args.timeout, args.keep_checkpoints, args.status_period)
 
@@ -80,7 +102,18 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument('grid', help='grid file (JSON), e.g. experiments/grids/high_lr.json')
     run.add_argument('--out', required=True, help='directory of the runs')
     run.add_argument('--jobs', type=int, default=None,
-                     help='runs at a time (default: os.cpu_count())')
+                     help='runs at a time, local backend (default: os.cpu_count())')
+    run.add_argument('--backend', choices=('local', 'ray'), default='local',
+                     help='local: a process pool on this machine (default); ray: one Ray '
+                          'task per run (the optional extra: make ray-deps)')
+    run.add_argument('--address', default=None,
+                     help='ray: join the Ray cluster at this address (auto or HOST:PORT); '
+                          'default: start a local Ray instance')
+    run.add_argument('--ray-cpus', type=int, default=None,
+                     help='ray: CPUs of the local Ray instance (default: os.cpu_count())')
+    run.add_argument('--shared-out', default=None, metavar='PATH',
+                     help='ray: --out as every node sees it (a shared filesystem); tasks '
+                          'write there. Default: each task returns its run directory to --out')
     run.add_argument('--steps', type=int, default=None,
                      help='override total_steps of every run')
     run.add_argument('--timeout', type=float, default=0.0,

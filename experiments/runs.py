@@ -21,7 +21,7 @@ import shutil
 import threading
 import time
 import traceback
-from typing import Dict, List, Optional, Tuple
+from typing import Callable, Dict, List, Optional, Tuple
 
 from experiments.episodes import read_episodes, summarize
 from experiments.files import atomic_write_json, log_tail, read_text
@@ -207,7 +207,7 @@ def run_all(todo: List[RunSpec], total: int, skipped: int, out: Path, pool: Doma
     try:
         futures = {executor.submit(execute_run, spec, out, pool, stop, console, timeout_s,
                                    keep_checkpoints, thread_env()): spec for spec in todo}
-        _collect(futures, total, skipped, console, failed, status_period_s)
+        collect(futures, total, skipped, console, failed, status_period_s)
     except KeyboardInterrupt:
         console.say('interrupted: stopping every run (unfinished runs restart next time)')
         stop.set()
@@ -226,14 +226,25 @@ def run_all(todo: List[RunSpec], total: int, skipped: int, out: Path, pool: Doma
     return 0
 
 
-def _collect(futures: Dict, total: int, skipped: int, console: Console, failed: List[str],
-             status_period_s: float) -> None:
-    """Say each run's outcome as it ends, and the overall progress now and then."""
+def collect(futures: Dict, total: int, skipped: int, console: Console, failed: List[str],
+            status_period_s: float, running: Optional[Callable[[], int]] = None,
+            tick: Optional[Callable[[], None]] = None) -> None:
+    """
+    Say each run's outcome as it ends, and the overall progress now and then (every backend's
+    loop: ``futures`` maps a future of ``(ok, text)`` to its run).
+
+    :param running: How many runs are running now (default: the futures that are running).
+    :param tick: Called about once a second, before the outcomes (a backend's start lines).
+    """
     pending = set(futures)
     finished = 0
     last_status = t0 = time.monotonic()
     while pending:
+        if tick is not None:
+            tick()
         done_now, pending = cf.wait(pending, timeout=1.0, return_when=cf.FIRST_COMPLETED)
+        if tick is not None and done_now:
+            tick()  # a start line before the outcome of a run shorter than a second
         for future in done_now:
             spec = futures[future]
             try:
@@ -249,9 +260,10 @@ def _collect(futures: Dict, total: int, skipped: int, console: Console, failed: 
             elapsed = time.monotonic() - t0
             left = len(futures) - finished
             eta = elapsed / finished * left if finished else float('nan')
-            running = sum(1 for f in pending if f.running())
+            now_running = (running() if running is not None
+                           else sum(1 for f in pending if f.running()))
             console.say(f'progress: {skipped + finished - len(failed)}/{total} runs done '
-                        f'({skipped} skipped, {len(failed)} failed, {running} running), '
+                        f'({skipped} skipped, {len(failed)} failed, {now_running} running), '
                         f'elapsed {hms(elapsed)}, ETA {hms(eta)}')
 
 
