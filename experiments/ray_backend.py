@@ -30,6 +30,7 @@ import json
 import os
 from pathlib import Path
 import shutil
+import signal
 import socket
 import tarfile
 import tempfile
@@ -97,6 +98,7 @@ def run_task(spec: RunSpec, driver_out: str, shared_out: Optional[str], timeout_
     :return: ``(ok, the outcome line, the run directory as a gzipped tar or None when
         written to ``shared_out``)``; paths in the line name the driver's copy.
     """
+    _interruptible()
     staging = None if shared_out else Path(tempfile.mkdtemp(prefix=_STAGING_PREFIX))
     out = Path(shared_out) if shared_out else staging
     console = _InboxConsole(inbox)
@@ -111,6 +113,15 @@ def run_task(spec: RunSpec, driver_out: str, shared_out: Optional[str], timeout_
     finally:
         if staging is not None:
             shutil.rmtree(staging, ignore_errors=True)
+
+
+def _interruptible() -> None:
+    """Let ``ray.cancel`` interrupt this task: it raises KeyboardInterrupt through Python's
+    SIGINT handler, which a worker lacks when SIGINT was ignored where Ray started (a runner
+    started with ``&`` or ``nohup``); then the nodes would outlive the cancel."""
+    if (threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGINT) in (signal.SIG_IGN, signal.SIG_DFL, None)):
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def _note_node(run_dir: Path, node: str, staged_in: Optional[str]) -> None:
