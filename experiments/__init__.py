@@ -8,6 +8,7 @@ the repository root (it is not installed).
 - :mod:`~experiments.grid`: a grid file, checked and expanded into runs;
 - :mod:`~experiments.pair`: one run, a trainer and its supervisor, to the end;
 - :mod:`~experiments.runs`: a grid's runs, several at a time, resumable;
+- :mod:`~experiments.ray_backend`: the same on Ray (``--backend ray``), one task per run;
 - :mod:`~experiments.episodes`: a run's episodes.csv and its summary;
 - :mod:`~experiments.logs`: the only log parsing (until decisions are published as records);
 - :mod:`~experiments.files`: reading logs, writing JSON atomically;
