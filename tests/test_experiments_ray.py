@@ -29,6 +29,7 @@ import json
 import os
 from pathlib import Path
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -197,3 +198,16 @@ def test_task_resources_and_the_returned_run_directory(tmp_path):
         unpack(b'not a tar', dst)
     assert files_under(dst) == ['episodes.csv', 'supervisor/ns/state.json']
     assert os.listdir(dst.parent) == ['seed0']
+
+
+def test_a_task_can_be_cancelled_even_where_sigint_was_ignored():
+    # ray.cancel interrupts a running task through Python's SIGINT handler; a worker started
+    # by a runner under `&` or `nohup` inherits SIGINT ignored, and its nodes outlived the
+    # cancel (seen here before the fix).
+    from experiments.ray_backend import _interruptible
+    saved = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        _interruptible()
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, saved)
