@@ -204,10 +204,11 @@ class RayRunner:
                 ok, text, payload = done.result()
                 if payload is not None:
                     unpack(payload, self.out / spec.rel_dir)
+                self.finished += 1
                 result.set_result((ok, text))
             except BaseException as exc:  # the task failed (or was cancelled): say why
+                self.finished += 1
                 result.set_exception(exc)
-            self.finished += 1
 
         ref.future().add_done_callback(arrived)
         return result
@@ -261,25 +262,43 @@ def run_all(todo: Sequence[RunSpec], total: int, skipped: int, out: Path, consol
     failed: List[str] = []
     if todo:
         ray = import_ray()
-        start_ray(ray, address, cpus, console)
         try:
-            install_signal_handlers()  # SIGTERM and SIGHUP cancel the tasks too
-            runner = RayRunner(ray, out, console, shared_out, domains)
-            env = node_thread_env()
-            futures = {runner.submit(spec, timeout_s, keep_checkpoints, env): spec
-                       for spec in todo}
-            try:
-                collect(futures, total, skipped, console, failed, status_period_s,
-                        running=runner.running, tick=runner.tick)
-            except KeyboardInterrupt:
-                console.say('interrupted: cancelling every task (unfinished runs restart '
-                            'next time)')
-                runner.cancel()
-                return 130
+            code = _run_on_ray(ray, todo, total, skipped, out, console, timeout_s,
+                               keep_checkpoints, status_period_s, address, cpus, shared_out,
+                               domains, failed)
         finally:
-            ray.shutdown()
+            ray.shutdown()  # a local instance goes; a joined cluster stays
+        if code is not None:
+            return code
     if failed:
         console.say(f'{len(failed)} run(s) failed: ' + ', '.join(failed))
         return 1
     console.say(f'all {total} runs done; report: python -m experiments report {out}')
     return 0
+
+
+def _run_on_ray(ray, todo, total, skipped, out, console, timeout_s, keep_checkpoints,
+                status_period_s, address, cpus, shared_out, domains,
+                failed: List[str]) -> Optional[int]:
+    """:return: None once every task ended (``failed`` filled), 130 on Ctrl-C, 2 when Ray
+    cannot start or the cluster cannot be joined."""
+    runner = None
+    try:
+        install_signal_handlers()  # SIGTERM and SIGHUP cancel the tasks too
+        try:
+            start_ray(ray, address, cpus, console)
+        except ConnectionError as exc:
+            console.say(f'ray: {exc}')
+            return 2
+        runner = RayRunner(ray, out, console, shared_out, domains)
+        env = node_thread_env()
+        futures = {runner.submit(spec, timeout_s, keep_checkpoints, env): spec
+                   for spec in todo}
+        collect(futures, total, skipped, console, failed, status_period_s,
+                running=runner.running, tick=runner.tick)
+    except KeyboardInterrupt:
+        console.say('interrupted: cancelling every task (unfinished runs restart next time)')
+        if runner is not None:
+            runner.cancel()
+        return 130
+    return None
