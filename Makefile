@@ -8,7 +8,7 @@ PACKAGES := ctrlz_msgs_py ctrlz_ros agent_node
 PYTEST_ARGS ?=
 DEMO_ARGS ?=
 
-.PHONY: venv sb3-deps ray-deps install lint test test-fast bench bench-deps demo supervisor clean
+.PHONY: venv sb3-deps install lint test test-fast bench bench-deps demo supervisor clean
 
 $(STAMP): requirements.txt constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +28,7 @@ sb3-deps: $(SB3_STAMP)
 
 # The optional Ray extra (python -m experiments run --backend ray): the default install stays
 # lean; `make test` installs it so that the Ray backend's test runs.
+.PHONY: ray-deps
 RAY_STAMP := $(VENV)/.ctrlz-ray
 $(RAY_STAMP): requirements-ray.txt $(STAMP)
 	$(PY) -m pip install --quiet -r requirements-ray.txt -c constraints.txt
