@@ -77,7 +77,9 @@ def test_ctrl_c_during_evaluation_exits_zero(processes, domain_id):
 
 
 def test_ctrl_c_with_a_revert_pending_exits_zero(processes, ros_context):
-    trainer = start_trainer(processes, ros_context.domain_id)
+    # Evaluation phases of seconds (3,000 short episodes), so that the request surely lands
+    # inside one: a fast trainer ends 200 episodes before the response is back.
+    trainer = start_trainer(processes, ros_context.domain_id, 'eval_episodes:=3000')
     node = ros_context.node('life_observer')
     evaluations = []
     node.create_subscription(Float64MultiArray, names.evaluation_topic('/life'),
