@@ -116,7 +116,7 @@ def test_content_hash_depends_on_content_not_order():
     (lambda b: b[:len(b) // 2], 'truncated'),
     (lambda b: b + b'\x00', 'padded'),
     (lambda b: struct.pack('<Q', 10 ** 12) + b[8:], 'header claims'),
-    (lambda b: b[:8] + b'{' * (len(b) - 8), 'not JSON'),
+    (lambda b: b[:8] + b'{' * (len(b) - 8), 'not (valid )?JSON|nests'),
     (lambda b: bytes(np.random.default_rng(1).integers(0, 256, 4096, dtype=np.uint8)),
      'header claims'),
 ])
@@ -141,7 +141,7 @@ def test_wrong_version_missing_fields_and_tampering_are_refused():
             blob, lambda m: m.__setitem__('ctrlz.format_version', '99')))
     with pytest.raises(CheckpointError, match='lacks ctrlz.run_id'):
         decode_checkpoint(_rewrite_metadata(blob, lambda m: m.pop('ctrlz.run_id')))
-    with pytest.raises(CheckpointError, match='non-integer'):
+    with pytest.raises(CheckpointError, match='non-integer|decimal integer'):
         decode_checkpoint(_rewrite_metadata(
             blob, lambda m: m.__setitem__('ctrlz.env_step', 'many')))
     with pytest.raises(CheckpointError, match='does not match'):

@@ -142,15 +142,18 @@ def test_corrupt_and_truncated_files_are_reported_and_skipped(tmp_path):
     loaded, with_checkpoint, problems = store.load('/robot1')
     assert loaded == [records[0], records[3]]
     assert with_checkpoint == {0, 1, 2}
-    assert len(problems) == 6, problems
+    # The interrupted write's temporary file is removed (and reported): it never piles up.
+    assert len(problems) == 7, problems
+    assert not (evaluations / '.0000000013.json.abc123.tmp').exists()
     joined = '\n'.join(problems)
+    assert 'left by an interrupted write' in joined
     assert '0000000001.json: skipped, not valid JSON' in joined
     assert '0000000002.json: skipped, not valid JSON' in joined
     assert '0000000012.safetensors: skipped, empty checkpoint file' in joined
     assert 'notes.txt: unexpected entry' in joined
     assert 'checkpoint 1 has a blob but no evaluation' in joined
     assert 'checkpoint 2 has a blob but no evaluation' in joined
-    assert '.tmp' not in joined
+    assert joined.count('.tmp') == 1  # only the removal is reported
 
 
 @pytest.mark.parametrize('document, message', [

@@ -21,16 +21,26 @@ hyperparameters in force as JSON; they travel untouched.
 from dataclasses import dataclass, field
 import hashlib
 import json
+import re
 import struct
 from typing import Dict, Mapping
 
 import numpy as np
 
-from .records import ContractError
+from .records import ContractError, RUN_ID_PATTERN
 
 FORMAT_VERSION = 1
 #: Refuse headers larger than this: a real one is a few kilobytes per hundred tensors.
 MAX_HEADER_BYTES = 16 * 1024 * 1024
+#: A safetensors header nests 3 deep (header, tensor, shape list): refuse deeper JSON before
+#: parsing it, so a 2 KB header nested 1000 deep cannot exhaust the parser's stack.
+MAX_HEADER_DEPTH = 8
+#: Integers in the header and ``ctrlz.*`` ids have at most this many digits.
+MAX_INT_DIGITS = 18
+MAX_TENSORS = 100_000
+_INT_TEXT = re.compile(r'(0|[1-9][0-9]{0,17})')
+_SHA256 = re.compile(r'[0-9a-f]{64}')
+_ALGORITHM = re.compile(r'[A-Za-z0-9_.:-]{1,64}')
 
 _KEYS = ('format_version', 'checkpoint_id', 'run_id', 'env_step', 'algorithm', 'sha256')
 _PREFIX = 'ctrlz.'
@@ -100,6 +110,11 @@ def encode_checkpoint(tensors: Mapping[str, np.ndarray], meta: CheckpointMeta) -
         raise CheckpointError(f'checkpoint_id must be an integer >= 0, got {meta.checkpoint_id!r}')
     if isinstance(meta.env_step, bool) or not isinstance(meta.env_step, int) or meta.env_step < 0:
         raise CheckpointError(f'env_step must be an integer >= 0, got {meta.env_step!r}')
+    if not isinstance(meta.run_id, str) or not re.fullmatch(RUN_ID_PATTERN, meta.run_id):
+        raise CheckpointError(f'run_id must match {RUN_ID_PATTERN}, got {meta.run_id!r}')
+    if not isinstance(meta.algorithm, str) or not _ALGORITHM.fullmatch(meta.algorithm):
+        raise CheckpointError(f'algorithm must match {_ALGORITHM.pattern}, got '
+                              f'{meta.algorithm!r}')
     arrays = {}
     for name, value in tensors.items():
         if not isinstance(name, str) or not name:
@@ -126,6 +141,48 @@ def encode_checkpoint(tensors: Mapping[str, np.ndarray], meta: CheckpointMeta) -
         raise CheckpointError(f'cannot serialize checkpoint: {exc}') from None
 
 
+def json_depth(text: bytes) -> int:
+    """
+    :return: The deepest nesting of ``[`` and ``{`` outside strings in JSON bytes (vectorised:
+        fast on megabytes, and needs no recursion, unlike a parser).
+    """
+    array = np.frombuffer(text, dtype=np.uint8)
+    if array.size == 0:
+        return 0
+    index = np.arange(array.size)
+    backslash = array == 0x5C
+    # A quote is real when an even number of backslashes precedes it.
+    last_other = np.maximum.accumulate(np.where(backslash, -1, index))
+    run_before = np.empty(array.size, dtype=np.int64)
+    run_before[0] = 0
+    run_before[1:] = index[:-1] - last_other[:-1]
+    quote = (array == 0x22) & (run_before % 2 == 0)
+    # Inside a string: an odd number of real quotes up to here (the closing one counts out).
+    inside = (np.cumsum(quote) % 2 == 1) | quote
+    opening = ((array == 0x5B) | (array == 0x7B)) & ~inside
+    closing = ((array == 0x5D) | (array == 0x7D)) & ~inside
+    depth = np.cumsum(opening.astype(np.int64) - closing.astype(np.int64))
+    return int(depth.max()) if depth.size else 0
+
+
+def _bounded_int(text: str) -> int:
+    if len(text.lstrip('-')) > MAX_INT_DIGITS:
+        raise ValueError(f'integer of {len(text)} digits in checkpoint header')
+    return int(text)
+
+
+def _no_float(text: str):
+    raise ValueError(f'non-integer number {text[:32]!r} in checkpoint header')
+
+
+def _no_constant(text: str):
+    raise ValueError(f'{text} in checkpoint header')
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
 def _read_header(data) -> dict:
     view = memoryview(data).cast('B')
     if len(view) < 8:
@@ -133,29 +190,52 @@ def _read_header(data) -> dict:
     (header_len,) = struct.unpack('<Q', view[:8])
     if header_len > MAX_HEADER_BYTES or header_len > len(view) - 8:
         raise CheckpointError(
-            f'checkpoint header claims {header_len} bytes but {len(view) - 8} follow: '
-            f'truncated or not safetensors')
+            f'checkpoint header claims {header_len} bytes but {len(view) - 8} follow (at most '
+            f'{MAX_HEADER_BYTES}): truncated or not safetensors')
+    raw = bytes(view[8:8 + header_len])
+    depth = json_depth(raw)
+    if depth > MAX_HEADER_DEPTH:
+        raise CheckpointError(f'checkpoint header nests {depth} deep, at most '
+                              f'{MAX_HEADER_DEPTH}: not safetensors')
     try:
-        header = json.loads(bytes(view[8:8 + header_len]).decode('utf-8'))
-    except (UnicodeDecodeError, ValueError) as exc:
-        raise CheckpointError(f'checkpoint header is not JSON: {exc}') from None
+        # A safetensors header holds only strings and integers: floats (1e999 is inf),
+        # NaN, Infinity and huge integers are refused while parsing.
+        header = json.loads(raw.decode('utf-8'), parse_int=_bounded_int, parse_float=_no_float,
+                            parse_constant=_no_constant)
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise CheckpointError(f'checkpoint header is not valid JSON: {str(exc)[:200]}') from None
     if not isinstance(header, dict):
         raise CheckpointError('checkpoint header is not a JSON object')
+    if len(header) > MAX_TENSORS:
+        raise CheckpointError(f'checkpoint header lists {len(header)} entries, at most '
+                              f'{MAX_TENSORS}')
     # The data section must be exactly as long as the tensors claim: catches truncation
     # before the tensor parser sees the bytes.
     end = 0
     for name, info in header.items():
         if name == '__metadata__':
             continue
-        try:
-            end = max(end, int(info['data_offsets'][1]))
-        except (TypeError, KeyError, IndexError, ValueError):
-            raise CheckpointError(f'checkpoint tensor {name!r} has no valid data_offsets') from None
+        offsets = info.get('data_offsets') if isinstance(info, dict) else None
+        if not (isinstance(offsets, list) and len(offsets) == 2 and all(map(_is_int, offsets))
+                and 0 <= offsets[0] <= offsets[1]):
+            raise CheckpointError(f'checkpoint tensor {name[:64]!r} has no valid data_offsets')
+        if not isinstance(info.get('dtype'), str) or not (
+                isinstance(info.get('shape'), list) and all(map(_is_int, info['shape']))):
+            raise CheckpointError(f'checkpoint tensor {name[:64]!r} has no valid dtype/shape')
+        end = max(end, offsets[1])
     if 8 + header_len + end != len(view):
         raise CheckpointError(
             f'checkpoint is {len(view)} bytes but its header describes {8 + header_len + end}: '
             f'truncated or padded')
     return header
+
+
+def _field(metadata: dict, key: str, pattern, what: str) -> str:
+    value = metadata[_PREFIX + key]
+    if not isinstance(value, str) or not pattern.fullmatch(value):
+        raise CheckpointError(f'checkpoint metadata {_PREFIX + key} must be {what}, got '
+                              f'{str(value)[:64]!r}')
+    return value
 
 
 def _meta_from_header(header: dict) -> CheckpointMeta:
@@ -166,24 +246,24 @@ def _meta_from_header(header: dict) -> CheckpointMeta:
     if missing:
         raise CheckpointError(
             'checkpoint metadata lacks ' + ', '.join(_PREFIX + k for k in missing))
+    # safetensors metadata is string to string; anything else is not from our encoder.
+    for key, value in metadata.items():
+        if not isinstance(value, str):
+            raise CheckpointError(f'checkpoint metadata {key[:64]!r} is a '
+                                  f'{type(value).__name__}, not a string')
     version = metadata[_PREFIX + 'format_version']
     if version != str(FORMAT_VERSION):
         raise CheckpointError(
-            f'checkpoint format version {version!r} is not supported (this is version '
+            f'checkpoint format version {version[:16]!r} is not supported (this is version '
             f'{FORMAT_VERSION})')
-    try:
-        checkpoint_id = int(metadata[_PREFIX + 'checkpoint_id'])
-        env_step = int(metadata[_PREFIX + 'env_step'])
-    except ValueError as exc:
-        raise CheckpointError(f'checkpoint metadata has a non-integer field: {exc}') from None
-    if checkpoint_id < 0 or env_step < 0:
-        raise CheckpointError('checkpoint_id and env_step must be >= 0')
+    checkpoint_id = int(_field(metadata, 'checkpoint_id', _INT_TEXT, 'a decimal integer >= 0'))
+    env_step = int(_field(metadata, 'env_step', _INT_TEXT, 'a decimal integer >= 0'))
     return CheckpointMeta(
         checkpoint_id=checkpoint_id,
-        run_id=metadata[_PREFIX + 'run_id'],
+        run_id=_field(metadata, 'run_id', re.compile(RUN_ID_PATTERN), 'a run id'),
         env_step=env_step,
-        algorithm=metadata[_PREFIX + 'algorithm'],
-        sha256=metadata[_PREFIX + 'sha256'],
+        algorithm=_field(metadata, 'algorithm', _ALGORITHM, 'a short name'),
+        sha256=_field(metadata, 'sha256', _SHA256, '64 hex digits'),
         format_version=FORMAT_VERSION,
         extra={k: v for k, v in metadata.items() if not k.startswith(_PREFIX)},
     )

@@ -7,24 +7,45 @@ message that says what is wrong; none of them trusts the sender.
 import array
 import math
 import re
-from typing import Optional, Tuple
+from typing import Dict, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue, SetParametersResult
 from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, UInt8MultiArray
 
+from .auth import check_tag, checkpoint_tag, evaluation_tag, revert_tag
 from .records import (
-    ContractError, EpisodeReturn, Evaluation, RevertRequest, RevertResult, SupervisorStatus,
+    ContractError, EpisodeReturn, Evaluation, RevertRequest, RevertResult, RUN_ID_PATTERN,
+    SupervisorStatus,
 )
 
-_LABEL = re.compile(r'^checkpoint/(0|[1-9][0-9]{0,17})$')
-_REEVALUATION_LABEL = re.compile(r'^reevaluation/([1-9][0-9]{0,8})$')
+_LABEL = re.compile(r'checkpoint/(0|[1-9][0-9]{0,17})')
+#: The tags of layout dims 1..: each at most once, in any order, size 1 (stride 1).
+TAGS = {
+    'reevaluation': re.compile(r'[1-9][0-9]{0,8}'),
+    'run': re.compile(RUN_ID_PATTERN),
+    'hmac': re.compile(r'[0-9a-f]{64}'),
+}
+#: Bounds checked before any label is matched.
+MAX_DIMS = 1 + len(TAGS)
+MAX_LABEL_CHARS = 160
 
 
 def checkpoint_label(checkpoint_id: int) -> str:
     """:return: ``checkpoint/<id>``, the ``layout.dim[0].label`` of evaluations and checkpoints."""
     return f'checkpoint/{int(checkpoint_id)}'
+
+
+def _dims(layout):
+    dims = layout.dim
+    if len(dims) > MAX_DIMS:
+        raise ContractError(f'layout has {len(dims)} dims, at most {MAX_DIMS} expected')
+    for dim in dims:
+        if len(dim.label) > MAX_LABEL_CHARS:
+            raise ContractError(f'layout label of {len(dim.label)} chars: at most '
+                                f'{MAX_LABEL_CHARS}')
+    return dims
 
 
 def parse_checkpoint_label(layout) -> int:
@@ -35,19 +56,55 @@ def parse_checkpoint_label(layout) -> int:
     :return: The checkpoint id.
     :raises ContractError: If ``dim[0].label`` is missing or not ``checkpoint/<id>``.
     """
-    if not layout.dim:
+    dims = _dims(layout)
+    if not dims:
         raise ContractError('layout has no dim: expected dim[0].label "checkpoint/<id>"')
-    label = layout.dim[0].label
-    match = _LABEL.match(label)
+    label = dims[0].label
+    match = _LABEL.fullmatch(label)
     if not match:
         raise ContractError(f'bad label {label[:64]!r}: expected "checkpoint/<id>"')
     return int(match.group(1))
+
+
+def parse_tags(layout, allowed=tuple(TAGS)) -> Dict[str, str]:
+    """
+    Read the ``<tag>/<value>`` labels of layout dims 1.. (order-independent).
+
+    :param allowed: The tags this message may carry.
+    :return: Value by tag, for the tags present.
+    :raises ContractError: On an unknown or repeated tag, or a value of the wrong form.
+    """
+    tags = {}
+    for dim in _dims(layout)[1:]:
+        tag, _, value = dim.label.partition('/')
+        if tag not in allowed:
+            raise ContractError(f'unknown layout tag {dim.label[:64]!r}: expected '
+                                + ', '.join(f'"{t}/..."' for t in allowed))
+        if tag in tags:
+            raise ContractError(f'layout tag {tag!r} given twice')
+        if not TAGS[tag].fullmatch(value):
+            raise ContractError(f'bad {tag} tag {dim.label[:64]!r}: expected {tag}/'
+                                f'{TAGS[tag].pattern}')
+        tags[tag] = value
+    return tags
+
+
+def parse_reevaluation_label(layout) -> int:
+    """
+    :return: n of a ``reevaluation/<n>`` label in dims 1.., or 0 when there is none.
+    :raises ContractError: On a bad tag (see :func:`parse_tags`).
+    """
+    return int(parse_tags(layout).get('reevaluation', 0))
 
 
 def _layout(msg, checkpoint_id: int, size: int):
     msg.layout.dim = [MultiArrayDimension(label=checkpoint_label(checkpoint_id), size=size,
                                           stride=size)]
     msg.layout.data_offset = 0
+
+
+def _tag(msg, tag: str, value) -> None:
+    msg.layout.dim.append(MultiArrayDimension(label=f'{tag}/{value}', size=1, stride=1))
 
 
 # -- episode return ---------------------------------------------------------------------------
@@ -64,86 +121,97 @@ def episode_return_from_msg(msg: Float64) -> EpisodeReturn:
 
 # -- evaluation -------------------------------------------------------------------------------
 
-def evaluation_to_msg(record: Evaluation) -> Float64MultiArray:
+def evaluation_to_msg(record: Evaluation, *, key: Optional[bytes] = None,
+                      namespace: str = '') -> Float64MultiArray:
     """
-    :return: The std_msgs/Float64MultiArray of an evaluation; a re-evaluation has a second
-        dim of size 1 labelled ``reevaluation/<n>`` (the data's shape is then M x 1).
+    :param key: Sign with this shared key (an ``hmac/<hex>`` dim), for ``namespace``.
+    :return: The std_msgs/Float64MultiArray of an evaluation: dim[0] ``checkpoint/<id>``,
+        then ``reevaluation/<n>`` for a re-evaluation, ``run/<id>`` when the run is known and
+        ``hmac/<hex>`` when signed (each size 1, stride 1).
     """
     msg = Float64MultiArray()
     _layout(msg, record.checkpoint_id, len(record.returns))
     if record.reevaluation:
-        msg.layout.dim.append(MultiArrayDimension(
-            label=f'reevaluation/{int(record.reevaluation)}', size=1, stride=1))
+        _tag(msg, 'reevaluation', int(record.reevaluation))
+    if record.run_id:
+        _tag(msg, 'run', record.run_id)
+    if key is not None:
+        _tag(msg, 'hmac', evaluation_tag(key, namespace, record.checkpoint_id, record.run_id,
+                                         record.reevaluation, record.returns))
     msg.data = array.array('d', record.returns)
     return msg
 
 
-def parse_reevaluation_label(layout) -> int:
-    """
-    :return: n of a ``reevaluation/<n>`` label in ``dim[1]``, or 0 when there is no dim[1].
-    :raises ContractError: If dim[1] exists with another label.
-    """
-    if len(layout.dim) < 2:
-        return 0
-    label = layout.dim[1].label
-    match = _REEVALUATION_LABEL.match(label)
-    if not match:
-        raise ContractError(f'bad dim[1] label {label[:64]!r}: expected "reevaluation/<n>", '
-                            'n >= 1')
-    return int(match.group(1))
-
-
-def evaluation_from_msg(msg: Float64MultiArray, *, max_returns: int = 100_000) -> Evaluation:
+def evaluation_from_msg(msg: Float64MultiArray, *, max_returns: int = 100_000,
+                        key: Optional[bytes] = None, namespace: str = '') -> Evaluation:
     """
     Read an evaluation.
 
     :param msg: The message from ``<ns>/ctrlz/evaluation``.
     :param max_returns: Refuse larger evaluations (a bound on memory per message).
+    :param key: When given, require a valid ``hmac`` tag for ``namespace``.
     :return: The evaluation.
-    :raises ContractError: On a bad label, no returns, too many, or a non-finite return.
+    :raises ContractError: On a bad label or tag, no returns, too many, a non-finite or
+        out-of-bound return; :class:`~.auth.AuthError` on a missing or bad hmac.
     """
     checkpoint_id = parse_checkpoint_label(msg.layout)
-    reevaluation = parse_reevaluation_label(msg.layout)
+    tags = parse_tags(msg.layout)
     if len(msg.data) > max_returns:
         raise ContractError(
             f'evaluation of checkpoint {checkpoint_id} has {len(msg.data)} returns, more than '
             f'the limit {max_returns}')
-    return Evaluation(checkpoint_id=checkpoint_id, returns=tuple(msg.data),
-                      reevaluation=reevaluation)
+    evaluation = Evaluation(checkpoint_id=checkpoint_id, returns=tuple(msg.data),
+                            reevaluation=int(tags.get('reevaluation', 0)),
+                            run_id=tags.get('run', ''))
+    if key is not None:
+        check_tag(evaluation_tag(key, namespace, checkpoint_id, evaluation.run_id,
+                                 evaluation.reevaluation, evaluation.returns),
+                  tags.get('hmac', ''), f'evaluation of checkpoint {checkpoint_id}')
+    return evaluation
 
 
 # -- checkpoint -------------------------------------------------------------------------------
 
-def checkpoint_to_msg(checkpoint_id: int, data: bytes) -> UInt8MultiArray:
+def checkpoint_to_msg(checkpoint_id: int, data: bytes, *, key: Optional[bytes] = None,
+                      namespace: str = '') -> UInt8MultiArray:
     """
-    Wrap checkpoint bytes (from :func:`~.codec.encode_checkpoint`) in a message.
+    Wrap checkpoint bytes (from :func:`~.codec.encode_checkpoint`) in a message; with ``key``,
+    signed by an ``hmac/<hex>`` dim.
 
     ``uint8[]`` crosses rclpy as a buffer (milliseconds for megabytes), unlike ``byte[]``.
     """
     msg = UInt8MultiArray()
     _layout(msg, checkpoint_id, len(data))
+    if key is not None:
+        _tag(msg, 'hmac', checkpoint_tag(key, namespace, checkpoint_id, data))
     msg.data = bytes(data)
     return msg
 
 
-def checkpoint_from_msg(msg: UInt8MultiArray, *,
-                        max_bytes: Optional[int] = None) -> Tuple[int, bytes]:
+def checkpoint_from_msg(msg: UInt8MultiArray, *, max_bytes: Optional[int] = None,
+                        key: Optional[bytes] = None, namespace: str = '') -> Tuple[int, bytes]:
     """
     Unwrap a checkpoint message; decode the bytes with :func:`~.codec.decode_checkpoint`.
 
     :param msg: The message from ``<ns>/ctrlz/checkpoint``.
     :param max_bytes: Refuse larger checkpoints.
     :return: The label's checkpoint id and the checkpoint bytes.
-    :raises ContractError: On a bad label, an empty or oversized payload.
+    :raises ContractError: On a bad label, an empty or oversized payload;
+        :class:`~.auth.AuthError` on a missing or bad hmac when ``key`` is given.
     """
     checkpoint_id = parse_checkpoint_label(msg.layout)
+    tags = parse_tags(msg.layout, ('hmac',))
     size = len(msg.data)
     if size == 0:
         raise ContractError(f'checkpoint {checkpoint_id} message is empty')
     if max_bytes is not None and size > max_bytes:
         raise ContractError(
             f'checkpoint {checkpoint_id} is {size} bytes, more than the limit {max_bytes}')
-    return checkpoint_id, msg.data.tobytes() if hasattr(msg.data, 'tobytes') else bytes(msg.data)
+    data = msg.data.tobytes() if hasattr(msg.data, 'tobytes') else bytes(msg.data)
+    if key is not None:
+        check_tag(checkpoint_tag(key, namespace, checkpoint_id, data), tags.get('hmac', ''),
+                  f'checkpoint {checkpoint_id}')
+    return checkpoint_id, data
 
 
 # -- revert service ---------------------------------------------------------------------------
@@ -161,14 +229,20 @@ def _param(name: str, value) -> Parameter:
     return Parameter(name=name, value=pv)
 
 
-def revert_request_to_srv(record: RevertRequest) -> SetParametersAtomically.Request:
-    """:return: The SetParametersAtomically request that asks for a revert."""
+def revert_request_to_srv(record: RevertRequest, *, key: Optional[bytes] = None,
+                          namespace: str = '') -> SetParametersAtomically.Request:
+    """:return: The SetParametersAtomically request that asks for a revert (signed with
+        ``key`` for ``<namespace>/ctrlz/revert`` when given)."""
     params = [_param('checkpoint_id', int(record.checkpoint_id)),
               _param('reason', record.reason)]
     if not math.isnan(record.rho):
         params.append(_param('rho', float(record.rho)))
     if record.sha256:
         params.append(_param('sha256', record.sha256))
+    if record.trigger_id >= 0:
+        params.append(_param('trigger_id', int(record.trigger_id)))
+    if key is not None:
+        params.append(_param('hmac', revert_tag(key, namespace, record)))
     return SetParametersAtomically.Request(parameters=params)
 
 
@@ -177,16 +251,26 @@ _REVERT_TYPES = {
     'reason': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
     'rho': (ParameterType.PARAMETER_DOUBLE, 'double_value', 'double'),
     'sha256': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
+    'trigger_id': (ParameterType.PARAMETER_INTEGER, 'integer_value', 'integer'),
+    'hmac': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
 }
+#: A longer reason is refused (ours are one sentence); logs show at most 200 characters.
+MAX_REASON_CHARS = 4096
+_SHA256 = re.compile(r'[0-9a-f]{64}')
 
 
-def revert_request_from_srv(request: SetParametersAtomically.Request) -> RevertRequest:
+def revert_request_from_srv(request: SetParametersAtomically.Request, *,
+                            key: Optional[bytes] = None, namespace: str = '') -> RevertRequest:
     """
     Read a revert request.
 
-    :raises ContractError: If ``checkpoint_id`` is missing, an argument is unknown, repeated or
-        of the wrong type.
+    :param key: When given, require a valid ``hmac`` for ``<namespace>/ctrlz/revert``.
+    :raises ContractError: If ``checkpoint_id`` is missing, an argument is unknown, repeated,
+        of the wrong type or out of bounds; :class:`~.auth.AuthError` on a missing or bad hmac.
     """
+    if len(request.parameters) > len(_REVERT_TYPES):
+        raise ContractError(f'revert request has {len(request.parameters)} arguments, at most '
+                            f'{len(_REVERT_TYPES)} expected')
     values = {}
     for param in request.parameters:
         if param.name not in _REVERT_TYPES:
@@ -203,7 +287,16 @@ def revert_request_from_srv(request: SetParametersAtomically.Request) -> RevertR
         values[param.name] = getattr(param.value, field)
     if 'checkpoint_id' not in values:
         raise ContractError('revert request lacks the integer argument checkpoint_id')
-    return RevertRequest(**values)
+    if len(values.get('reason', '')) > MAX_REASON_CHARS:
+        raise ContractError(f'revert reason of {len(values["reason"])} chars: at most '
+                            f'{MAX_REASON_CHARS}')
+    if values.get('sha256') and not _SHA256.fullmatch(values['sha256']):
+        raise ContractError(f'revert sha256 {values["sha256"][:80]!r} is not 64 hex digits')
+    tag = values.pop('hmac', '')
+    record = RevertRequest(**values)
+    if key is not None:
+        check_tag(revert_tag(key, namespace, record), tag, 'revert request')
+    return record
 
 
 def revert_result_to_srv(record: RevertResult, response=None) -> SetParametersAtomically.Response:

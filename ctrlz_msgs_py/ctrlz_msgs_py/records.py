@@ -6,11 +6,32 @@ ROS types so that both nodes and their pure cores can use them.
 
 from dataclasses import dataclass, field
 import math
+import re
 from typing import Optional, Tuple
 
 
 class ContractError(ValueError):
     """A message or record that does not follow the ctrlz contract."""
+
+
+#: The largest return magnitude accepted. Far above any real return, and low enough that
+#: sums and squares of up to a million of them stay finite (2 * 1e150 squared is 4e300), so
+#: no statistic can overflow to inf.
+MAX_ABS_RETURN = 1e150
+#: At most this many characters of any string that came from the network go into a log line.
+MAX_LOGGED_CHARS = 200
+#: A run id: what ``run/<id>`` and ``ctrlz.run_id`` may hold (the trainer's default is
+#: ``<algo>-<env>-s<seed>-<hex>``). It names a store directory: no '/', and it cannot be
+#: '.' or '..' since it starts with a letter or digit.
+RUN_ID_PATTERN = r'[A-Za-z0-9][A-Za-z0-9_.:-]{0,127}'
+
+
+def clip(text, limit: int = MAX_LOGGED_CHARS) -> str:
+    """:return: ``text`` (from the network) cut to ``limit`` characters, marked when cut."""
+    text = str(text)
+    if len(text) <= limit:
+        return text
+    return f'{text[:limit]}...[{len(text) - limit} more chars]'
 
 
 def _check_id(checkpoint_id, what='checkpoint_id') -> int:
@@ -46,10 +67,17 @@ class Evaluation:
     #: re-evaluation of an earlier checkpoint after a revert to it (``layout.dim[1].label ==
     #: 'reevaluation/<n>'``), whose returns the supervisor pools into that checkpoint's record.
     reevaluation: int = 0
+    #: The trainer run the checkpoint belongs to (``layout.dim[i].label == 'run/<id>'``);
+    #: '' when the sender gives none. The supervisor keeps one history per run.
+    run_id: str = ''
 
     def __post_init__(self):
         _check_id(self.checkpoint_id)
         _check_id(self.reevaluation, 'reevaluation')
+        if not isinstance(self.run_id, str) or (
+                self.run_id and not re.fullmatch(RUN_ID_PATTERN, self.run_id)):
+            raise ContractError(f'bad run id {clip(self.run_id, 64)!r}: expected '
+                                f'{RUN_ID_PATTERN}')
         try:
             returns = tuple(float(r) for r in self.returns)
         except (TypeError, ValueError) as exc:
@@ -61,6 +89,10 @@ class Evaluation:
                 raise ContractError(
                     f'evaluation of checkpoint {self.checkpoint_id} has a non-finite return '
                     f'{r} at index {i}')
+            if abs(r) > MAX_ABS_RETURN:
+                raise ContractError(
+                    f'evaluation of checkpoint {self.checkpoint_id} has a return {r:.3g} at '
+                    f'index {i}, beyond the bound {MAX_ABS_RETURN:g}')
         object.__setattr__(self, 'returns', returns)
 
 
@@ -78,9 +110,15 @@ class RevertRequest:
     reason: str = ''
     rho: float = float('nan')
     sha256: str = ''
+    #: The checkpoint whose evaluation led to the revert; -1 for a manual one. The trainer
+    #: treats a repeat of a (target, trigger) it already accepted as done (idempotent).
+    trigger_id: int = -1
 
     def __post_init__(self):
         _check_id(self.checkpoint_id)
+        if isinstance(self.trigger_id, bool) or not isinstance(self.trigger_id, int) \
+                or self.trigger_id < -1:
+            raise ContractError(f'trigger_id must be an integer >= -1, got {self.trigger_id!r}')
 
 
 @dataclass(frozen=True)

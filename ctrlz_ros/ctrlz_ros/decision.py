@@ -10,6 +10,7 @@ Pure numpy and the standard library: no rclpy, no torch.
 """
 
 from dataclasses import dataclass
+import math
 from numbers import Real
 from typing import Optional, Tuple
 
@@ -166,6 +167,9 @@ def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_w
                         'no earlier checkpoint', current_mean=current_mean)
 
     min_rho = float(rhos.min())
+    if not (math.isfinite(min_rho) and np.isfinite(means).all()):
+        # Bounded returns never get here; refuse rather than crash on an empty argmax.
+        raise ReturnsError(f'non-finite rho or mean against the history (min rho {min_rho})')
     tied = np.flatnonzero(rhos == min_rho)
     if tied.size > 1:
         tied = tied[means[tied] == means[tied].max()]

@@ -311,14 +311,7 @@ class History:
         :raises HistoryError: If ``checkpoint_id`` is negative.
         :raises ctrlz_ros.statistics.ReturnsError: If the returns are invalid.
         """
-        checkpoint_id = _check_id(checkpoint_id)
-        if checkpoint_id in self._seen or checkpoint_id == self._last_id:
-            raise DuplicateCheckpointError(
-                f'checkpoint {checkpoint_id} was already added to the history')
-        if self._last_id is not None and checkpoint_id < self._last_id:
-            raise OutOfOrderCheckpointError(
-                f'checkpoint {checkpoint_id} arrived after checkpoint {self._last_id}: ids must '
-                'increase')
+        checkpoint_id = self.check_new(checkpoint_id)
         returns = validate_returns(returns)
         mean, variance = moments(returns)
         record = Record(checkpoint_id, returns, mean, env_step, stamp, reevaluations)
@@ -331,6 +324,24 @@ class History:
         if self._policy == 'best_k' and self._size > self._k:
             return [self._evict_worst()]
         return []
+
+    def check_new(self, checkpoint_id) -> int:
+        """
+        Check that :meth:`add` would accept this id, changing nothing.
+
+        :return: The id as an int.
+        :raises DuplicateCheckpointError: If it was already added.
+        :raises OutOfOrderCheckpointError: If it is below the last id added.
+        """
+        checkpoint_id = _check_id(checkpoint_id)
+        if checkpoint_id in self._seen or checkpoint_id == self._last_id:
+            raise DuplicateCheckpointError(
+                f'checkpoint {checkpoint_id} was already added to the history')
+        if self._last_id is not None and checkpoint_id < self._last_id:
+            raise OutOfOrderCheckpointError(
+                f'checkpoint {checkpoint_id} arrived after checkpoint {self._last_id}: ids must '
+                'increase')
+        return checkpoint_id
 
     def pool(self, checkpoint_id: int, returns) -> Record:
         """

@@ -25,6 +25,8 @@ from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
 
+from ctrlz_msgs_py.records import MAX_ABS_RETURN
+
 __all__ = [
     'TESTS',
     'check_test',
@@ -82,6 +84,12 @@ def validate_returns(returns, *, name: str = 'returns', min_size: int = 1) -> np
         value = array[index]
         what = 'NaN' if np.isnan(value) else ('inf' if value > 0 else '-inf')
         raise ReturnsError(f'{name} holds {what} at index {index}')
+    # Bounded so that no sum or square of the returns can overflow (see MAX_ABS_RETURN).
+    large = np.abs(array) > MAX_ABS_RETURN
+    if large.any():
+        index = int(np.flatnonzero(large)[0])
+        raise ReturnsError(f'{name} holds {array[index]:.3g} at index {index}, beyond the '
+                           f'bound {MAX_ABS_RETURN:g}')
     if array.size < min_size:
         raise ReturnsError(
             f'{name} has {array.size} value(s), at least {min_size} needed')

@@ -27,6 +27,7 @@ from typing import Any, Dict, List, Optional, Set, Tuple, Union
 
 import numpy as np
 
+from ctrlz_msgs_py.records import RUN_ID_PATTERN
 from ctrlz_ros.history import Record
 from ctrlz_ros.statistics import moments, ReturnsError, validate_returns
 
@@ -45,6 +46,10 @@ ROOT_KEY = '_root'
 FORMAT_VERSION = 1
 
 _TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*\Z')
+_RUN = re.compile(RUN_ID_PATTERN)
+#: The directory of a namespace's runs.
+RUNS = 'runs'
+
 
 
 class _Pattern:
@@ -170,10 +175,27 @@ class HistoryStore:
     Files holding each supervised trainer's evaluations, checkpoints and state.
 
     :param directory: The store's root directory; created on the first write.
+    :param run_id: Scope every namespace to this trainer run: its files live in
+        ``<namespace_key>/runs/<run_id>/`` (empty: directly in ``<namespace_key>/``, the layout
+        of senders that give no run id).
     """
 
-    def __init__(self, directory: PathLike):
+    def __init__(self, directory: PathLike, run_id: str = ''):
         self._directory = Path(directory)
+        if run_id and not _RUN.fullmatch(run_id):
+            raise ValueError(f'bad run id {run_id[:64]!r}')
+        self.run_id = run_id
+
+    def for_run(self, run_id: str) -> 'HistoryStore':
+        """:return: The same store, scoped to one trainer run."""
+        return HistoryStore(self._directory, run_id)
+
+    def runs(self, namespace: str) -> List[str]:
+        """:return: The run ids that have a directory under a namespace, sorted."""
+        base = self._directory / namespace_key(namespace) / RUNS
+        if not base.is_dir():
+            return []
+        return sorted(e.name for e in base.iterdir() if e.is_dir() and _RUN.fullmatch(e.name))
 
     @property
     def directory(self) -> Path:
@@ -186,8 +208,9 @@ class HistoryStore:
     # -- paths -------------------------------------------------------------------------------
 
     def namespace_dir(self, namespace: str) -> Path:
-        """Return the directory of one namespace (which may not exist yet)."""
-        return self._directory / namespace_key(namespace)
+        """Return the directory of one namespace (of this store's run; may not exist yet)."""
+        base = self._directory / namespace_key(namespace)
+        return base / RUNS / self.run_id if self.run_id else base
 
     def evaluation_path(self, namespace: str, checkpoint_id: int) -> Path:
         """Return where a checkpoint's evaluation is (or would be) stored."""
@@ -215,17 +238,7 @@ class HistoryStore:
         :return: The file written.
         """
         path = self.evaluation_path(namespace, record.checkpoint_id)
-        document = {
-            'format': FORMAT_VERSION,
-            'checkpoint_id': record.checkpoint_id,
-            # repr-exact floats: the returns round-trip bit for bit.
-            'returns': [float(value) for value in record.returns],
-            'mean': record.mean,
-            'env_step': record.env_step,
-            'stamp': record.stamp,
-            'reevaluations': record.reevaluations,
-        }
-        self._write(path, json.dumps(document, allow_nan=False).encode())
+        self._write(path, json.dumps(record_document(record), allow_nan=False).encode())
         return path
 
     def save_checkpoint(self, namespace: str, checkpoint_id: int, blob: bytes) -> Path:
@@ -326,6 +339,7 @@ class HistoryStore:
         problems: List[str] = []
         records: List[Record] = []
         base = self.namespace_dir(namespace)
+        self._remove_temporaries(base, problems)
         for path, checkpoint_id in self._listing(base / 'evaluations', _EVALUATION, problems):
             try:
                 records.append(self._read_evaluation(path, checkpoint_id, problems))
@@ -354,6 +368,21 @@ class HistoryStore:
         return records, with_checkpoint, problems
 
     @staticmethod
+    def _remove_temporaries(base: Path, problems: List[str]) -> None:
+        # Left by a write that was killed; nothing else writes while the store loads.
+        for directory in (base, base / 'evaluations', base / 'checkpoints'):
+            if not directory.is_dir():
+                continue
+            for path in directory.iterdir():
+                if path.name.startswith('.') and path.name.endswith(_TEMP_SUFFIX) \
+                        and path.is_file():
+                    try:
+                        path.unlink()
+                        problems.append(f'{path}: removed, left by an interrupted write')
+                    except OSError as exc:
+                        problems.append(f'{path}: cannot remove ({exc})')
+
+    @staticmethod
     def _listing(directory: Path, pattern: '_Pattern',
                  problems: List[str]) -> List[Tuple[Path, int]]:
         if not directory.is_dir():
@@ -378,36 +407,60 @@ class HistoryStore:
             document = json.loads(path.read_bytes())
         except ValueError as exc:
             raise ValueError(f'not valid JSON ({exc})') from None
-        if not isinstance(document, dict):
-            raise ValueError(f'a {type(document).__name__}, not an object')
-        stored_id = document['checkpoint_id']
-        if isinstance(stored_id, bool) or not isinstance(stored_id, int):
-            raise ValueError(f'checkpoint_id {stored_id!r} is not an integer')
-        if stored_id != checkpoint_id:
-            raise ValueError(f'holds checkpoint {stored_id}, not {checkpoint_id} as named')
-        try:
-            returns = validate_returns(document['returns'])
-        except ReturnsError as exc:
-            raise ValueError(f'bad returns: {exc}') from None
-        env_step = document.get('env_step')
-        if env_step is not None and (isinstance(env_step, bool) or not isinstance(env_step, int)):
-            raise ValueError(f'env_step {env_step!r} is not an integer')
-        stamp = document.get('stamp', 0.0)
-        if isinstance(stamp, bool) or not isinstance(stamp, (int, float)):
-            raise ValueError(f'stamp {stamp!r} is not a number')
-        reevaluations = document.get('reevaluations', 0)
-        if isinstance(reevaluations, bool) or not isinstance(reevaluations, int) \
-                or reevaluations < 0:
-            raise ValueError(f'reevaluations {reevaluations!r} is not an integer >= 0')
-        # The mean is recomputed, never trusted: the history ranks checkpoints by it.
-        mean = moments(returns)[0]
-        stored_mean = document.get('mean')
-        if not (isinstance(stored_mean, (int, float)) and not isinstance(stored_mean, bool)
-                and math.isclose(stored_mean, mean, rel_tol=1e-9, abs_tol=1e-9)):
-            problems.append(
-                f'{path}: stored mean {stored_mean!r} disagrees with the returns\' mean {mean!r}; '
-                'using the latter')
-        return Record(checkpoint_id, returns, mean, env_step, float(stamp), reevaluations)
+        return record_from_document(document, checkpoint_id, problems, str(path))
+
+
+def record_document(record: Record) -> Dict[str, Any]:
+    """:return: The JSON document of one evaluation record (as stored)."""
+    return {
+        'format': FORMAT_VERSION,
+        'checkpoint_id': record.checkpoint_id,
+        # repr-exact floats: the returns round-trip bit for bit.
+        'returns': [float(value) for value in record.returns],
+        'mean': record.mean,
+        'env_step': record.env_step,
+        'stamp': record.stamp,
+        'reevaluations': record.reevaluations,
+    }
+
+
+def record_from_document(document, checkpoint_id, problems: List[str],
+                         where: str = 'record') -> Record:
+    """
+    Check and read a stored evaluation document (nothing in it is trusted).
+
+    :raises ValueError: If it is not a valid record of ``checkpoint_id``.
+    """
+    if not isinstance(document, dict):
+        raise ValueError(f'a {type(document).__name__}, not an object')
+    stored_id = document['checkpoint_id']
+    if isinstance(stored_id, bool) or not isinstance(stored_id, int):
+        raise ValueError(f'checkpoint_id {stored_id!r} is not an integer')
+    if stored_id != checkpoint_id:
+        raise ValueError(f'holds checkpoint {stored_id}, not {checkpoint_id} as named')
+    try:
+        returns = validate_returns(document['returns'])
+    except ReturnsError as exc:
+        raise ValueError(f'bad returns: {exc}') from None
+    env_step = document.get('env_step')
+    if env_step is not None and (isinstance(env_step, bool) or not isinstance(env_step, int)):
+        raise ValueError(f'env_step {env_step!r} is not an integer')
+    stamp = document.get('stamp', 0.0)
+    if isinstance(stamp, bool) or not isinstance(stamp, (int, float)):
+        raise ValueError(f'stamp {stamp!r} is not a number')
+    reevaluations = document.get('reevaluations', 0)
+    if isinstance(reevaluations, bool) or not isinstance(reevaluations, int) \
+            or reevaluations < 0:
+        raise ValueError(f'reevaluations {reevaluations!r} is not an integer >= 0')
+    # The mean is recomputed, never trusted: the history ranks checkpoints by it.
+    mean = moments(returns)[0]
+    stored_mean = document.get('mean')
+    if not (isinstance(stored_mean, (int, float)) and not isinstance(stored_mean, bool)
+            and math.isclose(stored_mean, mean, rel_tol=1e-9, abs_tol=1e-9)):
+        problems.append(
+            f'{where}: stored mean {stored_mean!r} disagrees with the returns\' mean {mean!r}; '
+            'using the latter')
+    return Record(checkpoint_id, returns, mean, env_step, float(stamp), reevaluations)
 
 
 def _id(checkpoint_id) -> int:

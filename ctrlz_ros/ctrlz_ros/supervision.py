@@ -8,19 +8,23 @@ messages in and service calls out; everything that can be decided without ROS is
 is tested without ROS.
 """
 
+import collections
 from dataclasses import dataclass
 import logging
+import math
+import time
 from typing import Dict, Optional
 
 from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint
 from ctrlz_msgs_py.records import (
-    Evaluation, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, SupervisorStatus,
+    clip, Evaluation, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, SupervisorStatus,
 )
 import numpy as np
 
 from .decision import Decision, decide
 from .history import DuplicateCheckpointError, History, HistoryError, Record
-from .statistics import ReturnsError
+from .journal import encode_line, encode_record, JOURNAL, load_journal, Writer
+from .statistics import ReturnsError, validate_returns
 from .store import HistoryStore
 
 
@@ -41,7 +45,8 @@ class RevertPlan:
     target_id: int
     rho: float
     reason: str
-    #: The checkpoint whose evaluation triggered it.
+    #: The checkpoint whose evaluation triggered it (sent as ``trigger_id``: the trainer
+    #: treats a repeat of an accepted (target, trigger) as done).
     trigger_id: int
     attempts: int = 0
     #: Monotonic time before which no new attempt is made (backoff).
@@ -49,97 +54,186 @@ class RevertPlan:
     #: Monotonic time the attempt in flight was sent, or None.
     in_flight_since: Optional[float] = None
     last_error: str = ''
+    #: The writer ticket of the journal line that holds this plan: no attempt before it is
+    #: durable, so a supervisor killed after deciding resumes the plan.
+    ticket: int = 0
+
+    def to_state(self) -> dict:
+        return {'target_id': self.target_id, 'rho': self.rho, 'reason': self.reason,
+                'trigger_id': self.trigger_id, 'attempts': self.attempts}
+
+    @classmethod
+    def from_state(cls, state) -> Optional['RevertPlan']:
+        try:
+            plan = cls(int(state['target_id']), float(state['rho']), str(state['reason']),
+                       int(state['trigger_id']), int(state.get('attempts', 0)))
+        except (TypeError, KeyError, ValueError):
+            return None
+        return plan if plan.target_id >= 0 and math.isfinite(plan.rho) else None
+
+
+#: Counters kept in every journal line (see :mod:`.journal`).
+_COUNTERS = ('evaluations', 'reevaluations', 'reverts', 'failed_reverts', 'dropped',
+             'missed_evaluations', 'weights_evicted')
 
 
 class Supervision:
     """
-    One supervised trainer.
+    One supervised trainer run.
 
     :param namespace: The trainer's namespace (normalized, e.g. ``'/robot1'``).
     :param test: ``mann_whitney``, ``gaussian`` or ``mean``.
     :param threshold: Revert when the minimum rho is below it.
     :param policy: ``all`` or ``best_k``.
     :param k: The bound for ``best_k``.
-    :param store: Where to persist the history, or None to keep it in memory.
+    :param store: Where to persist the history (scoped to the run), or None for memory only.
+    :param writer: The :class:`~.journal.Writer` that does the store's writes; None: writes
+        happen at once, in the caller (tests).
     :param max_attempts: Attempts of one revert before giving up.
     :param backoff_s: The first retry delay; doubled after each failure.
+    :param max_id_step: An evaluation id more than this past the last one is refused (a
+        forged huge id would otherwise make every later real one "out of order").
+    :param max_weights_bytes: Bound on the weights held (memory without a store, disk with
+        one); over it the oldest weights outside the best ``keep_best`` go, never a pending
+        revert target.
+    :param keep_best: How many best checkpoints' weights the bound never evicts.
+    :param run_id: The trainer run this history belongs to.
     :param logger: Where problems found while loading the store go.
     """
 
     def __init__(self, namespace: str, *, test: str = 'mann_whitney', threshold: float = 0.1,
                  policy: str = 'all', k: Optional[int] = None,
-                 store: Optional[HistoryStore] = None, max_attempts: int = 5,
-                 backoff_s: float = 0.5, logger=None):
+                 store: Optional[HistoryStore] = None, writer: Optional[Writer] = None,
+                 max_attempts: int = 5, backoff_s: float = 0.5, max_id_step: int = 1000,
+                 max_weights_bytes: int = 1 << 30, keep_best: int = 10, run_id: str = '',
+                 logger=None):
         self.namespace = namespace
+        self.run_id = run_id
         self.test = test
         self.threshold = threshold
         self.store = store
         self.max_attempts = max_attempts
         self.backoff_s = backoff_s
+        self.max_id_step = max_id_step
+        self.max_weights_bytes = max_weights_bytes
+        self.keep_best = keep_best
         self._log = logger or logging.getLogger('ctrlz_ros.supervision')
+        self.writer = writer if writer is not None or store is None else Writer(
+            self._log, threaded=False)
         self.history = History(policy, k)
         #: Checkpoint bytes by id, when no store holds them (the store keeps them on disk).
         self._blobs: Dict[int, bytes] = {}
-        self._with_weights: set = set()
-        self.evaluations = 0
-        #: Re-evaluations pooled into a checkpoint's record (the winner's-curse guard).
-        self.reevaluations = 0
-        self.reverts = 0
-        self.failed_reverts = 0
-        self.dropped = 0
+        #: Size of the weights held (memory or disk) by id.
+        self._weights: Dict[int, int] = {}
+        for name in _COUNTERS:
+            setattr(self, name, 0)
         self.last_decision: Optional[Decision] = None
         self.last_revert_target: Optional[int] = None
         self.last_problem = ''
         self.last_evaluation_stamp: Optional[float] = None
+        #: Monotonic times of the last evaluations, for the automatic stale time.
+        self._stamps = collections.deque(maxlen=8)
+        self.gave_up = False
         self.plan: Optional[RevertPlan] = None
+        self._seq = 0
+        self._journal_lines = 0
         if store is not None:
             self._load()
+
+    @property
+    def _with_weights(self):
+        return self._weights.keys()
 
     # -- persistence ------------------------------------------------------------------------
 
     def _load(self):
         records, with_checkpoint, problems = self.store.load(self.namespace)
-        for problem in problems:
-            self._log.warning(f'{self.namespace or "/"}: store: {problem}')
         state = self.store.load_state(self.namespace)
+        directory = self.store.namespace_dir(self.namespace)
+        journaled, journal_state, self._seq, more, self._journal_lines = load_journal(directory)
+        for problem in problems + more:
+            self._log.warning(f'{self.namespace or "/"}: store: {problem}')
+        merged = {r.checkpoint_id: r for r in records}
+        merged.update(journaled)
+        if journal_state is not None:
+            state = journal_state
         # The highest id ever seen, so that an id evicted before the restart stays refused.
         last_id = state.get('last_id')
         self.history = History.from_records(
-            records, self.history.policy, self.history.k,
-            last_id=last_id if isinstance(last_id, int) else None)
-        self._with_weights = set(with_checkpoint) & set(self.history.ids())
-        for name in ('evaluations', 'reevaluations', 'reverts', 'failed_reverts', 'dropped'):
+            merged.values(), self.history.policy, self.history.k,
+            last_id=last_id if isinstance(last_id, int) and last_id >= 0 else None)
+        for cid in set(with_checkpoint) & set(self.history.ids()):
+            try:
+                self._weights[cid] = self.store.checkpoint_path(self.namespace, cid).stat().st_size
+            except OSError:
+                pass
+        for name in _COUNTERS:
             value = state.get(name, 0)
-            setattr(self, name, int(value) if isinstance(value, (int, float)) else 0)
-        self.last_revert_target = state.get('last_revert_target')
-        if records:
+            setattr(self, name, int(value) if isinstance(value, int) and value >= 0 else 0)
+        target = state.get('last_revert_target')
+        self.last_revert_target = target if isinstance(target, int) else None
+        self.gave_up = state.get('gave_up') is True
+        if isinstance(state.get('plan'), dict):
+            self.plan = RevertPlan.from_state(state['plan'])
+            if self.plan is not None:
+                self._log.warning(
+                    f'{self.namespace or "/"}: resuming the revert to checkpoint '
+                    f'{self.plan.target_id} decided before the restart')
+        if merged:
             self._log.info(
                 f'{self.namespace or "/"}: resumed {len(self.history)} checkpoints '
-                f'(latest {self.history.last_id}, {len(self._with_weights)} with weights, '
-                f'{self.reverts} reverts) from {self.store.directory}')
+                f'(latest {self.history.last_id}, {len(self._weights)} with weights, '
+                f'{self.reverts} reverts) from {directory}')
 
-    def _save_state(self):
-        if self.store is not None:
-            self.store.save_state(self.namespace, {
-                'evaluations': self.evaluations, 'reevaluations': self.reevaluations,
-                'reverts': self.reverts,
-                'failed_reverts': self.failed_reverts, 'dropped': self.dropped,
-                'last_revert_target': self.last_revert_target,
-                'last_id': self.history.last_id,
-            })
+    def state(self) -> dict:
+        """:return: Everything a journal line holds besides the record: counters, plan."""
+        state = {name: getattr(self, name) for name in _COUNTERS}
+        state.update(last_revert_target=self.last_revert_target, last_id=self.history.last_id,
+                     gave_up=self.gave_up, run_id=self.run_id, updated=time.time(),
+                     plan=None if self.plan is None else self.plan.to_state())
+        return state
+
+    def _journal(self, record_json: Optional[str] = None, delete=None) -> int:
+        """Queue one journal line with the current state; :return: its ticket (0: no store)."""
+        if self.store is None:
+            return 0
+        self._seq += 1
+        self._journal_lines += 1
+        directory = self.store.namespace_dir(self.namespace)
+        ticket = self.writer.append(directory / JOURNAL,
+                                    encode_line(self._seq, self.state(), record_json, delete))
+        if self._journal_lines > 2 * len(self.history) + 1000:
+            ticket = self._compact(directory)
+        return ticket
+
+    def _compact(self, directory) -> int:
+        # Drops, evictions and pools leave lines that no longer matter: rewrite the live ones.
+        self._seq += 1
+        lines = [encode_line(self._seq, self.state(), encode_record(r))
+                 for r in self.history.records()] or [encode_line(self._seq, self.state())]
+        self._journal_lines = len(lines)
+        return self.writer.put(directory / JOURNAL, b''.join(lines))
+
+    def _save_state(self) -> int:
+        return self._journal()
+
+    def _forget_weights(self, checkpoint_id: int):
+        self._blobs.pop(checkpoint_id, None)
+        if self._weights.pop(checkpoint_id, None) is not None and self.store is not None:
+            self.writer.delete(self.store.checkpoint_path(self.namespace, checkpoint_id))
 
     def _forget(self, checkpoint_id: int):
-        self._blobs.pop(checkpoint_id, None)
-        self._with_weights.discard(checkpoint_id)
-        if self.store is not None:
-            self.store.delete(self.namespace, checkpoint_id)
+        self._forget_weights(checkpoint_id)
+        if self.store is not None:  # files of the per-file layout, if any
+            self.writer.delete(self.store.evaluation_path(self.namespace, checkpoint_id))
 
     # -- inputs -----------------------------------------------------------------------------
 
     def drop(self, reason: str) -> Dropped:
-        """Count a refused message and return the exception to raise for it."""
+        """Count (and persist the count of) a refused message; return the exception for it."""
         self.dropped += 1
-        self.last_problem = reason
+        self.last_problem = clip(reason, 400)
+        self._journal()
         return Dropped(reason)
 
     def on_evaluation(self, evaluation: Evaluation, stamp: float = 0.0,
@@ -149,10 +243,12 @@ class Supervision:
 
         The current evaluation is compared against every earlier checkpoint, then added to the
         history. A revert decision becomes :attr:`plan` (replacing a plan not yet in flight: a
-        newer evaluation supersedes an older verdict).
+        newer evaluation supersedes an older verdict). Everything is validated (and the
+        stored form encoded) before anything changes; then memory changes and the journal
+        line is queued.
 
-        :raises Dropped: For a duplicate, out-of-order or invalid evaluation; the history is
-            unchanged.
+        :raises Dropped: For a duplicate, out-of-order, too far ahead or invalid evaluation;
+            nothing is changed but the drop counter.
         """
         cid = evaluation.checkpoint_id
         if evaluation.reevaluation:
@@ -161,22 +257,28 @@ class Supervision:
         returns = np.asarray(evaluation.returns, dtype=np.float64)
         if cid in self.history and np.array_equal(self.history.get(cid).returns, returns):
             raise Dropped(f'evaluation of checkpoint {cid} already recorded', replay=True)
+        last = self.history.last_id
         try:
+            self.history.check_new(cid)
+            if last is not None and cid - last > self.max_id_step:
+                raise HistoryError(f'checkpoint {cid} jumps {cid - last} ids past the last one '
+                                   f'({last}); at most {self.max_id_step} allowed')
             decision = decide(cid, returns, self.history, test=self.test,
                               threshold=self.threshold)
-            evicted = self.history.add(cid, returns, env_step=env_step, stamp=stamp)
+            record = Record.from_returns(cid, returns, env_step=env_step, stamp=stamp)
+            record_json = encode_record(record) if self.store is not None else None
         except DuplicateCheckpointError as exc:
             raise self.drop(f'evaluation dropped: {exc} (with different returns)') from None
-        except (HistoryError, ReturnsError) as exc:
+        except (HistoryError, ReturnsError, ValueError, TypeError) as exc:
             raise self.drop(f'evaluation dropped: {exc}') from None
+        # Validated: from here on only memory changes, then the journal line is queued.
+        evicted = self.history.add(cid, record.returns, env_step=env_step, stamp=stamp)
         self.evaluations += 1
+        if last is not None and cid > last + 1:
+            self.missed_evaluations += cid - last - 1  # lost on the way (DDS depth, a crash)
         self.last_evaluation_stamp = stamp
+        self._stamps.append(stamp)
         self.last_decision = decision
-        # With best_k, a checkpoint worse than all k kept ones is evicted at once.
-        if self.store is not None and cid in self.history:
-            self.store.save_evaluation(self.namespace, self.history.get(cid))
-            if cid in self._blobs:  # weights that arrived before their evaluation
-                self.store.save_checkpoint(self.namespace, cid, self._blobs.pop(cid))
         for old in evicted:
             self._forget(old)
         if self.plan is not None and self.plan.in_flight_since is None:
@@ -187,7 +289,13 @@ class Supervision:
         if decision.revert and decision.target_id is not None:
             self.plan = RevertPlan(target_id=decision.target_id, rho=decision.min_rho,
                                    reason=decision.reason, trigger_id=cid)
-        self._save_state()
+        # With best_k, a checkpoint worse than all k kept ones is evicted at once.
+        ticket = self._journal(record_json if cid in self.history else None, evicted)
+        if self.plan is not None and self.plan.trigger_id == cid:
+            self.plan.ticket = ticket
+        if cid in self._blobs and cid in self.history and self.store is not None:
+            self.writer.put(self.store.checkpoint_path(self.namespace, cid), self._blobs.pop(cid))
+        self._bound_weights()
         return decision
 
     def on_reevaluation(self, evaluation: Evaluation) -> Record:
@@ -210,13 +318,16 @@ class Supervision:
         if n <= self.history.get(cid).reevaluations:
             raise Dropped(f're-evaluation {n} of checkpoint {cid} already pooled', replay=True)
         try:
+            old = self.history.get(cid)
+            combined = validate_returns(np.concatenate([old.returns,
+                                                        validate_returns(evaluation.returns)]))
+            if self.store is not None:  # checked before the history changes
+                encode_record(Record.from_returns(cid, combined))
             record = self.history.pool(cid, evaluation.returns)
-        except ReturnsError as exc:
+        except (ReturnsError, ValueError) as exc:
             raise self.drop(f're-evaluation dropped: {exc}') from None
         self.reevaluations += 1
-        if self.store is not None:
-            self.store.save_evaluation(self.namespace, record)
-        self._save_state()
+        self._journal(encode_record(record) if self.store is not None else None)
         return record
 
     def on_checkpoint(self, label_id: int, blob: bytes) -> int:
@@ -227,7 +338,7 @@ class Supervision:
         :param blob: The safetensors bytes; decoded and verified (sha256), never unpickled.
         :return: The checkpoint id.
         :raises Dropped: For garbage, a mismatched id, an id that is neither in the history
-            nor newer than it, or a second, different blob for the same id.
+            nor newer than it (within ``max_id_step``), or a second blob for the same id.
         """
         try:
             meta = decode_checkpoint(blob).meta
@@ -236,47 +347,82 @@ class Supervision:
         cid = meta.checkpoint_id
         if cid != label_id:
             raise self.drop(f'checkpoint dropped: label says {label_id}, metadata says {cid}')
-        if cid in self._with_weights or cid in self._blobs:
+        if cid in self._weights:
             raise Dropped(f'checkpoint {cid} already stored', replay=True)
         last = self.history.last_id
         if cid not in self.history and last is not None and cid <= last:
             raise self.drop(
                 f'checkpoint {cid} dropped: it is not in the history (evicted, or older than '
                 f'the latest evaluation {last} without one of its own)')
+        if last is not None and cid - last > self.max_id_step:
+            raise self.drop(f'checkpoint {cid} dropped: {cid - last} ids past the last '
+                            f'evaluation ({last}); at most {self.max_id_step} allowed')
         if cid in self.history and self.store is not None:
-            self.store.save_checkpoint(self.namespace, cid, blob)
+            self.writer.put(self.store.checkpoint_path(self.namespace, cid), bytes(blob))
         else:
             # No store, or weights ahead of their evaluation: hold the bytes in memory.
             self._blobs[cid] = bytes(blob)
-            self._trim_early_blobs()
-        self._with_weights.add(cid)
+        self._weights[cid] = len(blob)
+        self._trim_early_blobs()
+        self._bound_weights()
         return cid
 
     def _trim_early_blobs(self, keep: int = 8):
         # Weights whose evaluation never comes must not pile up.
         early = sorted(c for c in self._blobs if c not in self.history)
         for cid in early[:-keep] if len(early) > keep else []:
-            self._blobs.pop(cid)
-            self._with_weights.discard(cid)
+            self._forget_weights(cid)
+
+    @property
+    def weights_bytes(self) -> int:
+        """Bytes of weights held (in memory without a store, on disk with one)."""
+        return sum(self._weights.values())
+
+    def _bound_weights(self):
+        total = self.weights_bytes
+        if total <= self.max_weights_bytes:
+            return
+        best = sorted(self.history.records(), key=lambda r: (r.mean, r.checkpoint_id))
+        keep = {r.checkpoint_id for r in best[-self.keep_best:]} if self.keep_best else set()
+        if self.plan is not None:
+            keep.add(self.plan.target_id)
+        for cid in sorted(self._weights):  # oldest first
+            if total <= self.max_weights_bytes:
+                break
+            if cid in keep or cid not in self.history:
+                continue
+            total -= self._weights[cid]
+            self._forget_weights(cid)
+            self.weights_evicted += 1
 
     def has_weights(self, checkpoint_id: int) -> bool:
         """:return: Whether the supervisor holds this checkpoint's weights."""
-        return checkpoint_id in self._with_weights
+        return checkpoint_id in self._weights
 
     def checkpoint_bytes(self, checkpoint_id: int) -> Optional[bytes]:
         """:return: The stored weights of a checkpoint, or None."""
         if checkpoint_id in self._blobs:
             return self._blobs[checkpoint_id]
-        if self.store is not None and self.store.has_checkpoint(self.namespace, checkpoint_id):
-            return self.store.checkpoint_path(self.namespace, checkpoint_id).read_bytes()
+        if self.store is not None and checkpoint_id in self._weights:
+            self.writer.flush()
+            try:
+                return self.store.checkpoint_path(self.namespace, checkpoint_id).read_bytes()
+            except OSError:
+                return None
         return None
 
     # -- the revert -------------------------------------------------------------------------
 
-    def due_revert(self, now: float) -> Optional[RevertPlan]:
-        """:return: The plan if an attempt should be sent now, else None."""
+    def due_revert(self, now: float, durable: Optional[int] = None) -> Optional[RevertPlan]:
+        """
+        :param durable: The writer's durable ticket: a plan is sent only once persisted.
+        :return: The plan if an attempt should be sent now, else None.
+        """
         plan = self.plan
         if plan is None or plan.in_flight_since is not None or now < plan.not_before:
+            return None
+        if self.store is not None and plan.ticket > (self.writer.durable if durable is None
+                                                     else durable):
             return None
         return plan
 
@@ -297,10 +443,11 @@ class Supervision:
         if plan.in_flight_since is None:  # failed before sending (e.g. no service)
             plan.attempts += 1
         plan.in_flight_since = None
-        plan.last_error = error
-        self.last_problem = f'revert to {plan.target_id}: {error}'
+        plan.last_error = clip(error)
+        self.last_problem = f'revert to {plan.target_id}: {plan.last_error}'
         if plan.attempts >= self.max_attempts:
             self.failed_reverts += 1
+            self.gave_up = True
             self.plan = None
             self._save_state()
             return False
@@ -308,16 +455,36 @@ class Supervision:
         return True
 
     def revert_succeeded(self):
-        """Record that the trainer accepted the planned revert."""
+        """Record that the trainer accepted the planned revert (clears a given-up ERROR)."""
         self.reverts += 1
         self.last_revert_target = self.plan.target_id
         self.plan = None
+        self.gave_up = False
         self._save_state()
 
     # -- diagnostics ------------------------------------------------------------------------
 
-    def status(self, now: Optional[float] = None, stale_after_s: float = 0.0) -> SupervisorStatus:
-        """:return: This trainer's diagnostics."""
+    def auto_stale_after_s(self, floor: float = 30.0, first: float = 600.0) -> float:
+        """
+        :return: The stale time derived from the evaluation period: 3 times the median interval
+            of the last evaluations (at least ``floor``), or ``first`` before two evaluations.
+        """
+        stamps = list(self._stamps)
+        if len(stamps) < 2:
+            return first
+        intervals = sorted(b - a for a, b in zip(stamps, stamps[1:]))
+        return max(floor, 3.0 * intervals[len(intervals) // 2])
+
+    def status(self, now: Optional[float] = None, stale_after_s: float = 0.0, *,
+               watched_since: Optional[float] = None,
+               publisher_gone: bool = False) -> SupervisorStatus:
+        """
+        :param stale_after_s: Warn after this long without an evaluation; 0: never; < 0: the
+            automatic time (:meth:`auto_stale_after_s`).
+        :param watched_since: When the trainer was first seen, for one that never evaluates.
+        :param publisher_gone: The trainer's evaluation publisher has left the graph.
+        :return: This trainer's diagnostics.
+        """
         best = self.history.best()
         decision = self.last_decision
         level, message = LEVEL_OK, 'waiting for the first evaluation'
@@ -329,15 +496,25 @@ class Supervision:
                        f'(attempt {self.plan.attempts}/{self.max_attempts}'
                        + (f', last error: {self.plan.last_error}' if self.plan.last_error else '')
                        + ')')
-        elif self.failed_reverts and self.last_problem.startswith('revert'):
+        elif self.gave_up:
             level, message = LEVEL_ERROR, f'gave up: {self.last_problem}'
-        if (stale_after_s > 0 and now is not None and self.last_evaluation_stamp is not None
-                and now - self.last_evaluation_stamp > stale_after_s and level == LEVEL_OK):
+        if stale_after_s < 0:
+            stale_after_s = self.auto_stale_after_s()
+        since = self.last_evaluation_stamp if self.last_evaluation_stamp is not None \
+            else watched_since
+        if level == LEVEL_OK and publisher_gone:
+            level, message = LEVEL_WARN, 'the trainer left the graph (stopped?); ' + message
+        elif (level == LEVEL_OK and stale_after_s > 0 and now is not None and since is not None
+              and now - since > stale_after_s):
             level = LEVEL_WARN
-            message = (f'no evaluation for {now - self.last_evaluation_stamp:.0f} s '
-                       f'(trainer stopped?); ' + message)
-        extra = (('weights', str(len(self._with_weights))),
+            message = (f'no evaluation for {now - since:.0f} s (trainer stopped?); ' + message)
+        extra = (('weights', str(len(self._weights))),
+                 ('weights_bytes', str(self.weights_bytes)),
+                 ('max_weights_bytes', str(self.max_weights_bytes)),
+                 ('weights_evicted', str(self.weights_evicted)),
                  ('reevaluations', str(self.reevaluations)),
+                 ('missed_evaluations', str(self.missed_evaluations)),
+                 ('run_id', self.run_id),
                  ('last_problem', self.last_problem))
         return SupervisorStatus(
             namespace=self.namespace, level=level, message=message,
@@ -348,4 +525,3 @@ class Supervision:
             last_min_rho=None if decision is None else decision.min_rho,
             last_revert_target=self.last_revert_target, dropped_messages=self.dropped,
             test=self.test, threshold=self.threshold, extra=extra)
-

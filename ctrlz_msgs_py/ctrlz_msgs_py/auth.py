@@ -1,0 +1,96 @@
+"""Optional message authentication: HMAC-SHA256 under a key shared by trainer and supervisor.
+
+With a key file given to both nodes (``auth_key_file``), every evaluation, checkpoint and revert
+request carries an HMAC-SHA256 tag (evaluations and checkpoints as a layout dim labelled
+``hmac/<64 hex>``, revert requests as a string parameter ``hmac``), and input without a valid
+tag is refused. The tag covers the namespace it was sent to, so a message signed for
+``/robot1`` does not verify on ``/robot2``. Each field is length-prefixed before it is hashed,
+so no two different messages hash the same bytes.
+
+This authenticates; it does not encrypt, and it does not stop replay by itself: the
+supervisor drops ids it holds and the trainer treats a repeated revert (same target and
+trigger) as done. DDS Security (SROS2) is the transport-level answer (see the README).
+"""
+
+import hashlib
+import hmac
+import math
+import os
+import struct
+from typing import Iterable
+
+import numpy as np
+
+from .records import ContractError, RevertRequest
+
+#: A key shorter than this is refused: HMAC-SHA256 wants at least 128 bits of secret.
+MIN_KEY_BYTES = 16
+#: A key file larger than this is refused (it is not a key).
+MAX_KEY_BYTES = 4096
+TAG_HEX = 64
+
+
+class AuthError(ContractError):
+    """Input without a valid authentication tag, while a key is in force."""
+
+
+def load_key(path) -> bytes:
+    """
+    Read a shared key file (any bytes; surrounding whitespace is stripped).
+
+    :raises ValueError: If the file is missing, too short or too long.
+    """
+    try:
+        size = os.path.getsize(path)
+        if size > MAX_KEY_BYTES:
+            raise ValueError(f'key file {path} is {size} bytes, more than {MAX_KEY_BYTES}')
+        with open(path, 'rb') as stream:
+            key = stream.read(MAX_KEY_BYTES + 1).strip()
+    except OSError as exc:
+        raise ValueError(f'cannot read key file {path}: {exc}') from None
+    if len(key) < MIN_KEY_BYTES:
+        raise ValueError(f'key file {path} holds {len(key)} bytes, at least {MIN_KEY_BYTES} '
+                         'needed (e.g. `head -c 32 /dev/urandom | base64 > key`)')
+    return key
+
+
+def _mac(key: bytes, kind: bytes, parts: Iterable[bytes]) -> str:
+    mac = hmac.new(key, digestmod=hashlib.sha256)
+    for part in (kind, *parts):
+        mac.update(struct.pack('<Q', len(part)))
+        mac.update(part)
+    return mac.hexdigest()
+
+
+def _text(value) -> bytes:
+    return str(value).encode('utf-8', 'surrogatepass')
+
+
+def evaluation_tag(key: bytes, namespace: str, checkpoint_id: int, run_id: str,
+                   reevaluation: int, returns) -> str:
+    """:return: The hex HMAC of an evaluation as sent to ``namespace``."""
+    data = np.ascontiguousarray(np.asarray(returns, dtype='<f8')).tobytes()
+    return _mac(key, b'ctrlz/evaluation/1', (
+        _text(namespace), _text(checkpoint_id), _text(run_id), _text(reevaluation), data))
+
+
+def checkpoint_tag(key: bytes, namespace: str, checkpoint_id: int, blob) -> str:
+    """:return: The hex HMAC of a checkpoint message's bytes as sent to ``namespace``."""
+    return _mac(key, b'ctrlz/checkpoint/1', (_text(namespace), _text(checkpoint_id),
+                                             memoryview(blob).cast('B')))
+
+
+def revert_tag(key: bytes, namespace: str, request: RevertRequest) -> str:
+    """:return: The hex HMAC of a revert request to ``<namespace>/ctrlz/revert``."""
+    rho = '' if math.isnan(request.rho) else repr(float(request.rho))
+    return _mac(key, b'ctrlz/revert/1', (
+        _text(namespace), _text(request.checkpoint_id), _text(request.trigger_id),
+        _text(request.sha256), _text(rho), _text(request.reason)))
+
+
+def check_tag(expected: str, given: str, what: str) -> None:
+    """:raises AuthError: If ``given`` is missing or not ``expected`` (constant time)."""
+    if not given:
+        raise AuthError(f'{what} is not signed (an hmac is required)')
+    if not hmac.compare_digest(expected.encode('ascii'), given.encode('ascii', 'replace')):
+        raise AuthError(f'{what} has a bad hmac')
