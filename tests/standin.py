@@ -30,9 +30,14 @@ def tiny_checkpoint(checkpoint_id: int, size: int = 64, run_id: str = 'standin')
 class StandInTrainer:
     """Publishes evaluations and checkpoints on demand; serves and records reverts."""
 
-    def __init__(self, node, namespace: str, refuse_first: int = 0, serve: bool = True):
+    def __init__(self, node, namespace: str, refuse_first: int = 0, serve: bool = True,
+                 run_id: str = 'standin', key=None):
         self.node = node
         self.namespace = namespace
+        self.run_id = run_id
+        self.key = key
+        #: (target, trigger) pairs accepted, as the real trainer counts them (idempotent).
+        self.accepted = set()
         self.evaluation_pub = node.create_publisher(
             Float64MultiArray, names.evaluation_topic(namespace), EVALUATION_QOS)
         self.checkpoint_pub = node.create_publisher(
@@ -46,7 +51,7 @@ class StandInTrainer:
 
     def _on_revert(self, request, response):
         try:
-            record = revert_request_from_srv(request)
+            record = revert_request_from_srv(request, key=self.key, namespace=self.namespace)
         except ContractError as exc:
             return revert_result_to_srv(RevertResult(False, str(exc)), response)
         with self._lock:
@@ -55,6 +60,8 @@ class StandInTrainer:
             self._refuse -= 1 if refuse else 0
         if refuse:
             return revert_result_to_srv(RevertResult(False, 'busy (scripted refusal)'), response)
+        with self._lock:
+            self.accepted.add((record.checkpoint_id, record.trigger_id))
         return revert_result_to_srv(RevertResult(True, 'scheduled'), response)
 
     def reverts(self):
@@ -68,9 +75,12 @@ class StandInTrainer:
     def evaluate(self, checkpoint_id: int, returns, weights: bool = True):
         """Publish a checkpoint's weights (optional) and then its evaluation."""
         if weights:
-            self.checkpoint_pub.publish(checkpoint_to_msg(checkpoint_id,
-                                                          tiny_checkpoint(checkpoint_id)))
-        self.evaluation_pub.publish(evaluation_to_msg(Evaluation(checkpoint_id, tuple(returns))))
+            self.checkpoint_pub.publish(checkpoint_to_msg(
+                checkpoint_id, tiny_checkpoint(checkpoint_id, run_id=self.run_id or 'standin'),
+                key=self.key, namespace=self.namespace))
+        self.evaluation_pub.publish(evaluation_to_msg(
+            Evaluation(checkpoint_id, tuple(returns), run_id=self.run_id), key=self.key,
+            namespace=self.namespace))
 
 
 class DiagnosticsListener:

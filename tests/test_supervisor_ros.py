@@ -126,12 +126,14 @@ def test_restarted_supervisor_resumes_its_history(processes, ros_context, tmp_pa
     wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
     for i in range(4):
         feed(trainer, diag, sup, i, IMPROVING[i])
+    # Acknowledged as durable: the writer thread has fsynced everything it was given.
+    until_status(diag, '/r1', lambda s: dict(s.extra)['pending_writes'] == '0', sup)
     sup.stop(signal.SIGKILL)  # a crash, not a clean exit: the writes must already be durable
     # The publishers go away too, so nothing is replayed: what comes back comes from disk.
     ros_context.executor.remove_node(first)
     ros_context.nodes.remove(first)
     first.destroy_node()
-    files = sorted(p.name for p in (store / 'r1' / 'checkpoints').iterdir())
+    files = sorted(p.name for p in (store / 'r1' / 'runs' / 'standin' / 'checkpoints').iterdir())
     assert files == [f'{i:010d}.safetensors' for i in range(4)]
 
     sup2 = start(processes, ros_context.domain_id, *params, name='supervisor2')
@@ -160,7 +162,8 @@ def test_garbage_on_every_topic_keeps_supervisor_and_history(processes, ros_cont
 
     def evaluation(label, data):
         msg = Float64MultiArray()
-        msg.layout.dim = [MultiArrayDimension(label=label, size=len(data), stride=len(data))]
+        msg.layout.dim = [MultiArrayDimension(label=label, size=len(data), stride=len(data)),
+                          MultiArrayDimension(label='run/standin', size=1, stride=1)]
         msg.data = [float(x) for x in data]
         return msg
 

@@ -13,9 +13,11 @@ EPISODE_RETURN_QOS = QoSProfile(
 
 #: Evaluations drive the decision: reliable, and transient-local with a deep history so a
 #: supervisor that starts (or restarts) late still receives the recent ones. The supervisor
-#: drops ids it already holds, so the replay is harmless.
+#: drops ids it already holds, so the replay is harmless. The depth is sized for bursts: an
+#: evaluation is a few hundred bytes, and a writer whose history fills overwrites samples not
+#: yet acknowledged (the supervisor counts those as missed_evaluations, from id gaps).
 EVALUATION_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=50,
+    history=HistoryPolicy.KEEP_LAST, depth=1000,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 #: Checkpoints are large: reliable, transient-local for the latest few, so a late joiner gets
@@ -27,4 +29,10 @@ CHECKPOINT_QOS = QoSProfile(
 #: /diagnostics as diagnostic_aggregator and rqt_robot_monitor expect it.
 DIAGNOSTICS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+#: The revert service (trainer side): a deep request queue, so that a flood of requests
+#: cannot push the supervisor's request out before the trainer takes it.
+REVERT_SERVICE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1000,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)

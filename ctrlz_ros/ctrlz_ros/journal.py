@@ -145,8 +145,8 @@ class Writer:
 
     @property
     def pending(self) -> int:
-        """Jobs queued and not yet durable."""
-        return len(self._jobs)
+        """Jobs queued or being written, not yet durable."""
+        return self._ticket - self.durable
 
     def flush(self, timeout: float = 30.0) -> bool:
         """Wait until everything queued so far is durable; :return: False on timeout."""

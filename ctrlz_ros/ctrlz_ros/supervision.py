@@ -137,6 +137,8 @@ class Supervision:
         self.plan: Optional[RevertPlan] = None
         self._seq = 0
         self._journal_lines = 0
+        #: Wall time of the last persisted change (loaded), to find the newest run.
+        self.state_updated = 0.0
         if store is not None:
             self._load()
 
@@ -173,6 +175,8 @@ class Supervision:
         target = state.get('last_revert_target')
         self.last_revert_target = target if isinstance(target, int) else None
         self.gave_up = state.get('gave_up') is True
+        updated = state.get('updated', 0.0)
+        self.state_updated = float(updated) if isinstance(updated, (int, float)) else 0.0
         if isinstance(state.get('plan'), dict):
             self.plan = RevertPlan.from_state(state['plan'])
             if self.plan is not None:
@@ -394,6 +398,11 @@ class Supervision:
             total -= self._weights[cid]
             self._forget_weights(cid)
             self.weights_evicted += 1
+
+    def release_weights(self) -> None:
+        """Forget every weight held (the run is no longer supervised)."""
+        for cid in list(self._weights):
+            self._forget_weights(cid)
 
     def has_weights(self, checkpoint_id: int) -> bool:
         """:return: Whether the supervisor holds this checkpoint's weights."""

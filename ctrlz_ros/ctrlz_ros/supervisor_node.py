@@ -6,16 +6,19 @@ when the test rejects continued improvement, calls the trainer's revert service.
 decisions themselves live in the ROS-free :mod:`.supervision`; this module only wires them.
 """
 
+import dataclasses
 import sys
 import time
 
 from ctrlz_msgs_py import names
+from ctrlz_msgs_py.auth import AuthError, load_key
+from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint_meta
 from ctrlz_msgs_py.convert import (
     checkpoint_from_msg, evaluation_from_msg, revert_request_to_srv, revert_result_from_srv,
     status_to_msg,
 )
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DIAGNOSTICS_QOS, EVALUATION_QOS
-from ctrlz_msgs_py.records import ContractError, RevertRequest
+from ctrlz_msgs_py.records import clip, ContractError, RevertRequest
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
@@ -29,12 +32,18 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from .history import POLICIES
+from .journal import Writer
+from .runs import TrainerRuns
 from .statistics import TESTS
 from .store import HistoryStore
 from .supervision import Dropped, Supervision
 
-#: Parameters read once at start: changing them would invalidate the kept history.
-READ_ONLY = ('history', 'k', 'store_dir', 'trainers')
+#: Parameters read once at start: changing them would invalidate the kept history, or
+#: weaken the node's defences.
+READ_ONLY = ('history', 'k', 'store_dir', 'trainers', 'auth_key_file', 'lock_safety_parameters',
+             'max_runs')
+#: Parameters that change what gets reverted; read-only with lock_safety_parameters:=true.
+SAFETY = ('test', 'threshold')
 
 
 class SupervisorNode(Node):
@@ -46,8 +55,16 @@ class SupervisorNode(Node):
         self._validate_all(p)
         self._test = p['test']
         self._threshold = p['threshold']
+        self._key = load_key(p['auth_key_file']) if p['auth_key_file'] else None
         self._store = HistoryStore(p['store_dir']) if p['store_dir'] else None
-        self._supervisions = {}
+        # Persistence leaves the callback path: the writer thread batches fsyncs and wakes
+        # the executor when a batch is durable (a revert plan waits for its line).
+        self._wake = self.create_guard_condition(self._drive_reverts)
+        self._writer = Writer(self.get_logger(), on_durable=self._wake.trigger) \
+            if self._store is not None else None
+        self._trainers = {}
+        self._watched_since = {}
+        self._publisher_seen = set()
         self._subscriptions_by_ns = {}
         self._revert_clients = {}
         self._in_flight = {}
@@ -72,7 +89,9 @@ class SupervisorNode(Node):
             f'supervising {", ".join(self._explicit) if self._explicit else "every trainer found"}'
             f' with test={self._test} threshold={self._threshold} history={p["history"]}'
             + (f' k={p["k"]}' if p['history'] == 'best_k' else '')
-            + (f' store_dir={p["store_dir"]}' if p['store_dir'] else ' (history in memory)'))
+            + (f' store_dir={p["store_dir"]}' if p['store_dir'] else ' (history in memory)')
+            + (' authenticated (hmac)' if self._key is not None else '')
+            + (' safety parameters locked' if p['lock_safety_parameters'] else ''))
 
     # -- parameters -------------------------------------------------------------------------
 
@@ -105,8 +124,20 @@ class SupervisorNode(Node):
             declare('max_checkpoint_bytes', 256 * 1024 * 1024,
                     'larger checkpoint messages are dropped'),
             declare('max_returns', 100_000, 'evaluations with more returns are dropped'),
-            declare('stale_after_s', 0.0, 'warn in diagnostics when a trainer has sent no '
-                    'evaluation for this long; 0 disables'),
+            declare('stale_after_s', -1.0, 'warn in diagnostics when a trainer has sent no '
+                    'evaluation for this long; -1: 3 x its evaluation period (10 min before '
+                    'its second evaluation); 0 disables'),
+            declare('auth_key_file', '', 'shared key file: sign revert requests and refuse '
+                    'evaluations and checkpoints without a valid hmac; empty: no '
+                    'authentication', read_only=True),
+            declare('lock_safety_parameters', False, 'make test and threshold read-only '
+                    'after start', read_only=True),
+            declare('max_id_step', 1000, 'refuse an evaluation id more than this past the '
+                    'last one'),
+            declare('max_weights_bytes', 1 << 30, 'bound on the weights held per trainer run '
+                    '(memory without a store, disk with one); the oldest outside the best k '
+                    'go first'),
+            declare('max_runs', 4, 'trainer runs held per namespace', read_only=True),
         ])
 
     @staticmethod
@@ -119,12 +150,15 @@ class SupervisorNode(Node):
             return f'threshold must be in [0, 1], got {value}'
         if name == 'history' and value not in POLICIES:
             return f'history must be one of {", ".join(POLICIES)}, got {value!r}'
-        if name in ('k', 'revert_attempts', 'max_checkpoint_bytes', 'max_returns') and value < 1:
+        if name in ('k', 'revert_attempts', 'max_checkpoint_bytes', 'max_returns',
+                    'max_id_step', 'max_weights_bytes', 'max_runs') and value < 1:
             return f'{name} must be >= 1, got {value}'
         if name in positive and not value > 0:
             return f'{name} must be > 0, got {value}'
-        if name in ('revert_backoff_s', 'stale_after_s') and value < 0:
+        if name == 'revert_backoff_s' and value < 0:
             return f'{name} must be >= 0, got {value}'
+        if name == 'stale_after_s' and value < 0 and value != -1:
+            return f'{name} must be >= 0, or -1 (automatic), got {value}'
         if name == 'trainers':
             for ns in value:
                 try:
@@ -139,8 +173,9 @@ class SupervisorNode(Node):
             raise ValueError('invalid parameters: ' + '; '.join(problems))
 
     def _on_set_parameters(self, params) -> SetParametersResult:
+        locked = self._param('lock_safety_parameters')
         for param in params:
-            if param.name in READ_ONLY:
+            if param.name in READ_ONLY or (locked and param.name in SAFETY):
                 return SetParametersResult(successful=False,
                                            reason=f'{param.name} is read-only after start')
             problem = self._problem(param.name, param.value)
@@ -149,7 +184,7 @@ class SupervisorNode(Node):
         for param in params:
             if param.name in ('test', 'threshold'):
                 setattr(self, '_' + param.name, param.value)
-                for supervision in self._supervisions.values():
+                for supervision in self._all_supervisions():
                     setattr(supervision, param.name, param.value)
                 self.get_logger().info(f'{param.name} set to {param.value}')
         return SetParametersResult(successful=True)
@@ -159,46 +194,74 @@ class SupervisorNode(Node):
 
     # -- trainers ---------------------------------------------------------------------------
 
+    def _all_supervisions(self):
+        return [s for runs in self._trainers.values() for s in runs]
+
     def _discover(self):
         for topic, types in self.get_topic_names_and_types():
             ns = names.namespace_of_evaluation_topic(topic)
-            if ns is not None and ns not in self._supervisions:
+            if ns is not None and ns not in self._trainers:
                 if names.EVALUATION_TYPE not in types:
                     self.get_logger().warning(
-                        f'ignoring {topic}: type {types}, expected {names.EVALUATION_TYPE}',
-                        throttle_duration_sec=60.0)
+                        f'ignoring {clip(topic)}: type {clip(types)}, expected '
+                        f'{names.EVALUATION_TYPE}', throttle_duration_sec=60.0)
                     continue
                 self.get_logger().info(f'discovered trainer {ns or "/"}')
                 self._watch(ns)
 
-    def _watch(self, ns: str):
-        if ns in self._supervisions:
-            return
+    def _make_supervision(self, ns: str, run_id: str, store) -> Supervision:
         policy = self._param('history')
-        self._supervisions[ns] = Supervision(
+        return Supervision(
             ns, test=self._test, threshold=self._threshold, policy=policy,
-            k=self._param('k') if policy == 'best_k' else None, store=self._store, max_attempts=self._param('revert_attempts'),
-            backoff_s=self._param('revert_backoff_s'), logger=self.get_logger())
+            k=self._param('k') if policy == 'best_k' else None, store=store,
+            writer=self._writer, max_attempts=self._param('revert_attempts'),
+            backoff_s=self._param('revert_backoff_s'), max_id_step=self._param('max_id_step'),
+            max_weights_bytes=self._param('max_weights_bytes'), keep_best=self._param('k'),
+            run_id=run_id, logger=self.get_logger())
+
+    def _watch(self, ns: str):
+        if ns in self._trainers:
+            return
+        self._trainers[ns] = TrainerRuns(
+            ns, lambda run_id, store, ns=ns: self._make_supervision(ns, run_id, store),
+            self._store, max_runs=self._param('max_runs'))
+        self._watched_since[ns] = time.monotonic()
         self._subscriptions_by_ns[ns] = (
             self.create_subscription(Float64MultiArray, names.evaluation_topic(ns),
-                                     lambda msg, ns=ns: self._on_evaluation(ns, msg),
+                                     lambda msg, ns=ns: self._guarded(ns, 'evaluation',
+                                                                      self._on_evaluation, msg),
                                      EVALUATION_QOS),
             self.create_subscription(UInt8MultiArray, names.checkpoint_topic(ns),
-                                     lambda msg, ns=ns: self._on_checkpoint(ns, msg),
+                                     lambda msg, ns=ns: self._guarded(ns, 'checkpoint',
+                                                                      self._on_checkpoint, msg),
                                      CHECKPOINT_QOS),
         )
-        self._revert_clients[ns] = self.create_client(SetParametersAtomically, names.revert_service(ns))
+        self._revert_clients[ns] = self.create_client(SetParametersAtomically,
+                                                      names.revert_service(ns))
+
+    def _guarded(self, ns: str, what: str, handler, msg):
+        # The net under every input callback: whatever a message does to the handler, it is
+        # logged, counted and dropped, and the node goes on for every other trainer.
+        try:
+            handler(ns, msg)
+        except Exception as exc:  # noqa: BLE001 (the whole point)
+            supervision = self._trainers[ns].current
+            supervision.drop(f'{what} dropped: unexpected {type(exc).__name__}: {clip(exc)}')
+            self.get_logger().error(
+                f'{ns or "/"}: {what} dropped: unexpected {type(exc).__name__}: {clip(exc)}')
 
     def _report(self, ns: str, dropped: Dropped):
         if dropped.replay:
-            self.get_logger().debug(f'{ns or "/"}: {dropped}')
+            self.get_logger().debug(f'{ns or "/"}: {clip(dropped, 400)}')
         else:
-            self.get_logger().warning(f'{ns or "/"}: {dropped}')
+            self.get_logger().warning(f'{ns or "/"}: {clip(dropped, 400)}')
 
     def _on_evaluation(self, ns: str, msg: Float64MultiArray):
-        supervision = self._supervisions[ns]
+        runs = self._trainers[ns]
         try:
-            evaluation = evaluation_from_msg(msg, max_returns=self._param('max_returns'))
+            evaluation = evaluation_from_msg(msg, max_returns=self._param('max_returns'),
+                                             key=self._key, namespace=ns)
+            supervision = runs.get(evaluation.run_id)
             if evaluation.reevaluation:
                 record = supervision.on_reevaluation(evaluation)
                 self.get_logger().info(
@@ -208,63 +271,77 @@ class SupervisorNode(Node):
                 return
             decision = supervision.on_evaluation(evaluation, stamp=time.monotonic())
         except ContractError as exc:
-            self._report(ns, supervision.drop(f'evaluation dropped: {exc}'))
+            word = 'unauthenticated ' if isinstance(exc, AuthError) else ''
+            self._report(ns, runs.current.drop(f'{word}evaluation dropped: {exc}'))
             return
         except Dropped as dropped:
             self._report(ns, dropped)
             return
-        except OSError as exc:  # the store failed; the decision is still made in memory
-            self.get_logger().error(f'{ns or "/"}: cannot persist evaluation: {exc}')
-            return
+        if runs.current_run != evaluation.run_id:
+            self.get_logger().info(f'{ns or "/"}: run {evaluation.run_id or "(untagged)"} is '
+                                   f'now the current run')
+        runs.activate(evaluation.run_id)
         text = (f'{ns or "/"}: checkpoint {decision.checkpoint_id} evaluated '
-                f'(mean {sum(evaluation.returns) / len(evaluation.returns):.2f}, '
-                f'{len(evaluation.returns)} returns): {decision.reason}')
+                f'(mean {decision.current_mean:.2f}, {len(evaluation.returns)} returns): '
+                f'{decision.reason}')
         # rclpy fixes a severity per call site, so each severity has its own call.
         if decision.revert:
             self.get_logger().warning(f'{text} -> revert to checkpoint {decision.target_id}')
         else:
             self.get_logger().info(text)
+        # Sent from here when nothing needs persisting first; else when its line is durable.
         self._drive_reverts()
 
     def _on_checkpoint(self, ns: str, msg: UInt8MultiArray):
-        supervision = self._supervisions[ns]
+        runs = self._trainers[ns]
         try:
             label_id, blob = checkpoint_from_msg(
-                msg, max_bytes=self._param('max_checkpoint_bytes'))
-            cid = supervision.on_checkpoint(label_id, blob)
+                msg, max_bytes=self._param('max_checkpoint_bytes'), key=self._key, namespace=ns)
+            try:
+                run_id = decode_checkpoint_meta(blob).run_id
+            except CheckpointError:
+                run_id = runs.current_run or ''  # on_checkpoint says what is wrong with it
+            cid = runs.for_checkpoint(run_id).on_checkpoint(label_id, blob)
         except ContractError as exc:
-            self._report(ns, supervision.drop(f'checkpoint dropped: {exc}'))
+            word = 'unauthenticated ' if isinstance(exc, AuthError) else ''
+            self._report(ns, runs.current.drop(f'{word}checkpoint dropped: {exc}'))
             return
         except Dropped as dropped:
             self._report(ns, dropped)
-            return
-        except OSError as exc:
-            self.get_logger().error(f'{ns or "/"}: cannot persist checkpoint: {exc}')
             return
         self.get_logger().debug(f'{ns or "/"}: stored checkpoint {cid} ({len(blob)} bytes)')
 
     # -- reverts ----------------------------------------------------------------------------
 
     def _drive_reverts(self):
+        try:
+            self._drive_reverts_unguarded()
+        except Exception as exc:  # noqa: BLE001: a timer must never take the node down
+            self.get_logger().error(f'revert driver: {type(exc).__name__}: {clip(exc)}')
+
+    def _drive_reverts_unguarded(self):
         now = time.monotonic()
         timeout = self._param('revert_timeout_s')
-        for ns, supervision in self._supervisions.items():
+        for ns, runs in self._trainers.items():
+            supervision = runs.current
             plan = supervision.plan
             if plan is not None and plan.in_flight_since is not None \
                     and now - plan.in_flight_since > timeout:
                 future = self._in_flight.pop(ns, None)
                 if future is not None:
                     self._revert_clients[ns].remove_pending_request(future)
-                self._revert_failed(ns, f'no response within {timeout:g} s')
+                self._revert_failed(ns, supervision, f'no response within {timeout:g} s')
             plan = supervision.due_revert(now)
             if plan is None:
                 continue
             client = self._revert_clients[ns]
             if not client.service_is_ready():
-                self._revert_failed(ns, f'service {names.revert_service(ns)} is not available')
+                self._revert_failed(ns, supervision,
+                                    f'service {names.revert_service(ns)} is not available')
                 continue
             request = revert_request_to_srv(RevertRequest(
-                checkpoint_id=plan.target_id, reason=plan.reason, rho=float(plan.rho)))
+                checkpoint_id=plan.target_id, reason=plan.reason, rho=float(plan.rho),
+                trigger_id=plan.trigger_id), key=self._key, namespace=ns)
             supervision.revert_sent(now)
             self.get_logger().info(
                 f'{ns or "/"}: calling {names.revert_service(ns)} with checkpoint_id='
@@ -272,48 +349,69 @@ class SupervisorNode(Node):
             future = client.call_async(request)
             self._in_flight[ns] = future
             future.add_done_callback(
-                lambda f, ns=ns, plan=plan: self._on_revert_response(ns, plan, f))
+                lambda f, ns=ns, s=supervision, plan=plan: self._on_revert_response(
+                    ns, s, plan, f))
 
-    def _revert_failed(self, ns: str, error: str):
-        supervision = self._supervisions[ns]
+    def _revert_failed(self, ns: str, supervision: Supervision, error: str):
         target = supervision.plan.target_id
         if supervision.revert_failed(time.monotonic(), error):
             self.get_logger().warning(
-                f'{ns or "/"}: revert to checkpoint {target} failed ({error}); retrying in '
-                f'{supervision.plan.not_before - time.monotonic():.1f} s')
+                f'{ns or "/"}: revert to checkpoint {target} failed ({clip(error)}); retrying '
+                f'in {supervision.plan.not_before - time.monotonic():.1f} s')
         else:
             self.get_logger().error(
-                f'{ns or "/"}: revert to checkpoint {target} failed ({error}); giving up after '
-                f'{supervision.max_attempts} attempts')
+                f'{ns or "/"}: revert to checkpoint {target} failed ({clip(error)}); giving up '
+                f'after {supervision.max_attempts} attempts')
 
-    def _on_revert_response(self, ns: str, plan, future):
-        supervision = self._supervisions[ns]
-        if self._in_flight.get(ns) is future:
-            del self._in_flight[ns]
-        if supervision.plan is not plan or plan.in_flight_since is None:
-            return  # timed out already, or superseded
-        if future.cancelled() or future.exception() is not None:
-            self._revert_failed(ns, f'call failed: {future.exception()}')
-            return
-        result = revert_result_from_srv(future.result())
-        if result.successful:
-            supervision.revert_succeeded()
-            self.get_logger().warning(
-                f'{ns or "/"}: trainer accepted the revert to checkpoint {plan.target_id}'
-                + (f': {result.reason}' if result.reason else ''))
-        else:
-            self._revert_failed(ns, f'trainer refused: {result.reason}')
+    def _on_revert_response(self, ns: str, supervision: Supervision, plan, future):
+        try:
+            if self._in_flight.get(ns) is future:
+                del self._in_flight[ns]
+            if supervision.plan is not plan or plan.in_flight_since is None:
+                return  # timed out already, or superseded
+            if future.cancelled() or future.exception() is not None:
+                self._revert_failed(ns, supervision, f'call failed: {future.exception()}')
+                return
+            result = revert_result_from_srv(future.result())
+            if result.successful:
+                supervision.revert_succeeded()
+                self.get_logger().warning(
+                    f'{ns or "/"}: trainer accepted the revert to checkpoint {plan.target_id}'
+                    + (f': {clip(result.reason)}' if result.reason else ''))
+            else:
+                self._revert_failed(ns, supervision, f'trainer refused: {clip(result.reason)}')
+        except Exception as exc:  # noqa: BLE001: an odd response must not stop the node
+            self.get_logger().error(f'{ns or "/"}: revert response: {type(exc).__name__}: '
+                                    f'{clip(exc)}')
 
     # -- diagnostics ------------------------------------------------------------------------
 
     def _publish_diagnostics(self):
-        now = time.monotonic()
-        stale = self._param('stale_after_s')
-        msg = DiagnosticArray()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.status = [status_to_msg(s.status(now, stale))
-                      for _, s in sorted(self._supervisions.items())]
-        self._diagnostics.publish(msg)
+        try:
+            now = time.monotonic()
+            stale = self._param('stale_after_s')
+            msg = DiagnosticArray()
+            msg.header.stamp = self.get_clock().now().to_msg()
+            statuses = []
+            for ns, runs in sorted(self._trainers.items()):
+                publishers = self.count_publishers(names.evaluation_topic(ns))
+                if publishers:
+                    self._publisher_seen.add(ns)
+                gone = ns in self._publisher_seen and publishers == 0
+                status = runs.current.status(now, stale, watched_since=self._watched_since[ns],
+                                             publisher_gone=gone)
+                pending = 0 if self._writer is None else self._writer.pending
+                statuses.append(status_to_msg(dataclasses.replace(status, extra=status.extra + (
+                    ('pending_writes', str(pending)), ('runs', str(len(runs)))))))
+            msg.status = statuses
+            self._diagnostics.publish(msg)
+        except Exception as exc:  # noqa: BLE001
+            self.get_logger().error(f'diagnostics: {type(exc).__name__}: {clip(exc)}')
+
+    def destroy_node(self):
+        if self._writer is not None:
+            self._writer.close()
+        return super().destroy_node()
 
 
 def main(args=None):
