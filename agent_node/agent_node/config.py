@@ -22,7 +22,10 @@ scale, so a step moves each parameter by about ``lr`` whatever the size of the r
 from dataclasses import asdict, dataclass, field, fields, replace
 import json
 import math
+import re
 from typing import Any, Dict, Iterator, Mapping, Tuple
+
+from ctrlz_msgs_py.records import RUN_ID_PATTERN
 
 ALGORITHMS = ('td3', 'ddpg', 'reinforce')
 OPTIMIZERS = ('rmsprop', 'adam')
@@ -145,6 +148,9 @@ class TrainerConfig:
     run_id: str = _option(
         '', 'Id of this run, written into every checkpoint; empty = <algo>-<env>-s<seed>-<random '
         'hex>.')
+    auth_key_file: str = _option(
+        '', 'Shared key file (the supervisor\'s auth_key_file): sign evaluations and checkpoints '
+        'and refuse revert requests without a valid hmac; empty = no authentication.')
     progress_period_s: float = _option(
         5.0, 'Period of progress reports and the window of the steps-per-second measurement, '
         'in seconds.')
@@ -241,6 +247,9 @@ class TrainerConfig:
         need(self.progress_period_s > 0,
              f'progress_period_s must be > 0, got {self.progress_period_s}')
         need(self.torch_threads >= 0, f'torch_threads must be >= 0, got {self.torch_threads}')
+        # The run id travels in every evaluation (run/<id>) and names a supervisor directory.
+        need(not self.run_id or re.fullmatch(RUN_ID_PATTERN, self.run_id) is not None,
+             f'run_id must match {RUN_ID_PATTERN}, got {self.run_id!r}')
         return self
 
     def to_dict(self) -> Dict[str, Any]:

@@ -198,6 +198,11 @@ class TrainingLoop:
         self._reevaluations: Dict[int, int] = {}  #: re-evaluations made, by checkpoint id
         self._explore_eval = cfg.eval_actions == 'explore'
         self._pending: Optional[LocalCheckpoint] = None
+        #: Idempotent reverts: the highest trigger accepted, and (id, next id) of the last
+        #: restore, so that a repeated request changes nothing.
+        self._last_trigger = -1
+        self._restored: Optional[Tuple[int, int]] = None
+        self.reverts_accepted = 0  #: distinct revert requests accepted (repeats not counted)
         self._reverted_before = False
         self._stop_requested = False
         self._obs = None
@@ -281,14 +286,21 @@ class TrainingLoop:
 
     # --- reverts -------------------------------------------------------------------------
 
-    def request_revert(self, checkpoint_id: int, sha256: str = '') -> Tuple[bool, str]:
+    def request_revert(self, checkpoint_id: int, sha256: str = '',
+                       trigger_id: int = -1) -> Tuple[bool, str]:
         """
         Schedule a revert to a local checkpoint (thread-safe, never blocks on training).
 
+        Idempotent: a repeat of a request already accepted (a trigger at or below the last
+        accepted one, the checkpoint already scheduled, or the checkpoint restored with no
+        checkpoint frozen since) succeeds and changes nothing, so a supervisor that replays
+        its request after an outage causes at most one revert.
+
         :param checkpoint_id: The checkpoint to restore.
         :param sha256: Its content hash (``CheckpointMeta.sha256``), checked when not empty.
+        :param trigger_id: The checkpoint whose evaluation led to the request (-1: manual).
         :return: ``(accepted, reason)``; accepted means scheduled for the next episode
-            boundary followed by a training episode, not yet applied.
+            boundary followed by a training episode (or already done), not yet applied.
         """
         if isinstance(checkpoint_id, bool) or not isinstance(checkpoint_id, (int, np.integer)):
             return False, f'checkpoint id must be an integer, got {checkpoint_id!r}'
@@ -303,7 +315,20 @@ class TrainingLoop:
             if sha256 and sha256 != entry.sha256:
                 return False, (f'checkpoint {checkpoint_id} sha256 mismatch: asked for '
                                f'{sha256[:12]}..., local is {entry.sha256[:12]}...')
+            if trigger_id >= 0 and trigger_id <= self._last_trigger:
+                return True, (f'already handled the revert for evaluation {self._last_trigger}'
+                              f' (this request is for {trigger_id}): nothing changed')
+            if self._pending is not None and self._pending.checkpoint_id == checkpoint_id:
+                self._last_trigger = max(self._last_trigger, trigger_id)
+                return True, f'revert to checkpoint {checkpoint_id} already scheduled'
+            if self._pending is None and self._restored == (checkpoint_id,
+                                                            self.next_checkpoint_id):
+                self._last_trigger = max(self._last_trigger, trigger_id)
+                return True, (f'checkpoint {checkpoint_id} already restored and nothing frozen '
+                              'since: nothing changed')
             replaced, self._pending = self._pending, entry
+            self._last_trigger = max(self._last_trigger, trigger_id)
+            self.reverts_accepted += 1
         note = '' if replaced is None else \
             f' (replaces the pending revert to {replaced.checkpoint_id})'
         return True, f'revert to checkpoint {checkpoint_id} scheduled for the next episode ' \
@@ -331,6 +356,8 @@ class TrainingLoop:
                                f'sha256 {restored[:12]}... != {entry.sha256[:12]}...')
         self.last_restored_sha256 = restored
         self.checkpoint_id = entry.checkpoint_id
+        with self._lock:
+            self._restored = (entry.checkpoint_id, self.next_checkpoint_id)
         if self.config.rolling:
             # The rolling sample must come from the restored policy's window only.
             self._recent_train_returns.clear()

@@ -18,12 +18,15 @@ import threading
 import time
 
 from ctrlz_msgs_py import names
+from ctrlz_msgs_py.auth import load_key
 from ctrlz_msgs_py.convert import (
     checkpoint_to_msg, episode_return_to_msg, evaluation_to_msg, revert_request_from_srv,
     revert_result_to_srv,
 )
-from ctrlz_msgs_py.qos import CHECKPOINT_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS
-from ctrlz_msgs_py.records import ContractError, EpisodeReturn, Evaluation, RevertResult
+from ctrlz_msgs_py.qos import (
+    CHECKPOINT_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS, REVERT_SERVICE_QOS,
+)
+from ctrlz_msgs_py.records import clip, ContractError, EpisodeReturn, Evaluation, RevertResult
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rcl_interfaces.srv import SetParametersAtomically
 import rclpy
@@ -63,8 +66,10 @@ class TrainerNode(Node):
             Float64MultiArray, names.evaluation_topic(self._namespace), EVALUATION_QOS)
         self._checkpoint_pub = self.create_publisher(
             UInt8MultiArray, names.checkpoint_topic(self._namespace), CHECKPOINT_QOS)
+        self._key = load_key(config.auth_key_file) if config.auth_key_file else None
         self._revert_srv = self.create_service(
-            SetParametersAtomically, names.revert_service(self._namespace), self._on_revert)
+            SetParametersAtomically, names.revert_service(self._namespace), self._on_revert,
+            qos_profile=REVERT_SERVICE_QOS)
 
         if config.torch_threads > 0:
             torch.set_num_threads(config.torch_threads)
@@ -146,8 +151,11 @@ class TrainerNode(Node):
 
     def _on_evaluation(self, checkpoint_id, returns, blob, env_step):
         # Weights first, so the supervisor holds them when it judges the evaluation.
-        self._checkpoint_pub.publish(checkpoint_to_msg(checkpoint_id, blob))
-        self._evaluation_pub.publish(evaluation_to_msg(Evaluation(checkpoint_id, tuple(returns))))
+        self._checkpoint_pub.publish(checkpoint_to_msg(checkpoint_id, blob, key=self._key,
+                                                       namespace=self._namespace))
+        self._evaluation_pub.publish(evaluation_to_msg(
+            Evaluation(checkpoint_id, tuple(returns), run_id=self.loop.run_id), key=self._key,
+            namespace=self._namespace))
         mean = sum(returns) / len(returns)
         self.get_logger().info(
             f'checkpoint {checkpoint_id} at step {env_step}: evaluation mean {mean:.2f} over '
@@ -155,7 +163,8 @@ class TrainerNode(Node):
 
     def _on_reevaluation(self, checkpoint_id, returns, n, env_step):
         self._evaluation_pub.publish(evaluation_to_msg(
-            Evaluation(checkpoint_id, tuple(returns), reevaluation=n)))
+            Evaluation(checkpoint_id, tuple(returns), reevaluation=n, run_id=self.loop.run_id),
+            key=self._key, namespace=self._namespace))
         mean = sum(returns) / len(returns)
         self.get_logger().info(
             f'restored checkpoint {checkpoint_id} re-evaluated at step {env_step} '
@@ -164,19 +173,31 @@ class TrainerNode(Node):
     # -- revert service (executor thread) ---------------------------------------------------
 
     def _on_revert(self, request, response):
+        # Total: whatever arrives gets an answer, and the executor (and training) goes on.
+        # Refusals are throttled in the log so a flood cannot fill it; strings from the
+        # network are clipped to 200 characters.
         try:
-            revert = revert_request_from_srv(request)
-        except ContractError as exc:
-            self.get_logger().warning(f'revert refused: {exc}')
-            return revert_result_to_srv(RevertResult(False, str(exc)), response)
-        ok, reason = self.loop.request_revert(revert.checkpoint_id, revert.sha256)
-        why = f' (requested because: {revert.reason})' if revert.reason else ''
+            try:
+                revert = revert_request_from_srv(request, key=self._key,
+                                                 namespace=self._namespace)
+            except ContractError as exc:
+                self.get_logger().warning(f'revert refused: {clip(exc)}',
+                                          throttle_duration_sec=1.0)
+                return revert_result_to_srv(RevertResult(False, clip(exc)), response)
+            ok, reason = self.loop.request_revert(revert.checkpoint_id, revert.sha256,
+                                                  revert.trigger_id)
+        except Exception as exc:  # noqa: BLE001
+            self.get_logger().error(f'revert refused: {type(exc).__name__}: {clip(exc)}',
+                                    throttle_duration_sec=1.0)
+            return revert_result_to_srv(RevertResult(False, 'internal error'), response)
+        why = f' (requested because: {clip(revert.reason)})' if revert.reason else ''
         if ok:
             self.get_logger().warning(
-                f'revert to checkpoint {revert.checkpoint_id} scheduled: {reason}{why}')
+                f'revert to checkpoint {revert.checkpoint_id} accepted: {reason}{why}')
         else:
             self.get_logger().error(
-                f'revert to checkpoint {revert.checkpoint_id} refused: {reason}{why}')
+                f'revert to checkpoint {revert.checkpoint_id} refused: {reason}{why}',
+                throttle_duration_sec=1.0)
         return revert_result_to_srv(RevertResult(ok, reason), response)
 
     # -- progress ---------------------------------------------------------------------------
