@@ -290,7 +290,8 @@ class Supervision:
                 f'{self.namespace or "/"}: revert to {self.plan.target_id} superseded by the '
                 f'evaluation of checkpoint {cid}')
             self.plan = None
-        if decision.revert and decision.target_id is not None:
+        if decision.revert and decision.target_id is not None \
+                and decision.target_id not in evicted:  # best_k: never a target just evicted
             self.plan = RevertPlan(target_id=decision.target_id, rho=decision.min_rho,
                                    reason=decision.reason, trigger_id=cid)
         # With best_k, a checkpoint worse than all k kept ones is evicted at once.
