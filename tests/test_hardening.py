@@ -236,10 +236,10 @@ def test_runs_keep_separate_histories(tmp_path):
 
 def test_missed_evaluations_are_counted_from_id_gaps():
     s = Supervision('/r')
-    for cid in (0, 1, 5, 6, 10):
+    for cid in (2, 3, 7, 8, 12):  # a run's ids start at 0: 0 and 1 were missed too
         s.on_evaluation(ev(cid, cid))
-    assert s.missed_evaluations == 3 + 3
-    assert dict(s.status().extra)['missed_evaluations'] == '6'
+    assert s.missed_evaluations == 2 + 3 + 3
+    assert dict(s.status().extra)['missed_evaluations'] == '8'
 
 
 # -- no revert is lost -------------------------------------------------------------------------

@@ -17,7 +17,7 @@ EPISODE_RETURN_QOS = QoSProfile(
 #: evaluation is a few hundred bytes, and a writer whose history fills overwrites samples not
 #: yet acknowledged (the supervisor counts those as missed_evaluations, from id gaps).
 EVALUATION_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1000,
+    history=HistoryPolicy.KEEP_LAST, depth=4096,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 #: Checkpoints are large: reliable, transient-local for the latest few, so a late joiner gets

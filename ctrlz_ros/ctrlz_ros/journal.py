@@ -23,12 +23,13 @@ import logging
 import os
 from pathlib import Path
 import threading
+import time
 from typing import Any, Callable, Dict, List, Optional, Tuple
 
 from ctrlz_msgs_py.records import clip
 
 from .history import Record
-from .store import atomic_write, record_document, record_from_document
+from .store import atomic_write, FORMAT_VERSION, record_document, record_from_document
 
 JOURNAL = 'journal.jsonl'
 
@@ -36,6 +37,15 @@ JOURNAL = 'journal.jsonl'
 def encode_record(record: Record) -> str:
     """:return: The JSON of a record, or raise ValueError (checked before memory changes)."""
     return json.dumps(record_document(record), allow_nan=False, separators=(',', ':'))
+
+
+def encode_document(checkpoint_id: int, returns, mean: float, env_step, stamp: float) -> str:
+    """:return: The JSON of a record not built yet (the same form as :func:`encode_record`)."""
+    return json.dumps({
+        'format': FORMAT_VERSION, 'checkpoint_id': int(checkpoint_id),
+        'returns': [float(r) for r in returns], 'mean': float(mean),
+        'env_step': None if env_step is None else int(env_step), 'stamp': float(stamp),
+        'reevaluations': 0}, allow_nan=False, separators=(',', ':'))
 
 
 def encode_line(seq: int, state: Dict[str, Any], record_json: Optional[str] = None,
@@ -113,6 +123,9 @@ class Writer:
         self.errors = 0
         self.batches = 0
         self._closing = False
+        self._idle = False
+        #: Seconds the thread waits after waking, to gather a burst into one batch.
+        self.linger_s = 0.002
         self._thread = None
         if threaded:
             self._thread = threading.Thread(target=self._run, name='ctrlz-writer', daemon=True)
@@ -139,7 +152,7 @@ class Writer:
             self._jobs.append((ticket, job))
             if self._thread is None:
                 self._run_batch()
-            else:
+            elif self._idle:  # waking a busy writer only costs the caller a context switch
                 self._cond.notify()
         return ticket
 
@@ -168,9 +181,13 @@ class Writer:
     def _run(self):
         while True:
             with self._cond:
+                self._idle = True
                 self._cond.wait_for(lambda: self._jobs or self._closing)
+                self._idle = False
                 if self._closing and not self._jobs:
                     return
+            # Linger a moment so that a burst goes out as one batch (one fsync per file).
+            time.sleep(self.linger_s)
             self._run_batch()
 
     def _run_batch(self):

@@ -23,7 +23,7 @@ import numpy as np
 
 from .decision import Decision, decide
 from .history import DuplicateCheckpointError, History, HistoryError, Record
-from .journal import encode_line, encode_record, JOURNAL, load_journal, Writer
+from .journal import encode_document, encode_line, encode_record, JOURNAL, load_journal, Writer
 from .statistics import ReturnsError, validate_returns
 from .store import HistoryStore
 
@@ -269,17 +269,20 @@ class Supervision:
                                    f'({last}); at most {self.max_id_step} allowed')
             decision = decide(cid, returns, self.history, test=self.test,
                               threshold=self.threshold)
-            record = Record.from_returns(cid, returns, env_step=env_step, stamp=stamp)
-            record_json = encode_record(record) if self.store is not None else None
+            # The stored form, encoded before anything changes (it must not fail later);
+            # the mean is the decision's, computed once by the same moments().
+            record_json = encode_document(cid, returns, decision.current_mean, env_step,
+                                          stamp) if self.store is not None else None
         except DuplicateCheckpointError as exc:
             raise self.drop(f'evaluation dropped: {exc} (with different returns)') from None
         except (HistoryError, ReturnsError, ValueError, TypeError) as exc:
             raise self.drop(f'evaluation dropped: {exc}') from None
         # Validated: from here on only memory changes, then the journal line is queued.
-        evicted = self.history.add(cid, record.returns, env_step=env_step, stamp=stamp)
+        evicted = self.history.add(cid, returns, env_step=env_step, stamp=stamp)
         self.evaluations += 1
-        if last is not None and cid > last + 1:
-            self.missed_evaluations += cid - last - 1  # lost on the way (DDS depth, a crash)
+        # Ids of a run start at 0: a gap was lost on the way (DDS depth, a burst), or came
+        # before this supervisor joined and beyond the replay depth.
+        self.missed_evaluations += cid - (last + 1 if last is not None else 0)
         self.last_evaluation_stamp = stamp
         self._stamps.append(stamp)
         self.last_decision = decision

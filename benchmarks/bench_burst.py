@@ -1,0 +1,236 @@
+"""Bursts and floods against the real nodes over loopback DDS (issue 8, item 5).
+
+1. Burst: 2,000 evaluations published as fast as possible to a supervisor with a store;
+   every one must end up processed or counted in ``missed_evaluations``.
+2. Sustained: evaluations at a fixed rate (default 2,500/s) for a few seconds, with a store:
+   the supervisor must keep up (processed rate >= 2,000/s).
+3. Revert flood: 1,000 concurrent revert requests (from 20 clients) to a real trainer while
+   it trains; every one answered, the trainer's steps/s during the flood, and a valid
+   request sent during the flood answered.
+
+Prints figures; it is not a test. Run (domain 10..139, never the experiment grid's)::
+
+    source setup.bash
+    ROS_DOMAIN_ID=77 python benchmarks/bench_burst.py --domain 77
+"""
+
+import argparse
+import os
+from pathlib import Path
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+from ament_index_python.packages import get_package_prefix  # noqa: E402
+from ctrlz_msgs_py import names  # noqa: E402
+from ctrlz_msgs_py.convert import (  # noqa: E402
+    evaluation_to_msg, revert_request_to_srv, status_from_msg,
+)
+from ctrlz_msgs_py.qos import DIAGNOSTICS_QOS, EVALUATION_QOS, REVERT_SERVICE_QOS  # noqa: E402
+from ctrlz_msgs_py.records import ContractError, Evaluation, RevertRequest  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+import rclpy  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rcl_interfaces.srv import SetParametersAtomically  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+
+
+def exe(pkg, name):
+    return str(Path(get_package_prefix(pkg)) / 'lib' / pkg / name)
+
+
+def start(argv, domain, log):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    env['PATH'] = os.pathsep.join([str(Path(sys.executable).parent), env.get('PATH', '')])
+    return subprocess.Popen(argv, env=env, stdout=open(log, 'wb'), stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def stop(proc):
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+
+
+class Spinner:
+    def __init__(self, domain):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node('bench_burst', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self.status = {}
+        self.node.create_subscription(DiagnosticArray, names.DIAGNOSTICS_TOPIC, self._diag,
+                                      DIAGNOSTICS_QOS)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _diag(self, msg):
+        for status in msg.status:
+            try:
+                record = status_from_msg(status)
+            except ContractError:
+                continue
+            self.status[record.namespace] = record
+
+    def _spin(self):
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def close(self):
+        self._stop.set()
+        self.thread.join(5)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def wait(predicate, timeout):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def supervisor_phase(spin, domain, ns, count, rate, work):
+    store = tempfile.mkdtemp(prefix='ctrlz-bench-store-', dir=work)
+    sup = start([exe('ctrlz_ros', 'supervisor'), '--ros-args', '-p', f'trainers:=["{ns}"]',
+                 '-p', f'store_dir:={store}', '-p', 'diagnostics_period_s:=0.2',
+                 '-p', 'threshold:=0.0', '--log-level', 'warn'], domain,
+                Path(work) / f'supervisor{ns.replace("/", "-")}.log')
+    pub = spin.node.create_publisher(Float64MultiArray, names.evaluation_topic(ns),
+                                     EVALUATION_QOS)
+    try:
+        assert wait(lambda: pub.get_subscription_count() > 0, 30), 'supervisor not subscribed'
+        msgs = [evaluation_to_msg(Evaluation(i, tuple(float(i + j) for j in range(20)),
+                                             run_id='bench')) for i in range(count)]
+        begin = time.perf_counter()
+        for i, msg in enumerate(msgs):
+            if rate:
+                target = begin + i / rate
+                while time.perf_counter() < target:
+                    pass
+            pub.publish(msg)
+        published_s = time.perf_counter() - begin
+
+        def settled():
+            s = spin.status.get(ns)
+            extra = dict(s.extra) if s else {}
+            return s is not None and s.evaluations + int(extra.get('missed_evaluations', 0)) \
+                >= count - 1 and extra.get('pending_writes') == '0'
+        done = wait(settled, 120)
+        s = spin.status.get(ns)
+        # Diagnostics come every 0.2 s: the processing time is bounded by this.
+        elapsed = time.perf_counter() - begin
+        extra = dict(s.extra) if s else {}
+        missed = int(extra.get('missed_evaluations', 0))
+        evaluations = s.evaluations if s else 0
+        tail = 0 if s is None or s.last_checkpoint is None else count - 1 - s.last_checkpoint
+        return dict(published=count, published_s=published_s, processed=evaluations,
+                    missed=missed, tail_missed=tail, settled=done, elapsed_s=elapsed,
+                    dropped=s.dropped_messages if s else None)
+    finally:
+        spin.node.destroy_publisher(pub)
+        stop(sup)
+
+
+def flood_phase(spin, domain, work, requests, clients):
+    ns = '/flood'
+    log = Path(work) / 'trainer.log'
+    trainer = start([exe('agent_node', 'trainer'), '--ros-args', '-r', f'__ns:={ns}',
+                     '-p', 'env:=InvertedPendulum-v5', '-p', 'algo:=reinforce',
+                     '-p', 'total_steps:=100000000', '-p', 'train_episodes:=5',
+                     '-p', 'eval_episodes:=2', '-p', 'progress_period_s:=1.0'], domain, log)
+    try:
+        # Deep response queues, so the bench counts every answer the trainer sends.
+        calls = [spin.node.create_client(SetParametersAtomically, names.revert_service(ns),
+                                         qos_profile=REVERT_SERVICE_QOS)
+                 for _ in range(clients)]
+        assert wait(lambda: all(c.service_is_ready() for c in calls), 60), 'no revert service'
+
+        def rates():
+            return [float(x) for x in re.findall(r'\| (\d+) steps/s', log.read_text())]
+        assert wait(lambda: len(rates()) >= 4, 60), 'no progress lines'
+        before = rates()[-3:]
+        answered = [0]
+        lock = threading.Lock()
+
+        def done(_):
+            with lock:
+                answered[0] += 1
+        mark = len(rates())
+        begin = time.perf_counter()
+        futures = []
+        for i in range(requests):
+            request = revert_request_to_srv(RevertRequest(10 ** 6 + i, reason='flood'))
+            future = calls[i % clients].call_async(request)
+            future.add_done_callback(done)
+            futures.append(future)
+        # The supervisor's request, sent in the middle of the flood: checkpoint 0 is known.
+        valid = calls[0].call_async(revert_request_to_srv(RevertRequest(0, trigger_id=1)))
+        ok = wait(lambda: answered[0] >= requests and valid.done(), 60)
+        flood_s = time.perf_counter() - begin
+        time.sleep(2.5)
+        during = rates()[mark:]
+        result = valid.result().result if valid.done() else None
+        return dict(requests=requests, answered=answered[0], all_answered=ok,
+                    flood_s=flood_s, steps_before=before, steps_during=during,
+                    valid_answer=None if result is None else (result.successful, result.reason))
+    finally:
+        stop(trainer)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 77)))
+    parser.add_argument('--burst', type=int, default=2000)
+    parser.add_argument('--rate', type=float, default=2500.0)
+    parser.add_argument('--seconds', type=float, default=4.0)
+    parser.add_argument('--requests', type=int, default=1000)
+    parser.add_argument('--clients', type=int, default=20)
+    parser.add_argument('--skip-flood', action='store_true')
+    args = parser.parse_args()
+    if not 10 <= args.domain <= 139:
+        parser.error('use a domain in 10..139 (140..229 belong to the experiment grid)')
+    work = tempfile.mkdtemp(prefix='ctrlz-bench-burst-')
+    spin = Spinner(args.domain)
+    try:
+        burst = supervisor_phase(spin, args.domain, '/burst', args.burst, 0.0, work)
+        print(f'burst: {burst["published"]} evaluations published in '
+              f'{burst["published_s"] * 1e3:.0f} ms; processed {burst["processed"]}, counted '
+              f'missed {burst["missed"]} (+{burst["tail_missed"]} lost at the tail), dropped '
+              f'{burst["dropped"]}; settled in {burst["elapsed_s"]:.2f} s (diagnostics every '
+              f'0.2 s) -> {burst["processed"] / burst["elapsed_s"]:.0f} evaluations/s')
+        count = int(args.rate * args.seconds)
+        sustained = supervisor_phase(spin, args.domain, '/sustained', count, args.rate, work)
+        print(f'sustained: {count} evaluations at {args.rate:.0f}/s (published in '
+              f'{sustained["published_s"]:.2f} s); processed {sustained["processed"]}, missed '
+              f'{sustained["missed"]}; all processed and durable after '
+              f'{sustained["elapsed_s"]:.2f} s -> '
+              f'{sustained["processed"] / sustained["elapsed_s"]:.0f} evaluations/s with a store')
+        if not args.skip_flood:
+            flood = flood_phase(spin, args.domain, work, args.requests, args.clients)
+            print(f'revert flood: {flood["answered"]}/{flood["requests"]} concurrent requests '
+                  f'answered in {flood["flood_s"]:.2f} s; valid request answered: '
+                  f'{flood["valid_answer"]}; trainer steps/s before {flood["steps_before"]}, '
+                  f'during/after {flood["steps_during"]}')
+    finally:
+        spin.close()
+    print(f'logs in {work}')
+
+
+if __name__ == '__main__':
+    main()
