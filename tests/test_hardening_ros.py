@@ -220,3 +220,25 @@ def test_memory_stays_bounded_with_300_checkpoints_of_2mb(processes, ros_context
           f'weights {extra["weights_bytes"]} bytes, {extra["weights_evicted"]} evicted')
     assert int(extra['weights_bytes']) <= bound
     assert peak < bound / 2 ** 20 + 100
+
+
+def test_dds_security_is_not_in_our_fast_dds_wheels(tmp_path, domain_id):
+    """The README says SROS2 cannot be enabled with these wheels; check that it still holds."""
+    import os
+    import subprocess
+    import sys
+    enclave = tmp_path / 'keystore' / 'enclaves' / 'ctrlz'
+    enclave.mkdir(parents=True)
+    for name in ('identity_ca.cert.pem', 'cert.pem', 'key.pem', 'permissions_ca.cert.pem',
+                 'governance.p7s', 'permissions.p7s'):
+        (enclave / name).write_text('placeholder\n')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               ROS_SECURITY_ENABLE='true', ROS_SECURITY_STRATEGY='Enforce',
+               ROS_SECURITY_KEYSTORE=str(tmp_path / 'keystore'))
+    probe = ('import rclpy\nrclpy.init(args=["--ros-args", "--enclave", "/ctrlz"])\n'
+             'rclpy.create_node("probe")\n')
+    out = subprocess.run([sys.executable, '-c', probe], env=env, capture_output=True,
+                         text=True, timeout=60)
+    if out.returncode == 0:
+        pytest.skip('this Fast DDS has the security plugins: add an encrypted-domain test')
+    assert "doesn't have the security libraries" in out.stderr
