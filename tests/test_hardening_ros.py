@@ -242,3 +242,43 @@ def test_dds_security_is_not_in_our_fast_dds_wheels(tmp_path, domain_id):
     if out.returncode == 0:
         pytest.skip('this Fast DDS has the security plugins: add an encrypted-domain test')
     assert "doesn't have the security libraries" in out.stderr
+
+
+@pytest.mark.slow
+def test_trainer_answers_a_flood_and_verifies_signatures(processes, ros_context, tmp_path):
+    from ctrlz_msgs_py import names
+    from ctrlz_msgs_py.convert import revert_request_to_srv, revert_result_from_srv
+    from ctrlz_msgs_py.qos import REVERT_SERVICE_QOS
+    from ctrlz_msgs_py.records import RevertRequest
+    from rcl_interfaces.srv import SetParametersAtomically
+    from test_trainer_ros import params, run_argv
+
+    key = tmp_path / 'key'
+    key.write_bytes(b'another shared secret, 32 bytes.')
+    trainer = processes(run_argv('agent_node', 'trainer', '-r', '__ns:=/t', *params(
+        'env:=InvertedPendulum-v5', 'algo:=reinforce', 'total_steps:=10000000',
+        'train_episodes:=3', 'eval_episodes:=2', 'progress_period_s:=0.5',
+        f'auth_key_file:={key}')), ros_context.domain_id, name='trainer')
+    node = ros_context.node('flooder')
+    clients = [node.create_client(SetParametersAtomically, names.revert_service('/t'),
+                                  qos_profile=REVERT_SERVICE_QOS) for _ in range(10)]
+    wait_for(lambda: all(c.service_is_ready() for c in clients), 60, 'revert service',
+             proc=trainer)
+    wait_for(lambda: 'checkpoint 0 at step' in trainer.output(), 60, 'a first checkpoint',
+             proc=trainer)
+    steps_before = trainer.output().count('steps/s')
+    flood = [clients[i % 10].call_async(revert_request_to_srv(RevertRequest(10 ** 6 + i,
+                                                                           reason='x' * 4000)))
+             for i in range(300)]
+    signed = clients[0].call_async(revert_request_to_srv(
+        RevertRequest(0, trigger_id=1), key=key.read_bytes().strip(), namespace='/t'))
+    wait_for(lambda: all(f.done() for f in flood) and signed.done(), 60, 'every answer',
+             proc=trainer)
+    assert all('not signed' in revert_result_from_srv(f.result()).reason for f in flood)
+    answer = revert_result_from_srv(signed.result())
+    assert answer.successful, answer.reason
+    # Training went on through the flood, and the log stayed short (reasons are clipped,
+    # refusals throttled).
+    wait_for(lambda: trainer.output().count('steps/s') > steps_before + 2, 30, 'progress',
+             proc=trainer)
+    assert 'x' * 201 not in trainer.output() and len(trainer.output()) < 200_000

@@ -125,7 +125,7 @@ class Writer:
         self._closing = False
         self._idle = False
         #: Seconds the thread waits after waking, to gather a burst into one batch.
-        self.linger_s = 0.002
+        self.linger_s = 0.01
         self._thread = None
         if threaded:
             self._thread = threading.Thread(target=self._run, name='ctrlz-writer', daemon=True)

@@ -105,6 +105,7 @@ class Supervision(Reverting):
         self.plan: Optional[RevertPlan] = None
         self._seq = 0
         self._journal_lines = 0
+        self._journal_path = None
         #: Wall time of the last persisted change (loaded), to find the newest run.
         self.state_updated = 0.0
         if store is not None:
@@ -171,8 +172,10 @@ class Supervision(Reverting):
             return 0
         self._seq += 1
         self._journal_lines += 1
-        directory = self.store.namespace_dir(self.namespace)
-        ticket = self.writer.append(directory / JOURNAL,
+        if self._journal_path is None:  # computed once: this runs per message
+            self._journal_path = self.store.namespace_dir(self.namespace) / JOURNAL
+        directory = self._journal_path.parent
+        ticket = self.writer.append(self._journal_path,
                                     encode_line(self._seq, self.state(), record_json, delete))
         if self._journal_lines > 2 * len(self.history) + 1000:
             ticket = self._compact(directory)

@@ -173,6 +173,12 @@ class SupervisorNode(Node):
             raise ValueError('invalid parameters: ' + '; '.join(problems))
 
     def _on_set_parameters(self, params) -> SetParametersResult:
+        try:
+            return self._set_parameters(params)
+        except Exception as exc:  # noqa: BLE001: a parameter request must not stop the node
+            return SetParametersResult(successful=False, reason=f'refused: {clip(exc)}')
+
+    def _set_parameters(self, params) -> SetParametersResult:
         locked = self._param('lock_safety_parameters')
         for param in params:
             if param.name in READ_ONLY or (locked and param.name in SAFETY):
