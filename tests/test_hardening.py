@@ -84,11 +84,15 @@ def test_killer_2_unserialisable_evaluation_changes_nothing_stored(tmp_path):
 
 
 def test_killer_3_mean_test_on_huge_values_twice_does_not_crash():
+    # Before: the first was accepted (mean NaN), the second raised "argmax of an empty sequence".
+    with pytest.raises(ContractError, match='beyond the bound'):
+        Evaluation(0, (1.7e308, -1.7e308))
     s = Supervision('/r', test='mean')
+    for cid in (0, 1):
+        with pytest.raises(Dropped, match='beyond the bound'):
+            s.on_evaluation(_unchecked(cid, [1.7e308, -1.7e308]))
     s.on_evaluation(ev(0, 1e149))
-    s.on_evaluation(ev(1, 1e149))  # equal means: rho 0.5, no empty argmax
-    with pytest.raises(Dropped):
-        s.on_evaluation(_unchecked(2, [1.7e308] * 3))
+    s.on_evaluation(ev(1, 1e149))  # equal means at the bound: rho 0.5, no empty argmax
     assert s.history.ids() == [0, 1]
 
 
