@@ -82,6 +82,12 @@ class StandInTrainer:
             Evaluation(checkpoint_id, tuple(returns), run_id=self.run_id), key=self.key,
             namespace=self.namespace))
 
+    def reevaluate(self, checkpoint_id: int, returns, n: int):
+        """Publish the n-th re-evaluation of a checkpoint (as a trainer does after a revert)."""
+        self.evaluation_pub.publish(evaluation_to_msg(
+            Evaluation(checkpoint_id, tuple(returns), reevaluation=n, run_id=self.run_id),
+            key=self.key, namespace=self.namespace))
+
 
 class DiagnosticsListener:
     """Keeps the latest ctrlz status of every trainer seen on /diagnostics."""

@@ -118,7 +118,8 @@ def test_grid_runs_complete_with_their_files(grid_run):
             assert 1 <= done['evaluations_judged'] <= done['evaluations_published']
             assert 'evaluated' in (run_dir / 'supervisor.log').read_text()
             # the store keeps the evaluations; the checkpoint blobs are pruned once done
-            assert list((run_dir / 'supervisor').glob('*/evaluations/*.json'))
+            # The history journal of the trainer's run (one JSON line per change).
+            assert list((run_dir / 'supervisor').glob('*/runs/*/journal.jsonl'))
             assert not list((run_dir / 'supervisor').glob('*/checkpoints/*'))
         else:
             assert not (run_dir / 'supervisor.log').exists()
@@ -260,7 +261,28 @@ def test_grid_validation(tmp_path):
                 {'supervisor': {'threshold': 0.2}}):
         with pytest.raises(runner.GridError):
             load(**bad)
-    for name in ('threshold', 'high_lr', 'randomized'):  # the shipped grids are valid
+    # a labelled variant gets its own trainer and supervisor parameters
+    _, runs = load(variants=['baseline', 'ctrlz-mann_whitney:paper@0.05'],
+                   per_variant={'ctrlz-mann_whitney:paper@0.05': {
+                       'trainer': {'eval_actions': 'deterministic'},
+                       'supervisor': {'history': 'best_k', 'k': 3}}})
+    paper = [r for r in runs if r.variant.supervised][0]
+    assert paper.trainer['eval_actions'] == 'deterministic' and paper.variant.threshold == 0.05
+    assert paper.supervisor == {'history': 'best_k', 'k': 3, 'test': 'mann_whitney',
+                                'threshold': 0.05}
+    assert 'eval_actions' not in [r for r in runs if not r.variant.supervised][0].trainer
+    assert paper.variant.family == 'ctrlz-mann_whitney:paper'
+    for bad in ({'per_variant': {'ctrlz-mean': {}}},                       # not in the grid
+                {'variants': ['ctrlz-mean:x'], 'per_variant': {'ctrlz-mean:x': {'seed': 1}}},
+                {'variants': ['ctrlz-mean:x'],
+                 'per_variant': {'ctrlz-mean:x': {'trainer': {'seed': 1}}}},  # runner's key
+                {'variants': ['ctrlz-mean:x'],
+                 'per_variant': {'ctrlz-mean:x': {'trainer': {'eval_actions': 'nope'}}}},
+                {'variants': ['ctrlz-mean:bad label']}):
+        with pytest.raises(runner.GridError):
+            load(**bad)
+    for name in ('threshold', 'high_lr', 'randomized', 'ablation', 'before/threshold',
+                 'before/high_lr', 'before/randomized'):  # the shipped grids are valid
         _, runs = runner.load_grid(REPO / 'experiments' / 'grids' / f'{name}.json')
         assert runs
 
