@@ -256,7 +256,7 @@ def test_reevaluation_label_round_trips_and_bad_ones_are_refused():
     assert evaluation_from_msg(msg) == Evaluation(4, (1.0, 2.0), reevaluation=3)
     plain = evaluation_to_msg(Evaluation(4, (1.0, 2.0)))
     assert len(plain.layout.dim) == 1 and evaluation_from_msg(plain).reevaluation == 0
-    for label in ('reevaluation/0', 'reevaluation/-1', 'reevaluation/x', 'run/abc', ''):
+    for label in ('reevaluation/0', 'reevaluation/-1', 'reevaluation/x', 'color/abc', ''):
         msg.layout.dim[1].label = label
         with pytest.raises(ContractError):
             evaluation_from_msg(msg)

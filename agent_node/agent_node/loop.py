@@ -292,9 +292,10 @@ class TrainingLoop:
         Schedule a revert to a local checkpoint (thread-safe, never blocks on training).
 
         Idempotent: a repeat of a request already accepted (a trigger at or below the last
-        accepted one, the checkpoint already scheduled, or the checkpoint restored with no
-        checkpoint frozen since) succeeds and changes nothing, so a supervisor that replays
-        its request after an outage causes at most one revert.
+        accepted one, the checkpoint already scheduled, or, for a request with a trigger, the
+        checkpoint restored with no checkpoint frozen since) succeeds and changes nothing, so a
+        supervisor that replays its request after an outage causes at most one revert. A manual
+        request (no trigger) for the checkpoint just restored restores it again.
 
         :param checkpoint_id: The checkpoint to restore.
         :param sha256: Its content hash (``CheckpointMeta.sha256``), checked when not empty.
@@ -321,8 +322,8 @@ class TrainingLoop:
             if self._pending is not None and self._pending.checkpoint_id == checkpoint_id:
                 self._last_trigger = max(self._last_trigger, trigger_id)
                 return True, f'revert to checkpoint {checkpoint_id} already scheduled'
-            if self._pending is None and self._restored == (checkpoint_id,
-                                                            self.next_checkpoint_id):
+            if trigger_id >= 0 and self._pending is None and self._restored == (
+                    checkpoint_id, self.next_checkpoint_id):
                 self._last_trigger = max(self._last_trigger, trigger_id)
                 return True, (f'checkpoint {checkpoint_id} already restored and nothing frozen '
                               'since: nothing changed')
