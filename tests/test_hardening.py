@@ -4,9 +4,7 @@ import json
 import struct
 
 from ctrlz_msgs_py.auth import AuthError, load_key
-from ctrlz_msgs_py.codec import (
-    CheckpointError, CheckpointMeta, decode_checkpoint, encode_checkpoint, json_depth,
-)
+from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint, json_depth
 from ctrlz_msgs_py.convert import (
     checkpoint_from_msg, checkpoint_to_msg, evaluation_from_msg, evaluation_to_msg,
     revert_request_from_srv, revert_request_to_srv,
@@ -14,7 +12,6 @@ from ctrlz_msgs_py.convert import (
 from ctrlz_msgs_py.records import (
     clip, ContractError, Evaluation, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, RevertRequest,
 )
-import numpy as np
 import pytest
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 

@@ -8,7 +8,6 @@ import threading
 import time
 
 from ctrlz_msgs_py.convert import checkpoint_label
-from ctrlz_msgs_py.records import Evaluation
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
@@ -16,7 +15,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt8MultiArray
 
 from conftest import wait_for
 from standin import DiagnosticsListener, StandInTrainer, tiny_checkpoint
-from test_supervisor_ros import feed, IMPROVING, start, until_status, weights
+from test_supervisor_ros import feed, IMPROVING, start, until_status
 
 pytestmark = pytest.mark.ros
 

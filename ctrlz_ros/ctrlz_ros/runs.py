@@ -13,7 +13,7 @@ Pure: no rclpy, no torch.
 """
 
 import collections
-from typing import Callable, Dict, Optional
+from typing import Callable, Optional
 
 from .store import HistoryStore
 from .supervision import Supervision
