@@ -105,11 +105,12 @@ def wait(predicate, timeout):
     return False
 
 
-def supervisor_phase(spin, domain, ns, count, rate, work):
+def supervisor_phase(spin, domain, ns, count, rate, work, history=()):
     store = tempfile.mkdtemp(prefix='ctrlz-bench-store-', dir=work)
+    extra = [x for p in history for x in ('-p', p)]
     sup = start([exe('ctrlz_ros', 'supervisor'), '--ros-args', '-p', f'trainers:=["{ns}"]',
                  '-p', f'store_dir:={store}', '-p', 'diagnostics_period_s:=0.2',
-                 '-p', 'threshold:=0.0', '--log-level', 'warn'], domain,
+                 '-p', 'threshold:=0.0', *extra, '--log-level', 'warn'], domain,
                 Path(work) / f'supervisor{ns.replace("/", "-")}.log')
     pub = spin.node.create_publisher(Float64MultiArray, names.evaluation_topic(ns),
                                      EVALUATION_QOS)
@@ -215,12 +216,19 @@ def main():
               f'{burst["dropped"]}; settled in {burst["elapsed_s"]:.2f} s (diagnostics every '
               f'0.2 s) -> {burst["processed"] / burst["elapsed_s"]:.0f} evaluations/s')
         count = int(args.rate * args.seconds)
-        sustained = supervisor_phase(spin, args.domain, '/sustained', count, args.rate, work)
-        print(f'sustained: {count} evaluations at {args.rate:.0f}/s (published in '
-              f'{sustained["published_s"]:.2f} s); processed {sustained["processed"]}, missed '
-              f'{sustained["missed"]}; all processed and durable after '
-              f'{sustained["elapsed_s"]:.2f} s -> '
-              f'{sustained["processed"] / sustained["elapsed_s"]:.0f} evaluations/s with a store')
+        # history=all: the test runs against every earlier checkpoint, so its cost grows with
+        # the history; best_k (k=10) keeps it constant and measures the ingest and store path.
+        for label, history in (('history=all', ()), ('history=best_k k=10',
+                                                    ('history:=best_k', 'k:=10'))):
+            ns = '/sustained_' + ('all' if not history else 'best_k')
+            sustained = supervisor_phase(spin, args.domain, ns, count, args.rate, work,
+                                         history)
+            print(f'sustained ({label}): {count} evaluations at {args.rate:.0f}/s (published in '
+                  f'{sustained["published_s"]:.2f} s); processed {sustained["processed"]}, '
+                  f'missed {sustained["missed"]}; all processed and durable after '
+                  f'{sustained["elapsed_s"]:.2f} s -> '
+                  f'{sustained["processed"] / sustained["elapsed_s"]:.0f} evaluations/s with a '
+                  'store')
         if not args.skip_flood:
             flood = flood_phase(spin, args.domain, work, args.requests, args.clients)
             print(f'revert flood: {flood["answered"]}/{flood["requests"]} concurrent requests '

@@ -135,7 +135,7 @@ class Writer:
 
     def append(self, path: Path, line: bytes) -> int:
         """Queue a line appended to ``path``; :return: its ticket."""
-        return self._submit(('append', Path(path), line))
+        return self._submit(('append', path, line))
 
     def put(self, path: Path, data) -> int:
         """Queue an atomic replace of ``path`` with ``data``; :return: its ticket."""

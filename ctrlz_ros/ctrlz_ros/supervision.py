@@ -106,6 +106,8 @@ class Supervision(Reverting):
         self._seq = 0
         self._journal_lines = 0
         self._journal_path = None
+        #: Ids whose evaluation is a file of the per-file layout (stores of earlier versions).
+        self._legacy_files = set()
         #: Wall time of the last persisted change (loaded), to find the newest run.
         self.state_updated = 0.0
         if store is not None:
@@ -125,6 +127,7 @@ class Supervision(Reverting):
         for problem in problems + more:
             self._log.warning(f'{self.namespace or "/"}: store: {problem}')
         merged = {r.checkpoint_id: r for r in records}
+        self._legacy_files = set(merged)
         merged.update(journaled)
         if journal_state is not None:
             state = journal_state
@@ -174,11 +177,10 @@ class Supervision(Reverting):
         self._journal_lines += 1
         if self._journal_path is None:  # computed once: this runs per message
             self._journal_path = self.store.namespace_dir(self.namespace) / JOURNAL
-        directory = self._journal_path.parent
         ticket = self.writer.append(self._journal_path,
                                     encode_line(self._seq, self.state(), record_json, delete))
         if self._journal_lines > 2 * len(self.history) + 1000:
-            ticket = self._compact(directory)
+            ticket = self._compact(self._journal_path.parent)
         return ticket
 
     def _compact(self, directory) -> int:
@@ -199,7 +201,8 @@ class Supervision(Reverting):
 
     def _forget(self, checkpoint_id: int):
         self._forget_weights(checkpoint_id)
-        if self.store is not None:  # files of the per-file layout, if any
+        if checkpoint_id in self._legacy_files:  # a file of the per-file layout
+            self._legacy_files.discard(checkpoint_id)
             self.writer.delete(self.store.evaluation_path(self.namespace, checkpoint_id))
 
     # -- inputs -----------------------------------------------------------------------------
