@@ -15,7 +15,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt8MultiArray
 
 from conftest import wait_for
 from standin import DiagnosticsListener, StandInTrainer, tiny_checkpoint
-from test_supervisor_ros import feed, IMPROVING, start, until_status
+from test_supervisor_ros import feed, IMPROVING, start, until_status, weights
 
 pytestmark = pytest.mark.ros
 
@@ -189,6 +189,15 @@ def test_counters_equal_the_trainers_after_random_sigkills(processes, ros_contex
     assert not list((tmp_path / 'store').rglob('*.tmp'))
 
 
+def wait_for_quietly(predicate, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
 def rss_mb(pid: int) -> float:
     with open(f'/proc/{pid}/status') as stream:
         for line in stream:
@@ -200,24 +209,36 @@ def rss_mb(pid: int) -> float:
 def test_memory_stays_bounded_with_300_checkpoints_of_2mb(processes, ros_context):
     bound = 128 * 1024 * 1024
     sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]',
-                f'max_weights_bytes:={bound}')
+                f'max_weights_bytes:={bound}', 'diagnostics_period_s:=0.1')
     node = ros_context.node('standin')
     trainer = StandInTrainer(node, '/r1')
     diag = DiagnosticsListener(node)
     wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
     start_rss, peak = rss_mb(sup.proc.pid), 0.0
-    for cid in range(300):
-        blob = tiny_checkpoint(cid, size=512 * 1024)  # 2 MB of float32
-        trainer.checkpoint_pub.publish(raw_checkpoint(cid, blob))
-        trainer.evaluation_pub.publish(raw_evaluation(cid, [float(cid)] * 5))
-        time.sleep(0.02)
+
+    def taken():
+        s = diag.get('/r1')
+        return 0 if s is None else weights(s) + int(dict(s.extra)['weights_evicted'])
+    # 300 checkpoints of 2 MB must reach the supervisor. A loaded machine's DDS loses some
+    # large samples (the topic keeps 4; a resend of a sample under repair only replaces it),
+    # so publish new ones, about one per arrival, until 300 have arrived.
+    published = 0
+    while taken() < 300 and published < 900:
+        before = taken()
+        trainer.checkpoint_pub.publish(raw_checkpoint(
+            published, tiny_checkpoint(published, size=512 * 1024)))  # 2 MB of float32
+        trainer.evaluation_pub.publish(raw_evaluation(published, [float(published)] * 5))
+        published += 1
+        wait_for_quietly(lambda: taken() > before, 1.0)
         peak = max(peak, rss_mb(sup.proc.pid))
-    status = until_status(diag, '/r1', lambda s: s.evaluations == 300, sup, timeout=60)
+    assert sup.alive() and taken() >= 300, f'{taken()} of {published} checkpoints arrived'
+    status = until_status(diag, '/r1', lambda s: s.evaluations == published, sup, timeout=60)
     peak = max(peak, rss_mb(sup.proc.pid))
     extra = dict(status.extra)
     print(f'RSS {start_rss:.0f} MB at start, {peak:.0f} MB peak; bound {bound >> 20} MB; '
-          f'weights {extra["weights_bytes"]} bytes, {extra["weights_evicted"]} evicted')
-    assert int(extra['weights_bytes']) <= bound
+          f'{taken()} checkpoints of 2 MB taken ({published} published); weights '
+          f'{extra["weights_bytes"]} bytes, {extra["weights_evicted"]} evicted')
+    assert int(extra['weights_bytes']) <= bound and int(extra['weights_evicted']) > 200
     assert peak < bound / 2 ** 20 + 100
 
 
