@@ -8,7 +8,7 @@ PACKAGES := ctrlz_msgs_py ctrlz_ros agent_node
 PYTEST_ARGS ?=
 DEMO_ARGS ?=
 
-.PHONY: venv install test test-fast bench bench-deps demo supervisor clean
+.PHONY: venv sb3-deps install lint test test-fast bench bench-deps demo supervisor clean
 
 $(STAMP): requirements.txt constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -17,15 +17,28 @@ $(STAMP): requirements.txt constraints.txt
 
 venv: $(STAMP)
 
+# The optional Stable-Baselines3 extra (ctrlz_msgs_py.sb3): the tests use it, so `make test`
+# installs it; the runtime does not need it.
+SB3_STAMP := $(VENV)/.ctrlz-sb3
+$(SB3_STAMP): requirements-sb3.txt $(STAMP)
+	$(PY) -m pip install --quiet -r requirements-sb3.txt -c constraints.txt
+	touch $@
+
+sb3-deps: $(SB3_STAMP)
+
 # The three ament_python packages, installed (not editable) so that data_files lay out
 # the ament index and lib/<pkg>/<exe> under the venv prefix, exactly as colcon would.
 install: $(STAMP)
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation --force-reinstall $(addprefix ./,$(PACKAGES))
 
-test: install
+# ruff (pinned) with the rules in ruff.toml; it runs before the tests.
+lint: $(STAMP)
+	$(PY) -m ruff check .
+
+test: install lint sb3-deps
 	bash scripts/with_env.sh $(PY) -m pytest $(PYTEST_ARGS)
 
-test-fast: install
+test-fast: install lint
 	bash scripts/with_env.sh $(PY) -m pytest -m "not ros" $(PYTEST_ARGS)
 
 # Benchmarks print figures; they are not tests. bench-deps adds Stable-Baselines3 for the
@@ -35,12 +48,12 @@ bench-deps: install
 
 bench: bench-deps
 	bash scripts/with_env.sh $(PY) benchmarks/bench_decision.py
-	bash scripts/with_env.sh $(PY) benchmarks/bench_transport.py
+	bash scripts/with_env.sh $(PY) -m benchmarks.bench_transport
 	bash scripts/with_env.sh $(PY) benchmarks/bench_trainer.py
-	bash scripts/with_env.sh $(PY) benchmarks/bench_overhead.py
+	bash scripts/with_env.sh $(PY) -m benchmarks.bench_overhead
 
 demo: install
-	bash scripts/with_env.sh $(PY) scripts/demo.py $(DEMO_ARGS)
+	bash scripts/with_env.sh $(PY) -m scripts.demo $(DEMO_ARGS)
 
 supervisor: install
 	bash scripts/with_env.sh $(VENV)/lib/ctrlz_ros/supervisor

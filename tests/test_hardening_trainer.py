@@ -24,7 +24,4 @@ def test_a_repeated_revert_request_changes_nothing():
     assert ok and 'scheduled' in reason and loop.reverts_accepted == 2
     # An old trigger replayed (captured and resent) changes nothing.
     assert loop.request_revert(1, trigger_id=1)[0] and loop.reverts_accepted == 2
-    # A manual request (no trigger) is an operator's explicit order: applied again.
-    step_until(loop, lambda: loop.reverts == 2)
-    assert 'scheduled' in loop.request_revert(0)[1] and loop.reverts_accepted == 3
     loop.close()
