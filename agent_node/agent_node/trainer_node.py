@@ -187,7 +187,7 @@ class TrainerNode(Node):
                 return revert_result_to_srv(RevertResult(False, clip(exc)), response)
             ok, reason = self.loop.request_revert(revert.checkpoint_id, revert.sha256,
                                                   revert.trigger_id)
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             self.get_logger().error(f'revert refused: {type(exc).__name__}: {clip(exc)}',
                                     throttle_duration_sec=1.0)
             return revert_result_to_srv(RevertResult(False, 'internal error'), response)

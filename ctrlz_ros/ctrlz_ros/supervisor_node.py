@@ -102,7 +102,7 @@ class SupervisorNode(Node):
     def _on_set_parameters(self, params) -> SetParametersResult:
         try:
             return self._set_parameters(params)
-        except Exception as exc:  # noqa: BLE001: a parameter request must not stop the node
+        except Exception as exc:  # a parameter request must not stop the node
             return SetParametersResult(successful=False, reason=f'refused: {clip(exc)}')
 
     def _set_parameters(self, params) -> SetParametersResult:
@@ -177,7 +177,7 @@ class SupervisorNode(Node):
         # logged, counted and dropped, and the node goes on for every other trainer.
         try:
             handler(ns, msg)
-        except Exception as exc:  # noqa: BLE001 (the whole point)
+        except Exception as exc:  # the whole point: nothing received stops the node
             supervision = self._trainers[ns].current
             supervision.drop(f'{what} dropped: unexpected {type(exc).__name__}: {clip(exc)}')
             self.get_logger().error(
@@ -249,7 +249,7 @@ class SupervisorNode(Node):
     def _drive_reverts(self):
         try:
             self._drive_reverts_unguarded()
-        except Exception as exc:  # noqa: BLE001: a timer must never take the node down
+        except Exception as exc:  # a timer must never take the node down
             self.get_logger().error(f'revert driver: {type(exc).__name__}: {clip(exc)}')
 
     def _drive_reverts_unguarded(self):
@@ -313,7 +313,7 @@ class SupervisorNode(Node):
                     + (f': {clip(result.reason)}' if result.reason else ''))
             else:
                 self._revert_failed(ns, supervision, f'trainer refused: {clip(result.reason)}')
-        except Exception as exc:  # noqa: BLE001: an odd response must not stop the node
+        except Exception as exc:  # an odd response must not stop the node
             self.get_logger().error(f'{ns or "/"}: revert response: {type(exc).__name__}: '
                                     f'{clip(exc)}')
 
@@ -338,7 +338,7 @@ class SupervisorNode(Node):
                     ('pending_writes', str(pending)), ('runs', str(len(runs)))))))
             msg.status = statuses
             self._diagnostics.publish(msg)
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             self.get_logger().error(f'diagnostics: {type(exc).__name__}: {clip(exc)}')
 
     def destroy_node(self):
