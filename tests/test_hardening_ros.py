@@ -271,11 +271,12 @@ def test_trainer_answers_a_flood_and_verifies_signatures(processes, ros_context,
     from ctrlz_msgs_py.qos import REVERT_SERVICE_QOS
     from ctrlz_msgs_py.records import RevertRequest
     from rcl_interfaces.srv import SetParametersAtomically
-    from test_trainer_ros import params, run_argv
+    from experiments.launch import node_argv
+    from test_trainer_ros import params
 
     key = tmp_path / 'key'
     key.write_bytes(b'another shared secret, 32 bytes.')
-    trainer = processes(run_argv('agent_node', 'trainer', '-r', '__ns:=/t', *params(
+    trainer = processes(node_argv('agent_node', 'trainer', '-r', '__ns:=/t', *params(
         'env:=InvertedPendulum-v5', 'algo:=reinforce', 'total_steps:=10000000',
         'train_episodes:=3', 'eval_episodes:=2', 'progress_period_s:=0.5',
         f'auth_key_file:={key}')), ros_context.domain_id, name='trainer')
