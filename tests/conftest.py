@@ -17,6 +17,9 @@ import pytest
 
 from experiments.launch import node_env, NodeProcess  # tests import NodeProcess from here too
 
+# The conformance kit's fixtures (ctrlz_probe, ctrlz_domain_id), as its users load them.
+pytest_plugins = ['ctrlz_msgs_py.testing']
+
 # Never multicast off this machine, whatever the caller's shell says.
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 # The venv is the ament prefix of our packages (pip lays out share/ament_index there).

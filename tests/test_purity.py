@@ -18,12 +18,14 @@ REPO = Path(__file__).resolve().parents[1]
 #: package -> (its pure modules, the packages none of them may import)
 PURE = {
     'ctrlz_msgs_py': (('ctrlz_msgs_py', 'ctrlz_msgs_py.names', 'ctrlz_msgs_py.records',
-                       'ctrlz_msgs_py.codec', 'ctrlz_msgs_py.convert', 'ctrlz_msgs_py.auth'),
-                      # not qos: rclpy's
+                       'ctrlz_msgs_py.codec', 'ctrlz_msgs_py.convert', 'ctrlz_msgs_py.auth',
+                       'ctrlz_msgs_py.launch_support'),  # not qos: rclpy's
                       ('rclpy', 'torch')),
     'ctrlz_ros': (('ctrlz_ros.statistics', 'ctrlz_ros.decision', 'ctrlz_ros.history',
                    'ctrlz_ros.store', 'ctrlz_ros.supervision', 'ctrlz_ros.journal',
-                   'ctrlz_ros.reverting', 'ctrlz_ros.runs'),
+                   'ctrlz_ros.reverting', 'ctrlz_ros.runs',
+                   # the store-reading subcommands work without a ROS graph
+                   'ctrlz_ros.cli.history', 'ctrlz_ros.cli.export'),
                   ('rclpy', 'torch')),
     'agent_node': (('agent_node.config', 'agent_node.perturb', 'agent_node.networks',
                     'agent_node.buffer', 'agent_node.checkpointing', 'agent_node.td3',

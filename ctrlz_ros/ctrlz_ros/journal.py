@@ -246,3 +246,33 @@ class Writer:
     def _fail(self, path, exc):
         self.errors += 1
         self._log.error(f'store: cannot write {path}: {clip(exc)}')
+
+
+def load_scope(store, namespace: str):
+    """
+    Read one history scope as the supervisor does: the per-file layout of earlier versions,
+    then the journal over it (for tools that read a store, e.g. ``ctrlz history``).
+
+    :param store: A :class:`~.store.HistoryStore`, scoped to the run (``for_run``).
+    :return: ``(records, ids_with_weights, problems, state)``: records in id order.
+    """
+    records, with_weights, problems = store.load(namespace)
+    state = store.load_state(namespace)
+    journaled, journal_state, _, more, _ = load_journal(store.namespace_dir(namespace))
+    merged = {r.checkpoint_id: r for r in records}
+    merged.update(journaled)
+    if journal_state is not None:
+        state = journal_state
+    return ([merged[c] for c in sorted(merged)], set(with_weights), problems + more, state)
+
+
+def latest_run(store, namespace: str) -> str:
+    """:return: The run of a namespace whose journal changed last ('' for the untagged one)."""
+    best, best_time = '', -1.0
+    for run_id in [''] + store.runs(namespace):
+        scoped = store.for_run(run_id)
+        _, state, _, _, lines = load_journal(scoped.namespace_dir(namespace))
+        updated = state.get('updated', 0.0) if state else (0.0 if run_id == '' else -1.0)
+        if isinstance(updated, (int, float)) and updated > best_time and (lines or run_id == ''):
+            best, best_time = run_id, float(updated)
+    return best
