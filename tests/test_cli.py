@@ -212,7 +212,8 @@ def test_history_and_export_read_the_supervisors_store(processes, ros_context, t
     domain = ros_context.domain_id
     sup = start(processes, domain, 'trainers:=["/h1"]', 'threshold:=0.0', f'store_dir:={store}')
     node = ros_context.node('cli_store')
-    trainer = StandInTrainer(node, '/h1')
+    # One run id for its evaluations and checkpoints, as a trainer has.
+    trainer = StandInTrainer(node, '/h1', run_id='cli-run')
     diag = DiagnosticsListener(node)
     wait_for(trainer.subscribed, 30, 'the supervisor subscribed', proc=sup)
     published = {}
@@ -280,7 +281,8 @@ def test_record_writes_mcap_that_decodes_to_what_was_published(processes, ros_co
     evaluations = [(0, GOOD), (1, [7.0, 8.0])]
     for cid, returns in evaluations:
         feed(trainer, diag, sup, cid, returns)
-    sent = [evaluation_to_msg(Evaluation(cid, tuple(r))) for cid, r in evaluations]
+    sent = [evaluation_to_msg(Evaluation(cid, tuple(r), run_id=trainer.run_id))
+            for cid, r in evaluations]
     wait_for(lambda: (s := diag.get('/m1')) is not None and s.evaluations == 2, 30, 'diagnostics')
     time.sleep(1.0)  # a few more /diagnostics messages
     assert rec.stop(signal.SIGINT) == 0, rec.output()

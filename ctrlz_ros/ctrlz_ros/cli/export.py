@@ -37,7 +37,7 @@ def run(args) -> int:
     from safetensors.numpy import save_file
 
     ns = names.normalize_namespace(args.namespace)
-    store = scope(open_store(args.store), ns, getattr(args, 'run', None))
+    store = scope(open_store(args.store), ns, args.run_id)
     path = store.checkpoint_path(ns, args.checkpoint_id)
     if not path.is_file():
         raise CliError(f'no stored weights for checkpoint {args.checkpoint_id} of {ns or "/"} '
@@ -70,7 +70,7 @@ def add_parser(sub):
     p = sub.add_parser('export', help="write a stored checkpoint's actor as safetensors",
                        description=__doc__.split('\n\n', 1)[1])
     p.add_argument('--store', required=True, metavar='DIR', help="the supervisor's store_dir")
-    p.add_argument('--run', default=None, metavar='RUN_ID',
+    p.add_argument('--run', dest='run_id', default=None, metavar='RUN_ID',
                    help='the trainer run (default: the one that changed last)')
     p.add_argument('namespace', metavar='NS', help='trainer namespace, e.g. /robot1')
     p.add_argument('checkpoint_id', metavar='ID', type=int, help='checkpoint id')

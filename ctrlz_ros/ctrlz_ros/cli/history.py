@@ -60,7 +60,7 @@ def render(records, with_weights, state=None) -> str:
 
 def run(args) -> int:
     store = open_store(args.store)
-    records, with_weights, problems, state = load(store, args.namespace, args.run)
+    records, with_weights, problems, state = load(store, args.namespace, args.run_id)
     print(render(records, with_weights, state))
     for problem in problems:
         print(f'warning: {problem}')
@@ -74,6 +74,6 @@ def add_parser(sub):
                        'step, whether the weights are stored. Needs no ROS graph.')
     p.add_argument('namespace', metavar='NS', help='trainer namespace, e.g. /robot1')
     p.add_argument('--store', required=True, metavar='DIR', help="the supervisor's store_dir")
-    p.add_argument('--run', default=None, metavar='RUN_ID',
+    p.add_argument('--run', dest='run_id', default=None, metavar='RUN_ID',
                    help='the trainer run (default: the one that changed last)')
     p.set_defaults(run=run)
