@@ -36,5 +36,6 @@
     max_local_checkpoints: 100
     output_dir: ''
     run_id: ''
+    auth_key_file: ''
     progress_period_s: 5.0
     torch_threads: 1

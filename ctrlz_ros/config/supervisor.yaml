@@ -19,4 +19,9 @@
     revert_timeout_s: 5.0
     max_checkpoint_bytes: 268435456
     max_returns: 100000
-    stale_after_s: 0.0
+    stale_after_s: -1.0
+    auth_key_file: ''
+    lock_safety_parameters: false
+    max_id_step: 1000
+    max_weights_bytes: 1073741824
+    max_runs: 4
