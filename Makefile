@@ -50,6 +50,9 @@ bench: bench-deps
 	bash scripts/with_env.sh $(PY) benchmarks/bench_decision.py
 	bash scripts/with_env.sh $(PY) -m benchmarks.bench_transport
 	bash scripts/with_env.sh $(PY) benchmarks/bench_trainer.py
+	bash scripts/with_env.sh $(PY) benchmarks/bench_update.py
+	bash scripts/with_env.sh $(PY) benchmarks/bench_reinforce.py
+	bash scripts/with_env.sh $(PY) benchmarks/bench_gpu.py
 	bash scripts/with_env.sh $(PY) -m benchmarks.bench_overhead
 
 # colcon in a venv of its own, for tests/test_packaging.py's colcon build (skipped without it).
