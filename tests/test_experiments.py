@@ -123,7 +123,8 @@ def test_grid_runs_complete_with_their_files(grid_run):
             assert 1 <= done['evaluations_judged'] <= done['evaluations_published']
             assert 'evaluated' in (run_dir / 'supervisor.log').read_text()
             # the store keeps the evaluations; the checkpoint blobs are pruned once done
-            assert list((run_dir / 'supervisor').glob('*/evaluations/*.json'))
+            # The history journal of the trainer's run (one JSON line per change).
+            assert list((run_dir / 'supervisor').glob('*/runs/*/journal.jsonl'))
             assert not list((run_dir / 'supervisor').glob('*/checkpoints/*'))
         else:
             assert not (run_dir / 'supervisor.log').exists()

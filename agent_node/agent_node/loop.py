@@ -282,16 +282,24 @@ class TrainingLoop:
 
     # --- reverts -------------------------------------------------------------------------
 
-    def request_revert(self, checkpoint_id: int, sha256: str = '') -> Tuple[bool, str]:
+    def request_revert(self, checkpoint_id: int, sha256: str = '',
+                       trigger_id: int = -1) -> Tuple[bool, str]:
         """
         Schedule a revert to a local checkpoint (thread-safe, never blocks on training).
 
         :param checkpoint_id: The checkpoint to restore.
         :param sha256: Its content hash (``CheckpointMeta.sha256``), checked when not empty.
+        :param trigger_id: The checkpoint whose evaluation led to the request (-1: manual); a
+            repeat of an accepted trigger changes nothing (see ``RevertTargets.request``).
         :return: ``(accepted, reason)``; accepted means scheduled for the next episode
             boundary followed by a training episode, not yet applied.
         """
-        return self.checkpoints.request(checkpoint_id, sha256)
+        return self.checkpoints.request(checkpoint_id, sha256, trigger_id=trigger_id)
+
+    @property
+    def reverts_accepted(self) -> int:
+        """Distinct revert requests accepted (repeats not counted)."""
+        return self.checkpoints.accepted
 
     @property
     def pending_revert(self) -> Optional[int]:

@@ -141,7 +141,8 @@ class TrainerLink:
         """
         returns = tuple(float(r) for r in returns)
         checkpoint_id = self.next_checkpoint_id
-        evaluation = Evaluation(checkpoint_id, returns)  # validates before anything is kept
+        # Validates before anything is kept; the run tag scopes the supervisor's history.
+        evaluation = Evaluation(checkpoint_id, returns, run_id=self.run_id)
         mean = float(np.mean(returns))
         meta = CheckpointMeta(checkpoint_id, self.run_id, int(env_step), self.algorithm, extra={
             **dict(extra or {}), 'eval_returns': json.dumps(list(returns)),
@@ -161,7 +162,8 @@ class TrainerLink:
         Publish a checkpoint the trainer encoded and keeps itself (in the shared
         :attr:`targets`), then its evaluation: for trainers with their own metadata and ids.
         """
-        evaluation = Evaluation(checkpoint_id, tuple(float(r) for r in returns))
+        evaluation = Evaluation(checkpoint_id, tuple(float(r) for r in returns),
+                                run_id=self.run_id)
         self.checkpoint_id = checkpoint_id
         self.next_checkpoint_id = max(self.next_checkpoint_id, checkpoint_id + 1)
         self._checkpoint_pub.publish(checkpoint_to_msg(checkpoint_id, blob))
@@ -176,7 +178,8 @@ class TrainerLink:
         """
         n = self._reevaluations.get(checkpoint_id, 0) + 1
         self._evaluation_pub.publish(evaluation_to_msg(
-            Evaluation(checkpoint_id, tuple(float(r) for r in returns), reevaluation=n)))
+            Evaluation(checkpoint_id, tuple(float(r) for r in returns), reevaluation=n,
+                       run_id=self.run_id)))
         self._reevaluations[checkpoint_id] = n
         return n
 
@@ -218,13 +221,13 @@ class TrainerLink:
                           f'(state sha256 {restored[:16]} verified)')
 
     def request_revert(self, checkpoint_id: int, sha256: str = '',
-                       reason: str = '') -> Tuple[bool, str]:
+                       reason: str = '', trigger_id: int = -1) -> Tuple[bool, str]:
         """
         Schedule a revert to a local checkpoint (what the service does; thread-safe).
 
         :return: ``(accepted, reason)``; accepted means scheduled (or already done).
         """
-        return self.targets.request(checkpoint_id, sha256, reason)
+        return self.targets.request(checkpoint_id, sha256, reason, trigger_id)
 
     def _on_revert(self, request, response):
         try:
@@ -233,7 +236,7 @@ class TrainerLink:
             self._log.warning(f'revert refused: {str(exc)[:_MAX_ECHO]}')
             return revert_result_to_srv(RevertResult(False, str(exc)[:_MAX_ECHO]), response)
         ok, why = self.request_revert(revert.checkpoint_id, revert.sha256,
-                                      revert.reason[:_MAX_ECHO])
+                                      revert.reason[:_MAX_ECHO], revert.trigger_id)
         line = (f'revert to checkpoint {revert.checkpoint_id}: {why}'
                 + (f' (requested because: {revert.reason[:_MAX_ECHO]})' if revert.reason else ''))
         # One call site per severity: rclpy refuses ("Logger severity cannot be changed between

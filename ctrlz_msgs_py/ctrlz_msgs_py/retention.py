@@ -90,9 +90,10 @@ class RevertTargets:
 
     Rules: an unknown id or a wrong sha256 is refused with a reason; a new request replaces a
     scheduled one; a repeated request for the checkpoint already scheduled, or for the one just
-    restored with nothing newer kept since, succeeds and changes nothing (idempotent), so a
-    supervisor retrying after an outage causes at most one revert; after :meth:`close` every
-    request is refused.
+    restored with nothing newer kept since, or one whose ``trigger_id`` (the checkpoint whose
+    evaluation led to it) is at or below the last accepted one, succeeds and changes nothing
+    (idempotent), so a supervisor retrying after an outage causes at most one revert and a
+    captured request replayed later none; after :meth:`close` every request is refused.
 
     :param max_count: Local checkpoints kept (see :class:`LocalCheckpoints`).
     """
@@ -103,6 +104,9 @@ class RevertTargets:
         self._pending: Optional[Tuple[LocalCheckpoint, str]] = None
         self._restored: Optional[int] = None
         self._closed = False
+        self._last_trigger = -1
+        #: Distinct requests accepted (scheduled); repeats are not counted.
+        self.accepted = 0
 
     def add(self, entry: LocalCheckpoint) -> List[int]:
         """Keep a new checkpoint. :return: The ids evicted to stay within the bound."""
@@ -117,7 +121,8 @@ class RevertTargets:
     def __len__(self) -> int:
         return len(self.checkpoints)
 
-    def request(self, checkpoint_id, sha256: str = '', reason: str = '') -> Tuple[bool, str]:
+    def request(self, checkpoint_id, sha256: str = '', reason: str = '',
+                trigger_id: int = -1) -> Tuple[bool, str]:
         """
         Schedule a revert (never blocks on training).
 
@@ -136,11 +141,16 @@ class RevertTargets:
             if sha256 and sha256 != entry.sha256:
                 return False, (f'checkpoint {checkpoint_id} sha256 mismatch: asked for '
                                f'{sha256[:12]}..., local is {entry.sha256[:12]}...')
+            if 0 <= trigger_id <= self._last_trigger:
+                return True, (f'the revert for evaluation {self._last_trigger} was already '
+                              f'handled (this request is for {trigger_id}): nothing changed')
+            self._last_trigger = max(self._last_trigger, trigger_id)
             if self._pending is not None and self._pending[0].checkpoint_id == checkpoint_id:
                 return True, f'revert to checkpoint {checkpoint_id} is already scheduled'
             if self._pending is None and self._restored == checkpoint_id:
                 return True, f'checkpoint {checkpoint_id} is already restored'
             replaced, self._pending = self._pending, (entry, reason)
+            self.accepted += 1
         note = '' if replaced is None else \
             f' (replaces the pending revert to {replaced[0].checkpoint_id})'
         return True, (f'revert to checkpoint {checkpoint_id} scheduled for the next episode '

@@ -10,7 +10,7 @@ from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint
 
 from . import CliError, FAILED
-from .history import open_store
+from .history import open_store, scope
 
 ACTOR_MODULES = ('actor', 'policy')
 
@@ -36,8 +36,8 @@ def actor_tensors(tensors, module: str = ''):
 def run(args) -> int:
     from safetensors.numpy import save_file
 
-    store = open_store(args.store)
     ns = names.normalize_namespace(args.namespace)
+    store = scope(open_store(args.store), ns, args.run_id)
     path = store.checkpoint_path(ns, args.checkpoint_id)
     if not path.is_file():
         raise CliError(f'no stored weights for checkpoint {args.checkpoint_id} of {ns or "/"} '
@@ -70,6 +70,8 @@ def add_parser(sub):
     p = sub.add_parser('export', help="write a stored checkpoint's actor as safetensors",
                        description=__doc__.split('\n\n', 1)[1])
     p.add_argument('--store', required=True, metavar='DIR', help="the supervisor's store_dir")
+    p.add_argument('--run', dest='run_id', default=None, metavar='RUN_ID',
+                   help='the trainer run (default: the one that changed last)')
     p.add_argument('namespace', metavar='NS', help='trainer namespace, e.g. /robot1')
     p.add_argument('checkpoint_id', metavar='ID', type=int, help='checkpoint id')
     p.add_argument('out', metavar='OUT', help='the safetensors file to write')

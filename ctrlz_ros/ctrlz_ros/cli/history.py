@@ -15,14 +15,27 @@ def open_store(directory: str):
     return HistoryStore(directory)
 
 
-def load(store, namespace: str):
-    """:return: ``(records, ids with weights, problems)`` of one namespace; CliError if absent."""
+def scope(store, namespace: str, run_id=None):
+    """
+    :return: The store scoped to one trainer run of a namespace (``run_id``, else the run that
+        changed last; the supervisor keeps one history per run); CliError if absent.
+    """
+    from ctrlz_ros.journal import latest_run
     ns = names.normalize_namespace(namespace)
     if ns not in store.namespaces():
         known = ', '.join(n or '/' for n in store.namespaces()) or 'none'
         raise CliError(f'{ns or "/"} is not in the store {store.directory} (it holds: {known})',
                        FAILED)
-    return store.load(ns)
+    if run_id is not None and run_id != '' and run_id not in store.runs(ns):
+        raise CliError(f'run {run_id} of {ns or "/"} is not in the store (runs: '
+                       f'{", ".join(store.runs(ns)) or "none"})', FAILED)
+    return store.for_run(latest_run(store, ns) if run_id is None else run_id)
+
+
+def load(store, namespace: str, run_id=None):
+    """:return: ``(records, ids with weights, problems, state)`` of one namespace's run."""
+    from ctrlz_ros.journal import load_scope
+    return load_scope(scope(store, namespace, run_id), names.normalize_namespace(namespace))
 
 
 def render(records, with_weights, state=None) -> str:
@@ -47,9 +60,8 @@ def render(records, with_weights, state=None) -> str:
 
 def run(args) -> int:
     store = open_store(args.store)
-    records, with_weights, problems = load(store, args.namespace)
-    print(render(records, with_weights,
-                 store.load_state(names.normalize_namespace(args.namespace))))
+    records, with_weights, problems, state = load(store, args.namespace, args.run_id)
+    print(render(records, with_weights, state))
     for problem in problems:
         print(f'warning: {problem}')
     return 0
@@ -62,4 +74,6 @@ def add_parser(sub):
                        'step, whether the weights are stored. Needs no ROS graph.')
     p.add_argument('namespace', metavar='NS', help='trainer namespace, e.g. /robot1')
     p.add_argument('--store', required=True, metavar='DIR', help="the supervisor's store_dir")
+    p.add_argument('--run', dest='run_id', default=None, metavar='RUN_ID',
+                   help='the trainer run (default: the one that changed last)')
     p.set_defaults(run=run)
