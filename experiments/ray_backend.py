@@ -232,10 +232,30 @@ class RayRunner:
             _, pending = self.ray.wait(pending, num_returns=len(pending), timeout=1.0)
 
 
+def check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """
+    Fail fast on a cluster address that nothing answers: ``ray.init`` itself waits for
+    minutes there and ignores SIGTERM while it does.
+
+    :param address: ``host:port`` (``auto`` and ``ray://`` addresses are left to Ray).
+    :raises ConnectionError: If no TCP connection opens within ``timeout_s``.
+    """
+    if address == 'auto' or '://' in address or ':' not in address:
+        return
+    host, _, port = address.rpartition(':')
+    try:
+        with socket.create_connection((host.strip('[]'), int(port)), timeout=timeout_s):
+            pass
+    except (OSError, ValueError) as exc:
+        raise ConnectionError(f'no Ray cluster answers at {address} ({exc}); check it with '
+                              '`ray status --address ...`') from None
+
+
 def start_ray(ray, address: Optional[str], cpus: Optional[int], console: Console) -> None:
     """Join the cluster at ``address``, or start a local instance of ``cpus`` CPUs."""
     package = str(Path(__file__).resolve().parent)
     if address:
+        check_reachable(address)
         ray.init(address=address, runtime_env={'py_modules': [package]},
                  log_to_driver=True)
         where = f'cluster at {address}'

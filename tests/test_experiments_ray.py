@@ -31,6 +31,7 @@ from pathlib import Path
 import shutil
 import signal
 import subprocess
+import socket
 import sys
 import tempfile
 import time
@@ -211,3 +212,16 @@ def test_a_task_can_be_cancelled_even_where_sigint_was_ignored():
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     finally:
         signal.signal(signal.SIGINT, saved)
+
+
+def test_an_address_nothing_answers_is_a_clear_error_not_a_hang():
+    from experiments.ray_backend import check_reachable
+
+    with socket.socket() as probe:  # a free loopback port, closed again: nothing listens
+        probe.bind(('127.0.0.1', 0))
+        port = probe.getsockname()[1]
+    started = time.monotonic()
+    with pytest.raises(ConnectionError, match='no Ray cluster answers'):
+        check_reachable(f'127.0.0.1:{port}', timeout_s=2.0)
+    assert time.monotonic() - started < 5.0
+    check_reachable('auto')  # left to Ray
