@@ -64,6 +64,7 @@ bench: bench-deps
 	bash scripts/with_env.sh $(PY) benchmarks/bench_reinforce.py
 	bash scripts/with_env.sh $(PY) benchmarks/bench_gpu.py
 	bash scripts/with_env.sh $(PY) -m benchmarks.bench_overhead
+	bash scripts/with_env.sh $(PY) -m benchmarks.bench_sb3_overhead
 
 # colcon in a venv of its own, for tests/test_packaging.py's colcon build (skipped without it).
 colcon-venv: .venv-colcon/bin/colcon

@@ -28,6 +28,7 @@ import importlib.util
 import json
 import os
 from pathlib import Path
+import re
 import shutil
 import signal
 import subprocess
@@ -62,7 +63,10 @@ def run_cli(*args, env=None, timeout=240):
 
 
 def files_under(root: Path):
-    return sorted(str(p.relative_to(root)) for p in root.rglob('*') if p.is_file())
+    # The supervisor stores each run under its run id, which ends in random hex (a new run is
+    # a new history): the same layout, under a different name.
+    return sorted(re.sub(r'/runs/[^/]+-[0-9a-f]{8}/', '/runs/<run id>/',
+                         str(p.relative_to(root))) for p in root.rglob('*') if p.is_file())
 
 
 def runs_csv_without_wall(report_dir: Path):
