@@ -18,7 +18,7 @@ import sys
 from typing import Tuple
 
 from experiments import grid as grid_file
-from experiments import ray_backend, runs
+from experiments import ray_backend, runs, snapshot
 from experiments.launch import check_nodes_installed, DOMAIN_RANGE, DomainPool
 from experiments.params import trainer_command
 from experiments.report import write_report
@@ -83,6 +83,17 @@ def cmd_report(args) -> int:
     return write_report(Path(args.dir), dst, args.window, args.reps, args.bootstrap_seed)
 
 
+def cmd_snapshot(args) -> int:
+    """The ``snapshot`` command. :return: 0, or 1 if there was nothing to copy."""
+    if args.restore:
+        count = snapshot.restore(Path(args.src), Path(args.dst))
+        print(f'snapshot: {count} finished run(s) restored into {args.dst}')
+        return 0
+    count = snapshot.snapshot(Path(args.src), Path(args.dst))
+    print(f'snapshot: {count} finished run(s) of {args.src} copied to {args.dst}')
+    return 0 if count else 1
+
+
 def _parse_domains(text: str) -> Tuple[int, int]:
     try:
         low, high = (int(x) for x in text.split('-'))
@@ -135,9 +146,16 @@ def parser() -> argparse.ArgumentParser:
                      help='running-mean window of the learning curves, in episodes')
     rep.add_argument('--reps', type=int, default=10000, help='bootstrap resamples')
     rep.add_argument('--bootstrap-seed', type=int, default=0)
+    snap = sub.add_parser('snapshot', help='copy finished runs (no supervisor store) to a '
+                          'directory git keeps, or --restore them into a grid\'s --out')
+    snap.add_argument('src', help='a grid\'s --out (with --restore: the snapshot)')
+    snap.add_argument('dst', help='the snapshot (with --restore: the grid\'s --out)')
+    snap.add_argument('--restore', action='store_true',
+                      help='copy a snapshot back before resuming a grid')
     return p
 
 
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
-    return cmd_run(args) if args.command == 'run' else cmd_report(args)
+    commands = {'run': cmd_run, 'report': cmd_report, 'snapshot': cmd_snapshot}
+    return commands[args.command](args)

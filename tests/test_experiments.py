@@ -397,3 +397,23 @@ def test_readme_examples_are_the_shipped_files():
     readme = (REPO / 'README.md').read_text()
     for name in ('own_loop.py', 'sb3_td3.py'):
         assert (REPO / 'examples' / name).read_text().rstrip() in readme, name
+
+
+def test_snapshot_keeps_finished_runs_and_restores_them(tmp_path):
+    from experiments import snapshot
+
+    grid = tmp_path / 'runs'
+    done, unfinished = grid / 'e' / 'a' / 'v' / 'seed0', grid / 'e' / 'a' / 'v' / 'seed1'
+    for run in (done, unfinished):
+        (run / 'supervisor').mkdir(parents=True)
+        (run / 'supervisor' / 'journal.jsonl').write_text('{}')
+        (run / 'episodes.csv').write_text('env_step\n')
+    (done / 'done.json').write_text('{"spec": {}}')
+    assert snapshot.snapshot(grid, tmp_path / 'snap') == 1
+    kept = sorted(p.name for p in (tmp_path / 'snap').rglob('*') if p.is_file())
+    assert kept == ['done.json', 'episodes.csv']  # no store, no unfinished run
+    fresh = tmp_path / 'fresh'
+    (fresh / 'e' / 'a' / 'v' / 'seed0').mkdir(parents=True)  # an unfinished copy: replaced
+    assert snapshot.restore(tmp_path / 'snap', fresh) == 1
+    assert (fresh / 'e' / 'a' / 'v' / 'seed0' / 'done.json').is_file()
+    assert snapshot.restore(tmp_path / 'snap', fresh) == 0  # already there
