@@ -274,6 +274,19 @@ def test_invalid_parameter_is_refused_with_a_clear_error(processes, domain_id):
     assert 'test must be one of mann_whitney, gaussian, mean' in sup.output()
 
 
+def test_doubles_accept_integer_literals(processes, ros_context):
+    # `-p threshold:=0` parses as an integer; the supervisor takes it as 0.0 (it exited 2).
+    from rclpy.parameter_client import AsyncParameterClient
+
+    sup = start(processes, ros_context.domain_id, 'threshold:=0', 'revert_timeout_s:=3')
+    client = AsyncParameterClient(ros_context.node('param_probe'), '/ctrlz_supervisor')
+    wait_for(client.services_are_ready, 60, 'the parameter services', proc=sup)
+    future = client.get_parameters(['threshold', 'revert_timeout_s'])
+    wait_for(future.done, 30, 'get_parameters', proc=sup)
+    assert [v.double_value for v in future.result().values] == [0.0, 3.0]
+    assert sup.alive()
+
+
 def test_ament_index_lists_the_packages_and_their_executables():
     from ament_index_python.packages import get_packages_with_prefixes
     packages = get_packages_with_prefixes()

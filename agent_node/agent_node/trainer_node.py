@@ -19,6 +19,7 @@ import time
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.auth import load_key
+from ctrlz_msgs_py.node_parameters import doubles_accept_integers
 from ctrlz_msgs_py.convert import (
     checkpoint_to_msg, episode_return_to_msg, evaluation_to_msg, revert_request_from_srv,
     revert_result_to_srv,
@@ -35,7 +36,6 @@ import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.task import Future
 from std_msgs.msg import Float64, Float64MultiArray, UInt8MultiArray
 import torch
@@ -74,22 +74,6 @@ def describe(name: str, default, help_text: str) -> ParameterDescriptor:
     return descriptor
 
 
-def _doubles_accept_integers(node: Node, doubles) -> None:
-    """
-    Turn integer overrides of double parameters (``-p lr:=1``) into doubles before declaring.
-
-    rclpy types a parameter by its default and refuses an override of another type, and the
-    command line parses ``1`` as an integer. rclpy has no public hook between parsing the
-    overrides and declaring, hence the one private dict; tests/test_trainer_lifecycle.py
-    checks the behaviour, so an rclpy change shows up there.
-    """
-    overrides = getattr(node, '_parameter_overrides', {})
-    for name in doubles:
-        param = overrides.get(name)
-        if param is not None and param.type_ == Parameter.Type.INTEGER:
-            overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(param.value))
-
-
 class TrainerNode(Node):
     """Train, evaluate, publish checkpoints, and serve reverts."""
 
@@ -98,7 +82,7 @@ class TrainerNode(Node):
         self._started = False
         # Registered before declaring, so that the initial values are validated too.
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        _doubles_accept_integers(self, [n for n, d, _ in iter_fields() if isinstance(d, float)])
+        doubles_accept_integers(self, [n for n, d, _ in iter_fields() if isinstance(d, float)])
         # Fixed parameters are read_only: rclpy still applies their overrides at declaration
         # (it skips the read-only check there) and refuses every later set.
         for name, default, help_text in iter_fields():

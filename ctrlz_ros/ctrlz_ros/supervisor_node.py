@@ -13,6 +13,7 @@ import time
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.auth import AuthError, load_key
 from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint_meta
+from ctrlz_msgs_py.node_parameters import doubles_accept_integers
 from ctrlz_msgs_py.convert import (
     checkpoint_from_msg, evaluation_from_msg, revert_request_to_srv, revert_result_from_srv,
     status_to_msg,
@@ -84,6 +85,8 @@ class SupervisorNode(Node):
     # -- parameters -------------------------------------------------------------------------
 
     def _declare_parameters(self) -> dict:
+        doubles_accept_integers(self, [name for name, default, _, _ in PARAMETERS
+                                       if isinstance(default, float)])
         values = {}
         for name, default, description, extra in PARAMETERS:
             value = self.declare_parameter(
