@@ -6,7 +6,6 @@ started by the tooling's launcher (:class:`experiments.launch.NodeProcess`), as 
 the demo start theirs, and stopped by the fixture whatever the test's outcome.
 """
 
-import itertools
 import os
 from pathlib import Path
 import sys
@@ -15,7 +14,7 @@ import time
 
 import pytest
 
-from experiments.launch import node_env, NodeProcess  # tests import NodeProcess from here too
+from experiments.launch import DomainPool, node_env, NodeProcess  # tests import NodeProcess too
 
 # The conformance kit's fixtures (ctrlz_probe, ctrlz_domain_id), as its users load them.
 pytest_plugins = ['ctrlz_msgs_py.testing']
@@ -29,17 +28,19 @@ if str(Path(sys.prefix)) not in os.environ.get('AMENT_PREFIX_PATH', '').split(os
 
 # Fast DDS uses ports 7400 + 250 * domain + ..., so domains stay <= 232. Tests take 10..139,
 # below the experiment runner's 140..229 (experiments.launch.DOMAIN_RANGE), so that a test run
-# beside a running grid never sees (or reverts) the grid's trainers. Each pytest process
-# starts at an offset from its pid so that parallel runs are unlikely to collide.
+# beside a running grid never sees (or reverts) the grid's trainers. The ids come from the
+# runner's DomainPool, whose machine-wide flock per id keeps two test runs on one machine (two
+# checkouts, say) from ever sharing a domain while a test holds it.
 TEST_DOMAINS = (10, 139)
-_DOMAINS = itertools.count(os.getpid() * 7)
+_POOL = DomainPool(*TEST_DOMAINS)
 
 
 @pytest.fixture
 def domain_id():
-    """A ROS domain id no other test of this run uses."""
-    low, high = TEST_DOMAINS
-    return low + next(_DOMAINS) % (high - low + 1)
+    """A ROS domain id no other live test on this machine uses, held until the test ends."""
+    domain = _POOL.acquire()
+    yield domain
+    _POOL.release(domain)
 
 
 def ros_env(domain: int) -> dict:
