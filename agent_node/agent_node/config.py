@@ -33,6 +33,8 @@ OPTIMIZERS = ('rmsprop', 'adam')
 EVAL_ACTIONS = ('explore', 'deterministic')
 #: The unit of the td3/ddpg noise sizes.
 NOISE_SCALES = ('absolute', 'scaled')
+#: Which of the supervisor's stored checkpoints a resumed trainer continues from.
+RESUME_FROM = ('best', 'latest')
 
 #: Environments where Fujimoto et al. (2018) take 10,000 random steps before learning.
 LONG_WARMUP_ENVS = ('HalfCheetah', 'Ant')
@@ -153,6 +155,16 @@ class TrainerConfig:
     auth_key_file: str = _option(
         '', 'Shared key file (the supervisor\'s auth_key_file): sign evaluations and checkpoints '
         'and refuse revert requests without a valid hmac; empty = no authentication.')
+    resume: bool = _option(
+        False, "Continue from the supervisor's stored checkpoint of this namespace's current run "
+        '(resume_from) instead of from scratch: the run id and the checkpoint ids continue; '
+        'needs a supervisor with the weights (README "Resuming from the supervisor").')
+    resume_from: str = _option(
+        'best', "The stored checkpoint resume takes: 'best' (highest mean evaluation return) or "
+        "'latest'.")
+    resume_timeout_s: float = _option(
+        60.0, 'How long resume waits for the supervisor and the checkpoint, in seconds; then '
+        'the trainer exits 1.')
     progress_period_s: float = _option(
         5.0, 'Period of progress reports and the window of the steps-per-second measurement, '
         'in seconds.')
@@ -246,6 +258,10 @@ class TrainerConfig:
              f'max_local_checkpoints must be >= 1, got {self.max_local_checkpoints}')
         need(self.progress_period_s > 0,
              f'progress_period_s must be > 0, got {self.progress_period_s}')
+        need(self.resume_from in RESUME_FROM,
+             f"resume_from must be one of {', '.join(RESUME_FROM)}, got {self.resume_from!r}")
+        need(self.resume_timeout_s > 0,
+             f'resume_timeout_s must be > 0, got {self.resume_timeout_s}')
         need(self.torch_threads >= 0, f'torch_threads must be >= 0, got {self.torch_threads}')
         # The run id travels in every evaluation (run/<id>) and names a supervisor directory.
         need(not self.run_id or re.fullmatch(RUN_ID_PATTERN, self.run_id) is not None,

@@ -200,6 +200,8 @@ class TrainingLoop:
         self._reevaluations: Dict[int, int] = {}  #: re-evaluations made, by checkpoint id
         self._explore_eval = cfg.eval_actions == 'explore'
         self._reverted_before = False
+        #: After a resume, no updates until the (empty) replay buffer refills past this step.
+        self._refill_until = 0
         self._stop_requested = False
         self._obs = None
         self._first_reset = True
@@ -252,7 +254,7 @@ class TrainingLoop:
         # updates per training step while more than one is owed.
         if self.learner.learns_per_step and self.env_step > self.learner.start_steps:
             self.owed_updates += 1
-        if training and self.owed_updates > 0:
+        if training and self.owed_updates > 0 and self.env_step > self._refill_until:
             n = min(2, self.owed_updates)
             self.last_metrics = self.learner.update(n) or self.last_metrics
             self.updates += n
@@ -305,6 +307,40 @@ class TrainingLoop:
     def pending_revert(self) -> Optional[int]:
         """The id of the revert scheduled and not yet applied, if any."""
         return self.checkpoints.pending
+
+    def resume(self, blob: bytes, run_id: str, next_checkpoint_id: int) -> str:
+        """
+        Continue from a checkpoint the supervisor kept (before the first step): the learning
+        state is restored bitwise, the run id, environment steps and update count continue from
+        the checkpoint, and ids from ``next_checkpoint_id``. The replay buffer is not in a
+        checkpoint: it refills for ``batch_size`` steps before updates resume (the updates owed
+        meanwhile are made up as after an evaluation). Steps made after the checkpoint and before
+        the restart are not counted.
+
+        :return: The restored state's sha256 (equal to the checkpoint's).
+        :raises RuntimeError: If the restore is not exact.
+        """
+        checkpoint = decode_checkpoint(blob)
+        meta = checkpoint.meta
+        self.learner.load_state_tensors(checkpoint.tensors)
+        restored = content_sha256(self.learner.state_tensors())
+        if restored != meta.sha256:
+            raise RuntimeError(f'resume from checkpoint {meta.checkpoint_id} is not exact: '
+                               f'sha256 {restored[:12]}... != {meta.sha256[:12]}...')
+        self.run_id = run_id or meta.run_id
+        self.env_step = meta.env_step
+        updates = meta.extra.get('updates', '0')
+        self.updates = int(updates) if updates.isdigit() and len(updates) < 19 else 0
+        if self.learner.learns_per_step:
+            self.owed_updates = max(0, max(0, self.env_step - self.learner.start_steps)
+                                    - self.updates)
+            if self.buffer is not None:
+                self._refill_until = self.env_step + self.config.batch_size
+        self.checkpoint_id = meta.checkpoint_id
+        self.next_checkpoint_id = max(next_checkpoint_id, meta.checkpoint_id + 1)
+        self.last_restored_sha256 = restored
+        self.checkpoints.restored(meta.checkpoint_id)
+        return restored
 
     def _apply_pending_revert(self) -> None:
         # Only between episodes (callers), and only before a training episode.

@@ -4,7 +4,10 @@ It runs one :class:`~agent_node.loop.TrainingLoop` (TD3, DDPG or REINFORCE on a 
 MuJoCo task) in a worker thread and speaks the ctrlz contract: it publishes every episode's
 return, and after every evaluation phase the evaluation and the checkpoint of the evaluated
 policy; it serves ``<ns>/ctrlz/revert``, which schedules a restore at the next episode
-boundary. The learning never waits for the supervisor.
+boundary. The learning never waits for the supervisor. The contract's trainer side is
+:class:`ctrlz_msgs_py.client.TrainerLink`, attached to this node and sharing the loop's revert
+targets: one implementation for our trainer and every other. With ``resume:=true`` it first
+asks the supervisor for its stored checkpoint and continues from it.
 
 Every :class:`~agent_node.config.TrainerConfig` field is a ROS parameter of the same name::
 
@@ -17,30 +20,23 @@ import sys
 import threading
 import time
 
-from ctrlz_msgs_py import names
 from ctrlz_msgs_py.auth import load_key
+from ctrlz_msgs_py.client import TrainerLink
 from ctrlz_msgs_py.node_parameters import doubles_accept_integers
-from ctrlz_msgs_py.convert import (
-    checkpoint_to_msg, episode_return_to_msg, evaluation_to_msg, revert_request_from_srv,
-    revert_result_to_srv,
-)
-from ctrlz_msgs_py.qos import (
-    CHECKPOINT_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS, REVERT_SERVICE_QOS,
-)
-from ctrlz_msgs_py.records import clip, ContractError, EpisodeReturn, Evaluation, RevertResult
+from ctrlz_msgs_py.records import ContractError
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
 )
-from rcl_interfaces.srv import SetParametersAtomically
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
-from std_msgs.msg import Float64, Float64MultiArray, UInt8MultiArray
 import torch
 
-from .config import ALGORITHMS, EVAL_ACTIONS, iter_fields, NOISE_SCALES, OPTIMIZERS, TrainerConfig
+from .config import (
+    ALGORITHMS, EVAL_ACTIONS, iter_fields, NOISE_SCALES, OPTIMIZERS, RESUME_FROM, TrainerConfig,
+)
 from .loop import TrainingLoop
 
 #: Parameters that may change while training; every other one is fixed for the run.
@@ -55,9 +51,10 @@ RANGES = {
     'max_local_checkpoints': (1, _BIG), 'perturb_seed': (-1, _BIG), 'torch_threads': (0, 1024),
     'tau': (0.0, 1.0), 'expl_noise': (0.0, 1e9), 'policy_noise': (0.0, 1e9),
     'noise_clip': (0.0, 1e9), 'progress_period_s': (0.001, 1e9),
+    'resume_timeout_s': (0.001, 1e9),
 }
 CHOICES = {'algo': ALGORITHMS, 'optimizer': OPTIMIZERS, 'eval_actions': EVAL_ACTIONS,
-           'noise_scale': NOISE_SCALES}
+           'noise_scale': NOISE_SCALES, 'resume_from': RESUME_FROM}
 
 
 def describe(name: str, default, help_text: str) -> ParameterDescriptor:
@@ -90,19 +87,7 @@ class TrainerNode(Node):
                                    describe(name, default, help_text))
         values = {name: self.get_parameter(name).value for name, _, _ in iter_fields()}
         config = TrainerConfig.from_dict(values).validate()
-        ns = self.get_namespace()
-        self._namespace = '' if ns == '/' else ns
-
-        self._episode_pub = self.create_publisher(
-            Float64, names.episode_return_topic(self._namespace), EPISODE_RETURN_QOS)
-        self._evaluation_pub = self.create_publisher(
-            Float64MultiArray, names.evaluation_topic(self._namespace), EVALUATION_QOS)
-        self._checkpoint_pub = self.create_publisher(
-            UInt8MultiArray, names.checkpoint_topic(self._namespace), CHECKPOINT_QOS)
-        self._key = load_key(config.auth_key_file) if config.auth_key_file else None
-        self._revert_srv = self.create_service(
-            SetParametersAtomically, names.revert_service(self._namespace), self._on_revert,
-            qos_profile=REVERT_SERVICE_QOS)
+        key = load_key(config.auth_key_file) if config.auth_key_file else None
 
         if config.torch_threads > 0:
             torch.set_num_threads(config.torch_threads)
@@ -110,6 +95,11 @@ class TrainerNode(Node):
                                  on_evaluation=self._on_evaluation,
                                  on_reevaluation=self._on_reevaluation)
         self.config = self.loop.config  # resolved, and perturbed when perturb_seed is set
+        # The publishers, the revert service (it schedules into the loop's targets) and the
+        # fetch of checkpoints from the supervisor; the loop keeps its own ids and encoding.
+        self.link = TrainerLink(self, run_id=self.loop.run_id,
+                                algorithm=self.loop.learner.algorithm,
+                                targets=self.loop.checkpoints, key=key)
         self.get_logger().info(
             f'training {self.config.algo} on {self.config.env} for {self.config.total_steps} '
             f'steps (run {self.loop.run_id}); '
@@ -159,6 +149,9 @@ class TrainerNode(Node):
         code = 0
         started = time.perf_counter()
         try:
+            if self.config.resume and not self._resume():
+                code = 1
+                return
             while not self._stop.is_set() and not self.loop.done:
                 self.loop.step()
             if self.loop.done:
@@ -183,67 +176,46 @@ class TrainerNode(Node):
             except Exception:  # the context is gone already: nobody is waiting
                 pass
 
+    def _resume(self) -> bool:
+        """:return: Whether the loop continues from the supervisor's stored checkpoint."""
+        try:
+            fetched = self.link.fetch_resume(self.config.resume_from,
+                                             self.config.resume_timeout_s)
+        except ContractError as exc:
+            if not self._interrupted():
+                self.get_logger().fatal(f'cannot resume: {exc}')
+            return False
+        sha256 = self.loop.resume(fetched.blob, self.link.run_id, self.link.next_checkpoint_id)
+        self.get_logger().info(
+            f'resumed run {self.loop.run_id} from checkpoint {self.loop.checkpoint_id} at step '
+            f'{self.loop.env_step} (restored state sha256 {sha256} verified); next checkpoint '
+            f'id {self.loop.next_checkpoint_id}')
+        return True
+
     def _interrupted(self) -> bool:
         """:return: Whether a stop or a shutdown (Ctrl-C) is under way."""
         return self._stop.is_set() or not self.context.ok()
 
     def _on_episode(self, record):
-        self._episode_pub.publish(episode_return_to_msg(EpisodeReturn(record.ret)))
+        self.link.publish_episode_return(record.ret)
         if record.reverted_before:
             self.get_logger().warning(
                 f'revert applied: checkpoint {record.checkpoint_id} restored before episode '
                 f'{record.episode} (state sha256 {self.loop.last_restored_sha256[:16]} verified)')
 
     def _on_evaluation(self, checkpoint_id, returns, blob, env_step):
-        # Weights first, so the supervisor holds them when it judges the evaluation.
-        self._checkpoint_pub.publish(checkpoint_to_msg(checkpoint_id, blob, key=self._key,
-                                                       namespace=self._namespace))
-        self._evaluation_pub.publish(evaluation_to_msg(
-            Evaluation(checkpoint_id, tuple(returns), run_id=self.loop.run_id), key=self._key,
-            namespace=self._namespace))
+        self.link.publish_encoded(checkpoint_id, returns, blob)
         mean = sum(returns) / len(returns)
         self.get_logger().info(
             f'checkpoint {checkpoint_id} at step {env_step}: evaluation mean {mean:.2f} over '
             f'{len(returns)} episodes ({len(blob) / 1e6:.2f} MB published)')
 
     def _on_reevaluation(self, checkpoint_id, returns, n, env_step):
-        self._evaluation_pub.publish(evaluation_to_msg(
-            Evaluation(checkpoint_id, tuple(returns), reevaluation=n, run_id=self.loop.run_id),
-            key=self._key, namespace=self._namespace))
+        self.link.publish_reevaluation(checkpoint_id, returns, n)
         mean = sum(returns) / len(returns)
         self.get_logger().info(
             f'restored checkpoint {checkpoint_id} re-evaluated at step {env_step} '
             f'(re-evaluation {n}): mean {mean:.2f} over {len(returns)} episodes')
-
-    # -- revert service (executor thread) ---------------------------------------------------
-
-    def _on_revert(self, request, response):
-        # Total: whatever arrives gets an answer, and the executor (and training) goes on.
-        # Refusals are throttled in the log so a flood cannot fill it; strings from the
-        # network are clipped to 200 characters.
-        try:
-            try:
-                revert = revert_request_from_srv(request, key=self._key,
-                                                 namespace=self._namespace)
-            except ContractError as exc:
-                self.get_logger().warning(f'revert refused: {clip(exc)}',
-                                          throttle_duration_sec=1.0)
-                return revert_result_to_srv(RevertResult(False, clip(exc)), response)
-            ok, reason = self.loop.request_revert(revert.checkpoint_id, revert.sha256,
-                                                  revert.trigger_id)
-        except Exception as exc:
-            self.get_logger().error(f'revert refused: {type(exc).__name__}: {clip(exc)}',
-                                    throttle_duration_sec=1.0)
-            return revert_result_to_srv(RevertResult(False, 'internal error'), response)
-        why = f' (requested because: {clip(revert.reason)})' if revert.reason else ''
-        if ok:
-            self.get_logger().warning(
-                f'revert to checkpoint {revert.checkpoint_id} accepted: {reason}{why}')
-        else:
-            self.get_logger().error(
-                f'revert to checkpoint {revert.checkpoint_id} refused: {reason}{why}',
-                throttle_duration_sec=1.0)
-        return revert_result_to_srv(RevertResult(ok, reason), response)
 
     # -- progress ---------------------------------------------------------------------------
 

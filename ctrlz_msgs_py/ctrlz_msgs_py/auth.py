@@ -94,3 +94,16 @@ def check_tag(expected: str, given: str, what: str) -> None:
         raise AuthError(f'{what} is not signed (an hmac is required)')
     if not hmac.compare_digest(expected.encode('ascii'), given.encode('ascii', 'replace')):
         raise AuthError(f'{what} has a bad hmac')
+
+
+def fetch_tag(key: bytes, namespace: str, select: str, checkpoint_id: int, run_id: str) -> str:
+    """:return: The hex HMAC of a fetch request to ``<namespace>/ctrlz/fetch``."""
+    return _mac(key, b'ctrlz/fetch/1', (_text(namespace), _text(select), _text(checkpoint_id),
+                                        _text(run_id)))
+
+
+def restore_tag(key: bytes, namespace: str, checkpoint_id: int, blob) -> str:
+    """:return: The hex HMAC of a checkpoint sent back on ``<namespace>/ctrlz/restore`` (its own
+        kind, so that it never verifies as a trainer's checkpoint, nor the reverse)."""
+    return _mac(key, b'ctrlz/restore/1', (_text(namespace), _text(checkpoint_id),
+                                          memoryview(blob).cast('B')))

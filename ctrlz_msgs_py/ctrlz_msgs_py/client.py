@@ -25,6 +25,7 @@ It imports rclpy and the message types, and never torch: state arrives as numpy 
 """
 
 import json
+import math
 import secrets
 import threading
 from typing import Any, Dict, Mapping, NamedTuple, Optional, Sequence, Tuple, Union
@@ -32,6 +33,7 @@ from typing import Any, Dict, Mapping, NamedTuple, Optional, Sequence, Tuple, Un
 import numpy as np
 
 from . import names
+from .auth import load_key
 from .codec import (
     CheckpointMeta, content_sha256, decode_checkpoint, decode_checkpoint_meta, encode_checkpoint,
 )
@@ -39,13 +41,9 @@ from .convert import (
     checkpoint_to_msg, episode_return_to_msg, evaluation_to_msg, revert_request_from_srv,
     revert_result_to_srv,
 )
-from .qos import CHECKPOINT_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS
-from .records import ContractError, EpisodeReturn, Evaluation, RevertResult
+from .fetching import CheckpointFetcher, DEFAULT_MAX_BYTES, Fetched, FetchRequest
+from .records import clip, ContractError, EpisodeReturn, Evaluation, RevertResult
 from .retention import LocalCheckpoint, RevertTargets
-
-#: How much of a string from the network goes into a log line or a reply.
-_MAX_ECHO = 200
-
 
 class Revert(NamedTuple):
     """A revert the supervisor asked for, ready to restore."""
@@ -55,6 +53,8 @@ class Revert(NamedTuple):
     tensors: Dict[str, np.ndarray]
     sha256: str
     reason: str
+    #: A resume from the supervisor (:meth:`TrainerLink.resume`), not a revert.
+    resumed: bool = False
 
 
 class TrainerLink:
@@ -70,15 +70,32 @@ class TrainerLink:
         never the newest).
     :param targets: Share these :class:`RevertTargets` (a trainer that keeps and restores its
         checkpoints itself, as ours does) instead of making new ones.
+    :param auth_key_file: A key file shared with the supervisor: evaluations and checkpoints
+        are signed (``hmac/<hex>``) and unsigned revert requests refused
+        (:mod:`ctrlz_msgs_py.auth`).
+    :param key: The key itself (instead of ``auth_key_file``).
+    :param fetch_missing: Ask the supervisor for a revert target not held here (evicted, or
+        from before a resume) instead of only refusing it (:mod:`ctrlz_msgs_py.fetching`).
+    :param max_fetch_bytes: Larger checkpoints sent back are refused unread.
     """
 
     def __init__(self, node_or_namespace: Union[Any, str], *, run_id: str = '',
                  algorithm: str = 'custom', max_local_checkpoints: int = 100,
-                 targets: Optional[RevertTargets] = None):
+                 targets: Optional[RevertTargets] = None, auth_key_file: str = '',
+                 key: Optional[bytes] = None, fetch_missing: bool = True,
+                 max_fetch_bytes: int = DEFAULT_MAX_BYTES):
         import rclpy
         from rcl_interfaces.srv import SetParametersAtomically
         from rclpy.executors import SingleThreadedExecutor
         from std_msgs.msg import Float64, Float64MultiArray, UInt8MultiArray
+
+        from .qos import (
+            CHECKPOINT_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS, REVERT_SERVICE_QOS,
+        )
+
+        #: The shared HMAC key, or None (unsigned).
+        self.key = key if key is not None else (load_key(auth_key_file) if auth_key_file
+                                                 else None)
 
         self._executor = self._thread = None
         self._owns_init = False
@@ -115,8 +132,12 @@ class TrainerLink:
             Float64MultiArray, names.evaluation_topic(self.namespace), EVALUATION_QOS)
         self._checkpoint_pub = self.node.create_publisher(
             UInt8MultiArray, names.checkpoint_topic(self.namespace), CHECKPOINT_QOS)
+        # A deep request queue: a flood cannot push the supervisor's request out.
         self._service = self.node.create_service(
-            SetParametersAtomically, names.revert_service(self.namespace), self._on_revert)
+            SetParametersAtomically, names.revert_service(self.namespace), self._on_revert,
+            qos_profile=REVERT_SERVICE_QOS)
+        self.fetcher = CheckpointFetcher(self.node, key=self.key, max_bytes=max_fetch_bytes) \
+            if fetch_missing else None
         if self._thread is not None:
             self._thread.start()
 
@@ -153,9 +174,15 @@ class TrainerLink:
         self.targets.add(entry)
         self.next_checkpoint_id = checkpoint_id + 1
         self.checkpoint_id = checkpoint_id
-        self._checkpoint_pub.publish(checkpoint_to_msg(checkpoint_id, blob))
-        self._evaluation_pub.publish(evaluation_to_msg(evaluation))
+        self._publish_pair(checkpoint_id, blob, evaluation)
         return checkpoint_id
+
+    def _publish_pair(self, checkpoint_id: int, blob: bytes, evaluation: Evaluation) -> None:
+        # Weights first, so the supervisor holds them when it judges the evaluation.
+        self._checkpoint_pub.publish(checkpoint_to_msg(checkpoint_id, blob, key=self.key,
+                                                       namespace=self.namespace))
+        self._evaluation_pub.publish(evaluation_to_msg(evaluation, key=self.key,
+                                                       namespace=self.namespace))
 
     def publish_encoded(self, checkpoint_id: int, returns: Sequence[float], blob: bytes) -> None:
         """
@@ -166,20 +193,21 @@ class TrainerLink:
                                 run_id=self.run_id)
         self.checkpoint_id = checkpoint_id
         self.next_checkpoint_id = max(self.next_checkpoint_id, checkpoint_id + 1)
-        self._checkpoint_pub.publish(checkpoint_to_msg(checkpoint_id, blob))
-        self._evaluation_pub.publish(evaluation_to_msg(evaluation))
+        self._publish_pair(checkpoint_id, blob, evaluation)
 
-    def publish_reevaluation(self, checkpoint_id: int, returns: Sequence[float]) -> int:
+    def publish_reevaluation(self, checkpoint_id: int, returns: Sequence[float],
+                             n: Optional[int] = None) -> int:
         """
         Publish a re-evaluation of a restored checkpoint (the supervisor pools it into that
         checkpoint's record).
 
+        :param n: The re-evaluation's number, for trainers that count them; default: the next.
         :return: n, this checkpoint's re-evaluation count.
         """
-        n = self._reevaluations.get(checkpoint_id, 0) + 1
+        n = self._reevaluations.get(checkpoint_id, 0) + 1 if n is None else int(n)
         self._evaluation_pub.publish(evaluation_to_msg(
             Evaluation(checkpoint_id, tuple(float(r) for r in returns), reevaluation=n,
-                       run_id=self.run_id)))
+                       run_id=self.run_id), key=self.key, namespace=self.namespace))
         self._reevaluations[checkpoint_id] = n
         return n
 
@@ -216,6 +244,10 @@ class TrainerLink:
                                f'sha256 {restored[:12]}... != {revert.sha256[:12]}...')
         self.targets.restored(revert.checkpoint_id)
         self.checkpoint_id = revert.checkpoint_id
+        if revert.resumed:
+            self._log.info(f'resumed: checkpoint {revert.checkpoint_id} restored (state sha256 '
+                           f'{restored[:16]} verified)')
+            return
         self.reverts += 1
         self._log.warning(f'revert applied: checkpoint {revert.checkpoint_id} restored '
                           f'(state sha256 {restored[:16]} verified)')
@@ -230,22 +262,91 @@ class TrainerLink:
         return self.targets.request(checkpoint_id, sha256, reason, trigger_id)
 
     def _on_revert(self, request, response):
+        # Total: whatever arrives gets an answer, and the executor (and training) goes on.
+        # Refusals are throttled in the log so a flood cannot fill it; strings from the
+        # network are clipped. One call site per severity: rclpy refuses ("Logger severity
+        # cannot be changed between calls") a second severity from the same line.
         try:
-            revert = revert_request_from_srv(request)
-        except ContractError as exc:
-            self._log.warning(f'revert refused: {str(exc)[:_MAX_ECHO]}')
-            return revert_result_to_srv(RevertResult(False, str(exc)[:_MAX_ECHO]), response)
-        ok, why = self.request_revert(revert.checkpoint_id, revert.sha256,
-                                      revert.reason[:_MAX_ECHO], revert.trigger_id)
-        line = (f'revert to checkpoint {revert.checkpoint_id}: {why}'
-                + (f' (requested because: {revert.reason[:_MAX_ECHO]})' if revert.reason else ''))
-        # One call site per severity: rclpy refuses ("Logger severity cannot be changed between
-        # calls") a second severity from the same line, which killed the spin thread here.
+            try:
+                revert = revert_request_from_srv(request, key=self.key,
+                                                 namespace=self.namespace)
+            except ContractError as exc:
+                self._log.warning(f'revert refused: {clip(exc)}', throttle_duration_sec=1.0)
+                return revert_result_to_srv(RevertResult(False, clip(exc)), response)
+            ok, reason = self.request_revert(revert.checkpoint_id, revert.sha256,
+                                             clip(revert.reason), revert.trigger_id)
+            if not ok and revert.checkpoint_id >= 0 and self._fetch_target(revert):
+                reason = (f'checkpoint {revert.checkpoint_id} is not held here: fetching it '
+                          f'from the supervisor (ask again)')
+        except Exception as exc:
+            self._log.error(f'revert refused: {type(exc).__name__}: {clip(exc)}',
+                            throttle_duration_sec=1.0)
+            return revert_result_to_srv(RevertResult(False, 'internal error'), response)
+        why = f' (requested because: {clip(revert.reason)})' if revert.reason else ''
         if ok:
-            self._log.info(line)
+            self._log.warning(
+                f'revert to checkpoint {revert.checkpoint_id} accepted: {reason}{why}')
         else:
-            self._log.error(line)
-        return revert_result_to_srv(RevertResult(ok, why), response)
+            self._log.error(
+                f'revert to checkpoint {revert.checkpoint_id} refused: {reason}{why}',
+                throttle_duration_sec=1.0)
+        return revert_result_to_srv(RevertResult(ok, reason), response)
+
+    # -- checkpoints from the supervisor -------------------------------------------------------
+
+    def _fetch_target(self, revert) -> bool:
+        """:return: Whether a fetch of a revert target not held here is (now) under way."""
+        if (self.fetcher is None or not revert.sha256 or self.targets.get(
+                revert.checkpoint_id) is not None or not self.fetcher.available):
+            return False
+        request = FetchRequest('id', revert.checkpoint_id, self.run_id)
+
+        def done(fetched: Optional[Fetched], why: str):
+            if fetched is None or fetched.reply.sha256 != revert.sha256:
+                self._log.error(f'checkpoint {revert.checkpoint_id} not fetched: '
+                                f'{why or "another sha256 than the revert asked for"}')
+                return
+            self.targets.adopt(_local_entry(fetched))
+            self._log.info(f'checkpoint {revert.checkpoint_id} fetched from the supervisor '
+                           f'({fetched.reply.bytes} bytes, sha256 verified)')
+
+        self.fetcher.fetch(request, done)
+        return True
+
+    def resume(self, select: str = 'best', timeout_s: float = 60.0) -> Revert:
+        """
+        Take the supervisor's best (or ``'latest'``) stored checkpoint of this namespace's
+        current run to continue from (:meth:`fetch_resume`). Call it before training, then
+        restore the tensors and :meth:`confirm_restored`.
+
+        :raises ContractError: If no verified checkpoint arrives within ``timeout_s``.
+        """
+        fetched = self.fetch_resume(select, timeout_s)
+        meta = decode_checkpoint_meta(fetched.blob)
+        return Revert(meta.checkpoint_id, decode_checkpoint(fetched.blob).tensors, meta.sha256,
+                      f'resume ({select})', resumed=True)
+
+    def fetch_resume(self, select: str = 'best', timeout_s: float = 60.0) -> Fetched:
+        """
+        Fetch the checkpoint to resume from; the link takes over that run's id, continues its
+        checkpoint ids and keeps the checkpoint as a revert target. Call it from the learning
+        loop's thread, not the executor's (it waits for the reply).
+
+        :raises ContractError: If no verified checkpoint arrives within ``timeout_s``.
+        """
+        if self.fetcher is None:
+            raise ContractError('resume needs fetch_missing=True')
+        fetched = self.fetcher.fetch_wait(FetchRequest(select), timeout_s)
+        entry = _local_entry(fetched)
+        self.targets.add(entry)
+        self.run_id = fetched.reply.run_id or self.run_id
+        self.next_checkpoint_id = fetched.reply.next_checkpoint_id
+        self.checkpoint_id = entry.checkpoint_id
+        self._log.warning(
+            f'resuming run {self.run_id} from checkpoint {entry.checkpoint_id} ({select}, '
+            f'{fetched.reply.bytes} bytes, sha256 {entry.sha256[:16]} verified); next '
+            f'checkpoint id {self.next_checkpoint_id}')
+        return fetched
 
     # -- shutdown -------------------------------------------------------------------------------
 
@@ -260,6 +361,8 @@ class TrainerLink:
             if self._owns_init:
                 rclpy.try_shutdown()
         else:
+            if self.fetcher is not None:
+                self.fetcher.close()
             for entity in (self._service,):
                 self.node.destroy_service(entity)
             for pub in (self._episode_pub, self._evaluation_pub, self._checkpoint_pub):
@@ -270,3 +373,13 @@ class TrainerLink:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _local_entry(fetched: Fetched) -> LocalCheckpoint:
+    """:return: A checkpoint sent back by the supervisor as a local revert target."""
+    meta = decode_checkpoint_meta(fetched.blob)
+    try:
+        mean = float(meta.extra.get('mean_return', 'nan'))
+    except ValueError:
+        mean = math.nan
+    return LocalCheckpoint(meta.checkpoint_id, fetched.blob, meta.sha256, mean, meta.env_step)

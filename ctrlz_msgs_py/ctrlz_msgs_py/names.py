@@ -2,7 +2,9 @@
 
 Every trainer lives in a namespace ``<ns>`` (for example ``/robot1``, or the root ``''``) and
 exposes ``<ns>/ctrlz/episode_return``, ``<ns>/ctrlz/evaluation``, ``<ns>/ctrlz/checkpoint`` and
-the service ``<ns>/ctrlz/revert``. The supervisor publishes ``/diagnostics``.
+the service ``<ns>/ctrlz/revert``. The supervisor publishes ``/diagnostics`` and, for trainers
+that resume or lack a revert target, serves ``<ns>/ctrlz/fetch`` and sends the checkpoint on
+``<ns>/ctrlz/restore``.
 """
 
 import re
@@ -12,6 +14,8 @@ EPISODE_RETURN = 'episode_return'
 EVALUATION = 'evaluation'
 CHECKPOINT = 'checkpoint'
 REVERT = 'revert'
+FETCH = 'fetch'
+RESTORE = 'restore'
 DIAGNOSTICS_TOPIC = '/diagnostics'
 
 EPISODE_RETURN_TYPE = 'std_msgs/msg/Float64'
@@ -72,6 +76,16 @@ def checkpoint_topic(namespace: str) -> str:
 def revert_service(namespace: str) -> str:
     """:return: ``<ns>/ctrlz/revert``."""
     return _name(namespace, REVERT)
+
+
+def fetch_service(namespace: str) -> str:
+    """:return: ``<ns>/ctrlz/fetch`` (served by the supervisor)."""
+    return _name(namespace, FETCH)
+
+
+def restore_topic(namespace: str) -> str:
+    """:return: ``<ns>/ctrlz/restore`` (published by the supervisor)."""
+    return _name(namespace, RESTORE)
 
 
 def namespace_of_evaluation_topic(topic: str):

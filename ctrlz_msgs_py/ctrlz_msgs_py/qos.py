@@ -36,3 +36,10 @@ DIAGNOSTICS_QOS = QoSProfile(
 REVERT_SERVICE_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1000,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+#: A checkpoint sent back by the supervisor (resume, or a revert target the trainer no longer
+#: holds): reliable, and transient-local with depth 1, so that a trainer whose subscription
+#: matches only after the send (discovery is asynchronous) still receives it.
+RESTORE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -38,10 +38,15 @@ class LocalCheckpoints:
         self._entries: Dict[int, LocalCheckpoint] = {}
         self._newest: Optional[int] = None
 
-    def add(self, entry: LocalCheckpoint) -> List[int]:
-        """:return: The ids evicted to stay within the bound."""
+    def add(self, entry: LocalCheckpoint, newest: bool = True) -> List[int]:
+        """
+        :param newest: The policy just evaluated (never evicted); False for a checkpoint sent
+            back by the supervisor.
+        :return: The ids evicted to stay within the bound.
+        """
         self._entries[entry.checkpoint_id] = entry
-        self._newest = entry.checkpoint_id
+        if newest or self._newest is None:
+            self._newest = entry.checkpoint_id
         evicted = []
         while len(self._entries) > self.max_count:
             def rank(e: LocalCheckpoint):
@@ -113,6 +118,18 @@ class RevertTargets:
         with self._lock:
             self._restored = None
             return self.checkpoints.add(entry)
+
+    def adopt(self, entry: LocalCheckpoint) -> List[int]:
+        """
+        Keep a checkpoint the supervisor sent back (a revert target evicted here), so that the
+        supervisor's retry of the revert finds it. It does not become the newest.
+
+        :return: The ids evicted to stay within the bound.
+        """
+        with self._lock:
+            if self._closed or entry.checkpoint_id in self.checkpoints:
+                return []
+            return self.checkpoints.add(entry, newest=False)
 
     def get(self, checkpoint_id: int) -> Optional[LocalCheckpoint]:
         with self._lock:

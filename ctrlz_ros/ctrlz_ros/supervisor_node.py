@@ -32,6 +32,7 @@ from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 from .journal import Writer
 from .parameters import PARAMETERS, problem, READ_ONLY, SAFETY
 from .runs import TrainerRuns
+from .serving import CheckpointServer
 from .store import HistoryStore
 from .supervision import Dropped, Supervision
 
@@ -58,6 +59,8 @@ class SupervisorNode(Node):
         self._revert_clients = {}
         self._in_flight = {}
         self._explicit = [names.normalize_namespace(ns) for ns in p['trainers']]
+        # Stored weights go back to trainers that resume or lack a revert target.
+        self._serving = CheckpointServer(self, self._key)
 
         self._diagnostics = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS_TOPIC,
                                                   DIAGNOSTICS_QOS)
@@ -174,6 +177,7 @@ class SupervisorNode(Node):
         )
         self._revert_clients[ns] = self.create_client(SetParametersAtomically,
                                                       names.revert_service(ns))
+        self._serving.watch(ns, self._trainers[ns])
 
     def _guarded(self, ns: str, what: str, handler, msg):
         # The net under every input callback: whatever a message does to the handler, it is

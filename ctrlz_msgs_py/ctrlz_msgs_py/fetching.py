@@ -1,0 +1,371 @@
+"""Checkpoints sent back by the supervisor: a trainer resumes, or gets a revert target it evicted.
+
+The supervisor keeps every checkpoint's weights it was sent (in its store, or in memory); a
+trainer asks for one back over two standard interfaces:
+
+- ``<ns>/ctrlz/fetch`` (rcl_interfaces/srv/SetParametersAtomically, served by the supervisor):
+  named parameters ``select`` (string: ``best``, ``latest`` or ``id``), ``checkpoint_id``
+  (integer, for ``id``), ``run_id`` (string, empty = the supervisor's current run of this
+  namespace) and ``hmac`` (with a key). The result's ``reason`` is, on success, a one-line JSON
+  object ``{"checkpoint_id", "sha256", "run_id", "bytes", "next_checkpoint_id"}``, else why not.
+- ``<ns>/ctrlz/restore`` (std_msgs/UInt8MultiArray, published by the supervisor right after it
+  answers; QoS ``RESTORE_QOS``): the checkpoint, encoded exactly as on ``<ns>/ctrlz/checkpoint``
+  (label ``checkpoint/<id>``, safetensors with the content sha256, an ``hmac/<hex>`` dim of its
+  own kind with a key).
+
+Why not the weights in the service response: the only standard response that holds bytes is
+``ParameterValue.byte_array_value`` (``byte[]``), which rclpy converts one Python object per byte
+(about a second for 2 MB here); ``uint8[]`` crosses as a buffer, on the path the checkpoints
+already take. The trainer treats both as untrusted: the reply is bounded and strictly typed
+before it is read, the checkpoint is bounded (``max_bytes``) before it is parsed, its hmac is
+checked with a key, and it is used only when its id and content sha256 equal the reply's and its
+tensors hash to that sha256 (:func:`~.codec.decode_checkpoint`).
+
+This module's wire functions are pure; :class:`CheckpointFetcher` (the trainer side) imports
+rclpy when it is created.
+"""
+
+from dataclasses import dataclass
+import json
+import re
+import threading
+from typing import Callable, Dict, Optional, Tuple
+
+from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.srv import SetParametersAtomically
+from std_msgs.msg import UInt8MultiArray
+
+from . import names
+from .auth import check_tag, fetch_tag, restore_tag
+from .codec import CheckpointError, decode_checkpoint, decode_checkpoint_meta
+from .convert import _layout, _param, _tag, parse_checkpoint_label, parse_tags
+from .records import _check_id, clip, ContractError, RUN_ID_PATTERN
+
+SELECTS = ('best', 'latest', 'id')
+#: A reply's reason longer than this is refused before it is parsed.
+MAX_REPLY_CHARS = 4096
+#: Default bound on a checkpoint sent back (the supervisor's default max_checkpoint_bytes).
+DEFAULT_MAX_BYTES = 256 * 1024 * 1024
+_SHA256 = re.compile(r'[0-9a-f]{64}')
+_TYPES = {
+    'select': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
+    'checkpoint_id': (ParameterType.PARAMETER_INTEGER, 'integer_value', 'integer'),
+    'run_id': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
+    'hmac': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
+}
+
+
+@dataclass(frozen=True)
+class FetchRequest:
+    """Which stored checkpoint a trainer asks for."""
+
+    select: str = 'best'
+    checkpoint_id: int = -1   #: for ``select='id'``
+    run_id: str = ''          #: '' = the supervisor's current run of the namespace
+
+    def __post_init__(self):
+        if self.select not in SELECTS:
+            raise ContractError(f'fetch select {clip(self.select, 32)!r}: expected one of '
+                                + ', '.join(SELECTS))
+        if self.select == 'id':
+            _check_id(self.checkpoint_id)
+        if self.run_id and not re.fullmatch(RUN_ID_PATTERN, self.run_id):
+            raise ContractError(f'bad run id {clip(self.run_id, 64)!r}')
+
+
+@dataclass(frozen=True)
+class FetchReply:
+    """The supervisor's answer to a fetch: what it sends on ``<ns>/ctrlz/restore``."""
+
+    checkpoint_id: int
+    sha256: str
+    run_id: str
+    bytes: int
+    #: The first id the resumed trainer may use: past every id the supervisor has seen.
+    next_checkpoint_id: int
+
+    def __post_init__(self):
+        _check_id(self.checkpoint_id)
+        _check_id(self.next_checkpoint_id, 'next_checkpoint_id')
+        if not isinstance(self.sha256, str) or not _SHA256.fullmatch(self.sha256):
+            raise ContractError('fetch reply sha256 is not 64 hex digits')
+        if not isinstance(self.run_id, str) or (
+                self.run_id and not re.fullmatch(RUN_ID_PATTERN, self.run_id)):
+            raise ContractError(f'fetch reply run id {clip(self.run_id, 64)!r} is not valid')
+        if isinstance(self.bytes, bool) or not isinstance(self.bytes, int) or self.bytes < 1:
+            raise ContractError(f'fetch reply bytes {clip(self.bytes, 32)!r} is not a size')
+
+
+# -- the service --------------------------------------------------------------------------------
+
+def fetch_request_to_srv(record: FetchRequest, *, key: Optional[bytes] = None,
+                         namespace: str = '') -> SetParametersAtomically.Request:
+    """:return: The request (signed with ``key`` for ``<namespace>/ctrlz/fetch`` when given)."""
+    params = [_param('select', record.select), _param('checkpoint_id', int(record.checkpoint_id))]
+    if record.run_id:
+        params.append(_param('run_id', record.run_id))
+    if key is not None:
+        params.append(_param('hmac', fetch_tag(key, namespace, record.select,
+                                               record.checkpoint_id, record.run_id)))
+    return SetParametersAtomically.Request(parameters=params)
+
+
+def fetch_request_from_srv(request, *, key: Optional[bytes] = None,
+                           namespace: str = '') -> FetchRequest:
+    """
+    Read a fetch request.
+
+    :raises ContractError: On unknown, repeated or mistyped arguments;
+        :class:`~.auth.AuthError` on a missing or bad hmac when ``key`` is given.
+    """
+    if len(request.parameters) > len(_TYPES):
+        raise ContractError(f'fetch request has {len(request.parameters)} arguments, at most '
+                            f'{len(_TYPES)} expected')
+    values = {}
+    for param in request.parameters:
+        if param.name not in _TYPES:
+            raise ContractError(f'unknown fetch argument {param.name[:64]!r}; expected '
+                                + ', '.join(_TYPES))
+        if param.name in values:
+            raise ContractError(f'fetch argument {param.name!r} given twice')
+        ptype, field, word = _TYPES[param.name]
+        if param.value.type != ptype:
+            raise ContractError(f'fetch argument {param.name!r} must be a {word}')
+        values[param.name] = getattr(param.value, field)
+    tag = values.pop('hmac', '')
+    record = FetchRequest(**values)
+    if key is not None:
+        check_tag(fetch_tag(key, namespace, record.select, record.checkpoint_id, record.run_id),
+                  tag, 'fetch request')
+    return record
+
+
+def fetch_reply_to_srv(reply: Optional[FetchReply], why: str = '', response=None):
+    """:return: ``response`` with the reply as JSON (success) or ``why`` (refusal)."""
+    from rcl_interfaces.msg import SetParametersResult
+
+    response = response if response is not None else SetParametersAtomically.Response()
+    if reply is None:
+        response.result = SetParametersResult(successful=False, reason=clip(why))
+    else:
+        response.result = SetParametersResult(successful=True, reason=json.dumps(
+            {'checkpoint_id': reply.checkpoint_id, 'sha256': reply.sha256,
+             'run_id': reply.run_id, 'bytes': reply.bytes,
+             'next_checkpoint_id': reply.next_checkpoint_id}, sort_keys=True))
+    return response
+
+
+def fetch_reply_from_srv(response) -> FetchReply:
+    """
+    :return: The supervisor's reply.
+    :raises ContractError: On a refusal (with its reason) or a malformed reply.
+    """
+    reason = response.result.reason
+    if len(reason) > MAX_REPLY_CHARS:
+        raise ContractError(f'fetch reply of {len(reason)} chars: at most {MAX_REPLY_CHARS}')
+    if not response.result.successful:
+        raise ContractError(f'the supervisor refused: {clip(reason)}')
+    try:
+        document = json.loads(reason, parse_constant=_no_constant)
+    except ValueError as exc:
+        raise ContractError(f'fetch reply is not JSON: {clip(exc)}') from None
+    fields = ('checkpoint_id', 'sha256', 'run_id', 'bytes', 'next_checkpoint_id')
+    if not isinstance(document, dict) or set(document) != set(fields):
+        raise ContractError(f'fetch reply must hold exactly {", ".join(fields)}')
+    for name in ('checkpoint_id', 'bytes', 'next_checkpoint_id'):
+        if isinstance(document[name], bool) or not isinstance(document[name], int):
+            raise ContractError(f'fetch reply {name} is not an integer')
+    return FetchReply(**document)
+
+
+def _no_constant(text):
+    raise ValueError(f'{text} is not allowed')
+
+
+# -- the checkpoint sent back -----------------------------------------------------------------
+
+def restore_to_msg(checkpoint_id: int, data: bytes, *, key: Optional[bytes] = None,
+                   namespace: str = '') -> UInt8MultiArray:
+    """:return: The message for ``<namespace>/ctrlz/restore`` (signed with ``key``)."""
+    msg = UInt8MultiArray()
+    _layout(msg, checkpoint_id, len(data))
+    if key is not None:
+        _tag(msg, 'hmac', restore_tag(key, namespace, checkpoint_id, data))
+    msg.data = bytes(data)
+    return msg
+
+
+def restore_from_msg(msg, *, max_bytes: int = DEFAULT_MAX_BYTES, key: Optional[bytes] = None,
+                     namespace: str = '') -> Tuple[int, bytes]:
+    """
+    :return: The label's id and the bytes, bounded before they are copied.
+    :raises ContractError: On a bad label, an empty or oversized payload, a bad hmac.
+    """
+    checkpoint_id = parse_checkpoint_label(msg.layout)
+    tags = parse_tags(msg.layout, ('hmac',))
+    size = len(msg.data)
+    if size == 0 or size > max_bytes:
+        raise ContractError(f'restored checkpoint {checkpoint_id} is {size} bytes: expected 1 '
+                            f'to {max_bytes}')
+    data = msg.data.tobytes() if hasattr(msg.data, 'tobytes') else bytes(msg.data)
+    if key is not None:
+        check_tag(restore_tag(key, namespace, checkpoint_id, data), tags.get('hmac', ''),
+                  f'restored checkpoint {checkpoint_id}')
+    return checkpoint_id, data
+
+
+@dataclass(frozen=True)
+class Fetched:
+    """A checkpoint the supervisor sent back, verified: ready to restore or keep."""
+
+    reply: FetchReply
+    blob: bytes
+
+
+# -- the trainer side ---------------------------------------------------------------------------
+
+class CheckpointFetcher:
+    """
+    Ask the supervisor for stored checkpoints (on the node's executor; never blocks it).
+
+    :param node: The trainer's node (spun by its owner).
+    :param key: The shared HMAC key, or None.
+    :param max_bytes: Larger checkpoints are refused unread.
+    """
+
+    #: Verified checkpoints kept until their reply arrives (the two may cross).
+    KEEP = 2
+
+    def __init__(self, node, *, key: Optional[bytes] = None,
+                 max_bytes: int = DEFAULT_MAX_BYTES):
+        from .qos import RESTORE_QOS
+
+        ns = node.get_namespace()
+        self.namespace = '' if ns == '/' else ns
+        self._node = node
+        self._key = key
+        self._max_bytes = max_bytes
+        self._lock = threading.Lock()
+        self._received: Dict[Tuple[int, str], bytes] = {}
+        self._waiting: Dict[Tuple[int, str], Tuple[FetchReply, Callable]] = {}
+        self._in_flight = set()
+        #: Sent-back checkpoints refused (bad hmac, size, encoding or hash), for diagnostics.
+        self.refused = 0
+        self._client = node.create_client(SetParametersAtomically,
+                                          names.fetch_service(self.namespace))
+        self._subscription = node.create_subscription(
+            UInt8MultiArray, names.restore_topic(self.namespace), self._on_restore, RESTORE_QOS)
+
+    @property
+    def available(self) -> bool:
+        """Whether a supervisor serves ``<ns>/ctrlz/fetch`` now."""
+        return self._client.service_is_ready()
+
+    def fetch(self, request: FetchRequest,
+              done: Callable[[Optional[Fetched], str], None]) -> bool:
+        """
+        Ask for a checkpoint; ``done(fetched, '')`` or ``done(None, why)`` is called later on
+        the executor. :return: False (and no call) when the same request is already in flight.
+        """
+        with self._lock:
+            if request in self._in_flight:
+                return False
+            self._in_flight.add(request)
+
+        def finish(fetched, why):
+            with self._lock:
+                self._in_flight.discard(request)
+            done(fetched, why)
+
+        if not self._client.service_is_ready():
+            finish(None, f'no supervisor serves {names.fetch_service(self.namespace)}')
+            return True
+        future = self._client.call_async(
+            fetch_request_to_srv(request, key=self._key, namespace=self.namespace))
+        future.add_done_callback(lambda f: self._on_reply(f, finish))
+        return True
+
+    def fetch_wait(self, request: FetchRequest, timeout_s: float) -> Fetched:
+        """
+        Fetch from a thread that is not the executor's (the trainer's start-up), waiting up to
+        ``timeout_s`` for the service and the checkpoint.
+
+        :raises ContractError: If nothing verified arrives in time, or the supervisor refuses.
+        """
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        while not self._client.service_is_ready():
+            if time.monotonic() > deadline:
+                raise ContractError(f'no supervisor serves {names.fetch_service(self.namespace)}'
+                                    f' (waited {timeout_s:g} s)')
+            time.sleep(0.05)
+        box, event = [], threading.Event()
+
+        def done(fetched, why):
+            box.append((fetched, why))
+            event.set()
+
+        self.fetch(request, done)
+        if not event.wait(max(0.0, deadline - time.monotonic())):
+            raise ContractError(f'no checkpoint from the supervisor within {timeout_s:g} s')
+        fetched, why = box[0]
+        if fetched is None:
+            raise ContractError(why)
+        return fetched
+
+    def _on_reply(self, future, finish):
+        try:
+            reply = fetch_reply_from_srv(future.result())
+        except Exception as exc:  # a refusal, a malformed reply, a failed call: all answers
+            finish(None, clip(exc))
+            return
+        key = (reply.checkpoint_id, reply.sha256)
+        with self._lock:
+            blob = self._received.pop(key, None)
+            if blob is None:
+                self._waiting[key] = (reply, finish)
+                return
+        self._deliver(reply, blob, finish)
+
+    @staticmethod
+    def _deliver(reply: FetchReply, blob: bytes, finish) -> None:
+        run_id = decode_checkpoint_meta(blob).run_id
+        if reply.run_id and run_id != reply.run_id:
+            finish(None, f'restored checkpoint {reply.checkpoint_id} is of run '
+                         f'{clip(run_id, 64)}, the reply said {reply.run_id}')
+        else:
+            finish(Fetched(reply, blob), '')
+
+    def _on_restore(self, msg):
+        try:
+            label_id, blob = restore_from_msg(msg, max_bytes=self._max_bytes, key=self._key,
+                                              namespace=self.namespace)
+            meta = decode_checkpoint(blob).meta  # verifies the content sha256
+            if meta.checkpoint_id != label_id:
+                raise ContractError(f'label says {label_id}, metadata {meta.checkpoint_id}')
+        except (ContractError, CheckpointError) as exc:
+            self.refused += 1
+            self._node.get_logger().error(f'restored checkpoint refused: {clip(exc)}',
+                                          throttle_duration_sec=1.0)
+            return
+        except Exception as exc:  # total: whatever arrives, the executor goes on
+            self.refused += 1
+            self._node.get_logger().error(
+                f'restored checkpoint refused: {type(exc).__name__}: {clip(exc)}',
+                throttle_duration_sec=1.0)
+            return
+        key = (label_id, meta.sha256)
+        with self._lock:
+            waiting = self._waiting.pop(key, None)
+            if waiting is None:
+                self._received[key] = blob
+                while len(self._received) > self.KEEP:
+                    self._received.pop(next(iter(self._received)))
+                return
+        reply, finish = waiting
+        self._deliver(reply, blob, finish)
+
+    def close(self) -> None:
+        self._node.destroy_client(self._client)
+        self._node.destroy_subscription(self._subscription)
