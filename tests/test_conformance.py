@@ -71,3 +71,15 @@ def test_the_own_loop_example_passes_the_checks_it_can_show(processes, ctrlz_dom
     loop = processes([sys.executable, example], ctrlz_domain_id, name='own_loop')
     testing.check_trainer(ctrlz_probe('/robot1', timeout=180), restore=False)
     assert loop.alive(), loop.output()
+
+
+@pytest.mark.slow
+def test_the_sb3_learner_passes_every_check(processes, ctrlz_domain_id, ctrlz_probe):
+    pytest.importorskip('stable_baselines3', reason='the sb3 extra is not installed')
+    # CtrlZCallback (SB3 TD3) in a process of its own, with the restored checkpoint
+    # re-evaluated, so that the kit sees the restore too.
+    script = Path(__file__).resolve().parent / 'sb3_trainer.py'
+    learner = processes([sys.executable, script, '/sb3conform'], ctrlz_domain_id, name='sb3')
+    testing.check_trainer(ctrlz_probe('/sb3conform', timeout=180))
+    assert learner.alive(), learner.output()
+    assert 'revert applied' in learner.output()

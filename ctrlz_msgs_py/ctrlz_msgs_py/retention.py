@@ -37,23 +37,31 @@ class LocalCheckpoints:
         self.max_count = max_count
         self._entries: Dict[int, LocalCheckpoint] = {}
         self._newest: Optional[int] = None
+        self._pinned: Optional[int] = None
 
     def add(self, entry: LocalCheckpoint, newest: bool = True) -> List[int]:
         """
         :param newest: The policy just evaluated (never evicted); False for a checkpoint sent
-            back by the supervisor.
+            back by the supervisor for a revert, which is kept (pinned) instead until the next
+            one is sent back, so that the revert finds it (the bound may then be exceeded by
+            one).
         :return: The ids evicted to stay within the bound.
         """
         self._entries[entry.checkpoint_id] = entry
         if newest or self._newest is None:
             self._newest = entry.checkpoint_id
+        else:
+            self._pinned = entry.checkpoint_id
         evicted = []
         while len(self._entries) > self.max_count:
             def rank(e: LocalCheckpoint):
                 value = e.mean_return
                 return (-math.inf if math.isnan(value) else value, e.checkpoint_id)
-            worst = min((e for e in self._entries.values() if e.checkpoint_id != self._newest),
-                        key=rank)
+            candidates = [e for e in self._entries.values()
+                          if e.checkpoint_id not in (self._newest, self._pinned)]
+            if not candidates:
+                break
+            worst = min(candidates, key=rank)
             del self._entries[worst.checkpoint_id]
             evicted.append(worst.checkpoint_id)
         return evicted

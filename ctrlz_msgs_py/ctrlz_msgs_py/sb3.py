@@ -93,13 +93,16 @@ class CtrlZCallback(BaseCallback):
     :param warmup_checkpoints: Also evaluate (and offer as revert targets) blocks that end
         before the model's first gradient step (SB3's ``learning_starts`` warm-up); off by
         default, as in our trainer: a policy that has not learned is no revert target.
+    :param reevaluate_reverts: After a revert, evaluate the restored checkpoint again (M
+        episodes) and publish it as its re-evaluation (the winner's-curse guard of our trainer;
+        the supervisor pools the returns into that checkpoint's record).
     :param seed: Seeds the evaluation env's first reset.
     """
 
     def __init__(self, link: TrainerLink, eval_env, *, train_episodes: int = 30,
                  eval_episodes: int = 20, store_eval_transitions: bool = True,
-                 warmup_checkpoints: bool = False, seed: Optional[int] = None,
-                 verbose: int = 0):
+                 warmup_checkpoints: bool = False, reevaluate_reverts: bool = False,
+                 seed: Optional[int] = None, verbose: int = 0):
         super().__init__(verbose)
         if train_episodes < 1 or eval_episodes < 1:
             raise ValueError('train_episodes and eval_episodes must be >= 1')
@@ -109,6 +112,7 @@ class CtrlZCallback(BaseCallback):
         self.eval_episodes = eval_episodes
         self.store_eval_transitions = store_eval_transitions
         self.warmup_checkpoints = warmup_checkpoints
+        self.reevaluate_reverts = reevaluate_reverts
         self._seed = seed
         self._in_block = 0
         self._episode_ended = False
@@ -147,6 +151,8 @@ class CtrlZCallback(BaseCallback):
         if revert is not None:
             load_model_state_tensors(self.model, revert.tensors)
             self.link.confirm_restored(revert, model_state_tensors(self.model))
+            if self.reevaluate_reverts:
+                self.link.publish_reevaluation(revert.checkpoint_id, self._run_evaluation())
 
     # -- evaluation ----------------------------------------------------------------------------
 
@@ -162,6 +168,17 @@ class CtrlZCallback(BaseCallback):
         return action, scaled
 
     def _evaluate(self) -> None:
+        returns = self._run_evaluation()
+        checkpoint_id = self.link.publish_evaluation(
+            returns, model_state_tensors(self.model), env_step=int(self.num_timesteps),
+            extra={'sb3_algorithm': type(self.model).__name__})
+        self.evaluations.append((checkpoint_id, returns))
+        if self.verbose:
+            print(f'ctrlz: checkpoint {checkpoint_id} at step {self.num_timesteps}: evaluation '
+                  f'mean {np.mean(returns):.2f} over {len(returns)} episodes')
+
+    def _run_evaluation(self) -> List[float]:
+        """:return: The returns of M evaluation episodes of the current policy."""
         buffer = getattr(self.model, 'replay_buffer', None) if self.store_eval_transitions \
             else None
         returns = []
@@ -181,13 +198,7 @@ class CtrlZCallback(BaseCallback):
                                [{'TimeLimit.truncated': truncated and not terminated}])
                 obs = next_obs
             returns.append(total)
-        checkpoint_id = self.link.publish_evaluation(
-            returns, model_state_tensors(self.model), env_step=int(self.num_timesteps),
-            extra={'sb3_algorithm': type(self.model).__name__})
-        self.evaluations.append((checkpoint_id, returns))
-        if self.verbose:
-            print(f'ctrlz: checkpoint {checkpoint_id} at step {self.num_timesteps}: evaluation '
-                  f'mean {np.mean(returns):.2f} over {len(returns)} episodes')
+        return returns
 
     def state(self) -> Dict[str, Any]:
         """:return: Counters for progress lines and tests."""
