@@ -105,3 +105,59 @@ def test_sb3_td3_collapse_from_a_learning_rate_spike_is_caught_and_restored(
 def decode_meta(link, checkpoint_id):
     from ctrlz_msgs_py.codec import decode_checkpoint_meta
     return decode_checkpoint_meta(link.targets.get(checkpoint_id).blob).env_step
+
+
+def test_trainer_link_with_a_key_is_heard_signs_nothing_unsigned_and_resumes(
+        processes, ros_context, tmp_path):
+    from ctrlz_msgs_py import names
+    from ctrlz_msgs_py.convert import revert_request_to_srv, revert_result_from_srv
+    from ctrlz_msgs_py.records import RevertRequest
+    from rcl_interfaces.srv import SetParametersAtomically
+
+    key = tmp_path / 'key'
+    key.write_bytes(b'a shared secret of 32 bytes.....\n')
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/signed", "/unsigned"]',
+                'threshold:=0.1', f'auth_key_file:={key}', f'store_dir:={tmp_path / "store"}')
+    node = ros_context.node('my_loop', namespace='/signed')
+    diag = DiagnosticsListener(node)
+    # Without the key: heard, and refused as unsigned.
+    unsigned = TrainerLink(ros_context.node('other', namespace='/unsigned'), run_id='u-run')
+    wait_for(lambda: unsigned._evaluation_pub.get_subscription_count() > 0, 30,
+             'supervisor subscribed', proc=sup)
+    unsigned.publish_evaluation([1.0, 2.0], state(1))
+    until_status(diag, '/unsigned', lambda s: s.dropped_messages >= 2 and s.evaluations == 0,
+                 sup, what='the unsigned evaluation and checkpoint refused')
+    # With the key: every evaluation counted, the revert request signed and accepted.
+    link = TrainerLink(node, run_id='signed-run', algorithm='mine', auth_key_file=str(key))
+    wait_for(lambda: link._evaluation_pub.get_subscription_count() > 0, 30,
+             'supervisor subscribed', proc=sup)
+    for i in range(3):
+        link.publish_evaluation([10.0 * i + j for j in range(5)], state(i))
+        until_status(diag, '/signed', lambda s, i=i: s.evaluations == i + 1, sup)
+    link.publish_evaluation([-100.0] * 5, state(-1))
+    wait_for(lambda: link.pending_revert == 2, 30, 'a signed revert request', proc=sup)
+    # An unsigned request to the same service is refused.
+    client = node.create_client(SetParametersAtomically, names.revert_service('/signed'))
+    future = client.call_async(revert_request_to_srv(RevertRequest(1, reason='forged')))
+    wait_for(future.done, 30, 'an answer')
+    result = revert_result_from_srv(future.result())
+    assert not result.successful and 'not signed' in result.reason
+    assert link.pending_revert == 2
+    until_status(diag, '/signed', lambda s: s.evaluations == 4, sup)
+    link.close()
+
+    # A restarted loop resumes from the supervisor (signed fetch, signed checkpoint back):
+    # the best checkpoint, its run id, and the ids after the last one.
+    again = TrainerLink(ros_context.node('my_loop_again', namespace='/signed'),
+                        auth_key_file=str(key))
+    revert = again.resume('best', timeout_s=30)
+    assert revert.resumed and revert.checkpoint_id == 2 and again.run_id == 'signed-run'
+    assert all(np.array_equal(revert.tensors[k], v) for k, v in state(2).items())
+    again.confirm_restored(revert, state(2))
+    assert (again.checkpoint_id, again.reverts, again.next_checkpoint_id) == (2, 0, 4)
+    assert again.publish_evaluation([50.0] * 5, state(4)) == 4
+    until_status(diag, '/signed', lambda s: s.evaluations == 5 and s.checkpoints == 5, sup)
+    revert = again.resume('latest', timeout_s=30)
+    assert revert.checkpoint_id == 4
+    again.close()
+    assert sup.alive()
