@@ -37,5 +37,8 @@
     output_dir: ''
     run_id: ''
     auth_key_file: ''
+    resume: false
+    resume_from: best
+    resume_timeout_s: 60.0
     progress_period_s: 5.0
     torch_threads: 1
