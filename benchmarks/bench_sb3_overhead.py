@@ -6,10 +6,11 @@ Both arms train the same SB3 TD3 (400-300 networks, batch 100, one update per st
 thread) in this process. The supervised arm adds :class:`ctrlz_msgs_py.sb3.CtrlZCallback`
 (N=30, M=20 by default) publishing through a :class:`ctrlz_msgs_py.client.TrainerLink` to a
 real supervisor process in a ROS domain of its own. Its figure excludes the evaluation
-episodes, as the issue asks: training steps over (wall time - time spent evaluating), so what
-is measured is the cost of the callback, the publishing and the supervisor on training. Arms
-alternate A B A B ..., and the ratio of medians is printed. The target is a ratio of at least
-0.97.
+episodes, as the issue asks: training steps over (wall time - time spent in evaluation
+episodes), so what is measured is the cost of the callback, of encoding and publishing the
+checkpoints (counted), and of the supervisor on training. The clock starts once the supervisor
+is up and subscribed (its start-up is not training). Arms alternate A B A B ..., and the ratio
+of medians is printed with the load average. The target is a ratio of at least 0.97.
 
 Run from the repository root (after ``make install sb3-deps``)::
 
@@ -38,14 +39,22 @@ from experiments.launch import DomainPool, node_argv, NodeProcess
 
 
 class TimedCallback(CtrlZCallback):
-    """CtrlZCallback that also measures the wall time of its evaluations (to exclude them)."""
+    """CtrlZCallback that also measures the wall time of its evaluation episodes (excluded)
+    and of the rest of each evaluation: state, encoding, publishing (counted, shown)."""
 
     eval_seconds = 0.0
+    publish_seconds = 0.0
+
+    def _run_evaluation(self):
+        start = time.perf_counter()
+        returns = super()._run_evaluation()
+        self.eval_seconds += time.perf_counter() - start
+        return returns
 
     def _evaluate(self):
-        start = time.perf_counter()
+        start, before = time.perf_counter(), self.eval_seconds
         super()._evaluate()
-        self.eval_seconds += time.perf_counter() - start
+        self.publish_seconds += time.perf_counter() - start - (self.eval_seconds - before)
 
 
 def one_run(args, supervised: bool, workdir: Path, domain: int) -> float:
@@ -73,12 +82,18 @@ def one_run(args, supervised: bool, workdir: Path, domain: int) -> float:
         link = TrainerLink(node, algorithm='sb3-td3')
         callback = TimedCallback(link, gym.make(args.env), train_episodes=args.train_episodes,
                                  eval_episodes=args.eval_episodes, seed=0)
+        deadline = time.monotonic() + 60
+        while link._evaluation_pub.get_subscription_count() == 0:
+            if time.monotonic() > deadline:
+                raise RuntimeError('the supervisor did not subscribe within 60 s')
+            time.sleep(0.1)
         start = time.perf_counter()
         model.learn(args.steps, callback=callback)
         elapsed = time.perf_counter() - start - callback.eval_seconds
         print(f'  supervised: {len(callback.evaluations)} evaluations, {callback.eval_steps} '
-              f'evaluation steps in {callback.eval_seconds:.1f} s (excluded), '
-              f'{link.reverts} reverts', flush=True)
+              f'evaluation steps in {callback.eval_seconds:.1f} s (excluded), publishing '
+              f'{callback.publish_seconds:.2f} s (counted), {link.reverts} reverts, '
+              f'load {os.getloadavg()[0]:.1f}', flush=True)
         return args.steps / elapsed
     finally:
         executor.shutdown()
@@ -95,20 +110,24 @@ def main():
     parser.add_argument('--pairs', type=int, default=2)
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    pool = DomainPool()
+    # A domain of the tests' range (10..139), never one of the experiment grids' (140..229).
+    pool = DomainPool(10, 139)
     domain = pool.acquire()
     plain, supervised = [], []
     with tempfile.TemporaryDirectory(prefix='ctrlz-bench-sb3-') as tmp:
         for pair in range(args.pairs):
             plain.append(one_run(args, False, Path(tmp), domain))
-            print(f'pair {pair}: SB3 TD3 alone {plain[-1]:.1f} steps/s', flush=True)
+            print(f'pair {pair}: SB3 TD3 alone {plain[-1]:.1f} steps/s (load '
+                  f'{os.getloadavg()[0]:.1f})', flush=True)
             supervised.append(one_run(args, True, Path(tmp), domain))
             print(f'pair {pair}: with CtrlZCallback + supervisor {supervised[-1]:.1f} steps/s '
                   '(evaluation excluded)', flush=True)
     a, b = statistics.median(plain), statistics.median(supervised)
     print(f'{args.env}, {args.steps} steps, N={args.train_episodes}, M={args.eval_episodes}: '
           f'alone {a:.1f} steps/s, supervised {b:.1f} steps/s, ratio {b / a:.3f} '
-          '(target >= 0.97)')
+          f'(target >= 0.97); pair ratios '
+          + ', '.join(f'{s / p:.3f}' for p, s in zip(plain, supervised))
+          + f'; load {os.getloadavg()[0]:.1f}')
     pool.release(domain)
 
 

@@ -180,7 +180,7 @@ class TrainerNode(Node):
         """:return: Whether the loop continues from the supervisor's stored checkpoint."""
         try:
             fetched = self.link.fetch_resume(self.config.resume_from,
-                                             self.config.resume_timeout_s)
+                                             self.config.resume_timeout_s, self._stop)
         except ContractError as exc:
             if not self._interrupted():
                 self.get_logger().fatal(f'cannot resume: {exc}')

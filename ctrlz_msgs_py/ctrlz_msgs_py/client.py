@@ -326,17 +326,18 @@ class TrainerLink:
         return Revert(meta.checkpoint_id, decode_checkpoint(fetched.blob).tensors, meta.sha256,
                       f'resume ({select})', resumed=True)
 
-    def fetch_resume(self, select: str = 'best', timeout_s: float = 60.0) -> Fetched:
+    def fetch_resume(self, select: str = 'best', timeout_s: float = 60.0,
+                     stop: Optional[threading.Event] = None) -> Fetched:
         """
         Fetch the checkpoint to resume from; the link takes over that run's id, continues its
         checkpoint ids and keeps the checkpoint as a revert target. Call it from the learning
-        loop's thread, not the executor's (it waits for the reply).
+        loop's thread, not the executor's (it waits for the reply; ``stop`` ends the wait).
 
         :raises ContractError: If no verified checkpoint arrives within ``timeout_s``.
         """
         if self.fetcher is None:
             raise ContractError('resume needs fetch_missing=True')
-        fetched = self.fetcher.fetch_wait(FetchRequest(select), timeout_s)
+        fetched = self.fetcher.fetch_wait(FetchRequest(select), timeout_s, stop)
         entry = _local_entry(fetched)
         self.targets.add(entry)
         self.run_id = fetched.reply.run_id or self.run_id

@@ -285,21 +285,23 @@ class CheckpointFetcher:
         future.add_done_callback(lambda f: self._on_reply(f, finish))
         return True
 
-    def fetch_wait(self, request: FetchRequest, timeout_s: float) -> Fetched:
+    def fetch_wait(self, request: FetchRequest, timeout_s: float,
+                   stop: Optional[threading.Event] = None) -> Fetched:
         """
         Fetch from a thread that is not the executor's (the trainer's start-up), waiting up to
-        ``timeout_s`` for the service and the checkpoint.
+        ``timeout_s`` for the service and the checkpoint, or until ``stop`` is set (Ctrl-C).
 
         :raises ContractError: If nothing verified arrives in time, or the supervisor refuses.
         """
         import time
 
         deadline = time.monotonic() + timeout_s
+        stop = stop if stop is not None else threading.Event()
         while not self._client.service_is_ready():
-            if time.monotonic() > deadline:
+            if time.monotonic() > deadline or stop.is_set():
                 raise ContractError(f'no supervisor serves {names.fetch_service(self.namespace)}'
                                     f' (waited {timeout_s:g} s)')
-            time.sleep(0.05)
+            stop.wait(0.05)
         box, event = [], threading.Event()
 
         def done(fetched, why):
@@ -307,8 +309,9 @@ class CheckpointFetcher:
             event.set()
 
         self.fetch(request, done)
-        if not event.wait(max(0.0, deadline - time.monotonic())):
-            raise ContractError(f'no checkpoint from the supervisor within {timeout_s:g} s')
+        while not event.wait(0.05):
+            if time.monotonic() > deadline or stop.is_set():
+                raise ContractError(f'no checkpoint from the supervisor within {timeout_s:g} s')
         fetched, why = box[0]
         if fetched is None:
             raise ContractError(why)
