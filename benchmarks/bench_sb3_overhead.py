@@ -10,7 +10,10 @@ episodes, as the issue asks: training steps over (wall time - time spent in eval
 episodes), so what is measured is the cost of the callback, of encoding and publishing the
 checkpoints (counted), and of the supervisor on training. The clock starts once the supervisor
 is up and subscribed (its start-up is not training). Arms alternate A B A B ..., and the ratio
-of medians is printed with the load average. The target is a ratio of at least 0.97.
+of medians is printed with the load average, per wall second and per CPU second of the
+training process (all its threads; on a machine whose cores are shared the CPU figure is the
+steadier one, and the supervisor's CPU, another process, is not in it). The target is a ratio of
+at least 0.97.
 
 Run from the repository root (after ``make install sb3-deps``)::
 
@@ -24,6 +27,7 @@ import statistics
 import tempfile
 import threading
 import time
+from typing import Tuple
 
 import gymnasium as gym
 import numpy as np
@@ -43,12 +47,14 @@ class TimedCallback(CtrlZCallback):
     and of the rest of each evaluation: state, encoding, publishing (counted, shown)."""
 
     eval_seconds = 0.0
+    eval_cpu_seconds = 0.0
     publish_seconds = 0.0
 
     def _run_evaluation(self):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         returns = super()._run_evaluation()
         self.eval_seconds += time.perf_counter() - start
+        self.eval_cpu_seconds += time.process_time() - cpu
         return returns
 
     def _evaluate(self):
@@ -57,7 +63,9 @@ class TimedCallback(CtrlZCallback):
         self.publish_seconds += time.perf_counter() - start - (self.eval_seconds - before)
 
 
-def one_run(args, supervised: bool, workdir: Path, domain: int) -> float:
+def one_run(args, supervised: bool, workdir: Path, domain: int) -> Tuple[float, float]:
+    """:return: Training steps per wall second and per CPU second of this process (all its
+        threads: the link's executor and DDS included), evaluation episodes excluded."""
     torch.set_num_threads(1)
     env = gym.make(args.env)
     act_dim = env.action_space.shape[0]
@@ -65,9 +73,10 @@ def one_run(args, supervised: bool, workdir: Path, domain: int) -> float:
                 gradient_steps=1, policy_kwargs=dict(net_arch=[400, 300]), seed=0,
                 action_noise=NormalActionNoise(np.zeros(act_dim), 0.1 * np.ones(act_dim)))
     if not supervised:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         model.learn(args.steps)
-        return args.steps / (time.perf_counter() - start)
+        return (args.steps / (time.perf_counter() - start),
+                args.steps / (time.process_time() - cpu))
 
     sup = NodeProcess(node_argv('ctrlz_ros', 'supervisor', '-p', 'trainers:=["/bench"]',
                                 '-p', f'store_dir:={workdir}/store-{domain}'),
@@ -87,14 +96,15 @@ def one_run(args, supervised: bool, workdir: Path, domain: int) -> float:
             if time.monotonic() > deadline:
                 raise RuntimeError('the supervisor did not subscribe within 60 s')
             time.sleep(0.1)
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         model.learn(args.steps, callback=callback)
         elapsed = time.perf_counter() - start - callback.eval_seconds
+        cpu_elapsed = time.process_time() - cpu - callback.eval_cpu_seconds
         print(f'  supervised: {len(callback.evaluations)} evaluations, {callback.eval_steps} '
               f'evaluation steps in {callback.eval_seconds:.1f} s (excluded), publishing '
               f'{callback.publish_seconds:.2f} s (counted), {link.reverts} reverts, '
               f'load {os.getloadavg()[0]:.1f}', flush=True)
-        return args.steps / elapsed
+        return args.steps / elapsed, args.steps / cpu_elapsed
     finally:
         executor.shutdown()
         rclpy.try_shutdown(context=context)
@@ -117,17 +127,19 @@ def main():
     with tempfile.TemporaryDirectory(prefix='ctrlz-bench-sb3-') as tmp:
         for pair in range(args.pairs):
             plain.append(one_run(args, False, Path(tmp), domain))
-            print(f'pair {pair}: SB3 TD3 alone {plain[-1]:.1f} steps/s (load '
-                  f'{os.getloadavg()[0]:.1f})', flush=True)
+            print(f'pair {pair}: SB3 TD3 alone {plain[-1][0]:.1f} steps/s, '
+                  f'{plain[-1][1]:.1f} steps/CPU-s (load {os.getloadavg()[0]:.1f})', flush=True)
             supervised.append(one_run(args, True, Path(tmp), domain))
-            print(f'pair {pair}: with CtrlZCallback + supervisor {supervised[-1]:.1f} steps/s '
-                  '(evaluation excluded)', flush=True)
-    a, b = statistics.median(plain), statistics.median(supervised)
-    print(f'{args.env}, {args.steps} steps, N={args.train_episodes}, M={args.eval_episodes}: '
-          f'alone {a:.1f} steps/s, supervised {b:.1f} steps/s, ratio {b / a:.3f} '
-          f'(target >= 0.97); pair ratios '
-          + ', '.join(f'{s / p:.3f}' for p, s in zip(plain, supervised))
-          + f'; load {os.getloadavg()[0]:.1f}')
+            print(f'pair {pair}: with CtrlZCallback + supervisor {supervised[-1][0]:.1f} steps/s, '
+                  f'{supervised[-1][1]:.1f} steps/CPU-s (evaluation excluded)', flush=True)
+    for i, unit in enumerate(('steps/s', 'steps/CPU-s')):
+        a = statistics.median(p[i] for p in plain)
+        b = statistics.median(s[i] for s in supervised)
+        print(f'{args.env}, {args.steps} steps, N={args.train_episodes}, M={args.eval_episodes}: '
+              f'alone {a:.1f} {unit}, supervised {b:.1f} {unit}, ratio {b / a:.3f} '
+              f'(target >= 0.97); pair ratios '
+              + ', '.join(f'{s[i] / p[i]:.3f}' for p, s in zip(plain, supervised))
+              + f'; load {os.getloadavg()[0]:.1f}')
     pool.release(domain)
 
 
