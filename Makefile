@@ -57,12 +57,12 @@ bench-deps: install
 	$(PY) -m pip install --quiet -r requirements-bench.txt -c constraints.txt
 
 bench: bench-deps
-	bash scripts/with_env.sh $(PY) benchmarks/bench_decision.py
+	bash scripts/with_env.sh $(PY) -m benchmarks.bench_decision
 	bash scripts/with_env.sh $(PY) -m benchmarks.bench_transport
-	bash scripts/with_env.sh $(PY) benchmarks/bench_trainer.py
-	bash scripts/with_env.sh $(PY) benchmarks/bench_update.py
-	bash scripts/with_env.sh $(PY) benchmarks/bench_reinforce.py
-	bash scripts/with_env.sh $(PY) benchmarks/bench_gpu.py
+	bash scripts/with_env.sh $(PY) -m benchmarks.bench_trainer
+	bash scripts/with_env.sh $(PY) -m benchmarks.bench_update
+	bash scripts/with_env.sh $(PY) -m benchmarks.bench_reinforce
+	bash scripts/with_env.sh $(PY) -m benchmarks.bench_gpu
 	bash scripts/with_env.sh $(PY) -m benchmarks.bench_overhead
 	bash scripts/with_env.sh $(PY) -m benchmarks.bench_sb3_overhead
 

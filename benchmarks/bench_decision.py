@@ -10,25 +10,19 @@ beside the generic matrix form :func:`ctrlz_ros.statistics.rho` and a Python loo
 Each repeat decides on a fresh current evaluation: timing one evaluation over and over lets
 the CPU's branch predictor learn the searches and flatters search-based code severalfold.
 
-Run with the package installed, or from the repository root with ``PYTHONPATH=ctrlz_ros``.
+Run from the repository root with the venv's python: ``python -m benchmarks.bench_decision``.
 """
 
 import argparse
 import os
-from pathlib import Path
 import sys
 import time
 
 import numpy as np
 
-try:
-    import ctrlz_ros.decision  # noqa: F401
-except ImportError:  # run from a checkout without the package installed
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / 'ctrlz_ros'))
-
-from ctrlz_ros.decision import decide, rho_against_history  # noqa: E402
-from ctrlz_ros.history import History  # noqa: E402
-from ctrlz_ros.statistics import rho, TESTS  # noqa: E402
+from ctrlz_ros.decision import decide, rho_against_history
+from ctrlz_ros.history import History
+from ctrlz_ros.statistics import rho, TESTS
 
 
 def timed(function, arguments):

@@ -12,7 +12,7 @@ a replay buffer of 20,000 random transitions on the device. Prints, for TD3 and 
 
 Without a CUDA device it says so and exits 0, so that it can sit in ``make bench``.
 
-    python benchmarks/bench_gpu.py --updates 2000 --steps 5000
+    python -m benchmarks.bench_gpu --updates 2000 --steps 5000
 """
 
 import argparse
@@ -23,12 +23,8 @@ import time
 import numpy as np
 import torch
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-for package in ('ctrlz_msgs_py', 'agent_node'):
-    sys.path.insert(0, os.path.join(ROOT, package))
-
-from agent_node.buffer import ReplayBuffer  # noqa: E402
-from agent_node.td3 import TD3, TD3Config  # noqa: E402
+from agent_node.buffer import ReplayBuffer
+from agent_node.td3 import TD3, TD3Config
 
 
 def setup(algo: str, graphs: bool, device: str):

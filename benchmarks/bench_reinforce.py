@@ -6,7 +6,7 @@ schedule (N = 30 training, M = 20 sampled evaluation episodes) in
 :class:`agent_node.loop.TrainingLoop`, one torch thread. Prints wall-clock steps/s and steps
 per CPU-second (less sensitive to other load on a shared machine), best of ``--repeats``.
 
-    python benchmarks/bench_reinforce.py --steps 20000
+    python -m benchmarks.bench_reinforce --steps 20000
 """
 
 import argparse
@@ -16,12 +16,8 @@ import time
 
 import torch
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-for package in ('ctrlz_msgs_py', 'agent_node'):
-    sys.path.insert(0, os.path.join(ROOT, package))
-
-from agent_node.config import TrainerConfig  # noqa: E402
-from agent_node.loop import TrainingLoop  # noqa: E402
+from agent_node.config import TrainerConfig
+from agent_node.loop import TrainingLoop
 
 
 def run(steps: int, seed: int):

@@ -9,8 +9,8 @@ its own protocol driver, :class:`agent_node.loop.TrainingLoop`, with ``ctrlz=Fal
 baseline: no evaluation phases), so both time training only. Timing covers ``run()`` /
 ``learn()``, not construction.
 
-    python benchmarks/bench_trainer.py               # 20,000 steps per run
-    python benchmarks/bench_trainer.py --steps 3000  # a quick check
+    python -m benchmarks.bench_trainer               # 20,000 steps per run
+    python -m benchmarks.bench_trainer --steps 3000  # a quick check
 
 Needs ``stable-baselines3`` (not a dependency of ctrlz). On a shared machine, steps/s move
 with the load: compare the ratio, and rerun with ``--repeats`` to take the best of several.
@@ -19,18 +19,13 @@ with the load: compare the ratio, and rerun with ``--repeats`` to take the best 
 import argparse
 import os
 import platform
-import sys
 import time
 
 import numpy as np
 import torch
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-for package in ('ctrlz_msgs_py', 'agent_node'):
-    sys.path.insert(0, os.path.join(ROOT, package))
-
-from agent_node.config import TrainerConfig  # noqa: E402
-from agent_node.loop import TrainingLoop  # noqa: E402
+from agent_node.config import TrainerConfig
+from agent_node.loop import TrainingLoop
 
 LR = 1e-3
 BATCH = 100

@@ -7,22 +7,18 @@ in thread CPU time (other load on a shared machine shows less than in wall time)
 calls :meth:`agent_node.td3.TD3.update` makes; the actor and soft update run every
 ``policy_delay``-th update and are reported per update (i.e. averaged over all).
 
-    python benchmarks/bench_update.py --updates 1000
+    python -m benchmarks.bench_update --updates 1000
 """
 
 import argparse
-import os
 import sys
 import time
 
 import numpy as np
 import torch
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(ROOT, 'agent_node'))
-
-from agent_node.buffer import ReplayBuffer  # noqa: E402
-from agent_node.td3 import TD3, TD3Config  # noqa: E402
+from agent_node.buffer import ReplayBuffer
+from agent_node.td3 import TD3, TD3Config
 
 
 def split(algo: str, updates: int, warmup: int = 50):
