@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from agent_node.config import TrainerConfig
+from agent_node.events import EpisodeRecord
 from agent_node.loop import TrainingLoop
 
 LR = 1e-3
@@ -39,7 +40,7 @@ def run_ours(algo: str, env_id: str, steps: int, start_steps: int, seed: int):
         TrainerConfig(env=env_id, algo=algo, seed=seed, total_steps=steps, ctrlz=False,
                       lr=LR, optimizer='rmsprop', batch_size=BATCH, hidden=NET,
                       expl_noise=NOISE, start_steps=start_steps, run_id='bench'),
-        on_episode=lambda record: returns.append(record.ret))
+        [lambda event: isinstance(event, EpisodeRecord) and returns.append(event.return_)])
     start, cpu = time.perf_counter(), time.process_time()
     loop.run()
     elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu

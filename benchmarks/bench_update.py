@@ -5,7 +5,7 @@ Paper configuration (Hopper-v5 sizes: 11 observations, 3 actions; 400-300, batch
 RMSProp, one torch thread), a replay buffer of 20,000 random transitions. Each phase is timed
 in thread CPU time (other load on a shared machine shows less than in wall time) around the same
 calls :meth:`agent_node.td3.TD3.update` makes; the actor and soft update run every
-``policy_delay``-th update and are reported per update (i.e. averaged over all).
+``policy_freq``-th update and are reported per update (i.e. averaged over all).
 
     python -m benchmarks.bench_update --updates 1000
 """
@@ -45,7 +45,7 @@ def split(algo: str, updates: int, warmup: int = 50):
         times['sample'] += t1 - t0
         times['targets'] += t2 - t1
         times['critic'] += t3 - t2
-        if agent.n_updates % agent.config.policy_delay == 0:
+        if agent.n_updates % agent.config.policy_freq == 0:
             agent.actor_step(batch.obs)
             t4 = clock()
             agent.update_targets()

@@ -5,47 +5,26 @@ import csv
 from dataclasses import dataclass, field
 import math
 from pathlib import Path
-from typing import Dict, List, NamedTuple, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
+# The trainer's schema, in one place (agent_node.events: the record and its columns, read and
+# written by agent_node.recording; stdlib only, no torch).
+from agent_node.events import EPISODE_COLUMNS, EpisodeRecord
+from agent_node.recording import parse_row
 import numpy as np
 
 from experiments.files import Tail
 
-#: The trainer's header (agent_node.loop writes it).
-EPISODE_COLUMNS = ('env_step', 'episode', 'phase', 'return', 'length', 'checkpoint', 'reverted')
-
-
-class EpisodeRow(NamedTuple):
-    """One row of episodes.csv."""
-
-    env_step: int    #: total env steps (evaluation included) when the episode ended
-    episode: int
-    phase: str       #: 'train' or 'eval'
-    ret: float
-    length: int
-    checkpoint: int  #: train: the checkpoint trained from; eval: the one evaluated
-    reverted: int    #: 1 on the first episode after a revert was applied
-
-
-def parse_row(row: List[str]) -> Optional[EpisodeRow]:
-    """:return: The row, or None for a malformed one (such as a partial last line)."""
-    if len(row) != len(EPISODE_COLUMNS) or row[2] not in ('train', 'eval'):
-        return None
-    try:
-        return EpisodeRow(int(row[0]), int(row[1]), row[2], float(row[3]), int(row[4]),
-                          int(row[5]), int(row[6]))
-    except ValueError:
-        return None
-
 
 @dataclass
 class Episodes:
-    """A run's episodes.csv as arrays (the fields of :class:`EpisodeRow`), one entry each."""
+    """A run's episodes.csv as arrays, one entry each, named as the fields of
+    :class:`~agent_node.events.EpisodeRecord` (``reverted`` as 0/1)."""
 
     env_step: np.ndarray
     episode: np.ndarray
     phase: np.ndarray
-    ret: np.ndarray
+    return_: np.ndarray
     length: np.ndarray
     checkpoint: np.ndarray
     reverted: np.ndarray
@@ -90,7 +69,7 @@ class EpisodeTail:
     def __init__(self, path: Path):
         self._tail = Tail(path)
 
-    def rows(self) -> List[EpisodeRow]:
+    def rows(self) -> List[EpisodeRecord]:
         rows = (parse_row(r) for r in csv.reader(self._tail.lines()))
         return [r for r in rows if r is not None]
 
@@ -104,7 +83,7 @@ def evaluation_points(ep: Episodes) -> Tuple[np.ndarray, np.ndarray, np.ndarray]
     mask = ep.eval
     if not mask.any():
         return np.array([], dtype=np.int64), np.array([]), np.array([], dtype=np.int64)
-    cps, st, rets = ep.checkpoint[mask], ep.env_step[mask], ep.ret[mask]
+    cps, st, rets = ep.checkpoint[mask], ep.env_step[mask], ep.return_[mask]
     # consecutive runs of one id: an evaluation phase
     boundaries = np.flatnonzero(np.diff(cps)) + 1
     for chunk in np.split(np.arange(len(cps)), boundaries):
@@ -163,6 +142,6 @@ def summarize(ep: Episodes) -> Summary:
         eval_episodes=int((~train).sum()),
         env_steps=int(ep.env_step[-1]) if len(ep) else 0,
         eval_steps=int(ep.length[~train].sum()), reverts=revert_points(ep),
-        lifetime=float(ep.ret[train].mean()) if train.any() else math.nan,
+        lifetime=float(ep.return_[train].mean()) if train.any() else math.nan,
         evaluations=len(means),
         eval_means=dict(zip(ids.tolist(), means.tolist())), best=best)

@@ -192,8 +192,8 @@ def demo_plot(path: Path, title: str, ctrlz: Episodes, baseline: Optional[Episod
     for name, ep, color in series:
         t = ep.train
         if t.any():
-            ax.plot(ep.env_step[t], ep.ret[t], '.', color=color, alpha=0.25, ms=3)
-            ax.plot(ep.env_step[t], running_mean(ep.ret[t], window), color=color, lw=1.6,
+            ax.plot(ep.env_step[t], ep.return_[t], '.', color=color, alpha=0.25, ms=3)
+            ax.plot(ep.env_step[t], running_mean(ep.return_[t], window), color=color, lw=1.6,
                     label=f'{name}: training returns (running mean of {window})')
     steps, means, _ = evaluation_points(ctrlz)
     if len(steps):

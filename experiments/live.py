@@ -48,7 +48,7 @@ class Live:
             self.step = max(self.step, row.env_step)
             self.checkpoint = row.checkpoint if row.checkpoint >= 0 else None
             if row.phase == 'train':
-                self.last_return = row.ret
+                self.last_return = row.return_
             if row.reverted:
                 self.reverts += 1
                 self._event(f'  trainer: revert applied at step {row.env_step - row.length}: '

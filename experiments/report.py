@@ -50,7 +50,7 @@ class Run:
         self.episodes = ep = read_episodes(run_dir / 'episodes.csv')
         summary = summarize(ep)
         self.train_steps = ep.env_step[ep.train]
-        self.train_returns = ep.ret[ep.train]
+        self.train_returns = ep.return_[ep.train]
         self.lifetime = summary.lifetime
         self.eval_steps = summary.eval_steps
         self.reverts = len(summary.reverts)

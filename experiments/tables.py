@@ -17,7 +17,7 @@ def write_episodes_tidy(runs: Sequence, path: Path) -> None:
         w.writerow(('env', 'algo', 'variant', 'seed', 'env_step', 'phase', 'return'))
         for r in runs:
             ep = r.episodes
-            for s, ph, ret in zip(ep.env_step.tolist(), ep.phase.tolist(), ep.ret.tolist()):
+            for s, ph, ret in zip(ep.env_step.tolist(), ep.phase.tolist(), ep.return_.tolist()):
                 w.writerow((r.env, r.algo, r.variant, r.seed, s, ph, repr(ret)))
 
 

@@ -180,7 +180,7 @@ def test_report_renders_every_variant(grid_run, tmp_path):
     for row in rows:  # mean lifetime return: training episodes only
         ep = read_episodes(out / row['env'] / row['algo'] / row['variant'] / f'seed{row["seed"]}'
                            / 'episodes.csv')
-        assert float(row['mean_lifetime_return']) == pytest.approx(ep.ret[ep.train].mean())
+        assert float(row['mean_lifetime_return']) == pytest.approx(ep.return_[ep.train].mean())
         assert int(row['eval_steps']) == int(ep.length[ep.eval].sum())
     with open(report / 'episodes_tidy.csv') as f:
         assert next(csv.reader(f)) == ['env', 'algo', 'variant', 'seed', 'env_step', 'phase',

@@ -96,7 +96,7 @@ def test_reinforce_round_trip_and_continuation():
     def episode(agent):
         for _ in range(5):
             obs = rng.normal(size=1)
-            agent.observe(obs, agent.act(obs, False), float(obs[0]), obs, False, False)
+            agent.observe(obs, agent.act(obs, explore=True), float(obs[0]), obs, False, False)
         agent.end_episode(train=True)
 
     a = Reinforce(1, 1, np.array([-3.0]), np.array([3.0]), cfg, seed=0)

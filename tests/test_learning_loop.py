@@ -3,6 +3,7 @@ termination vs truncation, reproducibility, files."""
 
 import json
 import math
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -12,7 +13,12 @@ import torch
 from ctrlz_msgs_py.codec import decode_checkpoint
 
 from agent_node.config import TrainerConfig
-from agent_node.loop import EpisodeCSV, EpisodeRecord, TrainingLoop
+from agent_node.events import (
+    CheckpointFrozen, EpisodeRecord, EvaluationDone, ReevaluationDone, RevertApplied,
+    RunFinished, RunStarted,
+)
+from agent_node.loop import TrainingLoop
+from agent_node.recording import EpisodeCSV, parse_row, RateMeter, RunFiles
 from agent_node.perturb import perturb
 
 torch.set_num_threads(1)
@@ -69,22 +75,26 @@ def small(**changes):
 
 
 class Recorder:
+    """A listener that keeps every event, and the episodes and evaluations by kind."""
+
     def __init__(self):
-        self.episodes, self.evaluations, self.reevaluations = [], [], []
+        self.events, self.episodes, self.evaluations, self.reevaluations = [], [], [], []
 
-    def on_reevaluation(self, checkpoint_id, returns, n, env_step):
-        self.reevaluations.append((checkpoint_id, returns, n, env_step))
-
-    def on_episode(self, record):
-        self.episodes.append(record)
-
-    def on_evaluation(self, checkpoint_id, returns, blob, env_step):
-        self.evaluations.append((checkpoint_id, returns, blob, env_step))
+    def __call__(self, event):
+        self.events.append(event)
+        if isinstance(event, EpisodeRecord):
+            self.episodes.append(event)
+        elif isinstance(event, EvaluationDone):
+            self.evaluations.append((event.checkpoint_id, list(event.returns), event.blob,
+                                     event.env_step))
+        elif isinstance(event, ReevaluationDone):
+            self.reevaluations.append((event.checkpoint_id, list(event.returns), event.n,
+                                       event.env_step))
 
 
 def make(config):
     rec = Recorder()
-    return TrainingLoop(config, rec.on_episode, rec.on_evaluation, rec.on_reevaluation), rec
+    return TrainingLoop(config, [rec]), rec
 
 
 def step_until(loop, condition):
@@ -116,7 +126,7 @@ def test_schedule_and_one_update_per_step_accounting():
     assert [r.phase for r in rec.episodes] == ['train', 'train', 'eval'] * 3 + ['train'] * 2
     assert [r.episode for r in rec.episodes] == list(range(11))
     assert all(r.length == 5 for r in rec.episodes)
-    assert [r.checkpoint_id for r in rec.episodes] == [-1, -1, 0, 0, 0, 1, 1, 1, 2, 2, 2]
+    assert [r.checkpoint for r in rec.episodes] == [-1, -1, 0, 0, 0, 1, 1, 1, 2, 2, 2]
     assert [(e[0], len(e[1]), e[3]) for e in rec.evaluations] == [(0, 1, 15), (1, 1, 30),
                                                                    (2, 1, 45)]
     # no updates while evaluating or warming up, two per training step while owed
@@ -150,7 +160,7 @@ def test_checkpoint_blob_is_the_frozen_policy_with_metadata():
     assert (meta.checkpoint_id, meta.run_id, meta.env_step, meta.algorithm) == (0, 'test', 15,
                                                                                'td3')
     assert TrainerConfig.from_json(meta.extra['config']) == loop.config
-    assert json.loads(meta.extra['eval_returns']) == returns == [rec.episodes[-1].ret]
+    assert json.loads(meta.extra['eval_returns']) == returns == [rec.episodes[-1].return_]
     assert meta.extra['derived_from'] == '-1'
     assert loop.checkpoints.get(0).sha256 == meta.sha256
     # evaluation played the frozen actor without noise (transitions 10-14 are evaluation's)
@@ -181,8 +191,8 @@ def test_revert_is_applied_at_the_episode_boundary_and_restores_bitwise():
     assert equal_states(agent_state(loop), saved)
     assert loop.checkpoint_id == 0 and loop.buffer.size == 20
     step_until(loop, lambda: loop.episode == 6)
-    assert [r.reverted_before for r in rec.episodes] == [False] * 4 + [True, False]
-    assert [r.checkpoint_id for r in rec.episodes[3:6]] == [0, 0, 1]  # 5 evaluates checkpoint 1
+    assert [r.reverted for r in rec.episodes] == [False] * 4 + [True, False]
+    assert [r.checkpoint for r in rec.episodes[3:6]] == [0, 0, 1]  # 5 evaluates checkpoint 1
     step_until(loop, lambda: len(rec.evaluations) == 2)
     assert decode_checkpoint(rec.evaluations[1][2]).meta.extra['derived_from'] == '0'
 
@@ -214,9 +224,9 @@ def test_revert_during_evaluation_waits_for_the_phase_to_end():
     assert rec.evaluations[1][0] == 1 and equal_states(second, before)  # nothing discarded
     assert not equal_states(second, first)
     assert equal_states(agent_state(loop), first)
-    assert [r.reverted_before for r in rec.episodes] == [False] * 8
+    assert [r.reverted for r in rec.episodes] == [False] * 8
     step_until(loop, lambda: loop.episode == 9)
-    assert rec.episodes[8].reverted_before and rec.episodes[8].phase == 'train'
+    assert rec.episodes[8].reverted and rec.episodes[8].phase == 'train'
 
 
 def test_unknown_or_mismatched_reverts_are_refused():
@@ -256,7 +266,7 @@ def test_first_episodes_are_reproducible_for_a_seed():
         loop, rec = make(cfg)
         loop.run()
         # checkpoint content (the bytes' header order is not deterministic)
-        return [(r.phase, r.ret) for r in rec.episodes], [
+        return [(r.phase, r.return_) for r in rec.episodes], [
             (e[0], e[1], decode_checkpoint(e[2]).meta.sha256) for e in rec.evaluations]
 
     first, evaluations = returns(0)
@@ -280,7 +290,7 @@ def test_rolling_evaluation_uses_the_last_training_returns():
     loop, rec = make(small(rolling=True, train_episodes=3, eval_episodes=2, total_steps=30))
     loop.run()
     assert all(r.phase == 'train' for r in rec.episodes) and len(rec.episodes) == 6
-    rets = [r.ret for r in rec.episodes]
+    rets = [r.return_ for r in rec.episodes]
     assert [(e[0], e[1]) for e in rec.evaluations] == [(0, rets[1:3]), (1, rets[4:6])]
     assert loop.updates == 20
 
@@ -293,8 +303,8 @@ def test_rolling_window_restarts_after_a_revert():
     assert [e[0] for e in rec.evaluations] == [0]
     assert loop.request_revert(0)[0]
     loop.run()
-    rets = [r.ret for r in rec.episodes]
-    assert rec.episodes[4].reverted_before
+    rets = [r.return_ for r in rec.episodes]
+    assert rec.episodes[4].reverted
     assert [(e[0], e[1]) for e in rec.evaluations] == [(0, rets[1:3]), (1, rets[5:7])]
 
 
@@ -310,11 +320,14 @@ def test_perturbed_run_uses_the_perturbed_config():
 
 def test_output_dir_gets_episode_csv_and_config(tmp_path):
     loop, rec = make(small(output_dir=str(tmp_path / 'run'), total_steps=15))
+    loop.subscribe(RunFiles(loop.config.output_dir))
     loop.run()
     lines = (tmp_path / 'run' / 'episodes.csv').read_text().splitlines()
     assert lines[0] == 'env_step,episode,phase,return,length,checkpoint,reverted'
     assert len(lines) == 4 and lines[3].startswith('15,2,eval,')
     assert json.loads((tmp_path / 'run' / 'config.json').read_text())['run_id'] == 'test'
+    # The rows read back are the records the listeners heard.
+    assert [parse_row(line.split(',')) for line in lines[1:]] == rec.episodes
 
 
 def test_episode_csv_flushes_each_row(tmp_path):
@@ -326,18 +339,84 @@ def test_episode_csv_flushes_each_row(tmp_path):
         assert path.read_text().splitlines()[2] == '10,1,eval,2.0,5,0,1'
 
 
+def test_malformed_rows_parse_as_none():
+    assert parse_row(['5', '0', 'train', '-1.5', '5', '-1', '0']) == EpisodeRecord(
+        5, 0, 'train', -1.5, 5, -1, False)
+    for row in (['5', '0', 'train', '-1.5', '5', '-1'], ['5', '0', 'test', '1', '5', '-1', '0'],
+                ['5', '0', 'eval', 'x', '5', '-1', '0'], ['5', '0', 'eval', '1', '5', '-1', '']):
+        assert parse_row(row) is None
+
+
+def test_events_come_in_protocol_order():
+    # Blocks of 2 training + 1 evaluation episode; a revert to checkpoint 0 requested when
+    # checkpoint 1's evaluation is reported, with the restored checkpoint re-evaluated.
+    loop, rec = make(small(total_steps=40, reevaluate_reverts=True))
+    loop.subscribe(lambda e: isinstance(e, EvaluationDone) and e.checkpoint_id == 1
+                   and loop.request_revert(0))
+    loop.run()
+    kinds = [type(e).__name__ for e in rec.events]
+    assert kinds == ['RunStarted', 'EpisodeRecord', 'EpisodeRecord', 'CheckpointFrozen',
+                     'EpisodeRecord', 'EvaluationDone',
+                     'EpisodeRecord', 'EpisodeRecord', 'CheckpointFrozen',
+                     'EpisodeRecord', 'EvaluationDone', 'RevertApplied',
+                     'EpisodeRecord', 'ReevaluationDone', 'EpisodeRecord', 'RunFinished']
+    frozen = [e for e in rec.events if isinstance(e, CheckpointFrozen)]
+    assert [(e.checkpoint_id, e.env_step) for e in frozen] == [(0, 10), (1, 25)]
+    revert = next(e for e in rec.events if isinstance(e, RevertApplied))
+    after = rec.episodes[revert.episode]
+    assert (revert.checkpoint_id, revert.env_step) == (0, 30) and after.reverted
+    assert revert.sha256 == decode_checkpoint(rec.evaluations[0][2]).meta.sha256
+    assert rec.events[-1] == RunFinished(40, 8, 1, loop.updates)
+    assert isinstance(rec.events[0], RunStarted) and rec.events[0].config == loop.config
+
+
+#: episodes.csv and config.json of two runs written by the loop before it emitted events
+#: (TD3 and REINFORCE on InvertedPendulum-v5, whose returns are episode lengths: integers,
+#: the same on any CPU as long as the episodes are), each with a revert and a re-evaluation.
+REFERENCE = Path(__file__).parent / 'data' / 'reference_run'
+
+
+@pytest.mark.parametrize('algo', ['td3', 'reinforce'])
+def test_run_files_are_the_bytes_written_before_the_loop_emitted_events(tmp_path, monkeypatch,
+                                                                         algo):
+    monkeypatch.chdir(tmp_path)  # output_dir is relative, as when the reference was written
+    out = tmp_path / algo
+    config = TrainerConfig(
+        env='InvertedPendulum-v5', algo=algo, seed=3, hidden=(16, 16), reinforce_hidden=(8,),
+        batch_size=16, start_steps=100, train_episodes=3, eval_episodes=2, total_steps=1500,
+        buffer_size=2000, run_id=f'ref-{algo}', reevaluate_reverts=True, output_dir=algo,
+        **({'lr': 0.01} if algo == 'reinforce' else {}))
+    loop = TrainingLoop(config, [RunFiles(config.output_dir)])
+    loop.subscribe(lambda e: isinstance(e, EvaluationDone) and e.checkpoint_id == 2
+                   and loop.request_revert(0))
+    loop.run()
+    loop.close()
+    assert loop.reverts == 1
+    for name in ('episodes.csv', 'config.json'):
+        assert (out / name).read_bytes() == (REFERENCE / algo / name).read_bytes(), name
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason='CUDA is available here')
 def test_unavailable_cuda_is_a_clear_error():
     with pytest.raises(ValueError, match='CUDA is not available'):
         TrainingLoop(small(device='cuda'))
 
 
-def test_steps_per_second_and_progress():
+def test_rate_meter_measures_steps_since_its_last_sample():
+    now = [10.0]
+    meter = RateMeter(clock=lambda: now[0])
+    now[0] = 12.0
+    assert meter.sample(100) == 50.0        # since it was made
+    meter(RunStarted('r', small(), small(), -1))
+    now[0] = 13.0
+    assert meter.sample(30) == 30.0         # since the run started
+    now[0] = 15.0
+    assert meter.sample(130) == 50.0        # since the previous sample
+    assert meter.sample(130) == 0.0         # no time passed
     loop, _ = make(small(total_steps=20))
+    loop.subscribe(RateMeter())
     loop.run()
-    progress = loop.progress()
-    assert progress['env_step'] == 20 and progress['done'] and loop.steps_per_second > 0
-    assert math.isfinite(loop.last_return)
+    assert loop.done and loop.env_step == 20 and math.isfinite(loop.last_return)
 
 
 # --- the evidence issue's protocol: Algorithm 1's evaluation, no warm-up checkpoints,
@@ -402,8 +481,8 @@ def test_a_revert_re_evaluates_the_restored_checkpoint():
     checkpoint_id, returns, n, env_step = rec.reevaluations[0]
     assert (checkpoint_id, n, len(returns)) == (0, 1, 2)
     reeval = [r for r in rec.episodes if r.env_step > 20][:2]
-    assert [(r.phase, r.checkpoint_id) for r in reeval] == [('eval', 0), ('eval', 0)]
-    assert [r.ret for r in reeval] == returns and reeval[0].reverted_before
+    assert [(r.phase, r.checkpoint) for r in reeval] == [('eval', 0), ('eval', 0)]
+    assert [r.return_ for r in reeval] == returns and reeval[0].reverted
     assert equal_states(agent_state(loop), saved)  # no updates while re-evaluating
     assert loop.phase == 'train' and loop.next_checkpoint_id == 1  # no new checkpoint id
     # asked again with nothing newer kept: already restored, nothing happens (idempotent)

@@ -24,10 +24,10 @@ def test_returns_to_go_hand_example():
 def test_one_update_moves_the_mean_towards_rewarded_actions(reward, sign):
     agent = make()
     obs = np.array([0.5])
-    mean0 = agent.act(obs, deterministic=True)
+    mean0 = agent.act(obs, explore=False)
     agent.observe(obs, mean0 + 1.0, reward, obs, False, False)
     agent.end_episode(train=True)
-    mean1 = agent.act(obs, deterministic=True)
+    mean1 = agent.act(obs, explore=False)
     assert np.sign(mean1 - mean0)[0] == sign
     assert agent.n_updates == 1
 
@@ -46,10 +46,10 @@ def test_evaluation_episodes_are_not_learned_from():
 def test_deterministic_action_is_the_mean_and_sampling_is_seeded():
     a, b = make(seed=1), make(seed=1)
     obs = np.array([0.2])
-    mean = a.act(obs, deterministic=True)
+    mean = a.act(obs, explore=False)
     with torch.no_grad():
         assert np.allclose(mean, a.policy.mean(torch.tensor([[0.2]]))[0].numpy())
-    samples = [a.act(obs, deterministic=False) for _ in range(5)]
-    assert all(np.array_equal(s, b.act(obs, deterministic=False)) for s in samples)
+    samples = [a.act(obs, explore=True) for _ in range(5)]
+    assert all(np.array_equal(s, b.act(obs, explore=True)) for s in samples)
     assert not any(np.array_equal(s, mean) for s in samples)
-    assert np.array_equal(a.act(obs, deterministic=True), mean)
+    assert np.array_equal(a.act(obs, explore=False), mean)

@@ -40,7 +40,7 @@ def same(a, b):
 
 def test_td3_target_is_clipped_double_q_with_clipped_smoothing_noise():
     # A large noise std makes the clip active, a large bound makes the action clip active.
-    cfg = TD3Config.td3(hidden=(5, 4), batch_size=16, target_noise=3.0, noise_clip=0.5)
+    cfg = TD3Config.td3(hidden=(5, 4), batch_size=16, policy_noise=3.0, noise_clip=0.5)
     td3 = make(cfg)
     batch = buffer().sample(16)
     g = torch.Generator().manual_seed(0)
@@ -84,7 +84,7 @@ def test_critic_loss_is_sum_of_both_mse_against_the_target():
 
 def test_ddpg_has_one_critic_and_no_target_noise():
     ddpg = make(TD3Config.ddpg(hidden=(5, 4), batch_size=16))
-    assert len(ddpg.critics) == 1 and ddpg.config.policy_delay == 1
+    assert len(ddpg.critics) == 1 and ddpg.config.policy_freq == 1
     batch = buffer().sample(16)
     state = ddpg.noise_generator.get_state()
     y = ddpg.target_q(batch.next_obs, batch.rewards, batch.not_done)
@@ -93,7 +93,7 @@ def test_ddpg_has_one_critic_and_no_target_noise():
     assert torch.allclose(y, expected, atol=1e-6, rtol=0)
     assert torch.equal(ddpg.noise_generator.get_state(), state)  # no noise was drawn
     with pytest.raises(TypeError):
-        TD3Config.ddpg(policy_delay=2)
+        TD3Config.ddpg(policy_freq=2)
 
 
 def test_policy_delay_and_soft_update():

@@ -31,6 +31,9 @@ PURE = {
                     'agent_node.buffer', 'agent_node.checkpointing', 'agent_node.td3',
                     'agent_node.reinforce', 'agent_node.learner', 'agent_node.loop'),
                    ('rclpy',)),
+    # the loop's events and the run files: the tooling reads episodes.csv through them
+    'agent_node.events': (('agent_node.events', 'agent_node.recording'),
+                          ('rclpy', 'torch', 'numpy', 'gymnasium')),
     # the tooling imports rclpy only to look at the graph, inside the launcher's probe
     'experiments': (('experiments.cli', 'experiments.report', 'experiments.live',
                      'scripts.demo'),

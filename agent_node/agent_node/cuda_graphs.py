@@ -53,9 +53,9 @@ class GraphedUpdate:
         """One gradient step, as :meth:`TD3.update`; :return: its losses (copies)."""
         agent = self.agent
         agent.n_updates += 1
-        delayed = agent.n_updates % agent.config.policy_delay == 0
+        delayed = agent.n_updates % agent.config.policy_freq == 0
         buffer.draw_indices(self.indices)
-        if agent.config.target_noise > 0:
+        if agent.config.policy_noise > 0:
             torch.randn(self.noise.shape, generator=agent.noise_generator,
                         device=agent.device, out=self.noise)
         if not self.use_graphs:

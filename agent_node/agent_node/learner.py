@@ -29,8 +29,9 @@ class Learner(Protocol):
     #: Whether the loop owes it one :meth:`update` per environment step (off-policy).
     learns_per_step: bool
 
-    def act(self, obs, deterministic: bool) -> np.ndarray:
-        """An action for ``obs``: the policy's own (``deterministic``, evaluation) or exploring."""
+    def act(self, obs, explore: bool) -> np.ndarray:
+        """An action for ``obs``: exploring (training, ``eval_actions='explore'``) or the
+        policy's own, noise-free (``eval_actions='deterministic'``)."""
 
     def observe(self, obs, action, reward: float, next_obs, terminated: bool,
                 truncated: bool) -> None:
@@ -76,8 +77,8 @@ class OffPolicyLearner:
         self.start_steps = start_steps
         self.learns_per_step = True
 
-    def act(self, obs, deterministic: bool) -> np.ndarray:
-        return self.agent.act(obs, explore=not deterministic, rng=self.rng)
+    def act(self, obs, explore: bool) -> np.ndarray:
+        return self.agent.act(obs, explore=explore, rng=self.rng)
 
     def observe(self, obs, action, reward, next_obs, terminated, truncated) -> None:
         self.buffer.add(obs, action, reward, next_obs, terminated)
@@ -145,8 +146,8 @@ def make_learner(config: TrainerConfig, obs_space: gym.Space, act_space: gym.Spa
                   optimizer=config.optimizer, batch_size=config.batch_size, hidden=config.hidden,
                   expl_noise=config.expl_noise, noise_scale=config.noise_scale)
     if config.algo == 'td3':
-        td3_config = TD3Config.td3(target_noise=config.policy_noise, noise_clip=config.noise_clip,
-                                   policy_delay=config.policy_freq, **common)
+        td3_config = TD3Config.td3(policy_noise=config.policy_noise, noise_clip=config.noise_clip,
+                                   policy_freq=config.policy_freq, **common)
     elif config.algo == 'ddpg':
         td3_config = TD3Config.ddpg(**common)
     else:

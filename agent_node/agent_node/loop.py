@@ -2,7 +2,10 @@
 
 :class:`TrainingLoop` owns the Gymnasium environment, the learner (and through it the replay
 buffer) and every random stream. The node drives it one environment step at a time
-(:meth:`TrainingLoop.step`), from a thread or a timer, and hears of it through two callbacks.
+(:meth:`TrainingLoop.step`), from a thread or a timer, and hears of it through its listeners:
+every episode, frozen checkpoint, evaluation, re-evaluation and revert is an event
+(:mod:`agent_node.events`) handed to each listener in turn. The loop writes no file and keeps
+no clock: :mod:`agent_node.recording` has the listeners that do.
 
 **Schedule.** With ``ctrlz`` (the paper's protocol): N = ``train_episodes`` training episodes
 (exploration noise; during the first ``start_steps`` environment steps, uniformly random
@@ -12,7 +15,7 @@ pi by repeating steps 6-7 for M episodes", step 6 being "select action with expl
 noise"): TD3/DDPG add exploration noise, REINFORCE samples (``eval_actions='explore'``);
 ``'deterministic'`` plays the actor without noise or the mean action. The frozen policy gets
 the next checkpoint id (0, 1, 2, ...) when its evaluation begins; when the M-th evaluation
-episode ends its checkpoint is encoded, kept locally and handed to ``on_evaluation``, and the
+episode ends its checkpoint is encoded, kept locally and reported (``EvaluationDone``), and the
 learner hears of the phase's end (:meth:`Learner.end_evaluation`: REINFORCE learns from the
 sampled episodes there). Unless ``warmup_checkpoints``, a block of N training episodes that
 ends before the learner's first gradient step (the TD3/DDPG random warm-up) freezes nothing:
@@ -42,26 +45,23 @@ by a training episode, never mid-episode: a request arriving during an evaluatio
 for the phase to end (its evaluation, of the policy before the revert, is published, nothing is
 discarded). It loads networks, targets, optimizer state and the update counter bitwise and
 keeps the replay buffer; the random streams go on. The policy then derives from that
-checkpoint (:attr:`TrainingLoop.checkpoint_id`), and the next episode's record carries
-``reverted_before``. The block of N training episodes is not restarted by a revert. With
-``reevaluate_reverts`` (the winner's-curse guard) the restored policy is first evaluated again,
-M episodes like any evaluation, and the returns go to ``on_reevaluation`` as the n-th
-re-evaluation of that checkpoint; the supervisor pools them into its record, so that a
-checkpoint that won by a lucky evaluation is not reverted to again and again on that luck.
+checkpoint (:attr:`TrainingLoop.checkpoint_id`), the loop reports ``RevertApplied``, and the
+next episode's record carries ``reverted``. The block of N training episodes is not restarted
+by a revert. With ``reevaluate_reverts`` (the winner's-curse guard) the restored policy is
+first evaluated again, M episodes like any evaluation, and the returns are reported as its
+n-th re-evaluation (``ReevaluationDone``); the supervisor pools them into its record, so that
+a checkpoint that won by a lucky evaluation is not reverted to again and again on that luck.
 
 **Reproducibility.** Same seed and config, same episodes: the environment is reset with the
 seed on its first reset, its action space (the warm-up actions) is seeded, and the learner's
 streams are spawned from the seed (see :func:`agent_node.learner.make_learner`).
 """
 
-import csv
 import json
 import math
-import os
 import secrets
-import time
 from collections import deque
-from typing import Callable, Dict, List, NamedTuple, Optional, Tuple
+from typing import Dict, Iterable, List, Optional, Tuple
 
 import gymnasium as gym
 import numpy as np
@@ -75,82 +75,26 @@ from ctrlz_msgs_py.retention import RevertTargets
 
 from .checkpointing import LocalCheckpoint, Tensors
 from .config import TrainerConfig
+from .events import (
+    CheckpointFrozen, EpisodeRecord, EVAL, EvaluationDone, Event, Listener, ReevaluationDone,
+    RevertApplied, RunFinished, RunStarted, TRAIN,
+)
 from .learner import make_learner
 from .networks import resolve_device
 from .perturb import perturb, perturbation_factors
-
-TRAIN, EVAL = 'train', 'eval'
-
-
-class EpisodeRecord(NamedTuple):
-    """One finished episode."""
-
-    env_step: int          #: environment steps (training and evaluation) at its end
-    episode: int           #: its index among all episodes of the run, from 0
-    phase: str             #: ``'train'`` or ``'eval'``
-    ret: float             #: undiscounted return
-    length: int            #: steps
-    checkpoint_id: int     #: train: the checkpoint the policy derives from (-1 before the
-    #:                        first); eval: the checkpoint being evaluated
-    reverted_before: bool  #: a revert was applied just before this episode
-
-
-class EpisodeCSV:
-    """
-    Episode records as CSV, one row each, flushed at once (a crash loses nothing).
-
-    Columns: ``env_step,episode,phase,return,length,checkpoint,reverted``.
-
-    :param path: The file; its directory is created; an existing file is replaced.
-    """
-
-    COLUMNS = ('env_step', 'episode', 'phase', 'return', 'length', 'checkpoint', 'reverted')
-
-    def __init__(self, path: str):
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        self.path = path
-        self._file = open(path, 'w', newline='')
-        self._writer = csv.writer(self._file)
-        self._writer.writerow(self.COLUMNS)
-        self._file.flush()
-
-    def write(self, record: EpisodeRecord) -> None:
-        self._writer.writerow((record.env_step, record.episode, record.phase, repr(record.ret),
-                               record.length, record.checkpoint_id, int(record.reverted_before)))
-        self._file.flush()
-
-    def close(self) -> None:
-        self._file.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-
-EpisodeCallback = Callable[[EpisodeRecord], None]
-#: ``(checkpoint_id, returns, blob, env_step)``
-EvaluationCallback = Callable[[int, List[float], bytes, int], None]
-#: ``(checkpoint_id, returns, n, env_step)``: the n-th re-evaluation of a restored checkpoint.
-ReevaluationCallback = Callable[[int, List[float], int, int], None]
 
 
 class TrainingLoop:
     """
     :param config: The run's settings; validated, resolved, and perturbed if ``perturb_seed``
         is set (:attr:`config` is then the config in force, :attr:`base_config` the one given).
-    :param on_episode: Called with each finished episode's :class:`EpisodeRecord`.
-    :param on_evaluation: Called after each evaluation with
-        ``(checkpoint_id, returns, blob, env_step)``; ``blob`` is the encoded checkpoint.
-    :param on_reevaluation: Called after each re-evaluation of a restored checkpoint with
-        ``(checkpoint_id, returns, n, env_step)``.
+    :param listeners: Called with every event (:mod:`agent_node.events`), in this order;
+        more with :meth:`subscribe`. An exception from a listener propagates out of
+        :meth:`step`.
     :raises ValueError: On an invalid config or an unavailable device.
     """
 
-    def __init__(self, config: TrainerConfig, on_episode: Optional[EpisodeCallback] = None,
-                 on_evaluation: Optional[EvaluationCallback] = None,
-                 on_reevaluation: Optional[ReevaluationCallback] = None):
+    def __init__(self, config: TrainerConfig, listeners: Iterable[Listener] = ()):
         self.base_config = config.validate().resolved()
         self.perturb_seed = self.base_config.perturb_seed
         if self.perturb_seed >= 0:
@@ -161,9 +105,7 @@ class TrainingLoop:
             self.config = self.base_config
         cfg = self.config
         self.run_id = cfg.run_id or f'{cfg.algo}-{cfg.env}-s{cfg.seed}-{secrets.token_hex(4)}'
-        self.on_episode = on_episode
-        self.on_evaluation = on_evaluation
-        self.on_reevaluation = on_reevaluation
+        self._listeners: List[Listener] = list(listeners)
 
         self.device = resolve_device(cfg.device)
         self.env = gym.make(cfg.env)
@@ -187,7 +129,7 @@ class TrainingLoop:
         self.phase = TRAIN         #: the phase of the episode in progress (or next)
         self.last_return = math.nan
         self.last_metrics: Dict = {}
-        self.last_restored_sha256 = ''  #: content hash of the state restored by the last revert
+        self.started = False       #: the first step was taken (RunStarted reported)
         self.done = False
 
         self._train_in_block = 0
@@ -205,19 +147,15 @@ class TrainingLoop:
         self._first_reset = True
         self._ep_return = 0.0
         self._ep_length = 0
-        self._t_start = self._t_mark = time.perf_counter()
-        self._step_mark = 0
-        self._rate: Optional[float] = None
 
-        self._csv: Optional[EpisodeCSV] = None
-        if cfg.output_dir:
-            os.makedirs(cfg.output_dir, exist_ok=True)
-            with open(os.path.join(cfg.output_dir, 'config.json'), 'w') as f:
-                json.dump({'run_id': self.run_id, 'config': cfg.to_dict(),
-                           'base_config': self.base_config.to_dict(),
-                           'perturb_seed': self.perturb_seed,
-                           'perturb_factors': self.perturb_factors}, f, indent=2, sort_keys=True)
-            self._csv = EpisodeCSV(os.path.join(cfg.output_dir, 'episodes.csv'))
+    def subscribe(self, listener: Listener) -> None:
+        """Add a listener; it hears the events from now on (subscribe before the first step
+        to hear ``RunStarted``)."""
+        self._listeners.append(listener)
+
+    def _emit(self, event: Event) -> None:
+        for listener in self._listeners:
+            listener(event)
 
     # --- driving -------------------------------------------------------------------------
 
@@ -229,6 +167,10 @@ class TrainingLoop:
         """
         if self.done:
             return False
+        if not self.started:
+            self.started = True
+            self._emit(RunStarted(self.run_id, self.config, self.base_config, self.perturb_seed,
+                                  dict(self.perturb_factors)))
         if self._stop_requested or self.env_step >= self.config.total_steps:
             self._finish()
             return False
@@ -239,8 +181,7 @@ class TrainingLoop:
         if training and self.env_step < self.learner.start_steps:
             action = self.env.action_space.sample()
         else:
-            action = self.learner.act(self._obs,
-                                      deterministic=not (training or self._explore_eval))
+            action = self.learner.act(self._obs, explore=training or self._explore_eval)
         next_obs, reward, terminated, truncated, _ = self.env.step(
             np.clip(action, self._low, self._high))
         self.env_step += 1
@@ -263,7 +204,6 @@ class TrainingLoop:
             self._end_episode()
         if self.env_step >= self.config.total_steps:
             self._finish()
-        self._measure_rate()
         return not self.done
 
     def run(self) -> None:
@@ -276,7 +216,7 @@ class TrainingLoop:
         self._stop_requested = True
 
     def close(self) -> None:
-        """Finish and release the environment and the CSV file."""
+        """Finish and release the environment."""
         self._finish()
         self.env.close()
 
@@ -320,7 +260,6 @@ class TrainingLoop:
         if restored != entry.sha256:
             raise RuntimeError(f'restore of checkpoint {entry.checkpoint_id} is not exact: '
                                f'sha256 {restored[:12]}... != {entry.sha256[:12]}...')
-        self.last_restored_sha256 = restored
         self.checkpoints.restored(entry.checkpoint_id)
         self.checkpoint_id = entry.checkpoint_id
         if self.config.rolling:
@@ -329,6 +268,7 @@ class TrainingLoop:
             self._train_in_block = 0
         self.reverts += 1
         self._reverted_before = True
+        self._emit(RevertApplied(entry.checkpoint_id, restored, self.episode, self.env_step))
         if self.config.reevaluate_reverts and self.config.ctrlz and not self.config.rolling:
             self._frozen_id = entry.checkpoint_id
             self._reevaluating = True
@@ -350,10 +290,10 @@ class TrainingLoop:
     def _end_episode(self) -> None:
         phase = self.phase
         record = EpisodeRecord(
-            env_step=self.env_step, episode=self.episode, phase=phase, ret=self._ep_return,
+            env_step=self.env_step, episode=self.episode, phase=phase, return_=self._ep_return,
             length=self._ep_length,
-            checkpoint_id=self._frozen_id if phase == EVAL else self.checkpoint_id,
-            reverted_before=self._reverted_before)
+            checkpoint=self._frozen_id if phase == EVAL else self.checkpoint_id,
+            reverted=self._reverted_before)
         self.episode += 1
         self.last_return = self._ep_return
         self._reverted_before = False
@@ -365,7 +305,7 @@ class TrainingLoop:
 
         cfg = self.config
         if phase == TRAIN:
-            self._recent_train_returns.append(record.ret)
+            self._recent_train_returns.append(record.return_)
             self._train_in_block += 1
             if cfg.ctrlz and self._train_in_block == cfg.train_episodes:
                 self._train_in_block = 0
@@ -377,7 +317,7 @@ class TrainingLoop:
                     else:
                         self.phase = EVAL
         else:
-            self._eval_returns.append(record.ret)
+            self._eval_returns.append(record.return_)
             if len(self._eval_returns) == cfg.eval_episodes:
                 returns, self._eval_returns = self._eval_returns, []
                 if self._reevaluating:
@@ -390,20 +330,15 @@ class TrainingLoop:
                 self.phase = TRAIN
         self._apply_pending_revert()
 
-    def _emit(self, record: EpisodeRecord) -> None:
-        if self._csv is not None:
-            self._csv.write(record)
-        if self.on_episode is not None:
-            self.on_episode(record)
-
     def _freeze(self) -> None:
         """Take the policy to evaluate: its learning state and the next id."""
         self._frozen = self.learner.state_tensors()
         self._frozen_id = self.next_checkpoint_id
         self.next_checkpoint_id += 1
+        self._emit(CheckpointFrozen(self._frozen_id, self.env_step, self.learner.n_updates))
 
     def _publish(self, returns: List[float]) -> None:
-        """Encode the frozen checkpoint with its evaluation, keep it, and call on_evaluation."""
+        """Encode the frozen checkpoint with its evaluation, keep it, and report it."""
         checkpoint_id, returns = self._frozen_id, [float(r) for r in returns]
         mean_return = float(np.mean(returns))
         meta = CheckpointMeta(
@@ -424,50 +359,19 @@ class TrainingLoop:
         self.checkpoints.add(entry)
         self._frozen = None
         self.checkpoint_id = checkpoint_id
-        if self.on_evaluation is not None:
-            self.on_evaluation(checkpoint_id, returns, blob, self.env_step)
+        self._emit(EvaluationDone(checkpoint_id, tuple(returns), blob, self.env_step))
 
     def _publish_reevaluation(self, returns: List[float]) -> None:
-        """Hand the returns of a restored checkpoint's re-evaluation to on_reevaluation."""
+        """Report the returns of a restored checkpoint's re-evaluation."""
         checkpoint_id, returns = self._frozen_id, [float(r) for r in returns]
         self._reevaluating = False
         n = self._reevaluations[checkpoint_id] = self._reevaluations.get(checkpoint_id, 0) + 1
-        if self.on_reevaluation is not None:
-            self.on_reevaluation(checkpoint_id, returns, n, self.env_step)
+        self._emit(ReevaluationDone(checkpoint_id, tuple(returns), n, self.env_step))
 
     def _finish(self) -> None:
         if self.done:
             return
         self.done = True
         self.checkpoints.close()
-        if self._csv is not None:
-            self._csv.close()
-            self._csv = None
-
-    # --- progress ------------------------------------------------------------------------
-
-    def _measure_rate(self) -> None:
-        now = time.perf_counter()
-        if now - self._t_mark >= self.config.progress_period_s:
-            self._rate = (self.env_step - self._step_mark) / (now - self._t_mark)
-            self._t_mark, self._step_mark = now, self.env_step
-
-    @property
-    def steps_per_second(self) -> float:
-        """Environment steps per second over the last ``progress_period_s`` (or since start)."""
-        if self._rate is not None:
-            return self._rate
-        elapsed = time.perf_counter() - self._t_start
-        return self.env_step / elapsed if elapsed > 0 else 0.0
-
-    def progress(self) -> Dict:
-        """A summary for progress reports."""
-        return {
-            'run_id': self.run_id, 'env_step': self.env_step,
-            'total_steps': self.config.total_steps, 'episode': self.episode,
-            'phase': self.phase, 'checkpoint_id': self.checkpoint_id,
-            'checkpoints': len(self.checkpoints), 'reverts': self.reverts,
-            'pending_revert': self.pending_revert, 'last_return': self.last_return,
-            'updates': self.updates, 'owed_updates': self.owed_updates,
-            'steps_per_second': self.steps_per_second, 'done': self.done,
-        }
+        if self.started:
+            self._emit(RunFinished(self.env_step, self.episode, self.reverts, self.updates))

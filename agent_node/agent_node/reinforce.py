@@ -103,10 +103,10 @@ class Reinforce:
         #: Evaluation episodes kept for :meth:`end_evaluation`: (obs, actions, rewards).
         self._eval_episodes: List[Tuple[List, List, List]] = []
 
-    def act(self, obs, deterministic: bool) -> np.ndarray:
+    def act(self, obs, explore: bool) -> np.ndarray:
         """
-        :return: The mean action if ``deterministic``, else a sample (not clipped: the loop
-            clips what the environment gets; :meth:`observe` wants the sample back).
+        :return: A sample if ``explore`` (training), else the mean action (not clipped: the
+            loop clips what the environment gets; :meth:`observe` wants the sample back).
         """
         obs = np.asarray(obs, dtype=np.float32).ravel()
         if self._numpy_mean is not None:
@@ -117,7 +117,7 @@ class Reinforce:
                 mean = self.policy.mean(torch.as_tensor(obs, device=self.device)[None])[0]
                 mean = mean.cpu().numpy()
                 std = self.policy.log_std.exp().cpu().numpy()
-        if deterministic:
+        if not explore:
             return mean
         return mean + std * self._noise()
 

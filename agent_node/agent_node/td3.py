@@ -8,7 +8,7 @@ One gradient step of :meth:`TD3.update`:
    fractions of the action half-width with ``noise_scale='scaled'``);
 3. target          y = r + gamma * not_done * min_i Q'_i(s', a')   (clipped double Q);
 4. critic loss     sum_i MSE(Q_i(s, a), y), one optimizer over all critics;
-5. every ``policy_delay``-th update: actor loss -mean Q_1(s, pi(s)), then Polyak-average every
+5. every ``policy_freq``-th update: actor loss -mean Q_1(s, pi(s)), then Polyak-average every
    target network with rate tau.
 
 For speed (the same arithmetic, see ``tests/test_learning_reference.py``): the critics are one
@@ -54,7 +54,7 @@ class TD3Config:
     """Exploration noise std of :meth:`TD3.act` (see :attr:`noise_scale`)."""
     twin_critics: bool = True
     """Two critics and the minimum of their targets (clipped double Q-learning)."""
-    target_noise: float = 0.2
+    policy_noise: float = 0.2
     """Target policy smoothing noise std (see :attr:`noise_scale`); 0 = none."""
     noise_clip: float = 0.5
     """Clip of the smoothing noise (see :attr:`noise_scale`)."""
@@ -62,7 +62,7 @@ class TD3Config:
     """``'absolute'``: the three noise sizes are in action units, as in the paper-era
     reference (sfujim/TD3, 2018: ``normal(0, 0.1)``, ``normal(0, 0.2).clamp(-0.5, 0.5)``);
     ``'scaled'``: fractions of the action half-width (the later reference, and ours before)."""
-    policy_delay: int = 2
+    policy_freq: int = 2
     """Critic updates per actor and target update."""
     cuda_graphs: bool = True
     """On a CUDA device, replay each update as a captured CUDA graph (see
@@ -76,7 +76,7 @@ class TD3Config:
     @classmethod
     def ddpg(cls, **hyperparameters) -> 'TD3Config':
         """"Our DDPG" of Fujimoto et al.: one critic, no target smoothing, no delay."""
-        return cls(twin_critics=False, target_noise=0.0, noise_clip=0.0, policy_delay=1,
+        return cls(twin_critics=False, policy_noise=0.0, noise_clip=0.0, policy_freq=1,
                    **hyperparameters)
 
 
@@ -118,7 +118,7 @@ class TD3:
         self.noise_unit = torch.as_tensor(self._noise_unit, device=self.device)
         self.action_low = torch.as_tensor(self.low, device=self.device)
         self.action_high = torch.as_tensor(self.high, device=self.device)
-        self._noise_std = config.target_noise * self.noise_unit
+        self._noise_std = config.policy_noise * self.noise_unit
         self._noise_limit = config.noise_clip * self.noise_unit
         self._actor_params = list(self.actor.parameters())
         #: Gradient steps so far; its phase decides the delayed actor updates.
@@ -163,7 +163,7 @@ class TD3:
             None draws them from :attr:`noise_generator` (a CUDA graph passes them in).
         """
         next_actions = self.actor_target(next_obs)
-        if self.config.target_noise > 0:
+        if self.config.policy_noise > 0:
             if noise is None:
                 noise = torch.randn(next_actions.shape, generator=self.noise_generator,
                                     device=self.device)
@@ -175,7 +175,7 @@ class TD3:
 
     def update(self, buffer: ReplayBuffer) -> Dict[str, torch.Tensor]:
         """
-        One gradient step (critics; and actor and targets every ``policy_delay`` steps).
+        One gradient step (critics; and actor and targets every ``policy_freq`` steps).
 
         :param buffer: Where the minibatch comes from.
         :return: ``critic_loss`` and, on delayed steps, ``actor_loss``, as detached 0-dim
@@ -187,7 +187,7 @@ class TD3:
         self.n_updates += 1
         y = self.target_q(batch.next_obs, batch.rewards, batch.not_done)
         metrics = {'critic_loss': self.critic_step(batch.obs, batch.actions, y)}
-        if self.n_updates % self.config.policy_delay == 0:
+        if self.n_updates % self.config.policy_freq == 0:
             metrics['actor_loss'] = self.actor_step(batch.obs)
             self.update_targets()
         return metrics

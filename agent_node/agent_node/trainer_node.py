@@ -41,7 +41,9 @@ from std_msgs.msg import Float64, Float64MultiArray, UInt8MultiArray
 import torch
 
 from .config import ALGORITHMS, EVAL_ACTIONS, iter_fields, NOISE_SCALES, OPTIMIZERS, TrainerConfig
+from .events import EpisodeRecord, EvaluationDone, ReevaluationDone, RevertApplied
 from .loop import TrainingLoop
+from .recording import RateMeter, RunFiles
 
 #: Parameters that may change while training; every other one is fixed for the run.
 MUTABLE = ('progress_period_s',)
@@ -106,10 +108,15 @@ class TrainerNode(Node):
 
         if config.torch_threads > 0:
             torch.set_num_threads(config.torch_threads)
-        self.loop = TrainingLoop(config, on_episode=self._on_episode,
-                                 on_evaluation=self._on_evaluation,
-                                 on_reevaluation=self._on_reevaluation)
+        self.loop = TrainingLoop(config)
         self.config = self.loop.config  # resolved, and perturbed when perturb_seed is set
+        # The loop's listeners: the files first (a row is on disk before it is published),
+        # then this node's publishers, then the progress meter.
+        if self.config.output_dir:
+            self.loop.subscribe(RunFiles(self.config.output_dir))
+        self.loop.subscribe(self._on_event)
+        self._rate = RateMeter()
+        self.loop.subscribe(self._rate)
         self.get_logger().info(
             f'training {self.config.algo} on {self.config.env} for {self.config.total_steps} '
             f'steps (run {self.loop.run_id}); '
@@ -187,12 +194,17 @@ class TrainerNode(Node):
         """:return: Whether a stop or a shutdown (Ctrl-C) is under way."""
         return self._stop.is_set() or not self.context.ok()
 
-    def _on_episode(self, record):
-        self._episode_pub.publish(episode_return_to_msg(EpisodeReturn(record.ret)))
-        if record.reverted_before:
+    def _on_event(self, event):
+        if isinstance(event, EpisodeRecord):
+            self._episode_pub.publish(episode_return_to_msg(EpisodeReturn(event.return_)))
+        elif isinstance(event, EvaluationDone):
+            self._on_evaluation(event.checkpoint_id, event.returns, event.blob, event.env_step)
+        elif isinstance(event, ReevaluationDone):
+            self._on_reevaluation(event.checkpoint_id, event.returns, event.n, event.env_step)
+        elif isinstance(event, RevertApplied):
             self.get_logger().warning(
-                f'revert applied: checkpoint {record.checkpoint_id} restored before episode '
-                f'{record.episode} (state sha256 {self.loop.last_restored_sha256[:16]} verified)')
+                f'revert applied: checkpoint {event.checkpoint_id} restored before episode '
+                f'{event.episode} (state sha256 {event.sha256[:16]} verified)')
 
     def _on_evaluation(self, checkpoint_id, returns, blob, env_step):
         # Weights first, so the supervisor holds them when it judges the evaluation.
@@ -251,10 +263,11 @@ class TrainerNode(Node):
         loop = self.loop
         last = '-' if math.isnan(loop.last_return) else f'{loop.last_return:.1f}'
         checkpoint = '-' if loop.checkpoint_id < 0 else loop.checkpoint_id
+        rate = self._rate.sample(loop.env_step)
         self.get_logger().info(
             f'step {loop.env_step}/{self.config.total_steps} '
             f'({100.0 * loop.env_step / self.config.total_steps:.0f}%) | '
-            f'{loop.steps_per_second:.0f} steps/s | episode {loop.episode} ({loop.phase}) | '
+            f'{rate:.0f} steps/s | episode {loop.episode} ({loop.phase}) | '
             f'last return {last} | checkpoint {checkpoint} | reverts {loop.reverts}')
 
     def stop(self, timeout: float = 30.0):
