@@ -33,7 +33,7 @@ PURE = {
                    ('rclpy',)),
     # the loop's events and the run files: the tooling reads episodes.csv through them
     'agent_node.events': (('agent_node.events', 'agent_node.recording'),
-                          ('rclpy', 'torch', 'numpy', 'gymnasium')),
+                          ('rclpy', 'torch', 'gymnasium')),
     # the tooling imports rclpy only to look at the graph, inside the launcher's probe
     'experiments': (('experiments.cli', 'experiments.report', 'experiments.live',
                      'scripts.demo'),
