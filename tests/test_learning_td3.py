@@ -82,7 +82,7 @@ def test_critic_loss_is_sum_of_both_mse_against_the_target():
     assert 'actor_loss' not in metrics  # first update of a delay-2 schedule
 
 
-def test_ddpg_has_one_critic_and_no_target_noise():
+def test_ddpg_has_one_critic_and_no_policy_noise():
     ddpg = make(TD3Config.ddpg(hidden=(5, 4), batch_size=16))
     assert len(ddpg.critics) == 1 and ddpg.config.policy_freq == 1
     batch = buffer().sample(16)
@@ -96,7 +96,7 @@ def test_ddpg_has_one_critic_and_no_target_noise():
         TD3Config.ddpg(policy_freq=2)
 
 
-def test_policy_delay_and_soft_update():
+def test_policy_freq_and_soft_update():
     tau = 0.1
     td3 = make(TD3Config.td3(hidden=(5, 4), batch_size=8, tau=tau))
     buf = buffer()
