@@ -32,6 +32,7 @@ from ctrlz_msgs_py import names  # noqa: E402
 from ctrlz_msgs_py.convert import (  # noqa: E402
     evaluation_to_msg, revert_request_to_srv, status_from_msg,
 )
+from ctrlz_msgs_py.polling import poll  # noqa: E402
 from ctrlz_msgs_py.qos import DIAGNOSTICS_QOS, EVALUATION_QOS, REVERT_SERVICE_QOS  # noqa: E402
 from ctrlz_msgs_py.records import ContractError, Evaluation, RevertRequest  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -96,13 +97,8 @@ class Spinner:
         rclpy.try_shutdown(context=self.context)
 
 
-def wait(predicate, timeout):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return False
+def wait(predicate, timeout) -> bool:
+    return bool(poll(predicate, timeout, 0.02))
 
 
 def supervisor_phase(spin, domain, ns, count, rate, work, history=()):

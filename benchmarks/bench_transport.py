@@ -25,6 +25,7 @@ from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint
 from ctrlz_msgs_py.convert import (
     checkpoint_to_msg, evaluation_to_msg, revert_request_to_srv, revert_result_from_srv,
 )
+from ctrlz_msgs_py.polling import poll
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import Evaluation, RevertRequest
 import numpy as np
@@ -46,11 +47,8 @@ def stop(proc):
 
 
 def wait(predicate, timeout, what):
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise SystemExit(f'timed out waiting for {what}')
-        time.sleep(0.0005)
+    if not poll(predicate, timeout, 0.0005):
+        raise SystemExit(f'timed out waiting for {what}')
 
 
 def bench_checkpoint(node, domain, repeats, size_mb, workdir):

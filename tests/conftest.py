@@ -9,12 +9,12 @@ the demo start theirs, and stopped by the fixture whatever the test's outcome.
 import os
 from pathlib import Path
 import sys
-import threading
-import time
 
 import pytest
 
 from experiments.launch import DomainPool, node_env, NodeProcess  # tests import NodeProcess too
+from ctrlz_msgs_py.polling import poll
+from ctrlz_msgs_py.testing import SpunContext
 
 # The conformance kit's fixtures (ctrlz_probe, ctrlz_domain_id), as its users load them.
 pytest_plugins = ['ctrlz_msgs_py.testing']
@@ -65,54 +65,21 @@ def processes(tmp_path):
 
 @pytest.fixture
 def ros_context(domain_id):
-    """An rclpy Context of the test's own, in its own domain, spun in a background thread."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain_id)
-    executor = SingleThreadedExecutor(context=context)
-    stop = threading.Event()
-
-    def spin():
-        while not stop.is_set() and context.ok():
-            executor.spin_once(timeout_sec=0.05)
-
-    thread = threading.Thread(target=spin, daemon=True)
-    thread.start()
-    box = _ContextBox(context, executor, domain_id)
-    yield box
-    stop.set()
-    thread.join(5)
-    for node in box.nodes:
-        executor.remove_node(node)
-        node.destroy_node()
-    executor.shutdown()
-    rclpy.try_shutdown(context=context)
-
-
-class _ContextBox:
-    def __init__(self, context, executor, domain_id):
-        self.context, self.executor, self.domain_id = context, executor, domain_id
-        self.nodes = []
-
-    def node(self, name: str, namespace: str = ''):
-        from rclpy.node import Node
-        node = Node(name, namespace=namespace, context=self.context)
-        self.nodes.append(node)
-        self.executor.add_node(node)
-        return node
+    """An rclpy Context of the test's own, in its own domain, spun in a background thread
+    (the conformance kit's :class:`~ctrlz_msgs_py.testing.SpunContext`: ``.node(name)``,
+    ``.domain_id``)."""
+    with SpunContext(domain_id) as ros:
+        yield ros
 
 
 def wait_for(predicate, timeout: float, what: str, interval: float = 0.05, proc=None):
-    """Poll ``predicate`` until truthy; fail the test with ``what`` (and the log) on timeout."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        if proc is not None and not proc.alive():
-            pytest.fail(f'{what}: process exited with {proc.proc.returncode}\n{proc.output()}')
-        time.sleep(interval)
+    """Poll ``predicate`` until truthy; fail the test with ``what`` (and the log) on timeout,
+    or at once when ``proc`` exits."""
+    value = poll(predicate, timeout, interval,
+                 give_up=None if proc is None else lambda: not proc.alive())
+    if value:
+        return value
+    if proc is not None and not proc.alive():
+        pytest.fail(f'{what}: process exited with {proc.proc.returncode}\n{proc.output()}')
     tail = f'\n--- log ---\n{proc.output()[-4000:]}' if proc is not None else ''
     pytest.fail(f'timed out after {timeout} s waiting for {what}{tail}')

@@ -8,6 +8,7 @@ import threading
 import time
 
 from ctrlz_msgs_py.convert import checkpoint_label
+from ctrlz_msgs_py.polling import poll
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
@@ -190,12 +191,7 @@ def test_counters_equal_the_trainers_after_random_sigkills(processes, ros_contex
 
 
 def wait_for_quietly(predicate, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return False
+    return bool(poll(predicate, timeout, 0.02))
 
 
 def rss_mb(pid: int) -> float:

@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parents[1]
 PURE = {
     'ctrlz_msgs_py': (('ctrlz_msgs_py', 'ctrlz_msgs_py.names', 'ctrlz_msgs_py.records',
                        'ctrlz_msgs_py.codec', 'ctrlz_msgs_py.convert', 'ctrlz_msgs_py.auth',
-                       'ctrlz_msgs_py.launch_support'),  # not qos: rclpy's
+                       'ctrlz_msgs_py.launch_support', 'ctrlz_msgs_py.polling'),  # not qos: rclpy's
                       ('rclpy', 'torch')),
     'ctrlz_ros': (('ctrlz_ros.statistics', 'ctrlz_ros.decision', 'ctrlz_ros.history',
                    'ctrlz_ros.store', 'ctrlz_ros.supervision', 'ctrlz_ros.journal',

@@ -35,7 +35,6 @@ The checks, one function each (:func:`check_trainer` runs them in order):
 
 import os
 import threading
-import time
 from typing import Callable, Dict, List, Optional, Union
 
 from std_msgs.msg import Float64, Float64MultiArray, UInt8MultiArray
@@ -46,6 +45,7 @@ from .convert import (
     checkpoint_from_msg, episode_return_from_msg, evaluation_from_msg, revert_request_to_srv,
     revert_result_from_srv,
 )
+from .polling import poll
 from .qos import CHECKPOINT_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS
 from .records import ContractError, Evaluation, RevertRequest, RevertResult
 
@@ -57,14 +57,10 @@ class ConformanceFailure(AssertionError):
 
 
 def _wait(predicate: Callable, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            raise ConformanceFailure(f'timed out after {timeout:g} s waiting for {what}')
-        time.sleep(0.05)
+    value = poll(predicate, timeout)
+    if not value:
+        raise ConformanceFailure(f'timed out after {timeout:g} s waiting for {what}')
+    return value
 
 
 class TrainerProbe:
@@ -282,6 +278,57 @@ def check_trainer(probe: TrainerProbe, *, weights: bool = True, restore: bool = 
         check_revert_restores(probe)
 
 
+class SpunContext:
+    """
+    An rclpy Context of its own in one ROS domain, its executor spun in a background thread
+    (so that probes and tests can wait in the foreground); the nodes made by :meth:`node` are
+    spun with it and destroyed by :meth:`close`. A context manager.
+
+    :param domain_id: The ROS domain.
+    """
+
+    def __init__(self, domain_id: int):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        self.domain_id = domain_id
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        while not self._stop.is_set() and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def node(self, name: str, namespace: str = ''):
+        """:return: A new node in this context, spun from now on."""
+        from rclpy.node import Node
+        node = Node(name, namespace=namespace, context=self.context)
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def close(self) -> None:
+        """Stop spinning, destroy the nodes, shut the context down."""
+        import rclpy
+        self._stop.set()
+        self._thread.join(5)
+        for node in self.nodes:
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.executor.shutdown()
+        rclpy.try_shutdown(context=self.context)
+
+    def __enter__(self) -> 'SpunContext':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 # -- pytest fixtures (``pytest_plugins = ['ctrlz_msgs_py.testing']``) --------------------------
 
 try:
@@ -298,26 +345,6 @@ if pytest is not None:
     @pytest.fixture
     def ctrlz_probe(ctrlz_domain_id):
         """A factory ``ctrlz_probe(namespace)`` of probes on a node spun in the background."""
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-
-        context = rclpy.Context()
-        rclpy.init(context=context, domain_id=ctrlz_domain_id)
-        node = rclpy.create_node('ctrlz_conformance_probe', context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        stop = threading.Event()
-
-        def spin():
-            while not stop.is_set() and context.ok():
-                executor.spin_once(timeout_sec=0.05)
-
-        thread = threading.Thread(target=spin, daemon=True)
-        thread.start()
-        yield lambda namespace, timeout=DEFAULT_TIMEOUT: TrainerProbe(node, namespace, timeout)
-        stop.set()
-        thread.join(5)
-        executor.remove_node(node)
-        node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown(context=context)
+        with SpunContext(ctrlz_domain_id) as ros:
+            node = ros.node('ctrlz_conformance_probe')
+            yield lambda namespace, timeout=DEFAULT_TIMEOUT: TrainerProbe(node, namespace, timeout)

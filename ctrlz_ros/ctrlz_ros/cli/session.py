@@ -2,9 +2,9 @@
 
 import os
 import threading
-import time
 
 from ctrlz_msgs_py import names
+from ctrlz_msgs_py.polling import poll
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
@@ -66,11 +66,7 @@ class Session:
 
 def wait(predicate, timeout: float, nothing: str, interval: float = 0.05):
     """Poll until ``predicate()`` is truthy; raise :class:`CliError` (exit 3) after ``timeout``."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            raise CliError(f'{nothing} within {timeout:g} s ({where()})', NO_ANSWER)
-        time.sleep(interval)
+    value = poll(predicate, timeout, interval)
+    if not value:
+        raise CliError(f'{nothing} within {timeout:g} s ({where()})', NO_ANSWER)
+    return value
