@@ -195,16 +195,23 @@ class TrainerNode(Node):
         return self._stop.is_set() or not self.context.ok()
 
     def _on_event(self, event):
+        # The loop's events this node acts on (agent_node.events); the others it ignores.
         if isinstance(event, EpisodeRecord):
-            self._episode_pub.publish(episode_return_to_msg(EpisodeReturn(event.return_)))
+            self._on_episode(event)
         elif isinstance(event, EvaluationDone):
             self._on_evaluation(event.checkpoint_id, event.returns, event.blob, event.env_step)
         elif isinstance(event, ReevaluationDone):
             self._on_reevaluation(event.checkpoint_id, event.returns, event.n, event.env_step)
         elif isinstance(event, RevertApplied):
-            self.get_logger().warning(
-                f'revert applied: checkpoint {event.checkpoint_id} restored before episode '
-                f'{event.episode} (state sha256 {event.sha256[:16]} verified)')
+            self._on_revert_applied(event)
+
+    def _on_episode(self, record):
+        self._episode_pub.publish(episode_return_to_msg(EpisodeReturn(record.return_)))
+
+    def _on_revert_applied(self, event):
+        self.get_logger().warning(
+            f'revert applied: checkpoint {event.checkpoint_id} restored before episode '
+            f'{event.episode} (state sha256 {event.sha256[:16]} verified)')
 
     def _on_evaluation(self, checkpoint_id, returns, blob, env_step):
         # Weights first, so the supervisor holds them when it judges the evaluation.
