@@ -14,7 +14,6 @@ import pytest
 
 from experiments.launch import DomainPool, node_env, NodeProcess  # tests import NodeProcess too
 from ctrlz_msgs_py.polling import poll
-from ctrlz_msgs_py.testing import SpunContext
 
 # The conformance kit's fixtures (ctrlz_probe, ctrlz_domain_id), as its users load them.
 pytest_plugins = ['ctrlz_msgs_py.testing']
@@ -68,6 +67,9 @@ def ros_context(domain_id):
     """An rclpy Context of the test's own, in its own domain, spun in a background thread
     (the conformance kit's :class:`~ctrlz_msgs_py.testing.SpunContext`: ``.node(name)``,
     ``.domain_id``)."""
+    # Imported here, not at the top: pytest_plugins loads the kit first, with its asserts
+    # rewritten (a module imported before that cannot be).
+    from ctrlz_msgs_py.testing import SpunContext
     with SpunContext(domain_id) as ros:
         yield ros
 
