@@ -37,7 +37,9 @@ import torch
 from .config import (
     ALGORITHMS, EVAL_ACTIONS, iter_fields, NOISE_SCALES, OPTIMIZERS, RESUME_FROM, TrainerConfig,
 )
+from .events import EpisodeRecord, EvaluationDone, ReevaluationDone, RevertApplied
 from .loop import TrainingLoop
+from .recording import RateMeter, RunFiles
 
 #: Parameters that may change while training; every other one is fixed for the run.
 MUTABLE = ('progress_period_s',)
@@ -91,15 +93,20 @@ class TrainerNode(Node):
 
         if config.torch_threads > 0:
             torch.set_num_threads(config.torch_threads)
-        self.loop = TrainingLoop(config, on_episode=self._on_episode,
-                                 on_evaluation=self._on_evaluation,
-                                 on_reevaluation=self._on_reevaluation)
+        self.loop = TrainingLoop(config)
         self.config = self.loop.config  # resolved, and perturbed when perturb_seed is set
         # The publishers, the revert service (it schedules into the loop's targets) and the
         # fetch of checkpoints from the supervisor; the loop keeps its own ids and encoding.
         self.link = TrainerLink(self, run_id=self.loop.run_id,
                                 algorithm=self.loop.learner.algorithm,
                                 targets=self.loop.checkpoints, key=key)
+        # The loop's listeners: the files first (a row is on disk before it is published),
+        # then this node's publishers, then the progress meter.
+        if self.config.output_dir:
+            self.loop.subscribe(RunFiles(self.config.output_dir))
+        self.loop.subscribe(self._on_event)
+        self._rate = RateMeter()
+        self.loop.subscribe(self._rate)
         self.get_logger().info(
             f'training {self.config.algo} on {self.config.env} for {self.config.total_steps} '
             f'steps (run {self.loop.run_id}); '
@@ -196,12 +203,24 @@ class TrainerNode(Node):
         """:return: Whether a stop or a shutdown (Ctrl-C) is under way."""
         return self._stop.is_set() or not self.context.ok()
 
+    def _on_event(self, event):
+        # The loop's events this node acts on (agent_node.events); the others it ignores.
+        if isinstance(event, EpisodeRecord):
+            self._on_episode(event)
+        elif isinstance(event, EvaluationDone):
+            self._on_evaluation(event.checkpoint_id, event.returns, event.blob, event.env_step)
+        elif isinstance(event, ReevaluationDone):
+            self._on_reevaluation(event.checkpoint_id, event.returns, event.n, event.env_step)
+        elif isinstance(event, RevertApplied):
+            self._on_revert_applied(event)
+
     def _on_episode(self, record):
-        self.link.publish_episode_return(record.ret)
-        if record.reverted_before:
-            self.get_logger().warning(
-                f'revert applied: checkpoint {record.checkpoint_id} restored before episode '
-                f'{record.episode} (state sha256 {self.loop.last_restored_sha256[:16]} verified)')
+        self.link.publish_episode_return(record.return_)
+
+    def _on_revert_applied(self, event):
+        self.get_logger().warning(
+            f'revert applied: checkpoint {event.checkpoint_id} restored before episode '
+            f'{event.episode} (state sha256 {event.sha256[:16]} verified)')
 
     def _on_evaluation(self, checkpoint_id, returns, blob, env_step):
         self.link.publish_encoded(checkpoint_id, returns, blob)
@@ -223,10 +242,11 @@ class TrainerNode(Node):
         loop = self.loop
         last = '-' if math.isnan(loop.last_return) else f'{loop.last_return:.1f}'
         checkpoint = '-' if loop.checkpoint_id < 0 else loop.checkpoint_id
+        rate = self._rate.sample(loop.env_step)
         self.get_logger().info(
             f'step {loop.env_step}/{self.config.total_steps} '
             f'({100.0 * loop.env_step / self.config.total_steps:.0f}%) | '
-            f'{loop.steps_per_second:.0f} steps/s | episode {loop.episode} ({loop.phase}) | '
+            f'{rate:.0f} steps/s | episode {loop.episode} ({loop.phase}) | '
             f'last return {last} | checkpoint {checkpoint} | reverts {loop.reverts}')
 
     def stop(self, timeout: float = 30.0):
