@@ -5,11 +5,12 @@ import pytest
 
 from ctrlz_ros.decision import Decision, decide, rho_against_history
 from ctrlz_ros.history import History
-from ctrlz_ros.statistics import ReturnsError, rho, TESTS
+from ctrlz_ros.statistics import ReturnsError, TESTS
+from oracles import history_matrix, rho
 
 
-def build(evaluations, policy='all', k=None):
-    history = History(policy, k)
+def build(evaluations, retention='all', k=None):
+    history = History(retention, k)
     for checkpoint_id, returns in evaluations:
         history.add(checkpoint_id, returns)
     return history
@@ -119,7 +120,7 @@ def test_history_path_matches_matrix_rho(test):
         history.add(checkpoint_id, np.round(rng.normal(checkpoint_id % 7, 2.0, size=size)))
     current = np.round(rng.normal(3.0, 2.0, size=20))
     ids, result, means = rho_against_history(test, current, history)
-    all_ids, previous, counts, all_means = history.matrix()
+    all_ids, previous, counts, all_means = history_matrix(history)
     expected = rho(test, current, previous, counts)
     np.testing.assert_array_equal(ids, all_ids)
     np.testing.assert_array_equal(means, all_means)

@@ -9,10 +9,11 @@ from ctrlz_ros.statistics import moments, ReturnsError
 
 
 def snapshot(history):
-    ids, previous, counts, means = history.matrix()
-    values, rows = history.pooled()
-    return (ids.copy(), previous.copy(), counts.copy(), means.copy(), values.copy(),
-            rows.copy(), history.ids(), history.last_id, len(history))
+    ids, counts, means = history.summary()
+    lows, highs = history.bounds()
+    return (ids.copy(), counts.copy(), means.copy(), history.values().copy(), lows.copy(),
+            highs.copy(), history.moments()[1].copy(), history.ids(), history.last_id,
+            len(history))
 
 
 def assert_same(a, b):
@@ -29,23 +30,25 @@ def assert_consistent(history, expected):
     expected = sorted(expected, key=lambda record: record.checkpoint_id)
     assert history.ids() == [r.checkpoint_id for r in expected]
     assert len(history) == len(expected)
-    ids, previous, counts, means = history.matrix()
+    ids, counts, means = history.summary()
     np.testing.assert_array_equal(ids, [r.checkpoint_id for r in expected])
     np.testing.assert_array_equal(counts, [r.returns.size for r in expected])
-    width = max((r.returns.size for r in expected), default=0)
-    rebuilt = np.full((len(expected), width), np.nan)
-    for k, record in enumerate(expected):
-        rebuilt[k, :record.returns.size] = np.sort(record.returns)
-    np.testing.assert_array_equal(previous, rebuilt)
     np.testing.assert_array_equal(means, [moments(r.returns)[0] for r in expected])
     variances = history.moments()[1]
     np.testing.assert_array_equal(variances, [moments(r.returns)[1] for r in expected])
-    values, rows = history.pooled()
-    assert values.size == rows.size == sum(r.returns.size for r in expected)
-    assert np.all(np.diff(values) >= 0)
+    rebuilt = [np.sort(r.returns) for r in expected]
+    lows, highs = history.bounds()
+    np.testing.assert_array_equal(lows, [row[0] for row in rebuilt])
+    np.testing.assert_array_equal(highs, [row[-1] for row in rebuilt])
+    np.testing.assert_array_equal(history.values(),
+                                  np.concatenate(rebuilt) if rebuilt else np.zeros(0))
     for k, record in enumerate(expected):
-        np.testing.assert_array_equal(np.sort(values[rows == k]), np.sort(record.returns))
+        np.testing.assert_array_equal(history.values([k]), rebuilt[k])
         assert history.get(record.checkpoint_id) == record
+    if len(expected) > 2:  # any subset of rows, in any order
+        rows = [len(expected) - 1, 0]
+        np.testing.assert_array_equal(history.values(rows),
+                                      np.concatenate([rebuilt[k] for k in rows]))
     if expected:
         top = max(r.mean for r in expected)
         assert history.best().checkpoint_id == max(
@@ -67,16 +70,17 @@ def test_add_and_query():
     assert record.returns.tolist() == [1.0, 2.0, 3.0]
     assert [r.checkpoint_id for r in history.records()] == [3, 7]
     assert history.best().checkpoint_id == 7
-    ids, previous, counts, means = history.matrix()
+    ids, counts, means = history.summary()
     assert ids.tolist() == [3, 7] and counts.tolist() == [3, 1] and means.tolist() == [2.0, 5.0]
-    np.testing.assert_array_equal(previous, [[1.0, 2.0, 3.0], [5.0, np.nan, np.nan]])
+    np.testing.assert_array_equal(history.values(), [1.0, 2.0, 3.0, 5.0])
+    assert [b.tolist() for b in history.bounds()] == [[1.0, 5.0], [3.0, 5.0]]
 
 
-def test_matrix_rows_are_sorted_and_records_keep_order():
+def test_values_are_sorted_and_records_keep_order():
     history = History()
     history.add(0, [3.0, 1.0, 2.0])
     assert history.get(0).returns.tolist() == [3.0, 1.0, 2.0]
-    assert history.matrix()[1].tolist() == [[1.0, 2.0, 3.0]]
+    assert history.values().tolist() == [1.0, 2.0, 3.0]
 
 
 def test_duplicate_and_out_of_order_rejected_and_history_unchanged():
@@ -142,10 +146,10 @@ def test_best_ties_go_to_newest():
     assert history.best().checkpoint_id == 2
 
 
-@pytest.mark.parametrize('policy, k', [('all', None), ('best_k', 1), ('best_k', 5)])
-def test_random_operations_match_brute_force(policy, k):
+@pytest.mark.parametrize('retention, k', [('all', None), ('best_k', 1), ('best_k', 5)])
+def test_random_operations_match_brute_force(retention, k):
     rng = np.random.default_rng(11 if k is None else 11 + k)
-    history = History(policy, k)
+    history = History(retention, k)
     expected = {}
     next_id = 0
     for step in range(120):
@@ -176,7 +180,7 @@ def test_random_operations_match_brute_force(policy, k):
         returns = rng.integers(0, 6, size=count) * 1.5 + (step // 40)
         evicted = history.add(next_id, returns, env_step=next_id * 10)
         expected[next_id] = Record.from_returns(next_id, returns, env_step=next_id * 10)
-        if policy == 'best_k' and len(expected) > k:
+        if retention == 'best_k' and len(expected) > k:
             # Brute force: lowest mean goes, the oldest among equals.
             worst = min(expected.values(), key=lambda r: (r.mean, r.checkpoint_id))
             assert evicted == [worst.checkpoint_id]
@@ -228,7 +232,8 @@ def test_growth_past_initial_capacity():
 def test_views_are_read_only():
     history = History()
     history.add(0, [1.0, 2.0])
-    for array in history.matrix() + history.pooled() + history.moments():
+    for array in (history.summary() + history.moments() + history.bounds()
+                  + (history.values(), history.values([0]))):
         with pytest.raises(ValueError):
             array[0] = 5.0
     with pytest.raises(ValueError):
@@ -248,11 +253,11 @@ def test_record_validation_and_equality():
         record.mean = 3.0
 
 
-@pytest.mark.parametrize('policy, k', [('some', None), ('best_k', None), ('best_k', 0),
-                                       ('best_k', 2.5), ('best_k', True), ('all', 3)])
-def test_bad_policy_rejected(policy, k):
+@pytest.mark.parametrize('retention, k', [('some', None), ('best_k', None), ('best_k', 0),
+                                          ('best_k', 2.5), ('best_k', True), ('all', 3)])
+def test_bad_retention_rejected(retention, k):
     with pytest.raises(ValueError):
-        History(policy, k)
+        History(retention, k)
 
 
 def test_pool_refuses_unknown_ids_and_bad_returns_and_changes_nothing():

@@ -7,25 +7,10 @@ import pytest
 from scipy import stats
 
 from ctrlz_ros.statistics import (
-    moments, ReturnsError, rho, rho_gaussian, rho_gaussian_from_moments, rho_mann_whitney,
-    rho_mann_whitney_pooled, rho_mean, rho_mean_from_means, rho_pair, TESTS, validate_returns)
-
-
-def padded(rows):
-    """Return the (K, Mmax) NaN-padded matrix and counts of a list of 1-D samples."""
-    width = max(len(row) for row in rows)
-    matrix = np.full((len(rows), width), np.nan)
-    for k, row in enumerate(rows):
-        matrix[k, :len(row)] = row
-    return matrix, np.array([len(row) for row in rows])
-
-
-def pooled(rows):
-    """Return the pooled (values, rows) form of a list of 1-D samples."""
-    values = np.concatenate(rows)
-    labels = np.concatenate([np.full(len(row), k) for k, row in enumerate(rows)])
-    order = np.argsort(values, kind='stable')
-    return values[order], labels[order]
+    moments, ReturnsError, rho_gaussian_from_moments, rho_mann_whitney_rows,
+    rho_mean_from_means, TESTS, validate_returns)
+# The reference (NaN-padded) forms: the oracles of the production kernels above.
+from oracles import padded, rho, rho_gaussian, rho_mann_whitney, rho_mean, rho_pair
 
 
 def scipy_rho(current, rows):
@@ -60,9 +45,12 @@ def test_mann_whitney_matches_scipy_u_over_nm(kind):
                                rtol=0, atol=1e-15)
     np.testing.assert_allclose(rho('mann_whitney', current, matrix, counts), expected,
                                rtol=0, atol=1e-15)
-    values, labels = pooled(rows)
+    # The production kernel, from each row's returns in any order, is bit-equal.
     np.testing.assert_array_equal(
-        rho_mann_whitney_pooled(current, values, labels, counts),
+        rho_mann_whitney_rows(current, np.concatenate(rows), counts),
+        rho_mann_whitney(current, matrix, counts))
+    np.testing.assert_array_equal(
+        rho_mann_whitney_rows(current, np.concatenate([np.sort(r) for r in rows]), counts),
         rho_mann_whitney(current, matrix, counts))
     if kind == 'equal':
         np.testing.assert_array_equal(expected, 0.5)
@@ -94,8 +82,7 @@ def test_empty_history_gives_empty_rho():
     for test in TESTS:
         result = rho(test, [1.0, 2.0], np.zeros((0, 0)), np.zeros(0, dtype=np.int64))
         assert result.shape == (0,)
-    empty = rho_mann_whitney_pooled([1.0], np.zeros(0), np.zeros(0, dtype=np.intp),
-                                    np.zeros(0, dtype=np.int64))
+    empty = rho_mann_whitney_rows([1.0], np.zeros(0), np.zeros(0, dtype=np.int64))
     assert empty.shape == (0,)
 
 
@@ -235,15 +222,6 @@ def test_bad_previous_matrix_rejected(previous, counts, message):
     for test in TESTS:
         with pytest.raises(ReturnsError, match=message):
             rho(test, [1.0, 2.0], previous, np.asarray(counts))
-
-
-def test_bad_pooled_form_rejected():
-    with pytest.raises(ReturnsError, match='sorted'):
-        rho_mann_whitney_pooled([1.0], [2.0, 1.0], np.array([0, 0]), np.array([2]))
-    with pytest.raises(ReturnsError, match='bincount'):
-        rho_mann_whitney_pooled([1.0], [1.0, 2.0], np.array([0, 0]), np.array([1, 1]))
-    with pytest.raises(ReturnsError, match='rows must lie'):
-        rho_mann_whitney_pooled([1.0], [1.0, 2.0], np.array([0, 2]), np.array([1, 1]))
 
 
 def test_unknown_test_lists_the_tests():

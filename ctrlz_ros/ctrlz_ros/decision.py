@@ -18,7 +18,7 @@ import numpy as np
 
 from ctrlz_ros.history import History
 from ctrlz_ros.statistics import (
-    check_test, moments, ReturnsError, rho, rho_gaussian_from_moments, rho_mann_whitney_pooled,
+    check_test, moments, ReturnsError, rho_gaussian_from_moments, rho_mann_whitney_rows,
     rho_mean_from_means, validate_returns)
 
 __all__ = ['Decision', 'decide', 'check_threshold', 'rho_against_history']
@@ -79,9 +79,8 @@ def rho_against_history(test: str, returns, history: History, *,
     """
     Compute rho of an evaluation against every checkpoint in a history.
 
-    Uses the history's maintained summaries (pooled returns, moments) rather than its padded
-    matrix: same values as :func:`ctrlz_ros.statistics.rho` on :meth:`History.matrix`
-    (bit-equal for Mann-Whitney), in a fraction of the time.
+    Uses the history's maintained summaries (sorted returns, moments), never a rebuilt matrix.
+    :func:`decide` needs only the minimum and computes less (see there).
 
     :param test: One of :data:`ctrlz_ros.statistics.TESTS`.
     :param returns: The current evaluation's returns, 1-D.
@@ -94,37 +93,71 @@ def rho_against_history(test: str, returns, history: History, *,
     """
     check_test(test)
     current = validate_returns(returns, min_size=2 if test == 'gaussian' else 1)
-    return _rho_against(test, current, moments(current), history, exclude_id)
-
-
-def _rho_against(test: str, current: np.ndarray, current_moments: Tuple[float, float],
-                 history: History, exclude_id: Optional[int]
-                 ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    ids, previous, counts, means = history.matrix()
-    keep = None
-    if exclude_id is not None and exclude_id in history:
-        keep = ids != exclude_id
+    ids, counts, means = history.summary()
+    keep = _kept(ids, history, exclude_id)
     if test == 'mann_whitney':
-        values, rows = history.pooled()
-        result = rho_mann_whitney_pooled(current, values, rows, counts, check=False)
-    elif test == 'gaussian':
-        variances = history.moments()[1]
-        compared = np.ones(ids.size, bool) if keep is None else keep
-        single = compared & (counts < 2)
-        if single.any():
-            raise ReturnsError(
-                'the gaussian test needs at least 2 returns per evaluation (sample variance); '
-                f'checkpoint(s) {", ".join(str(i) for i in ids[single])} have 1')
-        result = rho_gaussian_from_moments(
-            current_moments[0], current_moments[1], means,
-            np.where(compared, variances, 0.0))
-    elif test == 'mean':
-        result = rho_mean_from_means(current_moments[0], means)
-    else:  # a test added to statistics but not here: stay correct, if slower
-        result = rho(test, current, previous, counts, check=False)
+        result = rho_mann_whitney_rows(current, history.values(), counts)
+    else:
+        result = _rho_from_moments(test, moments(current), history, keep)
     if keep is not None:
         return ids[keep], result[keep], means[keep]
     return ids, result, means
+
+
+def _kept(ids: np.ndarray, history: History, exclude_id: Optional[int]) -> Optional[np.ndarray]:
+    """:return: The mask of rows compared, or None for all of them."""
+    if exclude_id is not None and exclude_id in history:
+        return ids != exclude_id
+    return None
+
+
+def _rho_from_moments(test: str, current_moments: Tuple[float, float], history: History,
+                      keep: Optional[np.ndarray]) -> np.ndarray:
+    """:return: rho of the gaussian or mean test against every row (O(K))."""
+    ids, counts, means = history.summary()
+    if test == 'mean':
+        return rho_mean_from_means(current_moments[0], means)
+    variances = history.moments()[1]
+    compared = np.ones(ids.size, bool) if keep is None else keep
+    single = compared & (counts < 2)
+    if single.any():
+        raise ReturnsError(
+            'the gaussian test needs at least 2 returns per evaluation (sample variance); '
+            f'checkpoint(s) {", ".join(str(i) for i in ids[single])} have 1')
+    return rho_gaussian_from_moments(current_moments[0], current_moments[1], means,
+                                     np.where(compared, variances, 0.0))
+
+
+def _mann_whitney_candidates(current: np.ndarray, history: History,
+                             keep: Optional[np.ndarray]) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return the rows that can hold the minimum Mann-Whitney rho, and their exact rho.
+
+    rho = 0 exactly against an evaluation whose lowest return is above every current one, and
+    rho = 1 exactly against one whose highest is below every current one; against any other
+    (the evaluations that overlap the current one) 0 < rho < 1. So the minimum is 0 with every
+    row of the first kind tied there, or else among the overlapping rows (computed exactly,
+    ``O(m log n)`` each), or else 1 everywhere. Every other row's rho is strictly above the
+    minimum, so the decision is the one all rows give, at ``O(K)`` vector comparisons plus the
+    overlapping rows' returns.
+    """
+    lows, highs = history.bounds()
+    # Comparisons with NaN-free bounds; the current returns are validated, finite.
+    below = lows > current.max()
+    above = highs < current.min()
+    if keep is not None:
+        below &= keep
+        above &= keep
+    rows = np.flatnonzero(below)
+    if rows.size:
+        return rows, np.zeros(rows.size)
+    overlap = ~above if keep is None else keep & ~above
+    rows = np.flatnonzero(overlap)
+    if rows.size == 0:
+        rows = np.flatnonzero(above)
+        return rows, np.ones(rows.size)
+    counts = history.summary()[1]
+    return rows, rho_mann_whitney_rows(current, history.values(rows), counts[rows])
 
 
 def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_whitney',
@@ -140,6 +173,11 @@ def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_w
     one gives rho = 0 against many checkpoints), so ties in the minimum go to the higher mean
     return, making a collapse revert to the best earlier checkpoint rather than the oldest;
     remaining ties go to the newest id.
+
+    Work per decision, for ``K`` checkpoints held and ``n`` current returns: ``O(n log n + K)``
+    vector operations, plus for Mann-Whitney ``O(V log n)`` for the ``V`` returns of the
+    evaluations whose range overlaps the current one (at most all ``N`` held returns, when
+    every evaluation overlaps; see :func:`_mann_whitney_candidates`).
 
     :param checkpoint_id: The current checkpoint's id.
     :param returns: Its evaluation's episode returns, 1-D, finite.
@@ -160,12 +198,19 @@ def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_w
     current = validate_returns(returns, min_size=2 if test == 'gaussian' else 1)
     current_moments = moments(current)
     current_mean = current_moments[0]
-    ids, rhos, means = _rho_against(test, current, current_moments, history, checkpoint_id)
-    compared = int(ids.size)
+    all_ids, _, all_means = history.summary()
+    keep = _kept(all_ids, history, checkpoint_id)
+    compared = int(all_ids.size if keep is None else np.count_nonzero(keep))
     if compared == 0:
         return Decision(checkpoint_id, False, None, None, threshold, test, 0,
                         'no earlier checkpoint', current_mean=current_mean)
 
+    if test == 'mann_whitney':
+        rows, rhos = _mann_whitney_candidates(current, history, keep)
+    else:
+        rows = np.arange(all_ids.size) if keep is None else np.flatnonzero(keep)
+        rhos = _rho_from_moments(test, current_moments, history, keep)[rows]
+    ids, means = all_ids[rows], all_means[rows]
     min_rho = float(rhos.min())
     if not (math.isfinite(min_rho) and np.isfinite(means).all()):
         # Bounded returns never get here; refuse rather than crash on an empty argmax.

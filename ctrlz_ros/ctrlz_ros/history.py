@@ -1,29 +1,32 @@
 """
 The history of checkpoints and their evaluation returns that Ctrl-Z tests against.
 
-A :class:`History` keeps every checkpoint (policy ``'all'``, the paper's default) or only the
-best ``k`` by mean return (policy ``'best_k'``, which the paper suggests where storage is a
-concern). Besides the :class:`Record` of each checkpoint it maintains, incrementally, the
-arrays a decision needs, so that testing against 1000 checkpoints does not rebuild them from
-Python lists each time:
+A :class:`History` keeps every checkpoint (retention ``'all'``, the paper's default) or only
+the best ``k`` by mean return (retention ``'best_k'``, which the paper suggests where storage is
+a concern). Besides the :class:`~ctrlz_ros.record.Record` of each checkpoint it maintains,
+incrementally, the summaries a decision reads, so that no decision rebuilds them:
 
-- a NaN-padded ``(K, Mmax)`` matrix of returns (:meth:`History.matrix`), the input of
-  :func:`ctrlz_ros.statistics.rho`;
-- the pooled, sorted returns of all checkpoints (:meth:`History.pooled`), the input of
-  :func:`ctrlz_ros.statistics.rho_mann_whitney_pooled`;
+- every evaluation's returns, sorted, in one buffer (:meth:`History.values`), for Mann-Whitney;
+- each evaluation's lowest and highest return (:meth:`History.bounds`), which settle the
+  comparisons with evaluations that do not overlap the current one without reading them;
 - per-checkpoint means and sample variances (:meth:`History.moments`).
+
+Adding a checkpoint costs ``O(m log m)`` for its ``m`` returns (amortized: buffers grow by
+doubling), whatever the history's length; ``best_k``'s eviction adds ``O(k)``.
 
 Pure numpy and the standard library: no rclpy, no torch.
 """
 
-from dataclasses import dataclass
 from typing import Dict, Iterable, List, Optional, Set, Tuple
 
 import numpy as np
 
+from ctrlz_ros.record import (
+    check_id, DuplicateCheckpointError, HistoryError, OutOfOrderCheckpointError, Record)
 from ctrlz_ros.statistics import moments, validate_returns
 
 __all__ = [
+    'RETENTIONS',
     'POLICIES',
     'HistoryError',
     'DuplicateCheckpointError',
@@ -32,93 +35,13 @@ __all__ = [
     'History',
 ]
 
-#: Retention policies accepted by :class:`History`.
-POLICIES = ('all', 'best_k')
+#: Retention rules accepted by :class:`History` (the supervisor's ``history`` parameter).
+RETENTIONS = ('all', 'best_k')
+#: The former name of :data:`RETENTIONS`.
+POLICIES = RETENTIONS
 
 _INITIAL_ROWS = 16
-_INITIAL_WIDTH = 8
-
-
-class HistoryError(ValueError):
-    """A checkpoint that cannot be added to the history."""
-
-
-class DuplicateCheckpointError(HistoryError):
-    """A checkpoint id that the history has already seen (held or evicted)."""
-
-
-class OutOfOrderCheckpointError(HistoryError):
-    """A checkpoint id lower than the highest one already seen."""
-
-
-def _check_id(checkpoint_id) -> int:
-    # bool is an int subclass; a True id is a bug upstream, not checkpoint 1.
-    if isinstance(checkpoint_id, (bool, np.bool_)) or not isinstance(
-            checkpoint_id, (int, np.integer)):
-        raise TypeError(f'checkpoint_id must be an integer, got {checkpoint_id!r}')
-    checkpoint_id = int(checkpoint_id)
-    if checkpoint_id < 0:
-        raise HistoryError(f'checkpoint_id must be >= 0, got {checkpoint_id}')
-    return checkpoint_id
-
-
-@dataclass(frozen=True, eq=False)
-class Record:
-    """
-    One checkpoint's evaluation: its returns and their mean.
-
-    :ivar checkpoint_id: The checkpoint's id, >= 0.
-    :ivar returns: The evaluation's episode returns, a read-only 1-D float64 array in the
-        order received.
-    :ivar mean: Their mean, as :func:`ctrlz_ros.statistics.moments` computes it.
-    :ivar env_step: The trainer's environment step at the checkpoint, if known.
-    :ivar stamp: When the evaluation was received, in seconds (any clock; 0 if unknown).
-    :ivar reevaluations: How many re-evaluations (after reverts to it) are pooled into
-        ``returns``, after the first evaluation's.
-    """
-
-    checkpoint_id: int
-    returns: np.ndarray
-    mean: float
-    env_step: Optional[int] = None
-    stamp: float = 0.0
-    reevaluations: int = 0
-
-    def __post_init__(self):
-        # Frozen means immutable: coerce the fields and make the array read-only, so a record
-        # shared with the history cannot change under it.
-        returns = validate_returns(self.returns)
-        returns.setflags(write=False)
-        object.__setattr__(self, 'checkpoint_id', _check_id(self.checkpoint_id))
-        object.__setattr__(self, 'returns', returns)
-        object.__setattr__(self, 'mean', float(self.mean))
-        if self.env_step is not None:
-            object.__setattr__(self, 'env_step', int(self.env_step))
-        object.__setattr__(self, 'stamp', float(self.stamp))
-        object.__setattr__(self, 'reevaluations', int(self.reevaluations))
-
-    @classmethod
-    def from_returns(cls, checkpoint_id: int, returns, env_step: Optional[int] = None,
-                     stamp: float = 0.0) -> 'Record':
-        """
-        Create a record, computing the mean from the returns.
-
-        :raises ctrlz_ros.statistics.ReturnsError: If the returns are invalid.
-        """
-        returns = validate_returns(returns)
-        return cls(checkpoint_id, returns, moments(returns)[0], env_step, stamp)
-
-    def __eq__(self, other):
-        if not isinstance(other, Record):
-            return NotImplemented
-        return (self.checkpoint_id == other.checkpoint_id
-                and np.array_equal(self.returns, other.returns)
-                and self.mean == other.mean
-                and self.env_step == other.env_step
-                and self.stamp == other.stamp
-                and self.reevaluations == other.reevaluations)
-
-    __hash__ = None
+_INITIAL_VALUES = 256
 
 
 class History:
@@ -128,7 +51,7 @@ class History:
     Checkpoint ids must strictly increase over the life of the history, evicted ones included,
     so that a replayed or reordered message can never be mistaken for a new checkpoint.
 
-    Retention policies:
+    Retention rules:
 
     - ``'all'``: keep every checkpoint (the paper's default).
     - ``'best_k'``: keep the ``k`` checkpoints with the highest mean return. On equal means the
@@ -136,39 +59,45 @@ class History:
       for the same performance. The checkpoint just added may itself be evicted, if it is
       strictly the worst.
 
-    :param policy: One of :data:`POLICIES`.
+    :param retention: One of :data:`RETENTIONS`.
     :param k: How many checkpoints ``'best_k'`` keeps, >= 1; must be None for ``'all'``.
-    :raises ValueError: If ``policy`` or ``k`` is invalid.
+    :raises ValueError: If ``retention`` or ``k`` is invalid.
     """
 
-    def __init__(self, policy: str = 'all', k: Optional[int] = None):
-        if policy not in POLICIES:
-            raise ValueError(f'unknown policy {policy!r}: expected one of {", ".join(POLICIES)}')
-        if policy == 'best_k':
+    def __init__(self, retention: str = 'all', k: Optional[int] = None):
+        if retention not in RETENTIONS:
+            raise ValueError(f'unknown retention {retention!r}: expected one of '
+                             f'{", ".join(RETENTIONS)}')
+        if retention == 'best_k':
             if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
-                raise ValueError(f"policy 'best_k' needs an integer k >= 1, got {k!r}")
+                raise ValueError(f"retention 'best_k' needs an integer k >= 1, got {k!r}")
             k = int(k)
         elif k is not None:
-            raise ValueError(f"k applies only to policy 'best_k', got k={k!r} with {policy!r}")
-        self._policy = policy
+            raise ValueError(
+                f"k applies only to retention 'best_k', got k={k!r} with {retention!r}")
+        self._retention = retention
         self._k = k
         self._records: Dict[int, Record] = {}
         self._seen: Set[int] = set()
         self._last_id: Optional[int] = None
-        # Row r of every array below is the r-th held checkpoint in ascending id order (ids
-        # only ever increase, so adding appends). Pre-allocated, grown by doubling.
+        # Row r of the arrays below is the r-th held checkpoint in ascending id order (ids only
+        # ever increase, so adding appends). Pre-allocated, grown by doubling.
         self._size = 0
         self._ids = np.zeros(_INITIAL_ROWS, dtype=np.int64)
-        self._previous = np.full((_INITIAL_ROWS, _INITIAL_WIDTH), np.nan)
         self._counts = np.zeros(_INITIAL_ROWS, dtype=np.int64)
+        self._starts = np.zeros(_INITIAL_ROWS, dtype=np.int64)
         self._means = np.zeros(_INITIAL_ROWS)
         self._variances = np.zeros(_INITIAL_ROWS)
-        # All held returns, sorted, with the row each belongs to.
-        self._pooled_values = np.zeros(0)
-        self._pooled_rows = np.zeros(0, dtype=np.intp)
+        self._lows = np.zeros(_INITIAL_ROWS)
+        self._highs = np.zeros(_INITIAL_ROWS)
+        # Row r's sorted returns are _values[_starts[r]:_starts[r] + _counts[r]]. Pooling and
+        # eviction leave holes, squeezed out once they outweigh the live values.
+        self._values = np.zeros(_INITIAL_VALUES)
+        self._end = 0
+        self._live = 0
 
     @classmethod
-    def from_records(cls, records: Iterable[Record], policy: str = 'all',
+    def from_records(cls, records: Iterable[Record], retention: str = 'all',
                      k: Optional[int] = None, *, last_id: Optional[int] = None) -> 'History':
         """
         Rebuild a history, e.g. from :meth:`ctrlz_ros.store.HistoryStore.load` after a restart.
@@ -178,19 +107,19 @@ class History:
         of ids that are not in :meth:`ids` afterwards can be deleted).
 
         :param records: The records to add.
-        :param policy: The retention policy, as for :class:`History`.
+        :param retention: The retention rule, as for :class:`History`.
         :param k: As for :class:`History`.
         :param last_id: The highest id the history had ever seen, if known (e.g. kept in the
             store's state), so that ids evicted before the restart stay rejected.
         :raises DuplicateCheckpointError: If two records share an id.
-        :raises ValueError: If ``policy`` or ``k`` is invalid.
+        :raises ValueError: If ``retention`` or ``k`` is invalid.
         """
-        history = cls(policy, k)
+        history = cls(retention, k)
         for record in sorted(records, key=lambda r: r.checkpoint_id):
             history.add(record.checkpoint_id, record.returns, record.env_step, record.stamp,
                         reevaluations=record.reevaluations)
         if last_id is not None:
-            last_id = _check_id(last_id)
+            last_id = check_id(last_id)
             if history._last_id is None or last_id > history._last_id:
                 history._last_id = last_id
         return history
@@ -198,9 +127,9 @@ class History:
     # -- queries -----------------------------------------------------------------------------
 
     @property
-    def policy(self) -> str:
-        """The retention policy, ``'all'`` or ``'best_k'``."""
-        return self._policy
+    def retention(self) -> str:
+        """The retention rule, ``'all'`` or ``'best_k'``."""
+        return self._retention
 
     @property
     def k(self) -> Optional[int]:
@@ -220,11 +149,11 @@ class History:
 
     def __repr__(self) -> str:
         k = '' if self._k is None else f', k={self._k}'
-        return f'History(policy={self._policy!r}{k}, ids={self.ids()})'
+        return f'History(retention={self._retention!r}{k}, ids={self.ids()})'
 
     def ids(self) -> List[int]:
         """Return the held checkpoint ids, ascending."""
-        return [int(i) for i in self._ids[:self._size]]
+        return self._ids[:self._size].tolist()
 
     def get(self, checkpoint_id: int) -> Record:
         """
@@ -253,40 +182,41 @@ class History:
         row = self._size - 1 - int(np.argmax(means[::-1]))
         return self._records[int(self._ids[row])]
 
-    def matrix(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def summary(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """
-        Return the held evaluations as arrays for :func:`ctrlz_ros.statistics.rho`.
-
-        The arrays are read-only views of the history's buffers, valid until the next
-        :meth:`add`; copy them to keep them longer.
-
-        :return: ``(ids, previous, counts, means)``: ``(K,)`` int64 ids ascending, the
-            ``(K, Mmax)`` float64 returns, each row sorted ascending (every test is
-            order-invariant; sorted rows make the searches faster) and NaN-padded after
-            ``counts[k]`` values, ``(K,)`` int64 counts and ``(K,)`` float64 mean returns.
-            ``Mmax`` is the largest count held (0 when empty).
+        Return ``(ids, counts, means)``: ``(K,)`` int64 ids ascending, the number of returns of
+        each and their means. Read-only views, valid until the next change.
         """
         size = self._size
-        width = int(self._counts[:size].max()) if size else 0
-        return (_view(self._ids[:size]), _view(self._previous[:size, :width]),
-                _view(self._counts[:size]), _view(self._means[:size]))
+        return _view(self._ids[:size]), _view(self._counts[:size]), _view(self._means[:size])
 
     def moments(self) -> Tuple[np.ndarray, np.ndarray]:
         """
         Return read-only views of the held means and sample variances, row-aligned with
-        :meth:`matrix`; a variance is NaN for an evaluation of a single return.
+        :meth:`summary`; a variance is NaN for an evaluation of a single return.
         """
         return _view(self._means[:self._size]), _view(self._variances[:self._size])
 
-    def pooled(self) -> Tuple[np.ndarray, np.ndarray]:
-        """
-        Return the held returns pooled, for :func:`ctrlz_ros.statistics.rho_mann_whitney_pooled`.
+    def bounds(self) -> Tuple[np.ndarray, np.ndarray]:
+        """Return read-only views of each held evaluation's lowest and highest return."""
+        return _view(self._lows[:self._size]), _view(self._highs[:self._size])
 
-        :return: ``(values, rows)``: every held return sorted ascending, and the
-            :meth:`matrix` row each belongs to. Read-only views, valid until the next
-            :meth:`add`.
+    def values(self, rows=None) -> np.ndarray:
         """
-        return _view(self._pooled_values), _view(self._pooled_rows)
+        Return held evaluations' returns, each sorted ascending, one evaluation after another.
+
+        :param rows: Row indices (ascending or not) into :meth:`summary`; None: every row.
+        :return: ``(N,)`` float64, the returns of ``rows`` in that order (``counts[rows]`` of
+            each); read-only, valid until the next change.
+        """
+        if rows is None:
+            if self._end == self._live:  # no holes: the rows lie in order already
+                return _view(self._values[:self._end])
+            rows = slice(0, self._size)
+        starts, counts = self._starts[rows], self._counts[rows]
+        offsets = np.cumsum(counts) - counts
+        index = np.arange(int(counts.sum())) + np.repeat(starts - offsets, counts)
+        return _view(self._values[index])
 
     # -- changes -----------------------------------------------------------------------------
 
@@ -317,11 +247,16 @@ class History:
         record = Record(checkpoint_id, returns, mean, env_step, stamp, reevaluations)
 
         # Everything is validated: from here on nothing can fail but memory.
-        self._append_row(record, variance)
+        row = self._size
+        if row == self._ids.size:
+            self._grow_rows(2 * row)
+        self._ids[row] = checkpoint_id
+        self._set_row(row, record, variance)
+        self._size += 1
         self._records[checkpoint_id] = record
         self._seen.add(checkpoint_id)
         self._last_id = checkpoint_id
-        if self._policy == 'best_k' and self._size > self._k:
+        if self._retention == 'best_k' and self._size > self._k:
             return [self._evict_worst()]
         return []
 
@@ -333,7 +268,7 @@ class History:
         :raises DuplicateCheckpointError: If it was already added.
         :raises OutOfOrderCheckpointError: If it is below the last id added.
         """
-        checkpoint_id = _check_id(checkpoint_id)
+        checkpoint_id = check_id(checkpoint_id)
         if checkpoint_id in self._seen or checkpoint_id == self._last_id:
             raise DuplicateCheckpointError(
                 f'checkpoint {checkpoint_id} was already added to the history')
@@ -363,75 +298,64 @@ class History:
         record = Record(old.checkpoint_id, combined, mean, old.env_step, old.stamp,
                         old.reevaluations + 1)
         row = int(np.searchsorted(self._ids[:self._size], old.checkpoint_id))
-        count = combined.size
-        if count > self._previous.shape[1]:
-            self._grow_width(max(count, 2 * self._previous.shape[1]))
-        sorted_returns = np.sort(combined)
-        self._previous[row, :count] = sorted_returns
-        self._previous[row, count:] = np.nan
-        self._counts[row] = count
-        self._means[row] = mean
-        self._variances[row] = variance
-        keep = self._pooled_rows != row
-        values, rows = self._pooled_values[keep], self._pooled_rows[keep]
-        where = np.searchsorted(values, sorted_returns, side='right')
-        self._pooled_values = np.insert(values, where, sorted_returns)
-        self._pooled_rows = np.insert(rows, where, row)
+        self._set_row(row, record, variance, replaced=int(self._counts[row]))
         self._records[old.checkpoint_id] = record
         return record
 
-    def _append_row(self, record: Record, variance: float) -> None:
+    def _set_row(self, row: int, record: Record, variance: float, replaced: int = 0) -> None:
+        # A pooled row's old returns stay where they were, as a hole.
         count = record.returns.size
-        if self._size == self._ids.size:
-            self._grow_rows(2 * self._ids.size)
-        if count > self._previous.shape[1]:
-            self._grow_width(max(count, 2 * self._previous.shape[1]))
-        row = self._size
-        sorted_returns = np.sort(record.returns)
-        self._ids[row] = record.checkpoint_id
-        self._previous[row, :count] = sorted_returns
-        self._previous[row, count:] = np.nan
+        start = self._reserve(count)
+        block = self._values[start:start + count]
+        block[:] = record.returns
+        block.sort()
+        self._end = start + count
+        self._live += count - replaced
+        self._starts[row] = start
         self._counts[row] = count
         self._means[row] = record.mean
         self._variances[row] = variance
-        where = np.searchsorted(self._pooled_values, sorted_returns, side='right')
-        self._pooled_values = np.insert(self._pooled_values, where, sorted_returns)
-        self._pooled_rows = np.insert(self._pooled_rows, where, row)
-        self._size += 1
+        self._lows[row] = block[0]
+        self._highs[row] = block[-1]
+
+    def _reserve(self, count: int) -> int:
+        """:return: Where ``count`` new values go, having made room (squeezing holes first)."""
+        if self._end + count <= self._values.size:
+            return self._end
+        if self._end > 2 * self._live:
+            self._squeeze()
+        if self._end + count > self._values.size:
+            grown = np.zeros(max(2 * self._values.size, self._end + count))
+            grown[:self._end] = self._values[:self._end]
+            self._values = grown
+        return self._end
+
+    def _squeeze(self) -> None:
+        # Rewrite the live values in row order: O(N), at most once per N/2 values of holes.
+        live = np.array(self.values())
+        size = self._size
+        self._values[:live.size] = live
+        self._starts[:size] = np.cumsum(self._counts[:size]) - self._counts[:size]
+        self._end = self._live = live.size
 
     def _grow_rows(self, capacity: int) -> None:
         size = self._size
-
-        def grown(array, fill):
-            new = np.full((capacity,) + array.shape[1:], fill, dtype=array.dtype)
-            new[:size] = array[:size]
-            return new
-
-        self._ids = grown(self._ids, 0)
-        self._previous = grown(self._previous, np.nan)
-        self._counts = grown(self._counts, 0)
-        self._means = grown(self._means, 0.0)
-        self._variances = grown(self._variances, 0.0)
-
-    def _grow_width(self, width: int) -> None:
-        new = np.full((self._previous.shape[0], width), np.nan)
-        new[:, :self._previous.shape[1]] = self._previous
-        self._previous = new
+        for name in ('_ids', '_counts', '_starts', '_means', '_variances', '_lows', '_highs'):
+            old = getattr(self, name)
+            new = np.zeros(capacity, dtype=old.dtype)
+            new[:size] = old[:size]
+            setattr(self, name, new)
 
     def _evict_worst(self) -> int:
         size = self._size
         # The lowest mean; on equal means the oldest (lowest row) goes, keeping the newer.
         row = int(np.argmin(self._means[:size]))
         checkpoint_id = int(self._ids[row])
+        self._live -= int(self._counts[row])
         # Close the gap so rows stay in ascending id order (numpy copes with the overlap).
-        for array in (self._ids, self._previous, self._counts, self._means, self._variances):
+        for array in (self._ids, self._counts, self._starts, self._means, self._variances,
+                      self._lows, self._highs):
             array[row:size - 1] = array[row + 1:size]
-        self._previous[size - 1] = np.nan
-        keep = self._pooled_rows != row
-        self._pooled_values = self._pooled_values[keep]
-        rows = self._pooled_rows[keep]
-        rows[rows > row] -= 1
-        self._pooled_rows = rows
         self._size -= 1
         del self._records[checkpoint_id]
         return checkpoint_id
