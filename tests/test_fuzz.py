@@ -163,9 +163,9 @@ steps = st.lists(st.one_of(
 @FUZZ
 @given(steps, st.sampled_from(['mann_whitney', 'gaussian', 'mean']),
        st.sampled_from([('all', None), ('best_k', 2)]), st.booleans())
-def test_supervision_survives_any_sequence(tmp_path_factory, sequence, test, policy, stored):
+def test_supervision_survives_any_sequence(tmp_path_factory, sequence, test, retention, stored):
     store = HistoryStore(tmp_path_factory.mktemp('fuzz')) if stored else None
-    s = Supervision('/r', test=test, policy=policy[0], k=policy[1], store=store,
+    s = Supervision('/r', test=test, retention=retention[0], k=retention[1], store=store,
                     max_id_step=10, max_weights_bytes=2000, keep_best=1, max_attempts=2)
     now = 0.0
     for kind, a, b in sequence:
@@ -190,7 +190,7 @@ def test_supervision_survives_any_sequence(tmp_path_factory, sequence, test, pol
         assert len([c for c in s._weights if c not in s.history]) <= 8
         s.status(now, -1)
     if store is not None:
-        again = Supervision('/r', test=test, policy=policy[0], k=policy[1], store=store)
+        again = Supervision('/r', test=test, retention=retention[0], k=retention[1], store=store)
         assert again.history.ids() == s.history.ids()
         assert (again.evaluations, again.reverts, again.dropped) == (
             s.evaluations, s.reverts, s.dropped)

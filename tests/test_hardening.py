@@ -333,7 +333,7 @@ def test_weights_bound_keeps_the_best_and_the_revert_target(tmp_path):
 
 
 def test_best_k_never_targets_a_checkpoint_evicted_in_the_same_step():
-    s = Supervision('/r', policy='best_k', k=2)
+    s = Supervision('/r', retention='best_k', k=2)
     for i, base in enumerate([50, 60, 70]):
         s.on_evaluation(ev(i, base))
     decision = s.on_evaluation(ev(3, -1000))  # evicted at once, and it reverts

@@ -23,7 +23,8 @@ PURE = {
                       ('rclpy', 'torch')),
     'ctrlz_ros': (('ctrlz_ros.statistics', 'ctrlz_ros.decision', 'ctrlz_ros.history',
                    'ctrlz_ros.store', 'ctrlz_ros.supervision', 'ctrlz_ros.journal',
-                   'ctrlz_ros.reverting', 'ctrlz_ros.runs',
+                   'ctrlz_ros.reverting', 'ctrlz_ros.runs', 'ctrlz_ros.record',
+                   'ctrlz_ros.documents', 'ctrlz_ros.files', 'ctrlz_ros.namespace_keys',
                    # the store-reading subcommands work without a ROS graph
                    'ctrlz_ros.cli.history', 'ctrlz_ros.cli.export'),
                   ('rclpy', 'torch')),

@@ -127,7 +127,7 @@ def test_persisted_history_and_counters_survive_a_restart(tmp_path):
 
 def test_best_k_evicts_weights_from_memory_and_disk(tmp_path):
     store = HistoryStore(tmp_path)
-    s = Supervision('/r1', policy='best_k', k=2, store=store)
+    s = Supervision('/r1', retention='best_k', k=2, store=store)
     for i, base in enumerate([50, 10, 60, 70]):
         s.on_evaluation(ev(i, base))
         s.on_checkpoint(i, tiny_checkpoint(i))
@@ -137,11 +137,11 @@ def test_best_k_evicts_weights_from_memory_and_disk(tmp_path):
 
 
 def test_an_id_evicted_before_a_restart_stays_refused(tmp_path):
-    s = Supervision('/r1', policy='best_k', k=1, store=HistoryStore(tmp_path))
+    s = Supervision('/r1', retention='best_k', k=1, store=HistoryStore(tmp_path))
     s.on_evaluation(ev(0, 100))
     s.on_evaluation(ev(1, 0))  # the worse one is evicted at once
     assert s.history.ids() == [0]
-    again = Supervision('/r1', policy='best_k', k=1, store=HistoryStore(tmp_path))
+    again = Supervision('/r1', retention='best_k', k=1, store=HistoryStore(tmp_path))
     with pytest.raises(Dropped):
         again.on_evaluation(ev(1, 50))
     assert again.history.ids() == [0] and again.history.last_id == 1

@@ -28,24 +28,11 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 
 from ctrlz_msgs_py.records import clip
 
-from .history import Record
-from .store import atomic_write, FORMAT_VERSION, record_document, record_from_document
+from .documents import record_from_document
+from .files import atomic_write
+from .record import Record
 
 JOURNAL = 'journal.jsonl'
-
-
-def encode_record(record: Record) -> str:
-    """:return: The JSON of a record, or raise ValueError (checked before memory changes)."""
-    return json.dumps(record_document(record), allow_nan=False, separators=(',', ':'))
-
-
-def encode_document(checkpoint_id: int, returns, mean: float, env_step, stamp: float) -> str:
-    """:return: The JSON of a record not built yet (the same form as :func:`encode_record`)."""
-    return json.dumps({
-        'format': FORMAT_VERSION, 'checkpoint_id': int(checkpoint_id),
-        'returns': [float(r) for r in returns], 'mean': float(mean),
-        'env_step': None if env_step is None else int(env_step), 'stamp': float(stamp),
-        'reevaluations': 0}, allow_nan=False, separators=(',', ':'))
 
 
 def encode_line(seq: int, state: Dict[str, Any], record_json: Optional[str] = None,

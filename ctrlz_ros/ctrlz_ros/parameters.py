@@ -7,7 +7,7 @@ from ctrlz_msgs_py import names
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 from rclpy.parameter import Parameter
 
-from .history import POLICIES
+from .history import RETENTIONS
 from .statistics import TESTS
 
 #: Parameters read once at start: changing them would invalidate the kept history, or
@@ -70,8 +70,8 @@ def problem(name, value):
         return f'test must be one of {", ".join(TESTS)}, got {value!r}'
     if name == 'threshold' and not 0.0 <= value <= 1.0:
         return f'threshold must be in [0, 1], got {value}'
-    if name == 'history' and value not in POLICIES:
-        return f'history must be one of {", ".join(POLICIES)}, got {value!r}'
+    if name == 'history' and value not in RETENTIONS:
+        return f'history must be one of {", ".join(RETENTIONS)}, got {value!r}'
     if name in ('k', 'revert_attempts', 'max_checkpoint_bytes', 'max_returns',
                 'max_id_step', 'max_weights_bytes', 'max_runs') and value < 1:
         return f'{name} must be >= 1, got {value}'

@@ -18,18 +18,17 @@ Pure standard library and numpy: no rclpy, no torch.
 """
 
 import json
-import math
-import os
 from pathlib import Path
 import re
-import tempfile
-from typing import Any, Dict, List, Optional, Set, Tuple, Union
+from typing import Any, Dict, List, Optional, Set, Tuple
 
 import numpy as np
 
 from ctrlz_msgs_py.records import RUN_ID_PATTERN
-from ctrlz_ros.history import Record
-from ctrlz_ros.statistics import moments, ReturnsError, validate_returns
+from ctrlz_ros.documents import FORMAT_VERSION, record_document, record_from_document
+from ctrlz_ros.files import atomic_write, fsync_directory, PathLike, TEMP_SUFFIX
+from ctrlz_ros.namespace_keys import namespace_from_key, namespace_key, ROOT_KEY
+from ctrlz_ros.record import Record
 
 __all__ = [
     'atomic_write',
@@ -40,12 +39,6 @@ __all__ = [
     'FORMAT_VERSION',
 ]
 
-#: The directory name of the root namespace ``'/'`` (and of ``''``).
-ROOT_KEY = '_root'
-#: The ``format`` written into each evaluation file.
-FORMAT_VERSION = 1
-
-_TOKEN = re.compile(r'[A-Za-z_][A-Za-z0-9_]*\Z')
 _RUN = re.compile(RUN_ID_PATTERN)
 #: The directory of a namespace's runs.
 RUNS = 'runs'
@@ -65,109 +58,6 @@ class _Pattern:
 
 _EVALUATION = _Pattern('.json')
 _CHECKPOINT = _Pattern('.safetensors')
-_TEMP_SUFFIX = '.tmp'
-
-PathLike = Union[str, os.PathLike]
-
-
-def atomic_write(path: PathLike, data: bytes) -> None:
-    """
-    Write ``data`` to ``path`` atomically and durably.
-
-    The bytes go to a temporary file in the same directory (named ``.<name>.*.tmp``), which
-    is flushed and fsynced, then renamed over ``path`` with :func:`os.replace`, and the
-    directory is fsynced so that the rename itself survives a power cut. On any error the
-    temporary file is removed and ``path`` is untouched.
-
-    :param path: The final file name; its directory must exist.
-    :param data: The bytes (or any buffer, e.g. a memoryview) to write.
-    :raises OSError: If writing fails.
-    """
-    path = Path(path)
-    fd, temp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix=_TEMP_SUFFIX, dir=path.parent)
-    try:
-        with os.fdopen(fd, 'wb') as stream:
-            stream.write(data)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temp, path)
-    except BaseException:
-        try:
-            os.unlink(temp)
-        except FileNotFoundError:
-            pass
-        raise
-    _fsync_directory(path.parent)
-
-
-def _fsync_directory(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:  # platforms that cannot open a directory (Windows): nothing to sync
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def namespace_key(namespace: str) -> str:
-    """
-    Return a safe, reversible directory name for a ROS namespace.
-
-    The tokens of the namespace are joined with ``'.'``, which ROS names cannot contain:
-    ``'/robot1'`` gives ``'robot1'`` and ``'/a/b'`` gives ``'a.b'``. The root namespace
-    (``''`` or ``'/'``) gives ``'_root'`` (:data:`ROOT_KEY`); the one namespace that would
-    collide with it, ``'/_root'``, gives ``'_root-'`` (``'-'`` is not valid in ROS names
-    either). A leading ``'/'`` is optional and one trailing ``'/'`` is ignored.
-    :func:`namespace_from_key` is the inverse, returning the fully qualified form.
-
-    :param namespace: A ROS namespace, e.g. ``'/robot1'``.
-    :return: The directory name.
-    :raises ValueError: If ``namespace`` is not a valid ROS namespace.
-    """
-    tokens = _tokens(namespace)
-    if not tokens:
-        return ROOT_KEY
-    key = '.'.join(tokens)
-    return key + '-' if key == ROOT_KEY else key
-
-
-def namespace_from_key(key: str) -> str:
-    """
-    Return the fully qualified ROS namespace of a :func:`namespace_key` directory name.
-
-    :raises ValueError: If ``key`` is not a name :func:`namespace_key` produces.
-    """
-    if not isinstance(key, str):
-        raise ValueError(f'namespace key must be a string, got {key!r}')
-    if key == ROOT_KEY:
-        return '/'
-    if key == ROOT_KEY + '-':
-        return '/' + ROOT_KEY
-    tokens = key.split('.')
-    if key == '' or not all(_TOKEN.match(token) for token in tokens):
-        raise ValueError(f'{key!r} is not a namespace key')
-    return '/' + '/'.join(tokens)
-
-
-def _tokens(namespace: str) -> List[str]:
-    if not isinstance(namespace, str):
-        raise ValueError(f'namespace must be a string, got {namespace!r}')
-    if namespace in ('', '/'):
-        return []
-    body = namespace[1:] if namespace.startswith('/') else namespace
-    if body.endswith('/'):
-        body = body[:-1]
-    tokens = body.split('/')
-    for token in tokens:
-        if not _TOKEN.match(token):
-            raise ValueError(
-                f'{namespace!r} is not a valid ROS namespace: token {token!r} must be letters, '
-                'digits and underscores, not starting with a digit')
-    return tokens
 
 
 class HistoryStore:
@@ -281,7 +171,7 @@ class HistoryStore:
             except FileNotFoundError:
                 pass
             else:
-                _fsync_directory(path.parent)
+                fsync_directory(path.parent)
         return removed
 
     def _write(self, path: Path, data: bytes) -> None:
@@ -374,7 +264,7 @@ class HistoryStore:
             if not directory.is_dir():
                 continue
             for path in directory.iterdir():
-                if path.name.startswith('.') and path.name.endswith(_TEMP_SUFFIX) \
+                if path.name.startswith('.') and path.name.endswith(TEMP_SUFFIX) \
                         and path.is_file():
                     try:
                         path.unlink()
@@ -390,7 +280,7 @@ class HistoryStore:
         found = []
         for path in sorted(directory.iterdir()):
             name = path.name
-            if name.startswith('.') or name.endswith(_TEMP_SUFFIX):
+            if name.startswith('.') or name.endswith(TEMP_SUFFIX):
                 continue  # an interrupted atomic_write
             match = pattern.match(name)
             # Only the canonical name: '1.json' or '00000000001.json' would alias id 1.
@@ -408,59 +298,6 @@ class HistoryStore:
         except ValueError as exc:
             raise ValueError(f'not valid JSON ({exc})') from None
         return record_from_document(document, checkpoint_id, problems, str(path))
-
-
-def record_document(record: Record) -> Dict[str, Any]:
-    """:return: The JSON document of one evaluation record (as stored)."""
-    return {
-        'format': FORMAT_VERSION,
-        'checkpoint_id': record.checkpoint_id,
-        # repr-exact floats: the returns round-trip bit for bit.
-        'returns': [float(value) for value in record.returns],
-        'mean': record.mean,
-        'env_step': record.env_step,
-        'stamp': record.stamp,
-        'reevaluations': record.reevaluations,
-    }
-
-
-def record_from_document(document, checkpoint_id, problems: List[str],
-                         where: str = 'record') -> Record:
-    """
-    Check and read a stored evaluation document (nothing in it is trusted).
-
-    :raises ValueError: If it is not a valid record of ``checkpoint_id``.
-    """
-    if not isinstance(document, dict):
-        raise ValueError(f'a {type(document).__name__}, not an object')
-    stored_id = document['checkpoint_id']
-    if isinstance(stored_id, bool) or not isinstance(stored_id, int):
-        raise ValueError(f'checkpoint_id {stored_id!r} is not an integer')
-    if stored_id != checkpoint_id:
-        raise ValueError(f'holds checkpoint {stored_id}, not {checkpoint_id} as named')
-    try:
-        returns = validate_returns(document['returns'])
-    except ReturnsError as exc:
-        raise ValueError(f'bad returns: {exc}') from None
-    env_step = document.get('env_step')
-    if env_step is not None and (isinstance(env_step, bool) or not isinstance(env_step, int)):
-        raise ValueError(f'env_step {env_step!r} is not an integer')
-    stamp = document.get('stamp', 0.0)
-    if isinstance(stamp, bool) or not isinstance(stamp, (int, float)):
-        raise ValueError(f'stamp {stamp!r} is not a number')
-    reevaluations = document.get('reevaluations', 0)
-    if isinstance(reevaluations, bool) or not isinstance(reevaluations, int) \
-            or reevaluations < 0:
-        raise ValueError(f'reevaluations {reevaluations!r} is not an integer >= 0')
-    # The mean is recomputed, never trusted: the history ranks checkpoints by it.
-    mean = moments(returns)[0]
-    stored_mean = document.get('mean')
-    if not (isinstance(stored_mean, (int, float)) and not isinstance(stored_mean, bool)
-            and math.isclose(stored_mean, mean, rel_tol=1e-9, abs_tol=1e-9)):
-        problems.append(
-            f'{where}: stored mean {stored_mean!r} disagrees with the returns\' mean {mean!r}; '
-            'using the latter')
-    return Record(checkpoint_id, returns, mean, env_step, float(stamp), reevaluations)
 
 
 def _id(checkpoint_id) -> int:

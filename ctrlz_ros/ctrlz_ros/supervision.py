@@ -20,8 +20,10 @@ from ctrlz_msgs_py.records import (
 import numpy as np
 
 from .decision import Decision, decide
-from .history import DuplicateCheckpointError, History, HistoryError, Record
-from .journal import encode_document, encode_line, encode_record, JOURNAL, load_journal, Writer
+from .documents import encode_document, encode_record
+from .history import History
+from .journal import encode_line, JOURNAL, load_journal, Writer
+from .record import DuplicateCheckpointError, HistoryError, Record
 from .reverting import Reverting, RevertPlan
 from .statistics import ReturnsError, validate_returns
 from .store import HistoryStore
@@ -52,7 +54,8 @@ class Supervision(Reverting):
     :param namespace: The trainer's namespace (normalized, e.g. ``'/robot1'``).
     :param test: ``mann_whitney``, ``gaussian`` or ``mean``.
     :param threshold: Revert when the minimum rho is below it.
-    :param policy: ``all`` or ``best_k``.
+    :param retention: The history's retention rule, ``all`` or ``best_k`` (the node's
+        ``history`` parameter).
     :param k: The bound for ``best_k``.
     :param store: Where to persist the history (scoped to the run), or None for memory only.
     :param writer: The :class:`~.journal.Writer` that does the store's writes; None: writes
@@ -70,7 +73,7 @@ class Supervision(Reverting):
     """
 
     def __init__(self, namespace: str, *, test: str = 'mann_whitney', threshold: float = 0.1,
-                 policy: str = 'all', k: Optional[int] = None,
+                 retention: str = 'all', k: Optional[int] = None,
                  store: Optional[HistoryStore] = None, writer: Optional[Writer] = None,
                  max_attempts: int = 5, backoff_s: float = 0.5, max_id_step: int = 1000,
                  max_weights_bytes: int = 1 << 30, keep_best: int = 10, run_id: str = '',
@@ -88,7 +91,7 @@ class Supervision(Reverting):
         self._log = logger or logging.getLogger('ctrlz_ros.supervision')
         self.writer = writer if writer is not None or store is None else Writer(
             self._log, threaded=False)
-        self.history = History(policy, k)
+        self.history = History(retention, k)
         #: Checkpoint bytes by id, when no store holds them (the store keeps them on disk).
         self._blobs: Dict[int, bytes] = {}
         #: Size of the weights held (memory or disk) by id.
@@ -134,7 +137,7 @@ class Supervision(Reverting):
         # The highest id ever seen, so that an id evicted before the restart stays refused.
         last_id = state.get('last_id')
         self.history = History.from_records(
-            merged.values(), self.history.policy, self.history.k,
+            merged.values(), self.history.retention, self.history.k,
             last_id=last_id if isinstance(last_id, int) and last_id >= 0 else None)
         for cid in set(with_checkpoint) & set(self.history.ids()):
             try:

@@ -146,10 +146,10 @@ class SupervisorNode(Node):
                 self._watch(ns)
 
     def _make_supervision(self, ns: str, run_id: str, store) -> Supervision:
-        policy = self._param('history')
+        retention = self._param('history')
         return Supervision(
-            ns, test=self._test, threshold=self._threshold, policy=policy,
-            k=self._param('k') if policy == 'best_k' else None, store=store,
+            ns, test=self._test, threshold=self._threshold, retention=retention,
+            k=self._param('k') if retention == 'best_k' else None, store=store,
             writer=self._writer, max_attempts=self._param('revert_attempts'),
             backoff_s=self._param('revert_backoff_s'), max_id_step=self._param('max_id_step'),
             max_weights_bytes=self._param('max_weights_bytes'), keep_best=self._param('k'),
