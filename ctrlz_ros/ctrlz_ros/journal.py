@@ -111,6 +111,7 @@ class Writer:
         self.batches = 0
         self._closing = False
         self._idle = False
+        self._urgent = False
         #: Seconds the thread waits after waking, to gather a burst into one batch.
         self.linger_s = 0.01
         self._thread = None
@@ -120,26 +121,32 @@ class Writer:
 
     # -- jobs -------------------------------------------------------------------------------
 
-    def append(self, path: Path, line: bytes) -> int:
-        """Queue a line appended to ``path``; :return: its ticket."""
-        return self._submit(('append', path, line))
+    def append(self, path: Path, line: bytes, urgent: bool = False) -> int:
+        """
+        Queue a line appended to ``path``; :return: its ticket.
 
-    def put(self, path: Path, data) -> int:
+        :param urgent: Someone waits for it (a revert plan): write the batch at once, without
+            lingering to gather more.
+        """
+        return self._submit(('append', path, line), urgent)
+
+    def put(self, path: Path, data, urgent: bool = False) -> int:
         """Queue an atomic replace of ``path`` with ``data``; :return: its ticket."""
-        return self._submit(('put', Path(path), data))
+        return self._submit(('put', Path(path), data), urgent)
 
     def delete(self, path: Path) -> int:
         """Queue the removal of ``path`` (missing is fine); :return: its ticket."""
         return self._submit(('delete', Path(path), None))
 
-    def _submit(self, job) -> int:
+    def _submit(self, job, urgent: bool = False) -> int:
         with self._cond:
             self._ticket += 1
             ticket = self._ticket
             self._jobs.append((ticket, job))
+            self._urgent = self._urgent or urgent
             if self._thread is None:
                 self._run_batch()
-            elif self._idle:  # waking a busy writer only costs the caller a context switch
+            elif self._idle or urgent:  # waking a busy writer costs the caller a switch
                 self._cond.notify()
         return ticket
 
@@ -173,14 +180,18 @@ class Writer:
                 self._idle = False
                 if self._closing and not self._jobs:
                     return
-            # Linger a moment so that a burst goes out as one batch (one fsync per file).
-            time.sleep(self.linger_s)
+                urgent = self._urgent
+            # Linger a moment so that a burst goes out as one batch (one fsync per file),
+            # unless someone waits for this batch.
+            if not urgent:
+                time.sleep(self.linger_s)
             self._run_batch()
 
     def _run_batch(self):
         with self._cond:
             batch = list(self._jobs)
             self._jobs.clear()
+            self._urgent = False
         if not batch:
             return
         handles: Dict[Path, Any] = {}

@@ -172,8 +172,13 @@ class Supervision(Reverting):
                      plan=None if self.plan is None else self.plan.to_state())
         return state
 
-    def _journal(self, record_json: Optional[str] = None, delete=None) -> int:
-        """Queue one journal line with the current state; :return: its ticket (0: no store)."""
+    def _journal(self, record_json: Optional[str] = None, delete=None,
+                 urgent: bool = False) -> int:
+        """
+        Queue one journal line with the current state; :return: its ticket (0: no store).
+
+        :param urgent: A revert plan waits for this line: the writer goes at once.
+        """
         if self.store is None:
             return 0
         self._seq += 1
@@ -181,18 +186,19 @@ class Supervision(Reverting):
         if self._journal_path is None:  # computed once: this runs per message
             self._journal_path = self.store.namespace_dir(self.namespace) / JOURNAL
         ticket = self.writer.append(self._journal_path,
-                                    encode_line(self._seq, self.state(), record_json, delete))
+                                    encode_line(self._seq, self.state(), record_json, delete),
+                                    urgent)
         if self._journal_lines > 2 * len(self.history) + 1000:
-            ticket = self._compact(self._journal_path.parent)
+            ticket = self._compact(self._journal_path.parent, urgent)
         return ticket
 
-    def _compact(self, directory) -> int:
+    def _compact(self, directory, urgent: bool = False) -> int:
         # Drops, evictions and pools leave lines that no longer matter: rewrite the live ones.
         self._seq += 1
         lines = [encode_line(self._seq, self.state(), encode_record(r))
                  for r in self.history.records()] or [encode_line(self._seq, self.state())]
         self._journal_lines = len(lines)
-        return self.writer.put(directory / JOURNAL, b''.join(lines))
+        return self.writer.put(directory / JOURNAL, b''.join(lines), urgent)
 
     def _save_state(self) -> int:
         return self._journal()
@@ -275,8 +281,10 @@ class Supervision(Reverting):
             self.plan = RevertPlan(target_id=decision.target_id, rho=decision.min_rho,
                                    reason=decision.reason, trigger_id=cid)
         # With best_k, a checkpoint worse than all k kept ones is evicted at once.
-        ticket = self._journal(record_json if cid in self.history else None, evicted)
-        if self.plan is not None and self.plan.trigger_id == cid:
+        planned = self.plan is not None and self.plan.trigger_id == cid
+        ticket = self._journal(record_json if cid in self.history else None, evicted,
+                               urgent=planned)
+        if planned:
             self.plan.ticket = ticket
         if cid in self._blobs and cid in self.history and self.store is not None:
             self.writer.put(self.store.checkpoint_path(self.namespace, cid), self._blobs.pop(cid))

@@ -15,14 +15,12 @@ from ctrlz_msgs_py.auth import AuthError, load_key
 from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint_meta
 from ctrlz_msgs_py.node_parameters import doubles_accept_integers
 from ctrlz_msgs_py.convert import (
-    checkpoint_from_msg, evaluation_from_msg, revert_request_to_srv, revert_result_from_srv,
-    status_to_msg,
+    checkpoint_from_msg, evaluation_from_msg, status_to_msg,
 )
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DIAGNOSTICS_QOS, EVALUATION_QOS
-from ctrlz_msgs_py.records import clip, ContractError, RevertRequest
+from ctrlz_msgs_py.records import clip, ContractError
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rcl_interfaces.srv import SetParametersAtomically
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
@@ -31,6 +29,7 @@ from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from .journal import Writer
 from .parameters import PARAMETERS, problem, READ_ONLY, SAFETY
+from .revert_client import RevertClient
 from .runs import TrainerRuns
 from .store import HistoryStore
 from .supervision import Dropped, Supervision
@@ -46,17 +45,17 @@ class SupervisorNode(Node):
         self._threshold = p['threshold']
         self._key = load_key(p['auth_key_file']) if p['auth_key_file'] else None
         self._store = HistoryStore(p['store_dir']) if p['store_dir'] else None
+        self._trainers = {}
+        # A revert goes out the moment it is decided (or its plan durable); no polling.
+        self._reverts = RevertClient(self, lambda ns: self._trainers[ns].current,
+                                     lambda: self._param('revert_timeout_s'), self._key)
         # Persistence leaves the callback path: the writer thread batches fsyncs and wakes
         # the executor when a batch is durable (a revert plan waits for its line).
-        self._wake = self.create_guard_condition(self._drive_reverts)
-        self._writer = Writer(self.get_logger(), on_durable=self._wake.trigger) \
+        self._writer = Writer(self.get_logger(), on_durable=self._reverts.durable) \
             if self._store is not None else None
-        self._trainers = {}
         self._watched_since = {}
         self._publisher_seen = set()
         self._subscriptions_by_ns = {}
-        self._revert_clients = {}
-        self._in_flight = {}
         self._explicit = [names.normalize_namespace(ns) for ns in p['trainers']]
 
         self._diagnostics = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS_TOPIC,
@@ -73,7 +72,6 @@ class SupervisorNode(Node):
         for ns in start:
             self._watch(ns)
         self.create_timer(p['diagnostics_period_s'], self._publish_diagnostics)
-        self.create_timer(0.1, self._drive_reverts)
         self.get_logger().info(
             f'supervising {", ".join(self._explicit) if self._explicit else "every trainer found"}'
             f' with test={self._test} threshold={self._threshold} history={p["history"]}'
@@ -172,8 +170,7 @@ class SupervisorNode(Node):
                                                                       self._on_checkpoint, msg),
                                      CHECKPOINT_QOS),
         )
-        self._revert_clients[ns] = self.create_client(SetParametersAtomically,
-                                                      names.revert_service(ns))
+        self._reverts.watch(ns)
 
     def _guarded(self, ns: str, what: str, handler, msg):
         # The net under every input callback: whatever a message does to the handler, it is
@@ -225,8 +222,9 @@ class SupervisorNode(Node):
             self.get_logger().warning(f'{text} -> revert to checkpoint {decision.target_id}')
         else:
             self.get_logger().info(text)
-        # Sent from here when nothing needs persisting first; else when its line is durable.
-        self._drive_reverts()
+        if decision.revert:
+            # Sent from here when nothing needs persisting first; else when its line is durable.
+            self._reverts.dispatch(ns)
 
     def _on_checkpoint(self, ns: str, msg: UInt8MultiArray):
         runs = self._trainers[ns]
@@ -246,79 +244,6 @@ class SupervisorNode(Node):
             self._report(ns, dropped)
             return
         self.get_logger().debug(f'{ns or "/"}: stored checkpoint {cid} ({len(blob)} bytes)')
-
-    # -- reverts ----------------------------------------------------------------------------
-
-    def _drive_reverts(self):
-        try:
-            self._drive_reverts_unguarded()
-        except Exception as exc:  # a timer must never take the node down
-            self.get_logger().error(f'revert driver: {type(exc).__name__}: {clip(exc)}')
-
-    def _drive_reverts_unguarded(self):
-        now = time.monotonic()
-        timeout = self._param('revert_timeout_s')
-        for ns, runs in self._trainers.items():
-            supervision = runs.current
-            plan = supervision.plan
-            if plan is not None and plan.in_flight_since is not None \
-                    and now - plan.in_flight_since > timeout:
-                future = self._in_flight.pop(ns, None)
-                if future is not None:
-                    self._revert_clients[ns].remove_pending_request(future)
-                self._revert_failed(ns, supervision, f'no response within {timeout:g} s')
-            plan = supervision.due_revert(now)
-            if plan is None:
-                continue
-            client = self._revert_clients[ns]
-            if not client.service_is_ready():
-                self._revert_failed(ns, supervision,
-                                    f'service {names.revert_service(ns)} is not available')
-                continue
-            request = revert_request_to_srv(RevertRequest(
-                checkpoint_id=plan.target_id, reason=plan.reason, rho=float(plan.rho),
-                trigger_id=plan.trigger_id), key=self._key, namespace=ns)
-            supervision.revert_sent(now)
-            self.get_logger().info(
-                f'{ns or "/"}: calling {names.revert_service(ns)} with checkpoint_id='
-                f'{plan.target_id} (attempt {plan.attempts})')
-            future = client.call_async(request)
-            self._in_flight[ns] = future
-            future.add_done_callback(
-                lambda f, ns=ns, s=supervision, plan=plan: self._on_revert_response(
-                    ns, s, plan, f))
-
-    def _revert_failed(self, ns: str, supervision: Supervision, error: str):
-        target = supervision.plan.target_id
-        if supervision.revert_failed(time.monotonic(), error):
-            self.get_logger().warning(
-                f'{ns or "/"}: revert to checkpoint {target} failed ({clip(error)}); retrying '
-                f'in {supervision.plan.not_before - time.monotonic():.1f} s')
-        else:
-            self.get_logger().error(
-                f'{ns or "/"}: revert to checkpoint {target} failed ({clip(error)}); giving up '
-                f'after {supervision.max_attempts} attempts')
-
-    def _on_revert_response(self, ns: str, supervision: Supervision, plan, future):
-        try:
-            if self._in_flight.get(ns) is future:
-                del self._in_flight[ns]
-            if supervision.plan is not plan or plan.in_flight_since is None:
-                return  # timed out already, or superseded
-            if future.cancelled() or future.exception() is not None:
-                self._revert_failed(ns, supervision, f'call failed: {future.exception()}')
-                return
-            result = revert_result_from_srv(future.result())
-            if result.successful:
-                supervision.revert_succeeded()
-                self.get_logger().warning(
-                    f'{ns or "/"}: trainer accepted the revert to checkpoint {plan.target_id}'
-                    + (f': {clip(result.reason)}' if result.reason else ''))
-            else:
-                self._revert_failed(ns, supervision, f'trainer refused: {clip(result.reason)}')
-        except Exception as exc:  # an odd response must not stop the node
-            self.get_logger().error(f'{ns or "/"}: revert response: {type(exc).__name__}: '
-                                    f'{clip(exc)}')
 
     # -- diagnostics ------------------------------------------------------------------------
 

@@ -1,0 +1,166 @@
+"""The supervisor's calls to each trainer's ``<ns>/ctrlz/revert`` service.
+
+A decided revert (a :class:`~.reverting.RevertPlan` of the trainer's current run) is sent the
+moment it may go: from the evaluation's callback, when nothing needs persisting first, or else
+when the writer thread reports its journal line durable (a guard condition, so on the
+executor). Nothing polls: a timeout and each retry's backoff are one-shot timers of that
+trainer. The decisions (attempts, backoff, giving up) are the ROS-free
+:class:`~.reverting.Reverting`'s; this module only moves them onto ROS.
+"""
+
+import time
+from typing import Callable, Dict, Set
+
+from ctrlz_msgs_py import names
+from ctrlz_msgs_py.convert import revert_request_to_srv, revert_result_from_srv
+from ctrlz_msgs_py.records import clip, RevertRequest
+from rcl_interfaces.srv import SetParametersAtomically
+
+__all__ = ['RevertClient']
+
+
+class RevertClient:
+    """
+    :param node: The supervisor node (clients, timers and the guard condition are its).
+    :param current: ``current(ns)`` returns the :class:`~.supervision.Supervision` of the
+        trainer's current run.
+    :param timeout_s: ``timeout_s()`` returns the seconds an attempt may take (a parameter).
+    :param key: The HMAC key requests are signed with, or None.
+    """
+
+    def __init__(self, node, current: Callable, timeout_s: Callable[[], float], key=None):
+        self._node = node
+        self._current = current
+        self._timeout_s = timeout_s
+        self._key = key
+        self._clients: Dict[str, object] = {}
+        self._in_flight: Dict[str, object] = {}
+        #: Namespaces whose plan waits for its journal line to be durable.
+        self._waiting: Set[str] = set()
+        #: The one pending timer (backoff or timeout) of each namespace.
+        self._timers: Dict[str, object] = {}
+        self._durable = node.create_guard_condition(self._on_durable)
+
+    def watch(self, ns: str) -> None:
+        """Create the trainer's client, and send a plan resumed from the store."""
+        self._clients[ns] = self._node.create_client(SetParametersAtomically,
+                                                     names.revert_service(ns))
+        self.dispatch(ns)
+
+    def durable(self) -> None:
+        """Called by the writer thread after each durable batch: wake the executor."""
+        self._durable.trigger()
+
+    # -- sending ----------------------------------------------------------------------------
+
+    def dispatch(self, ns: str) -> None:
+        """Send the trainer's planned revert now if it may go; else arrange to when it may."""
+        try:
+            self._dispatch(ns)
+        except Exception as exc:  # a callback must never take the node down
+            self._node.get_logger().error(
+                f'{ns or "/"}: revert dispatch: {type(exc).__name__}: {clip(exc)}')
+
+    def _dispatch(self, ns: str) -> None:
+        supervision = self._current(ns)
+        plan = supervision.plan
+        if plan is None or plan.in_flight_since is not None:
+            return
+        now = time.monotonic()
+        if now < plan.not_before:
+            self._arm(ns, plan.not_before - now, lambda: self.dispatch(ns))
+            return
+        if supervision.due_revert(now) is None:  # its journal line is not durable yet
+            self._waiting.add(ns)
+            return
+        client = self._clients[ns]
+        if not client.service_is_ready():
+            self._failed(ns, supervision, f'service {names.revert_service(ns)} is not available')
+            return
+        request = revert_request_to_srv(RevertRequest(
+            checkpoint_id=plan.target_id, reason=plan.reason, rho=float(plan.rho),
+            trigger_id=plan.trigger_id), key=self._key, namespace=ns)
+        supervision.revert_sent(now)
+        future = client.call_async(request)
+        self._in_flight[ns] = future
+        future.add_done_callback(
+            lambda f, s=supervision, p=plan: self._on_response(ns, s, p, f))
+        timeout = self._timeout_s()
+        self._arm(ns, timeout, lambda s=supervision, p=plan: self._timed_out(ns, s, p, timeout))
+        self._node.get_logger().info(
+            f'{ns or "/"}: calling {names.revert_service(ns)} with checkpoint_id='
+            f'{plan.target_id} (attempt {plan.attempts})')
+
+    def _on_durable(self) -> None:
+        waiting, self._waiting = self._waiting, set()
+        for ns in waiting:
+            self.dispatch(ns)
+
+    # -- outcomes ---------------------------------------------------------------------------
+
+    def _on_response(self, ns: str, supervision, plan, future) -> None:
+        try:
+            if self._in_flight.get(ns) is future:
+                del self._in_flight[ns]
+            if supervision.plan is not plan or plan.in_flight_since is None:
+                return  # timed out already, or superseded
+            self._disarm(ns)
+            if future.cancelled() or future.exception() is not None:
+                self._failed(ns, supervision, f'call failed: {future.exception()}')
+                return
+            result = revert_result_from_srv(future.result())
+            if result.successful:
+                supervision.revert_succeeded()
+                self._node.get_logger().warning(
+                    f'{ns or "/"}: trainer accepted the revert to checkpoint {plan.target_id}'
+                    + (f': {clip(result.reason)}' if result.reason else ''))
+            else:
+                self._failed(ns, supervision, f'trainer refused: {clip(result.reason)}')
+        except Exception as exc:  # an odd response must not stop the node
+            self._node.get_logger().error(
+                f'{ns or "/"}: revert response: {type(exc).__name__}: {clip(exc)}')
+
+    def _timed_out(self, ns: str, supervision, plan, timeout: float) -> None:
+        if supervision.plan is not plan or plan.in_flight_since is None:
+            return
+        future = self._in_flight.pop(ns, None)
+        if future is not None:
+            self._clients[ns].remove_pending_request(future)
+        self._failed(ns, supervision, f'no response within {timeout:g} s')
+
+    def _failed(self, ns: str, supervision, error: str) -> None:
+        target = supervision.plan.target_id
+        log = self._node.get_logger()
+        if supervision.revert_failed(time.monotonic(), error):
+            delay = supervision.plan.not_before - time.monotonic()
+            log.warning(f'{ns or "/"}: revert to checkpoint {target} failed ({clip(error)}); '
+                        f'retrying in {delay:.1f} s')
+            self._arm(ns, delay, lambda: self.dispatch(ns))
+        else:
+            log.error(f'{ns or "/"}: revert to checkpoint {target} failed ({clip(error)}); '
+                      f'giving up after {supervision.max_attempts} attempts')
+
+    # -- one-shot timers --------------------------------------------------------------------
+
+    def _arm(self, ns: str, delay: float, action: Callable[[], None]) -> None:
+        """Run ``action`` once after ``delay`` seconds, replacing the trainer's pending timer."""
+        self._disarm(ns)
+        timer = None
+
+        def fire():
+            if self._timers.get(ns) is timer:
+                self._disarm(ns)
+            try:
+                action()
+            except Exception as exc:  # a timer must never take the node down
+                self._node.get_logger().error(
+                    f'{ns or "/"}: revert timer: {type(exc).__name__}: {clip(exc)}')
+
+        timer = self._node.create_timer(max(delay, 1e-4), fire)
+        self._timers[ns] = timer
+
+    def _disarm(self, ns: str) -> None:
+        timer = self._timers.pop(ns, None)
+        if timer is not None:
+            timer.cancel()
+            self._node.destroy_timer(timer)
