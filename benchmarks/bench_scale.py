@@ -321,7 +321,7 @@ def main():
     args = parser.parse_args()
     pool = None
     if args.domain is None:
-        pool = DomainPool()
+        pool = DomainPool(10, 139)
         args.domain = pool.acquire()
     if not 10 <= args.domain <= 139:
         parser.error('use a domain in 10..139 (140..229 belong to the experiment grid)')
