@@ -230,7 +230,10 @@ def orchestrate(args):
     try:
         started = time.monotonic()
         for h in range(args.hosts):
-            wait_for(work / f'ready{h}', args.discovery_timeout + 60)
+            while not (work / f'ready{h}').exists():
+                if not supervisor.alive():
+                    raise SystemExit('the supervisor exited:\n' + supervisor.output()[-2000:])
+                time.sleep(0.1)
         # Service discovery runs beside topic discovery; give the supervisor's clients time.
         time.sleep(args.settle)
         discovered_s = time.monotonic() - started

@@ -155,6 +155,11 @@ class Writer:
         """Jobs queued or being written, not yet durable."""
         return self._ticket - self.durable
 
+    def wait_durable(self, ticket: int, timeout: float) -> bool:
+        """:return: Whether the job of ``ticket`` became durable within ``timeout`` s."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self.durable >= ticket, timeout)
+
     def flush(self, timeout: float = 30.0) -> bool:
         """Wait until everything queued so far is durable; :return: False on timeout."""
         with self._cond:

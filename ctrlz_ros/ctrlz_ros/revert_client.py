@@ -1,15 +1,16 @@
 """The supervisor's calls to each trainer's ``<ns>/ctrlz/revert`` service.
 
 A decided revert (a :class:`~.reverting.RevertPlan` of the trainer's current run) is sent the
-moment it may go: from the evaluation's callback, when nothing needs persisting first, or else
-when the writer thread reports its journal line durable (a guard condition, so on the
-executor). Nothing polls: a timeout and each retry's backoff are one-shot timers of that
-trainer. The decisions (attempts, backoff, giving up) are the ROS-free
+moment it is decided, from the evaluation's callback. With a store, the plan must be durable
+first: the callback waits for the writer thread's fsync of the plan's journal line, which the
+writer does at once for such a line (about a millisecond; bounded by ``durable_wait_s``, after
+which a timer tries again). Nothing polls: a timeout and each retry's backoff are one-shot
+timers of that trainer. The decisions (attempts, backoff, giving up) are the ROS-free
 :class:`~.reverting.Reverting`'s; this module only moves them onto ROS.
 """
 
 import time
-from typing import Callable, Dict, Set
+from typing import Callable, Dict
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.convert import revert_request_to_srv, revert_result_from_srv
@@ -26,30 +27,26 @@ class RevertClient:
         trainer's current run.
     :param timeout_s: ``timeout_s()`` returns the seconds an attempt may take (a parameter).
     :param key: The HMAC key requests are signed with, or None.
+    :param durable_wait_s: How long the callback waits for a plan's journal line.
     """
 
-    def __init__(self, node, current: Callable, timeout_s: Callable[[], float], key=None):
+    def __init__(self, node, current: Callable, timeout_s: Callable[[], float], key=None,
+                 durable_wait_s: float = 0.25):
         self._node = node
         self._current = current
         self._timeout_s = timeout_s
         self._key = key
+        self._durable_wait_s = durable_wait_s
         self._clients: Dict[str, object] = {}
         self._in_flight: Dict[str, object] = {}
-        #: Namespaces whose plan waits for its journal line to be durable.
-        self._waiting: Set[str] = set()
-        #: The one pending timer (backoff or timeout) of each namespace.
+        #: The one pending timer (backoff, durability or timeout) of each namespace.
         self._timers: Dict[str, object] = {}
-        self._durable = node.create_guard_condition(self._on_durable)
 
     def watch(self, ns: str) -> None:
         """Create the trainer's client, and send a plan resumed from the store."""
         self._clients[ns] = self._node.create_client(SetParametersAtomically,
                                                      names.revert_service(ns))
         self.dispatch(ns)
-
-    def durable(self) -> None:
-        """Called by the writer thread after each durable batch: wake the executor."""
-        self._durable.trigger()
 
     # -- sending ----------------------------------------------------------------------------
 
@@ -71,8 +68,10 @@ class RevertClient:
             self._arm(ns, plan.not_before - now, lambda: self.dispatch(ns))
             return
         if supervision.due_revert(now) is None:  # its journal line is not durable yet
-            self._waiting.add(ns)
-            return
+            if not supervision.writer.wait_durable(plan.ticket, self._durable_wait_s):
+                self._arm(ns, 0.05, lambda: self.dispatch(ns))
+                return
+            now = time.monotonic()
         client = self._clients[ns]
         if not client.service_is_ready():
             self._failed(ns, supervision, f'service {names.revert_service(ns)} is not available')
@@ -90,11 +89,6 @@ class RevertClient:
         self._node.get_logger().info(
             f'{ns or "/"}: calling {names.revert_service(ns)} with checkpoint_id='
             f'{plan.target_id} (attempt {plan.attempts})')
-
-    def _on_durable(self) -> None:
-        waiting, self._waiting = self._waiting, set()
-        for ns in waiting:
-            self.dispatch(ns)
 
     # -- outcomes ---------------------------------------------------------------------------
 

@@ -49,10 +49,9 @@ class SupervisorNode(Node):
         # A revert goes out the moment it is decided (or its plan durable); no polling.
         self._reverts = RevertClient(self, lambda ns: self._trainers[ns].current,
                                      lambda: self._param('revert_timeout_s'), self._key)
-        # Persistence leaves the callback path: the writer thread batches fsyncs and wakes
-        # the executor when a batch is durable (a revert plan waits for its line).
-        self._writer = Writer(self.get_logger(), on_durable=self._reverts.durable) \
-            if self._store is not None else None
+        # Persistence leaves the callback path: the writer thread batches fsyncs (a revert
+        # plan waits for its line, which the writer writes at once).
+        self._writer = Writer(self.get_logger()) if self._store is not None else None
         self._watched_since = {}
         self._publisher_seen = set()
         self._subscriptions_by_ns = {}
