@@ -40,7 +40,7 @@ from ctrlz_msgs_py.records import ContractError, Evaluation, RevertResult
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import Float64MultiArray
 
@@ -111,7 +111,9 @@ def host(args):
     rclpy.init(context=context, domain_id=args.domain)
     node = rclpy.create_node(f'scale_host_{args.host}', context=context)
     trainers = [StandIn(node, ns) for ns in namespaces]
-    executor = SingleThreadedExecutor(context=context)
+    # The events executor, as the supervisor's: the stand-ins' own wake-ups stay out of the
+    # measured latency.
+    executor = EventsExecutor(context=context)
     executor.add_node(node)
     stop = threading.Event()
 
@@ -218,7 +220,7 @@ def orchestrate(args):
     rclpy.init(context=context, domain_id=args.domain)
     node = rclpy.create_node('scale_bench', context=context)
     diagnostics = Diagnostics(node)
-    executor = SingleThreadedExecutor(context=context)
+    executor = EventsExecutor(context=context)
     executor.add_node(node)
     stop = threading.Event()
 

@@ -24,6 +24,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
@@ -280,7 +281,13 @@ def main(args=None):
     node = None
     try:
         node = SupervisorNode()
-        rclpy.spin(node)
+        # The events executor dispatches each message as it comes; the default one rebuilds
+        # a wait set over every entity per wake, ~20 ms with 100 trainers (bench_scale).
+        # Its spin() did not return here, so: spin_once until shutdown.
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.5)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
