@@ -2,8 +2,9 @@
 """Transport latencies over loopback DDS, printed as medians over repeated runs.
 
 1. checkpoint: a 2 MB safetensors checkpoint, from ``publish`` in this process until the
-   supervisor process has written it durably to its store (the file appears under its final
-   name, which happens only after fsync and rename).
+   supervisor process holds it decoded and verified (the stamp of its debug line "checkpoint N
+   held", same machine clock), and until it is durable in the store (the file appears under
+   its final name, which happens only after fsync and rename, in the writer thread).
 2. revert: a ``<ns>/ctrlz/revert`` call from this process to a real trainer node process that
    is training (InvertedPendulum-v5, small networks), from ``call_async`` to the response.
 
@@ -15,6 +16,7 @@ launcher (:mod:`experiments.launch`).
 import argparse
 import os
 from pathlib import Path
+import re
 import statistics
 import tempfile
 import threading
@@ -36,9 +38,17 @@ from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 from experiments.launch import node_argv, NodeProcess
 
 
-def start(pkg, exe, params, domain, log_path):
-    argv = node_argv(pkg, exe, *[arg for p in params for arg in ('-p', p)])
+def start(pkg, exe, params, domain, log_path, *extra):
+    argv = node_argv(pkg, exe, *[arg for p in params for arg in ('-p', p)], *extra)
     return NodeProcess(argv, domain, log_path)
+
+
+def held_stamp(log_path: Path, checkpoint_id: int):
+    """:return: The wall time of the supervisor's "checkpoint N held" line, or None."""
+    pattern = re.compile(r'\[(\d+\.\d+)\] \[ctrlz_supervisor\]: /bench: checkpoint '
+                         + str(checkpoint_id) + r' held')
+    match = pattern.search(log_path.read_text(errors='replace'))
+    return float(match.group(1)) if match else None
 
 
 def stop(proc):
@@ -55,9 +65,10 @@ def wait(predicate, timeout, what):
 
 def bench_checkpoint(node, domain, repeats, size_mb, workdir):
     store = Path(workdir) / 'store'
+    log = Path(workdir) / 'supervisor.log'
     sup = start('ctrlz_ros', 'supervisor',
                 ['trainers:=["/bench"]', f'store_dir:={store}', 'threshold:=0.0'], domain,
-                Path(workdir) / 'supervisor.log')
+                log, '--log-level', 'ctrlz_supervisor:=debug')
     try:
         ev_pub = node.create_publisher(Float64MultiArray, names.evaluation_topic('/bench'),
                                        EVALUATION_QOS)
@@ -67,23 +78,28 @@ def bench_checkpoint(node, domain, repeats, size_mb, workdir):
              30, 'the supervisor')
         rng = np.random.default_rng(0)
         n = size_mb * 1024 * 1024 // 4
-        times = []
+        times, held = [], []
         for i in range(repeats + 1):  # the first is a warm-up
             weights = rng.standard_normal(n).astype(np.float32)
             blob = encode_checkpoint({'actor.weight': weights},
                                      CheckpointMeta(i, 'bench', i, 'bench'))
             ev_pub.publish(evaluation_to_msg(Evaluation(i, (float(i),) * 20)))
-            wait(lambda: (store / 'bench' / 'evaluations' / f'{i:010d}.json').exists(), 30,
+            journal = store / 'bench' / 'journal.jsonl'
+            wait(lambda: journal.exists()
+                 and f'"checkpoint_id":{i},'.encode() in journal.read_bytes(), 30,
                  f'evaluation {i}')
             msg = checkpoint_to_msg(i, blob)
             path = store / 'bench' / 'checkpoints' / f'{i:010d}.safetensors'
+            wall0 = time.time()
             t0 = time.perf_counter()
             ck_pub.publish(msg)
             wait(path.exists, 30, f'checkpoint {i}')
             if i:
                 times.append(time.perf_counter() - t0)
+                wait(lambda: held_stamp(log, i) is not None, 10, f'checkpoint {i} held')
+                held.append(held_stamp(log, i) - wall0)
         assert path.stat().st_size == len(blob)
-        return times, len(blob)
+        return times, held, len(blob)
     finally:
         stop(sup)
 
@@ -137,9 +153,15 @@ def main():
     spinner.start()
     try:
         with tempfile.TemporaryDirectory() as workdir:
-            times, size = bench_checkpoint(node, args.domain, args.repeats, args.size_mb, workdir)
-            print(f'checkpoint publish -> stored by the supervisor ({size / 1e6:.2f} MB, '
-                  f'{len(times)} runs): median {statistics.median(times) * 1e3:.1f} ms, '
+            times, held, size = bench_checkpoint(node, args.domain, args.repeats, args.size_mb,
+                                                 workdir)
+            print(f'load average {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
+            print(f'checkpoint publish -> decoded, verified, held by the supervisor '
+                  f'({size / 1e6:.2f} MB, {len(held)} runs): median '
+                  f'{statistics.median(held) * 1e3:.1f} ms, min {min(held) * 1e3:.1f} ms, '
+                  f'max {max(held) * 1e3:.1f} ms')
+            print(f'checkpoint publish -> durable in the store (fsync, off the executor): '
+                  f'median {statistics.median(times) * 1e3:.1f} ms, '
                   f'min {min(times) * 1e3:.1f} ms, max {max(times) * 1e3:.1f} ms')
             if not args.skip_revert:
                 times, answers = bench_revert(node, args.domain, args.repeats, workdir)

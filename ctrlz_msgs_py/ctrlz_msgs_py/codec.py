@@ -20,6 +20,7 @@ hyperparameters in force as JSON; they travel untouched.
 
 from dataclasses import dataclass, field
 import hashlib
+import math
 import json
 import re
 import struct
@@ -279,6 +280,66 @@ def decode_checkpoint_meta(data) -> CheckpointMeta:
     :raises CheckpointError: On garbage, truncation, a wrong version or missing fields.
     """
     return _meta_from_header(_read_header(data))
+
+
+#: numpy's dtype strings of the safetensors dtypes numpy holds (as ``content_sha256`` hashes
+#: them); others (BF16, F8) cannot be decoded to numpy either.
+_DTYPES = {'F64': '<f8', 'F32': '<f4', 'F16': '<f2', 'I64': '<i8', 'I32': '<i4', 'I16': '<i2',
+           'I8': '|i1', 'U64': '<u8', 'U32': '<u4', 'U16': '<u2', 'U8': '|u1', 'BOOL': '|b1'}
+
+
+def verify_checkpoint(data) -> CheckpointMeta:
+    """
+    Validate a checkpoint and check its content hash, without decoding its tensors.
+
+    The same checks as :func:`decode_checkpoint` (the tensors must tile the data section
+    exactly, each as long as its dtype and shape say), and the same ``ctrlz.sha256``, hashed
+    straight from slices of ``data``: no copy of the weights, no arrays built. For a receiver
+    that holds the bytes (the supervisor) rather than the tensors.
+
+    :param data: The checkpoint's bytes (any buffer).
+    :return: Its metadata.
+    :raises CheckpointError: As :func:`decode_checkpoint`.
+    """
+    header = _read_header(data)
+    meta = _meta_from_header(header)
+    view = memoryview(data).cast('B')
+    base = 8 + struct.unpack('<Q', view[:8])[0]
+    spans, described = [], {}
+    for name, info in header.items():
+        if name == '__metadata__':
+            continue
+        dtype = _DTYPES.get(info['dtype'])
+        if dtype is None:
+            raise CheckpointError(f'checkpoint tensors cannot be read: dtype '
+                                  f'{info["dtype"][:16]!r} of {name[:64]!r} is not supported')
+        shape = tuple(info['shape'])
+        if any(size < 0 for size in shape):
+            raise CheckpointError(f'checkpoint tensor {name[:64]!r} has a negative dimension')
+        begin, end = info['data_offsets']
+        if math.prod(shape) * int(dtype[2:]) != end - begin:
+            raise CheckpointError(f'checkpoint tensors cannot be read: {name[:64]!r} spans '
+                                  f'{end - begin} bytes, its dtype and shape say otherwise')
+        spans.append((begin, end, name))
+        described[name] = (dtype, shape, begin, end)
+    position = 0
+    for begin, end, name in sorted(spans):
+        if begin != position:
+            raise CheckpointError(f'checkpoint tensors cannot be read: {name[:64]!r} does not '
+                                  'follow the previous tensor (gap or overlap)')
+        position = end
+    digest = hashlib.sha256()
+    for name in sorted(described):
+        dtype, shape, begin, end = described[name]
+        digest.update(name.encode('utf-8') + b'\0')
+        digest.update(f'{dtype}{shape}'.encode('ascii') + b'\0')
+        digest.update(view[base + begin:base + end])
+    actual = digest.hexdigest()
+    if actual != meta.sha256:
+        raise CheckpointError(
+            f'checkpoint {meta.checkpoint_id} content sha256 {actual[:12]}... does not match '
+            f'its metadata {meta.sha256[:12]}...')
+    return meta
 
 
 def decode_checkpoint(data, *, verify: bool = True) -> Checkpoint:

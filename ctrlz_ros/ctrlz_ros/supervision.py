@@ -13,7 +13,7 @@ import logging
 import time
 from typing import Dict, Optional
 
-from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint
+from ctrlz_msgs_py.codec import CheckpointError, verify_checkpoint
 from ctrlz_msgs_py.records import (
     clip, Evaluation,
 )
@@ -328,13 +328,14 @@ class Supervision(Reverting):
         Record a checkpoint's weights.
 
         :param label_id: The id in the message label; must match the metadata.
-        :param blob: The safetensors bytes; decoded and verified (sha256), never unpickled.
+        :param blob: The safetensors bytes; validated and verified (sha256, hashed from the
+            bytes themselves: no copy, no arrays), never unpickled.
         :return: The checkpoint id.
         :raises Dropped: For garbage, a mismatched id, an id that is neither in the history
             nor newer than it (within ``max_id_step``), or a second blob for the same id.
         """
         try:
-            meta = decode_checkpoint(blob).meta
+            meta = verify_checkpoint(blob)
         except CheckpointError as exc:
             raise self.drop(f'checkpoint dropped: {exc}') from None
         cid = meta.checkpoint_id

@@ -227,6 +227,7 @@ class SupervisorNode(Node):
             self._reverts.dispatch(ns)
 
     def _on_checkpoint(self, ns: str, msg: UInt8MultiArray):
+        began = time.perf_counter()
         runs = self._trainers[ns]
         try:
             label_id, blob = checkpoint_from_msg(
@@ -243,7 +244,10 @@ class SupervisorNode(Node):
         except Dropped as dropped:
             self._report(ns, dropped)
             return
-        self.get_logger().debug(f'{ns or "/"}: stored checkpoint {cid} ({len(blob)} bytes)')
+        # Verified and held (in memory, or queued for the writer thread, which makes it
+        # durable off the executor); the line's stamp times the ingest (bench_transport).
+        self.get_logger().debug(f'{ns or "/"}: checkpoint {cid} held ({len(blob)} bytes, '
+                                f'{(time.perf_counter() - began) * 1e3:.2f} ms in the callback)')
 
     # -- diagnostics ------------------------------------------------------------------------
 
