@@ -7,7 +7,7 @@ import struct
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import (
     CheckpointError, CheckpointMeta, content_sha256, decode_checkpoint, decode_checkpoint_meta,
-    encode_checkpoint, FORMAT_VERSION,
+    encode_checkpoint, FORMAT_VERSION, verify_checkpoint,
 )
 from ctrlz_msgs_py.convert import (
     checkpoint_from_msg, checkpoint_to_msg, evaluation_from_msg, evaluation_to_msg,
@@ -262,3 +262,44 @@ def test_reevaluation_label_round_trips_and_bad_ones_are_refused():
             evaluation_from_msg(msg)
     with pytest.raises(ContractError):
         Evaluation(1, (1.0,), reevaluation=-1)
+
+
+def test_verify_checkpoint_agrees_with_decoding_and_copies_nothing():
+    # The supervisor's route: the content hash from slices of the bytes, no tensors built.
+    rng = np.random.default_rng(3)
+    dtypes = (np.float32, np.float64, np.float16, np.int64, np.int32, np.int8, np.uint8,
+              np.bool_)
+    for trial in range(120):
+        tensors = {}
+        for k in range(int(rng.integers(0, 5))):
+            shape = tuple(int(x) for x in rng.integers(0, 4, int(rng.integers(0, 3))))
+            dtype = dtypes[int(rng.integers(len(dtypes)))]
+            tensors[f't{k}'] = (rng.standard_normal(shape) * 10).astype(dtype)
+        blob = encode_checkpoint(tensors, CheckpointMeta(trial, 'run', trial, 'td3'))
+        assert verify_checkpoint(blob) == decode_checkpoint(blob).meta
+        assert verify_checkpoint(memoryview(blob)) == decode_checkpoint(blob).meta
+        if any(a.size for a in tensors.values()):
+            flipped = bytearray(blob)
+            flipped[-1] ^= 0x01  # the last tensor byte
+            for check in (verify_checkpoint, decode_checkpoint):
+                with pytest.raises(CheckpointError, match='sha256'):
+                    check(bytes(flipped))
+
+
+def test_verify_checkpoint_refuses_what_decoding_refuses():
+    blob = encode_checkpoint({'a': np.arange(4, dtype=np.float32)},
+                             CheckpointMeta(1, 'run', 1, 'td3'))
+    size = int.from_bytes(blob[:8], 'little')
+    header = json.loads(blob[8:8 + size])
+    for change, message in ((lambda h: h['a'].update(dtype='BF16'), 'not supported'),
+                            (lambda h: h['a'].update(shape=[3]), 'dtype and shape'),
+                            (lambda h: h['a'].update(data_offsets=[4, 20]), 'data_offsets|'
+                                                                              'truncated')):
+        bad = json.loads(json.dumps(header))
+        change(bad)
+        text = json.dumps(bad).encode()
+        data = len(text).to_bytes(8, 'little') + text + blob[8 + size:]
+        with pytest.raises(CheckpointError, match=message):
+            verify_checkpoint(data)
+        with pytest.raises(CheckpointError):
+            decode_checkpoint(data)

@@ -182,3 +182,37 @@ def test_reason_mentions_numbers():
     decision = decide(1, [9998.5], history)  # above 9999 of 100000: rho 0.09999
     assert decision.revert and decision.min_rho == 0.09999
     assert decision.reason.startswith('rho 0.09999 < 0.1 against checkpoint 0')
+
+
+@pytest.mark.parametrize('test', TESTS)
+def test_decision_from_candidates_equals_the_decision_over_every_row(test):
+    # decide() computes Mann-Whitney only against the evaluations that overlap the current
+    # one; the minimum, its tie-breaks and the target must be those of every row's rho.
+    rng = np.random.default_rng(7)
+    for trial in range(150):
+        retention = 'best_k' if trial % 3 == 0 else 'all'
+        history = History(retention, 5 if retention == 'best_k' else None)
+        tied = trial % 4 == 1  # small integers: ties within and across evaluations
+        for checkpoint_id in range(int(rng.integers(1, 40))):
+            size = int(rng.integers(2, 8))
+            returns = (rng.integers(0, 6, size).astype(float) if tied
+                       else rng.normal(checkpoint_id % 5, 2.0, size))
+            history.add(checkpoint_id, returns)
+            if rng.random() < 0.2:
+                target = history.ids()[int(rng.integers(len(history)))]
+                history.pool(target, rng.normal(2.0, 2.0, int(rng.integers(1, 5))))
+        current = (rng.integers(0, 6, 5).astype(float) if tied
+                   else rng.normal(rng.uniform(-6.0, 12.0), 2.0, 6))
+        decision = decide(1000, current, history, test=test, threshold=0.3)
+        ids, previous, counts, means = history_matrix(history)
+        full = rho(test, current, previous, counts)
+        if test != 'gaussian':
+            np.testing.assert_array_equal(rho_against_history(test, current, history)[1], full)
+        low = np.flatnonzero(full == full.min())
+        low = low[means[low] == means[low].max()]
+        if test == 'gaussian':
+            assert decision.min_rho == pytest.approx(full.min(), rel=1e-12, abs=1e-15)
+        else:
+            assert decision.min_rho == full.min()
+            assert decision.argmin_id == ids[low[np.argmax(ids[low])]]
+        assert decision.compared == ids.size
