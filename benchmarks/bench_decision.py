@@ -2,10 +2,11 @@
 """
 Time one Ctrl-Z decision against a long history, and check it against scipy.
 
-Builds a History of ``--checkpoints`` evaluations of ``--returns`` returns each, then times
-:func:`ctrlz_ros.decision.decide` for each test (median, p95, p99 over ``--repeats`` decisions),
-beside the generic matrix form :func:`ctrlz_ros.statistics.rho` and a Python loop over
-``scipy.stats.mannwhitneyu`` computing U / (n m), and checks that all give the same rho.
+Builds a History of ``--checkpoints`` evaluations of ``--returns`` returns each (timing each
+add), then times :func:`ctrlz_ros.decision.decide` for each test (median, p95, p99 over
+``--repeats`` decisions), beside :func:`ctrlz_ros.decision.rho_against_history` (rho against
+every checkpoint) and a Python loop over ``scipy.stats.mannwhitneyu`` computing U / (n m), and
+checks that they give the same rho and the same decision.
 
 Each repeat decides on a fresh current evaluation: timing one evaluation over and over lets
 the CPU's branch predictor learn the searches and flatters search-based code severalfold.
@@ -28,7 +29,7 @@ except ImportError:  # run from a checkout without the package installed
 
 from ctrlz_ros.decision import decide, rho_against_history  # noqa: E402
 from ctrlz_ros.history import History  # noqa: E402
-from ctrlz_ros.statistics import rho, TESTS  # noqa: E402
+from ctrlz_ros.statistics import TESTS  # noqa: E402
 
 
 def timed(function, arguments):
@@ -55,32 +56,40 @@ def main(argv=None):
 
     rng = np.random.default_rng(args.seed)
     history = History()
+    adds = []
     for checkpoint_id in range(args.checkpoints):
         # A noisy learning curve: means drift up, spread varies.
         level = 10.0 * np.sqrt(checkpoint_id) + rng.normal(0.0, 20.0)
-        history.add(checkpoint_id, rng.normal(level, rng.uniform(5.0, 40.0), args.returns))
+        returns = rng.normal(level, rng.uniform(5.0, 40.0), args.returns)
+        start = time.perf_counter_ns()
+        history.add(checkpoint_id, returns)
+        adds.append((time.perf_counter_ns() - start) / 1e3)
     currents = [rng.normal(rng.uniform(0.0, 10.0 * np.sqrt(args.checkpoints)), 20.0,
                            args.returns) for _ in range(args.repeats)]
     new_id = args.checkpoints
-    ids, previous, counts, _ = history.matrix()
+    ids = np.array(history.ids())
+    counts = history.summary()[1]
 
     print(f'history: {args.checkpoints} checkpoints x {args.returns} returns, '
           f'{args.repeats} decisions per test')
     print(f'load average: {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
-    print(f'{"test":<14}{"decide median":>15}{"p95":>11}{"p99":>11}{"rho(matrix) median":>20}')
+    late = np.array(adds[-max(1, len(adds) // 10):])
+    print(f'add a checkpoint: median {np.median(adds):.1f} us, last tenth median '
+          f'{np.median(late):.1f} us, p99 {np.percentile(adds, 99):.1f} us')
+    print(f'{"test":<14}{"decide median":>15}{"p95":>11}{"p99":>11}{"every rho median":>18}')
     medians = {}
     for test in tests:
         for current in currents[:3]:  # warm up
             decide(new_id, current, history, test=test)
         durations = timed(lambda c: decide(new_id, c, history, test=test), currents)
-        generic = timed(lambda c: rho(test, c, previous, counts), currents)
+        every = timed(lambda c: rho_against_history(test, c, history), currents)
         medians[test] = np.median(durations)
         print(f'{test:<14}{np.median(durations):>12.1f} us{np.percentile(durations, 95):>8.1f} us'
-              f'{np.percentile(durations, 99):>8.1f} us{np.median(generic):>17.1f} us')
-        # The fast path used by decide() and the generic matrix form agree.
-        fast = rho_against_history(test, currents[0], history)[1]
-        assert np.allclose(fast, rho(test, currents[0], previous, counts), rtol=1e-12,
-                           atol=1e-15), test
+              f'{np.percentile(durations, 99):>8.1f} us{np.median(every):>15.1f} us')
+        # decide() (overlapping rows only, for Mann-Whitney) finds the minimum of every rho.
+        for current in currents[:50]:
+            full = rho_against_history(test, current, history)[1]
+            assert decide(new_id, current, history, test=test).min_rho == full.min(), test
 
     if 'mann_whitney' not in tests:
         return 0
@@ -89,7 +98,9 @@ def main(argv=None):
     except ImportError:
         print('scipy is not installed: no reference timing')
         return 0
-    rows = [previous[k, :counts[k]] for k in range(ids.size)]
+    values = history.values()
+    bounds = np.concatenate([[0], np.cumsum(counts)])
+    rows = [values[bounds[k]:bounds[k + 1]] for k in range(ids.size)]
 
     def scipy_loop(current):
         return np.array([mannwhitneyu(current, row).statistic / (current.size * row.size)
