@@ -45,11 +45,14 @@ def start(pkg, exe, params, domain, log_path, *extra):
 
 
 def held_stamp(log_path: Path, checkpoint_id: int):
-    """:return: The wall time of the supervisor's "checkpoint N held" line, or None."""
+    """
+    :return: ``(wall time, ms in the callback)`` of the supervisor's "checkpoint N held" line,
+        or None.
+    """
     pattern = re.compile(r'\[(\d+\.\d+)\] \[ctrlz_supervisor\]: /bench: checkpoint '
-                         + str(checkpoint_id) + r' held')
+                         + str(checkpoint_id) + r' held \(\d+ bytes, (\d+\.\d+) ms')
     match = pattern.search(log_path.read_text(errors='replace'))
-    return float(match.group(1)) if match else None
+    return (float(match.group(1)), float(match.group(2))) if match else None
 
 
 def stop(proc):
@@ -76,7 +79,7 @@ def bench_checkpoint(node, domain, repeats, size_mb, workdir):
              30, 'the supervisor')
         rng = np.random.default_rng(0)
         n = size_mb * 1024 * 1024 // 4
-        times, held = [], []
+        times, held, callback = [], [], []
         for i in range(repeats + 1):  # the first is a warm-up
             weights = rng.standard_normal(n).astype(np.float32)
             blob = encode_checkpoint({'actor.weight': weights},
@@ -95,9 +98,11 @@ def bench_checkpoint(node, domain, repeats, size_mb, workdir):
             if i:
                 times.append(time.perf_counter() - t0)
                 wait(lambda: held_stamp(log, i) is not None, 10, f'checkpoint {i} held')
-                held.append(held_stamp(log, i) - wall0)
+                stamp, in_callback = held_stamp(log, i)
+                held.append(stamp - wall0)
+                callback.append(in_callback / 1e3)
         assert path.stat().st_size == len(blob)
-        return times, held, len(blob)
+        return times, held, callback, len(blob)
     finally:
         stop(sup)
 
@@ -151,13 +156,16 @@ def main():
     spinner.start()
     try:
         with tempfile.TemporaryDirectory() as workdir:
-            times, held, size = bench_checkpoint(node, args.domain, args.repeats, args.size_mb,
-                                                 workdir)
+            times, held, callback, size = bench_checkpoint(node, args.domain, args.repeats,
+                                                           args.size_mb, workdir)
             print(f'load average {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
             print(f'checkpoint publish -> decoded, verified, held by the supervisor '
                   f'({size / 1e6:.2f} MB, {len(held)} runs): median '
                   f'{statistics.median(held) * 1e3:.1f} ms, min {min(held) * 1e3:.1f} ms, '
                   f'max {max(held) * 1e3:.1f} ms')
+            print(f'  of which in the supervisor\'s callback (unwrap, verify, hold, queue): median '
+                  f'{statistics.median(callback) * 1e3:.2f} ms, max {max(callback) * 1e3:.2f} ms'
+                  '; the rest is the DDS transfer of the 2 MB message')
             print(f'checkpoint publish -> durable in the store (fsync, off the executor): '
                   f'median {statistics.median(times) * 1e3:.1f} ms, '
                   f'min {min(times) * 1e3:.1f} ms, max {max(times) * 1e3:.1f} ms')
