@@ -171,3 +171,21 @@ def test_reevaluation_is_pooled_once_and_dilutes_a_lucky_checkpoint(tmp_path):
     with pytest.raises(Dropped) as replay:
         again.on_reevaluation(Evaluation(1, (1.0,), reevaluation=1))
     assert replay.value.replay
+
+
+def test_a_revert_replaced_while_in_flight_still_counts_when_the_trainer_applies_it():
+    # The trainer counts every revert it applies; so must the supervisor, also for a plan a
+    # newer collapse replaced while the first request was on its way.
+    s = Supervision('/r1')
+    for cid in range(3):
+        s.on_evaluation(ev(cid, 100 * cid))
+    s.on_evaluation(ev(3, -1000))
+    first = s.plan
+    s.revert_sent(1.0)
+    s.on_evaluation(ev(4, -2000))
+    assert s.plan is not first and s.plan.trigger_id == 4
+    s.revert_succeeded(first)
+    assert s.reverts == 1 and s.plan is not None and s.plan.trigger_id == 4
+    s.revert_sent(2.0)
+    s.revert_succeeded()
+    assert s.reverts == 2 and s.plan is None

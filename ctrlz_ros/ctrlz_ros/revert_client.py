@@ -96,8 +96,15 @@ class RevertClient:
         try:
             if self._in_flight.get(ns) is future:
                 del self._in_flight[ns]
-            if supervision.plan is not plan or plan.in_flight_since is None:
-                return  # timed out already, or superseded
+            if supervision.plan is not plan:
+                # Replaced by a newer decision while in flight: if the trainer applied it, it
+                # counts (its own count has it); nothing else is done with it.
+                if not future.cancelled() and future.exception() is None \
+                        and revert_result_from_srv(future.result()).successful:
+                    supervision.revert_succeeded(plan)
+                return
+            if plan.in_flight_since is None:
+                return  # timed out already
             self._disarm(ns)
             if future.cancelled() or future.exception() is not None:
                 self._failed(ns, supervision, f'call failed: {future.exception()}')

@@ -92,11 +92,19 @@ class Reverting:
         plan.not_before = now + self.backoff_s * 2 ** (plan.attempts - 1)
         return True
 
-    def revert_succeeded(self):
-        """Record that the trainer accepted the planned revert (clears a given-up ERROR)."""
+    def revert_succeeded(self, plan: Optional[RevertPlan] = None):
+        """
+        Record that the trainer accepted a revert (clears a given-up ERROR).
+
+        :param plan: The plan accepted: the current one (None), or one a newer decision
+            replaced while it was in flight, which the trainer applied all the same, so it
+            counts (the trainer's own count has it).
+        """
+        accepted = self.plan if plan is None else plan
         self.reverts += 1
-        self.last_revert_target = self.plan.target_id
-        self.plan = None
+        self.last_revert_target = accepted.target_id
+        if accepted is self.plan:
+            self.plan = None
         self.gave_up = False
         self._save_state()
 
