@@ -173,19 +173,28 @@ def test_reevaluation_is_pooled_once_and_dilutes_a_lucky_checkpoint(tmp_path):
     assert replay.value.replay
 
 
-def test_a_revert_replaced_while_in_flight_still_counts_when_the_trainer_applies_it():
-    # The trainer counts every revert it applies; so must the supervisor, also for a plan a
-    # newer collapse replaced while the first request was on its way.
+def test_a_sent_revert_stays_until_answered_so_the_counts_agree():
+    # The trainer counts every revert it applies; so must the supervisor: a plan once sent is
+    # neither superseded nor replaced by newer evaluations until the trainer answers.
     s = Supervision('/r1')
     for cid in range(3):
         s.on_evaluation(ev(cid, 100 * cid))
     s.on_evaluation(ev(3, -1000))
     first = s.plan
     s.revert_sent(1.0)
-    s.on_evaluation(ev(4, -2000))
-    assert s.plan is not first and s.plan.trigger_id == 4
-    s.revert_succeeded(first)
-    assert s.reverts == 1 and s.plan is not None and s.plan.trigger_id == 4
-    s.revert_sent(2.0)
+    s.on_evaluation(ev(4, -2000))  # would revert too
+    s.on_evaluation(ev(5, 500))  # would supersede an unsent plan
+    assert s.plan is first and first.trigger_id == 3
     s.revert_succeeded()
-    assert s.reverts == 2 and s.plan is None
+    assert s.reverts == 1 and s.plan is None
+    # Unsent, it gives way to the newer evaluation.
+    s.on_evaluation(ev(6, -3000))
+    assert s.plan is not None and s.plan.trigger_id == 6
+    s.on_evaluation(ev(7, 900))
+    assert s.plan is None
+    # A plan a newer decision did replace in flight (an older supervisor's) counts if applied.
+    s.on_evaluation(ev(8, -4000))
+    old = s.plan
+    s.plan = None
+    s.revert_succeeded(old)
+    assert s.reverts == 2

@@ -30,6 +30,9 @@ class RevertPlan:
     #: The writer ticket of the journal line that holds this plan: no attempt before it is
     #: durable, so a supervisor killed after deciding resumes the plan.
     ticket: int = 0
+    #: Loaded from the journal after a restart: possibly applied already (see
+    #: :meth:`~.supervision.Supervision.on_evaluation`).
+    resumed: bool = False
 
     def to_state(self) -> dict:
         return {'target_id': self.target_id, 'rho': self.rho, 'reason': self.reason,

@@ -155,6 +155,7 @@ class Supervision(Reverting):
         if isinstance(state.get('plan'), dict):
             self.plan = RevertPlan.from_state(state['plan'])
             if self.plan is not None:
+                self.plan.resumed = True
                 self._log.warning(
                     f'{self.namespace or "/"}: resuming the revert to checkpoint '
                     f'{self.plan.target_id} decided before the restart')
@@ -271,12 +272,17 @@ class Supervision(Reverting):
         self.last_decision = decision
         for old in evicted:
             self._forget(old)
-        if self.plan is not None and self.plan.in_flight_since is None:
+        # A plan once sent (or resumed after a restart, killed before its answer) may have
+        # been applied: it stays until the trainer answers (a repeat is answered as done), never
+        # superseded or replaced, so the supervisor's revert count stays the trainer's. A plan
+        # not sent yet gives way to the newer evaluation.
+        busy = self.plan is not None and (self.plan.attempts > 0 or self.plan.resumed)
+        if self.plan is not None and not busy:
             self._log.info(
                 f'{self.namespace or "/"}: revert to {self.plan.target_id} superseded by the '
                 f'evaluation of checkpoint {cid}')
             self.plan = None
-        if decision.revert and decision.target_id is not None \
+        if decision.revert and decision.target_id is not None and not busy \
                 and decision.target_id not in evicted:  # best_k: never a target just evicted
             self.plan = RevertPlan(target_id=decision.target_id, rho=decision.min_rho,
                                    reason=decision.reason, trigger_id=cid)
