@@ -28,7 +28,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'ctrlz-supervisor = ctrlz_ros.supervisor_node:main',
+            'ctrlz-supervisor = ctrlz_ros.supervisor_main:main',
             'ctrlz = ctrlz_ros.cli.main:main',
         ],
     },

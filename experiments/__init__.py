@@ -10,10 +10,9 @@ the repository root (it is not installed).
 - :mod:`~experiments.runs`: a grid's runs, several at a time, resumable;
 - :mod:`~experiments.ray_backend`: the same on Ray (``--backend ray``), one task per run;
 - :mod:`~experiments.episodes`: a run's episodes.csv and its summary;
-- :mod:`~experiments.logs`: the only log parsing (until decisions are published as records);
-- :mod:`~experiments.files`: reading logs, writing JSON atomically;
+- :mod:`~experiments.files`: log tails (shown, never parsed), growing files, atomic JSON;
 - :mod:`~experiments.stats`: rliable's statistics; :mod:`~experiments.report`,
   :mod:`~experiments.figures`, :mod:`~experiments.tables`: the report;
-- :mod:`~experiments.live`: the demo's live progress line;
+- :mod:`~experiments.live`: the demo's live progress line (episodes.csv, decisions.csv);
 - :mod:`~experiments.cli`: the command line.
 """

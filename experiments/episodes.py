@@ -114,6 +114,19 @@ def evaluation_points(ep: Episodes) -> Tuple[np.ndarray, np.ndarray, np.ndarray]
     return np.asarray(steps), np.asarray(means), np.asarray(ids)
 
 
+def evaluations_published(ep: Episodes, eval_episodes: int) -> int:
+    """
+    :return: How many evaluations the trainer published, from its episodes: the checkpoints
+        with a complete first evaluation phase (``eval_episodes`` episodes; a phase cut by the
+        budget was never published, a re-evaluation is not a new evaluation), or, for rolling
+        evaluation (no evaluation episodes), the checkpoints trained from.
+    """
+    if not ep.eval.any():
+        return int(np.unique(ep.checkpoint[ep.checkpoint >= 0]).size)
+    ids, counts = np.unique(ep.checkpoint[ep.eval], return_counts=True)
+    return int((counts >= max(1, int(eval_episodes))).sum())
+
+
 def revert_points(ep: Episodes) -> List[Tuple[int, int]]:
     """:return: ``(env_step at which it was applied, checkpoint restored)`` of every revert."""
     idx = np.flatnonzero(ep.reverted == 1)

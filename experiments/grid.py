@@ -30,7 +30,7 @@ import json
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
-from experiments.params import check_trainer_params, namespace_for
+from experiments.params import check_supervisor_params, check_trainer_params, namespace_for
 from experiments.variants import parse_variant, Variant
 
 #: Trainer parameters the runner sets itself (from the grid's axes and the run directory).
@@ -200,5 +200,9 @@ def _run(env: str, algo: str, variant: Variant, seed: int, over: Dict, perturb: 
     sup = variant.supervisor_params()
     if sup is not None:
         sup = {**over['supervisor'], **over['variant_sup'].get(variant.name, {}), **sup}
+        try:
+            check_supervisor_params(sup)
+        except (ValueError, TypeError) as exc:
+            raise GridError(f'{env}/{algo}/{variant.name}: {exc}') from None
     return RunSpec(env, algo, variant, seed, trainer, sup)
 

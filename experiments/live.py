@@ -1,6 +1,7 @@
 """A live view of one running pair: one updating progress line (steps, steps/s, last return,
-checkpoint, reverts) from the trainer's episodes.csv, and the supervisor's decisions and the
-nodes' errors on lines of their own as they happen."""
+checkpoint, reverts) from the trainer's episodes.csv, and the supervisor's decisions (from its
+store's decisions.csv) and the reverts applied on lines of their own as they happen. Files
+only, no log text: a failed run's log tails are shown by the caller."""
 
 from collections import deque
 from pathlib import Path
@@ -8,9 +9,11 @@ import shutil
 import sys
 import time
 
+from ctrlz_msgs_py.records import DecisionRecord
+from ctrlz_ros.decision_log import DECISIONS, parse_lines
+
 from experiments.episodes import EpisodeTail
 from experiments.files import Tail
-from experiments.logs import live_event
 
 #: steps/s is measured over this many seconds of the episodes.csv's growth.
 RATE_WINDOW_S = 10.0
@@ -22,8 +25,7 @@ class Live:
     def __init__(self, label: str, run_dir: Path, total_steps: int, supervised: bool):
         self.label, self.run_dir, self.total = label, Path(run_dir), total_steps
         self.tty = sys.stdout.isatty()
-        self.trainer_log = Tail(self.run_dir / 'trainer.log')
-        self.supervisor_log = Tail(self.run_dir / 'supervisor.log') if supervised else None
+        self.decisions = Tail(self.run_dir / 'supervisor' / DECISIONS) if supervised else None
         self.episodes = EpisodeTail(self.run_dir / 'episodes.csv')
         self.step = 0
         self.last_return = None
@@ -42,8 +44,9 @@ class Live:
 
     def tick(self) -> None:
         # The supervisor first: its decision comes before the revert the trainer applies.
-        if self.supervisor_log is not None:
-            self._log_lines('supervisor', self.supervisor_log)
+        if self.decisions is not None:
+            for decision in parse_lines(self.decisions.lines()):
+                self._event(decision_line(decision))
         for row in self.episodes.rows():
             self.step = max(self.step, row.env_step)
             self.checkpoint = row.checkpoint if row.checkpoint >= 0 else None
@@ -53,14 +56,7 @@ class Live:
                 self.reverts += 1
                 self._event(f'  trainer: revert applied at step {row.env_step - row.length}: '
                             f'back to checkpoint {row.checkpoint}')
-        self._log_lines('trainer', self.trainer_log)
         self._show()
-
-    def _log_lines(self, node: str, tail: Tail) -> None:
-        for line in tail.lines():
-            text = live_event(node, line)
-            if text is not None:
-                self._event(text)
 
     def _rate(self) -> float:
         now = time.monotonic()
@@ -89,3 +85,10 @@ class Live:
     def finish(self) -> None:
         self.tick()
         self._show(final=True)
+
+
+def decision_line(d: DecisionRecord) -> str:
+    """:return: The line the live view shows for one decision of the supervisor."""
+    text = (f'  supervisor: checkpoint {d.checkpoint} (mean {d.mean:.2f}, {d.returns} returns): '
+            f'{d.reason}')
+    return text + (f' -> REVERT to checkpoint {d.target}' if d.revert else '')

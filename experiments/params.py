@@ -6,11 +6,12 @@ import math
 import re
 from typing import Dict, List, Mapping, Sequence
 
+from ctrlz_ros.config import iter_fields as supervisor_fields, SupervisorConfig
+
 from experiments.launch import node_argv
 
-#: Supervisor parameters of type double (an integer value must still be written with a dot).
-SUPERVISOR_FLOATS = ('threshold', 'discovery_period_s', 'diagnostics_period_s',
-                     'revert_backoff_s', 'revert_timeout_s', 'stale_after_s')
+#: Supervisor parameters of type double (written with a dot, as rclpy types them).
+SUPERVISOR_FLOATS = tuple(n for n, d, _, _ in supervisor_fields() if isinstance(d, float))
 
 
 def trainer_fields() -> Dict[str, type]:
@@ -31,6 +32,15 @@ def check_trainer_params(params: Mapping) -> None:
     """
     from agent_node.config import TrainerConfig
     TrainerConfig.from_dict(dict(params)).resolved().validate()
+
+
+def check_supervisor_params(params: Mapping) -> None:
+    """
+    Validate supervisor parameters before anything is started (SupervisorConfig's rules).
+
+    :raises ValueError: Naming the problem.
+    """
+    SupervisorConfig.from_dict(dict(params)).validate()
 
 
 def format_value(value, as_float: bool = False) -> str:

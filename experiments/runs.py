@@ -23,11 +23,12 @@ import time
 import traceback
 from typing import Callable, Dict, List, Optional, Tuple
 
-from experiments.episodes import read_episodes, summarize
-from experiments.files import atomic_write_json, log_tail, read_text
+from ctrlz_ros.decision_log import DECISIONS, read_decisions
+
+from experiments.episodes import evaluations_published, read_episodes, summarize
+from experiments.files import atomic_write_json, log_tail
 from experiments.grid import RunSpec
 from experiments.launch import DomainPool, install_signal_handlers, stop_all
-from experiments.logs import evaluations_published, supervisor_decisions
 from experiments.pair import PairResult, run_pair, thread_env
 from experiments.params import supervisor_command, trainer_command
 
@@ -62,16 +63,25 @@ def read_done(run_dir: Path) -> Optional[Dict]:
 
 
 def run_stats(run_dir: Path) -> Dict:
-    """:return: Counts from a finished run's files: episodes, steps, reverts, returns."""
-    s = summarize(read_episodes(run_dir / 'episodes.csv'))
-    decisions = supervisor_decisions(read_text(run_dir / 'supervisor.log'))
+    """
+    :return: Counts from a finished run's files, never its logs: episodes, steps, reverts and
+        returns from the trainer's episodes.csv (and config.json), the supervisor's judgments
+        from its store's decisions.csv (none for a baseline run).
+    """
+    ep = read_episodes(run_dir / 'episodes.csv')
+    s = summarize(ep)
+    decisions = read_decisions(run_dir / 'supervisor' / DECISIONS)
+    try:
+        eval_episodes = json.loads((run_dir / 'config.json').read_text())['eval_episodes']
+    except (OSError, ValueError, KeyError, TypeError):
+        eval_episodes = 1
     return {
         'episodes': s.episodes, 'train_episodes': s.train_episodes,
         'eval_episodes': s.eval_episodes, 'env_steps': s.env_steps, 'eval_steps': s.eval_steps,
         'reverts': len(s.reverts),
-        'evaluations_published': evaluations_published(read_text(run_dir / 'trainer.log')),
+        'evaluations_published': evaluations_published(ep, eval_episodes),
         'evaluations_judged': len(decisions),
-        'revert_requests': sum(1 for d in decisions if d['revert_to'] is not None),
+        'revert_requests': sum(1 for d in decisions if d.revert),
         'mean_lifetime_return': None if math.isnan(s.lifetime) else s.lifetime,
     }
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import re
 from typing import Dict, Iterable, List, Optional
 
-from ctrlz_ros.decision import DEFAULT_THRESHOLD
+from ctrlz_ros.config import DEFAULT_THRESHOLD
 from ctrlz_ros.statistics import TESTS
 
 

@@ -30,7 +30,11 @@ from experiments.launch import (
 from experiments.live import Live
 from experiments.pair import PairResult, run_pair, thread_env
 from experiments.params import check_trainer_params
-from experiments.variants import DEFAULT_THRESHOLD, TESTS
+from ctrlz_ros.config import problem, SupervisorConfig
+from ctrlz_ros.statistics import TESTS
+
+#: The supervisor's defaults (its test and threshold) are its config's.
+SUPERVISOR = SupervisorConfig()
 
 
 def run_one(label: str, run_dir: Path, namespace: str, trainer: Dict,
@@ -108,9 +112,9 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument('--seed', type=int, default=0, help='seed of the run (and baseline)')
     parser.add_argument('--out', default='runs/demo',
                         help='output directory (its ctrlz/ and baseline/ are replaced)')
-    parser.add_argument('--test', default='mann_whitney', choices=TESTS,
+    parser.add_argument('--test', default=SUPERVISOR.test, choices=TESTS,
                         help="the supervisor's continual-improvement test")
-    parser.add_argument('--threshold', type=float, default=DEFAULT_THRESHOLD,
+    parser.add_argument('--threshold', type=float, default=SUPERVISOR.threshold,
                         help='revert when min rho < threshold (0: never)')
     parser.add_argument('--train-episodes', type=int, default=30, help='N (the paper: 30)')
     parser.add_argument('--eval-episodes', type=int, default=20, help='M (the paper: 20)')
@@ -137,8 +141,9 @@ def parse_args(argv) -> argparse.Namespace:
         args.trainer['start_steps'] = args.start_steps
     try:
         check_trainer_params(args.trainer)
-        if not 0.0 <= args.threshold <= 1.0:
-            raise ValueError('--threshold must be in [0, 1]')
+        threshold_problem = problem('threshold', args.threshold)
+        if threshold_problem:
+            raise ValueError(f'--{threshold_problem}')
     except (ValueError, TypeError) as exc:
         parser.error(str(exc))
     return args

@@ -5,6 +5,7 @@ from the real codec) and serves ``<ns>/ctrlz/revert``, recording every call.
 """
 
 import threading
+import time
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint
@@ -31,7 +32,7 @@ class StandInTrainer:
     """Publishes evaluations and checkpoints on demand; serves and records reverts."""
 
     def __init__(self, node, namespace: str, refuse_first: int = 0, serve: bool = True,
-                 run_id: str = 'standin', key=None):
+                 run_id: str = 'standin', key=None, respond_after_s: float = 0.0):
         self.node = node
         self.namespace = namespace
         self.run_id = run_id
@@ -45,6 +46,10 @@ class StandInTrainer:
         self.calls = []
         self._lock = threading.Lock()
         self._refuse = refuse_first
+        #: Seconds each accepted revert's response is held back (the executor waits too), and
+        #: set when a revert request has arrived: a response still on its way.
+        self.respond_after_s = respond_after_s
+        self.requested = threading.Event()
         self.service = node.create_service(SetParametersAtomically,
                                            names.revert_service(namespace),
                                            self._on_revert) if serve else None
@@ -62,6 +67,9 @@ class StandInTrainer:
             return revert_result_to_srv(RevertResult(False, 'busy (scripted refusal)'), response)
         with self._lock:
             self.accepted.add((record.checkpoint_id, record.trigger_id))
+        self.requested.set()
+        if self.respond_after_s:
+            time.sleep(self.respond_after_s)
         return revert_result_to_srv(RevertResult(True, 'scheduled'), response)
 
     def reverts(self):

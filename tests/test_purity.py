@@ -23,7 +23,8 @@ PURE = {
                       ('rclpy', 'torch')),
     'ctrlz_ros': (('ctrlz_ros.statistics', 'ctrlz_ros.decision', 'ctrlz_ros.history',
                    'ctrlz_ros.store', 'ctrlz_ros.supervision', 'ctrlz_ros.journal',
-                   'ctrlz_ros.reverting', 'ctrlz_ros.runs',
+                   'ctrlz_ros.reverting', 'ctrlz_ros.runs', 'ctrlz_ros.config',
+                   'ctrlz_ros.decision_log',
                    # the store-reading subcommands work without a ROS graph
                    'ctrlz_ros.cli.history', 'ctrlz_ros.cli.export'),
                   ('rclpy', 'torch')),

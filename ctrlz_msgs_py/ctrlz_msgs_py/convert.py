@@ -16,8 +16,8 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, UInt8M
 
 from .auth import check_tag, checkpoint_tag, evaluation_tag, revert_tag
 from .records import (
-    ContractError, EpisodeReturn, Evaluation, RevertRequest, RevertResult, RUN_ID_PATTERN,
-    SupervisorStatus,
+    clip, ContractError, DECISION_FIELDS, DecisionRecord, EpisodeReturn, Evaluation,
+    RevertRequest, RevertResult, RUN_ID_PATTERN, SupervisorStatus,
 )
 
 _LABEL = re.compile(r'checkpoint/(0|[1-9][0-9]{0,17})')
@@ -363,3 +363,70 @@ def status_from_msg(msg: DiagnosticStatus) -> SupervisorStatus:
         namespace='' if hardware_id == '/' else hardware_id, level=level, message=msg.message,
         test=kv.get('test', ''),
         extra=tuple((k, v) for k, v in kv.items() if k not in known), **fields)
+
+
+def decision_name(namespace: str) -> str:
+    """:return: The DiagnosticStatus name of a decision about ``namespace``."""
+    return f'ctrlz decision: {namespace or "/"}'
+
+
+def decision_values(record: DecisionRecord) -> Dict[str, str]:
+    """:return: Every field of a decision as text (the KeyValues and the CSV row)."""
+    def opt(value, fmt='{}'):
+        return '' if value is None else fmt.format(value)
+    return {
+        'stamp': f'{record.stamp:.6f}', 'namespace': record.namespace or '/',
+        'run_id': record.run_id, 'checkpoint': str(record.checkpoint),
+        'returns': str(record.returns), 'mean': repr(float(record.mean)),
+        'revert': 'true' if record.revert else 'false', 'target': opt(record.target),
+        'argmin': opt(record.argmin), 'min_rho': opt(record.min_rho, '{!r}'),
+        'compared': str(record.compared), 'test': record.test,
+        'threshold': repr(float(record.threshold)), 'reason': record.reason}
+
+
+def decision_from_values(kv) -> DecisionRecord:
+    """
+    Read a decision's fields from text (a message's KeyValues or a CSV row).
+
+    :raises ContractError: If a field is missing or does not parse.
+    """
+    missing = [k for k in DECISION_FIELDS if k not in kv]
+    if missing:
+        raise ContractError(f'decision without {", ".join(missing)}')
+
+    def opt_int(text):
+        return int(text) if text != '' else None
+    try:
+        ns = kv['namespace']
+        revert = {'true': True, 'false': False}[kv['revert']]
+        return DecisionRecord(
+            namespace='' if ns == '/' else ns, checkpoint=int(kv['checkpoint']), revert=revert,
+            target=opt_int(kv['target']), argmin=opt_int(kv['argmin']),
+            min_rho=float(kv['min_rho']) if kv['min_rho'] != '' else None,
+            compared=int(kv['compared']), test=kv['test'], threshold=float(kv['threshold']),
+            mean=float(kv['mean']), returns=int(kv['returns']), reason=kv['reason'],
+            run_id=kv['run_id'], stamp=float(kv['stamp']))
+    except (KeyError, ValueError) as exc:
+        raise ContractError(f'bad decision field: {clip(exc)}') from None
+
+
+def decision_to_msg(record: DecisionRecord) -> DiagnosticStatus:
+    """:return: The DiagnosticStatus of a decision (level WARN for a revert)."""
+    values = decision_values(record)
+    return DiagnosticStatus(level=bytes([1 if record.revert else 0]),
+                            name=decision_name(record.namespace), message=record.reason,
+                            hardware_id=record.namespace or '/',
+                            values=[KeyValue(key=k, value=values[k]) for k in DECISION_FIELDS])
+
+
+def decision_from_msg(msg: DiagnosticStatus) -> DecisionRecord:
+    """
+    Read a decision message.
+
+    :raises ContractError: If it is not a ctrlz decision or a field does not parse.
+    """
+    if not msg.name.startswith(decision_name('')[:-1]):
+        raise ContractError(f'not a ctrlz decision: {clip(msg.name, 64)!r}')
+    if len(msg.values) > 4 * len(DECISION_FIELDS):
+        raise ContractError(f'decision with {len(msg.values)} values')
+    return decision_from_values({v.key: v.value for v in msg.values})

@@ -2,7 +2,8 @@
 
 Every trainer lives in a namespace ``<ns>`` (for example ``/robot1``, or the root ``''``) and
 exposes ``<ns>/ctrlz/episode_return``, ``<ns>/ctrlz/evaluation``, ``<ns>/ctrlz/checkpoint`` and
-the service ``<ns>/ctrlz/revert``. The supervisor publishes ``/diagnostics``.
+the service ``<ns>/ctrlz/revert``. The supervisor publishes ``/diagnostics`` and each decision on
+``<ns>/ctrlz/decision``.
 """
 
 import re
@@ -12,6 +13,7 @@ EPISODE_RETURN = 'episode_return'
 EVALUATION = 'evaluation'
 CHECKPOINT = 'checkpoint'
 REVERT = 'revert'
+DECISION = 'decision'
 DIAGNOSTICS_TOPIC = '/diagnostics'
 
 EPISODE_RETURN_TYPE = 'std_msgs/msg/Float64'
@@ -19,6 +21,7 @@ EVALUATION_TYPE = 'std_msgs/msg/Float64MultiArray'
 CHECKPOINT_TYPE = 'std_msgs/msg/UInt8MultiArray'
 REVERT_TYPE = 'rcl_interfaces/srv/SetParametersAtomically'
 DIAGNOSTICS_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
+DECISION_TYPE = 'diagnostic_msgs/msg/DiagnosticStatus'
 
 # ROS name tokens: letters, digits, underscores; a token must not start with a digit.
 _TOKEN = r'[A-Za-z_][A-Za-z0-9_]*'
@@ -72,6 +75,11 @@ def checkpoint_topic(namespace: str) -> str:
 def revert_service(namespace: str) -> str:
     """:return: ``<ns>/ctrlz/revert``."""
     return _name(namespace, REVERT)
+
+
+def decision_topic(namespace: str) -> str:
+    """:return: ``<ns>/ctrlz/decision`` (the supervisor's decisions about that trainer)."""
+    return _name(namespace, DECISION)
 
 
 def namespace_of_evaluation_topic(topic: str):

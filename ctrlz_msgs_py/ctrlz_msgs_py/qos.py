@@ -31,6 +31,12 @@ DIAGNOSTICS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=10,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
+#: Decisions are events: reliable, so a recorder or a watcher misses none while it runs, and
+#: volatile (the durable record of them is the store's decisions.csv).
+DECISION_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=100,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
 #: The revert service (trainer side): a deep request queue, so that a flood of requests
 #: cannot push the supervisor's request out before the trainer takes it.
 REVERT_SERVICE_QOS = QoSProfile(

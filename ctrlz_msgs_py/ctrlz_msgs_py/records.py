@@ -157,3 +157,41 @@ class SupervisorStatus:
     test: str = ''
     threshold: float = float('nan')
     extra: Tuple[Tuple[str, str], ...] = field(default_factory=tuple)
+
+
+#: Decision fields as KeyValues and CSV columns, in order (see :class:`DecisionRecord`).
+DECISION_FIELDS = ('stamp', 'namespace', 'run_id', 'checkpoint', 'returns', 'mean', 'revert',
+                   'target', 'argmin', 'min_rho', 'compared', 'test', 'threshold', 'reason')
+#: Bound on a decision's reason (it is composed by the supervisor, never taken from the wire).
+MAX_DECISION_REASON = 400
+
+
+@dataclass(frozen=True)
+class DecisionRecord:
+    """
+    One decision of the supervisor: the continual-improvement test on one evaluation.
+
+    Published on ``<ns>/ctrlz/decision`` as a ``diagnostic_msgs/DiagnosticStatus`` (``name``
+    ``ctrlz decision: <ns>``, ``hardware_id`` the namespace, ``level`` OK to keep training,
+    WARN to revert, ``message`` the reason; every field below is a KeyValue of the same name)
+    and, with a store, appended to ``decisions.csv`` with these columns.
+    """
+
+    namespace: str
+    checkpoint: int
+    revert: bool
+    #: The checkpoint to revert to; None unless ``revert``.
+    target: Optional[int]
+    #: The checkpoint of the minimum rho (also when not reverting); None if none compared.
+    argmin: Optional[int]
+    min_rho: Optional[float]
+    compared: int
+    test: str
+    threshold: float
+    #: Mean return of the evaluation, and how many returns it had.
+    mean: float
+    returns: int
+    reason: str
+    run_id: str = ''
+    #: Wall-clock time of the decision (seconds since the epoch).
+    stamp: float = 0.0

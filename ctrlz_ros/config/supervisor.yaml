@@ -1,12 +1,14 @@
-# Parameters of the ctrlz supervisor, with their defaults (the README's "Supervisor parameters"
-# table says what each one means). Use it as a template:
+# Parameters of the ctrlz supervisor, with their defaults (one per SupervisorConfig field in
+# ctrlz_ros/ctrlz_ros/config.py; the README's "Supervisor parameters" table says what each one
+# means, `ros2 param describe` shows each one's help). Use it as a template:
 #   ros2 run ctrlz_ros supervisor --ros-args --params-file supervisor.yaml
 #   ros2 launch ctrlz_ros supervisor.launch.py params_file:=supervisor.yaml
-# `trainers` is absent on purpose: absent means discovery (every */ctrlz/evaluation on the
-# graph); to supervise a fixed list, add e.g.  trainers: ["/robot1", "/robot2"]
-# (rcl's parameter-file parser refuses an empty sequence, so never write trainers: []).
+# trainers: ["*"] is discovery (every */ctrlz/evaluation on the graph); to supervise a fixed
+# list, write e.g.  trainers: ["/robot1", "/robot2"]  (never trainers: [], which rcl's
+# parameter-file parser refuses).
 /**:
   ros__parameters:
+    trainers: ["*"]
     test: mann_whitney
     threshold: 0.1
     history: all

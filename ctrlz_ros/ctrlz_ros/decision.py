@@ -16,15 +16,13 @@ from typing import Optional, Tuple
 
 import numpy as np
 
+from ctrlz_ros.config import DEFAULT_THRESHOLD
 from ctrlz_ros.history import History
 from ctrlz_ros.statistics import (
     check_test, moments, ReturnsError, rho, rho_gaussian_from_moments, rho_mann_whitney_pooled,
     rho_mean_from_means, validate_returns)
 
 __all__ = ['Decision', 'decide', 'check_threshold', 'rho_against_history']
-
-#: The paper's and the design's default significance threshold.
-DEFAULT_THRESHOLD = 0.1
 
 
 @dataclass(frozen=True)

@@ -1,91 +1,42 @@
-"""The supervisor's ROS parameters: names, defaults, descriptions, checks.
+"""The supervisor's ROS parameters, made from :class:`~.config.SupervisorConfig`: one per field,
+with its help as the description, its range or choices, and ``read_only`` for every field that
+is not applied at run time."""
 
-Kept apart from the node so that the table (the README's) is in one place.
-"""
+from typing import Dict
 
-from ctrlz_msgs_py import names
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange
-from rclpy.parameter import Parameter
+from ctrlz_msgs_py.node_parameters import doubles_accept_integers
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-from .history import POLICIES
-from .statistics import TESTS
-
-#: Parameters read once at start: changing them would invalidate the kept history, or
-#: weaken the node's defences.
-READ_ONLY = ('history', 'k', 'store_dir', 'trainers', 'auth_key_file', 'lock_safety_parameters',
-             'max_runs')
-#: Parameters that change what gets reverted; read-only with lock_safety_parameters:=true.
-SAFETY = ('test', 'threshold')
-
-#: (name, default, description, descriptor fields), in declaration order.
-PARAMETERS = []
+from .config import iter_fields
 
 
-def declare(name, default, description, **extra):
-    """Add one parameter to :data:`PARAMETERS`."""
-    PARAMETERS.append((name, default, description, extra))
+def describe(name: str, default, help_text: str, facts: dict) -> ParameterDescriptor:
+    """:return: The descriptor of one supervisor parameter."""
+    descriptor = ParameterDescriptor(description=help_text, read_only=facts['read_only'])
+    low, high = facts['low'], facts['high']
+    if isinstance(default, float) and low is not None:
+        descriptor.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                              to_value=float(high))]
+    elif isinstance(default, int) and not isinstance(default, bool) and low is not None:
+        descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
+    if facts['choices']:
+        descriptor.additional_constraints = 'one of ' + ', '.join(facts['choices'])
+    return descriptor
 
 
-declare('trainers', Parameter.Type.STRING_ARRAY, 'trainer namespaces to supervise, e.g. '
-        '["/robot1"]; empty: discover every */ctrlz/evaluation topic and keep discovering',
-        read_only=True)
-declare('test', 'mann_whitney', 'continual-improvement test: ' + ', '.join(TESTS))
-declare('threshold', 0.1, 'revert when min rho over the history is below this',
-        floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0)])
-declare('history', 'all', 'checkpoints kept: all, or best_k by mean return',
-        read_only=True)
-declare('k', 10, 'checkpoints kept when history is best_k', read_only=True,
-        integer_range=[IntegerRange(from_value=1, to_value=1_000_000, step=1)])
-declare('store_dir', '', 'directory where the history is persisted (atomically); '
-        'empty keeps it in memory', read_only=True)
-declare('discovery_period_s', 2.0, 'seconds between graph scans for trainers')
-declare('diagnostics_period_s', 1.0, 'seconds between /diagnostics messages')
-declare('revert_attempts', 5, 'attempts of one revert call before giving up')
-declare('revert_backoff_s', 0.5, 'first retry delay of a failed revert, doubled '
-        'after each failure')
-declare('revert_timeout_s', 5.0, 'seconds to wait for a revert response')
-declare('max_checkpoint_bytes', 256 * 1024 * 1024,
-        'larger checkpoint messages are dropped')
-declare('max_returns', 100_000, 'evaluations with more returns are dropped')
-declare('stale_after_s', -1.0, 'warn in diagnostics when a trainer has sent no '
-        'evaluation for this long; -1: 3 x its evaluation period (10 min before '
-        'its second evaluation); 0 disables')
-declare('auth_key_file', '', 'shared key file: sign revert requests and refuse '
-        'evaluations and checkpoints without a valid hmac; empty: no '
-        'authentication', read_only=True)
-declare('lock_safety_parameters', False, 'make test and threshold read-only '
-        'after start', read_only=True)
-declare('max_id_step', 1000, 'refuse an evaluation id more than this past the '
-        'last one')
-declare('max_weights_bytes', 1 << 30, 'bound on the weights held per trainer run '
-        '(memory without a store, disk with one); the oldest outside the best k '
-        'go first')
-declare('max_runs', 4, 'trainer runs held per namespace', read_only=True)
+def declare_all(node) -> Dict:
+    """
+    Declare every supervisor parameter on ``node``.
 
+    Read-only parameters still take their overrides (``-p``, ``--params-file``) here: rclpy
+    skips the read-only check at declaration and refuses every later set.
 
-def problem(name, value):
-    """:return: What is wrong with a parameter value, or None."""
-    positive = ('discovery_period_s', 'diagnostics_period_s', 'revert_timeout_s')
-    if name == 'test' and value not in TESTS:
-        return f'test must be one of {", ".join(TESTS)}, got {value!r}'
-    if name == 'threshold' and not 0.0 <= value <= 1.0:
-        return f'threshold must be in [0, 1], got {value}'
-    if name == 'history' and value not in POLICIES:
-        return f'history must be one of {", ".join(POLICIES)}, got {value!r}'
-    if name in ('k', 'revert_attempts', 'max_checkpoint_bytes', 'max_returns',
-                'max_id_step', 'max_weights_bytes', 'max_runs') and value < 1:
-        return f'{name} must be >= 1, got {value}'
-    if name in positive and not value > 0:
-        return f'{name} must be > 0, got {value}'
-    if name == 'revert_backoff_s' and value < 0:
-        return f'{name} must be >= 0, got {value}'
-    if name == 'stale_after_s' and value < 0 and value != -1:
-        return f'{name} must be >= 0, or -1 (automatic), got {value}'
-    if name == 'trainers':
-        for ns in value:
-            try:
-                names.normalize_namespace(ns)
-            except ValueError as exc:
-                return str(exc)
-    return None
-
+    :return: The values in force, by name.
+    """
+    doubles_accept_integers(node, [n for n, d, _, _ in iter_fields() if isinstance(d, float)])
+    values = {}
+    for name, default, help_text, facts in iter_fields():
+        value = list(default) if isinstance(default, tuple) else default
+        values[name] = node.declare_parameter(
+            name, value, describe(name, default, help_text, facts)).value
+    return values

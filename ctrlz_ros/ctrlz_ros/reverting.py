@@ -94,10 +94,19 @@ class Reverting:
 
     def revert_succeeded(self):
         """Record that the trainer accepted the planned revert (clears a given-up ERROR)."""
+        self.revert_accepted(self.plan)
+
+    def revert_accepted(self, plan: RevertPlan):
+        """
+        Record that the trainer accepted ``plan``: the current plan (which is then done), or
+        one a newer evaluation replaced while its call was in flight. The trainer applies
+        every revert it accepts, so each one counts, superseded or not.
+        """
         self.reverts += 1
-        self.last_revert_target = self.plan.target_id
-        self.plan = None
-        self.gave_up = False
+        self.last_revert_target = plan.target_id
+        if self.plan is plan:
+            self.plan = None
+            self.gave_up = False
         self._save_state()
 
     # -- diagnostics ------------------------------------------------------------------------

@@ -4,6 +4,15 @@ It watches one or more trainers over the ctrlz contract (see :mod:`ctrlz_msgs_py
 one's history of checkpoints, runs the continual-improvement test on every evaluation and,
 when the test rejects continued improvement, calls the trainer's revert service. The
 decisions themselves live in the ROS-free :mod:`.supervision`; this module only wires them.
+Every decision is also published on ``<ns>/ctrlz/decision`` and, with a store, appended to
+``decisions.csv`` (:mod:`.decision_log`). The parameters are the fields of
+:class:`~.config.SupervisorConfig`.
+
+Clocks: every timer runs on the steady clock, and every deadline (revert retry and timeout,
+stale trainer) is measured on the monotonic clock, the same clock, whatever ``use_sim_time``
+says. They are deadlines of processes and DDS, which wall time governs; a simulated clock
+that is paused or absent must not stop diagnostics, discovery or reverts. ``use_sim_time``
+applies to the message stamps (``/diagnostics`` headers), as ROS tools expect.
 """
 
 import dataclasses
@@ -13,24 +22,28 @@ import time
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.auth import AuthError, load_key
 from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint_meta
-from ctrlz_msgs_py.node_parameters import doubles_accept_integers
 from ctrlz_msgs_py.convert import (
-    checkpoint_from_msg, evaluation_from_msg, revert_request_to_srv, revert_result_from_srv,
-    status_to_msg,
+    checkpoint_from_msg, decision_to_msg, evaluation_from_msg, revert_request_to_srv,
+    revert_result_from_srv, status_to_msg,
 )
-from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DIAGNOSTICS_QOS, EVALUATION_QOS
-from ctrlz_msgs_py.records import clip, ContractError, RevertRequest
-from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, DIAGNOSTICS_QOS, EVALUATION_QOS
+from ctrlz_msgs_py.records import (
+    clip, ContractError, DecisionRecord, MAX_DECISION_REASON, RevertRequest,
+)
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import SetParametersAtomically
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
+from .config import problem, SAFETY, SupervisorConfig
+from .decision_log import DecisionLog
 from .journal import Writer
-from .parameters import PARAMETERS, problem, READ_ONLY, SAFETY
+from .parameters import declare_all
 from .runs import TrainerRuns
 from .store import HistoryStore
 from .supervision import Dropped, Supervision
@@ -40,8 +53,8 @@ class SupervisorNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('ctrlz_supervisor', **kwargs)
-        p = self._declare_parameters()
-        self._validate_all(p)
+        config = SupervisorConfig.from_dict(declare_all(self)).validate()
+        p = config.to_dict()
         self._test = p['test']
         self._threshold = p['threshold']
         self._key = load_key(p['auth_key_file']) if p['auth_key_file'] else None
@@ -51,29 +64,38 @@ class SupervisorNode(Node):
         self._wake = self.create_guard_condition(self._drive_reverts)
         self._writer = Writer(self.get_logger(), on_durable=self._wake.trigger) \
             if self._store is not None else None
+        self._decision_log = DecisionLog(self._store.directory, self._writer) \
+            if self._store is not None else None
+        self._decision_pubs = {}
+        # Deadlines are steady time whatever use_sim_time says (the module docstring).
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._trainers = {}
         self._watched_since = {}
         self._publisher_seen = set()
         self._subscriptions_by_ns = {}
         self._revert_clients = {}
         self._in_flight = {}
-        self._explicit = [names.normalize_namespace(ns) for ns in p['trainers']]
+        self._explicit = list(config.namespaces)
 
         self._diagnostics = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS_TOPIC,
                                                   DIAGNOSTICS_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
 
         # Trainers to watch: the explicit list, or every one found on the graph (and every
         # one already in the store, so a restarted supervisor resumes them at once).
         start = list(self._explicit)
+        self._discovery_timer = None
         if not self._explicit:
             if self._store is not None:
                 start += self._store.namespaces()
-            self.create_timer(p['discovery_period_s'], self._discover)
+            self._discovery_timer = self.create_timer(p['discovery_period_s'], self._discover,
+                                                      clock=self._steady)
         for ns in start:
             self._watch(ns)
-        self.create_timer(p['diagnostics_period_s'], self._publish_diagnostics)
-        self.create_timer(0.1, self._drive_reverts)
+        self._diagnostics_timer = self.create_timer(
+            p['diagnostics_period_s'], self._publish_diagnostics, clock=self._steady)
+        self.create_timer(0.1, self._drive_reverts, clock=self._steady)
         self.get_logger().info(
             f'supervising {", ".join(self._explicit) if self._explicit else "every trainer found"}'
             f' with test={self._test} threshold={self._threshold} history={p["history"]}'
@@ -84,23 +106,7 @@ class SupervisorNode(Node):
 
     # -- parameters -------------------------------------------------------------------------
 
-    def _declare_parameters(self) -> dict:
-        doubles_accept_integers(self, [name for name, default, _, _ in PARAMETERS
-                                       if isinstance(default, float)])
-        values = {}
-        for name, default, description, extra in PARAMETERS:
-            value = self.declare_parameter(
-                name, default, ParameterDescriptor(description=description, **extra)).value
-            # An empty list has no type of its own: declared by type, read unset as [].
-            values[name] = [] if value is None and name == 'trainers' else value
-        return values
-
     _problem = staticmethod(problem)
-
-    def _validate_all(self, params: dict):
-        problems = [m for m in (self._problem(n, v) for n, v in params.items()) if m]
-        if problems:
-            raise ValueError('invalid parameters: ' + '; '.join(problems))
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         try:
@@ -109,21 +115,56 @@ class SupervisorNode(Node):
             return SetParametersResult(successful=False, reason=f'refused: {clip(exc)}')
 
     def _set_parameters(self, params) -> SetParametersResult:
+        # Validation only: rclpy refuses read_only parameters itself; this adds the lock
+        # and the rules a descriptor cannot say. Applied in _apply_parameters.
         locked = self._param('lock_safety_parameters')
         for param in params:
-            if param.name in READ_ONLY or (locked and param.name in SAFETY):
+            if locked and param.name in SAFETY:
                 return SetParametersResult(successful=False,
-                                           reason=f'{param.name} is read-only after start')
+                                           reason=f'{param.name} is read-only after start '
+                                                  '(lock_safety_parameters)')
+            if param.name not in SupervisorConfig.__dataclass_fields__:
+                continue  # use_sim_time and other rclpy parameters
             problem = self._problem(param.name, param.value)
             if problem:
                 return SetParametersResult(successful=False, reason=problem)
-        for param in params:
-            if param.name in ('test', 'threshold'):
-                setattr(self, '_' + param.name, param.value)
-                for supervision in self._all_supervisions():
-                    setattr(supervision, param.name, param.value)
-                self.get_logger().info(f'{param.name} set to {param.value}')
         return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params):
+        # Every parameter that is not read_only takes effect here or where it is read (the
+        # bounds and revert_timeout_s are read per message or per check).
+        try:
+            for param in params:
+                self._apply(param.name, param.value)
+        except Exception as exc:  # a parameter change must not stop the node
+            self.get_logger().error(f'applying parameters: {type(exc).__name__}: {clip(exc)}')
+
+    def _apply(self, name: str, value):
+        supervisions = self._all_supervisions()
+        if name in ('test', 'threshold'):
+            setattr(self, '_' + name, value)
+            for supervision in supervisions:
+                setattr(supervision, name, value)
+        elif name in ('revert_attempts', 'revert_backoff_s', 'max_id_step',
+                      'max_weights_bytes'):
+            attribute = {'revert_attempts': 'max_attempts',
+                         'revert_backoff_s': 'backoff_s'}.get(name, name)
+            for supervision in supervisions:
+                setattr(supervision, attribute, value)
+        elif name == 'diagnostics_period_s':
+            self._diagnostics_timer = self._replace_timer(
+                self._diagnostics_timer, value, self._publish_diagnostics)
+        elif name == 'discovery_period_s' and self._discovery_timer is not None:
+            self._discovery_timer = self._replace_timer(self._discovery_timer, value,
+                                                        self._discover)
+        else:
+            return
+        self.get_logger().info(f'{name} set to {value}')
+
+    def _replace_timer(self, timer, period_s: float, callback):
+        # Re-created rather than re-periodized: the new period starts now.
+        self.destroy_timer(timer)
+        return self.create_timer(period_s, callback, clock=self._steady)
 
     def _param(self, name):
         return self.get_parameter(name).value
@@ -174,6 +215,8 @@ class SupervisorNode(Node):
         )
         self._revert_clients[ns] = self.create_client(SetParametersAtomically,
                                                       names.revert_service(ns))
+        self._decision_pubs[ns] = self.create_publisher(DiagnosticStatus,
+                                                        names.decision_topic(ns), DECISION_QOS)
 
     def _guarded(self, ns: str, what: str, handler, msg):
         # The net under every input callback: whatever a message does to the handler, it is
@@ -225,8 +268,21 @@ class SupervisorNode(Node):
             self.get_logger().warning(f'{text} -> revert to checkpoint {decision.target_id}')
         else:
             self.get_logger().info(text)
+        self._publish_decision(ns, evaluation, decision)
         # Sent from here when nothing needs persisting first; else when its line is durable.
         self._drive_reverts()
+
+    def _publish_decision(self, ns: str, evaluation, decision):
+        record = DecisionRecord(
+            namespace=ns, checkpoint=decision.checkpoint_id, revert=decision.revert,
+            target=decision.target_id, argmin=decision.argmin_id, min_rho=decision.min_rho,
+            compared=decision.compared, test=decision.test, threshold=decision.threshold,
+            mean=float(decision.current_mean), returns=len(evaluation.returns),
+            reason=decision.reason[:MAX_DECISION_REASON], run_id=evaluation.run_id,
+            stamp=time.time())
+        if self._decision_log is not None:
+            self._decision_log.append(record)
+        self._decision_pubs[ns].publish(decision_to_msg(record))
 
     def _on_checkpoint(self, ns: str, msg: UInt8MultiArray):
         runs = self._trainers[ns]
@@ -303,17 +359,25 @@ class SupervisorNode(Node):
         try:
             if self._in_flight.get(ns) is future:
                 del self._in_flight[ns]
-            if supervision.plan is not plan or plan.in_flight_since is None:
-                return  # timed out already, or superseded
+            if plan.in_flight_since is None:
+                return  # timed out already: its request was withdrawn
+            superseded = supervision.plan is not plan
             if future.cancelled() or future.exception() is not None:
-                self._revert_failed(ns, supervision, f'call failed: {future.exception()}')
+                if not superseded:
+                    self._revert_failed(ns, supervision, f'call failed: {future.exception()}')
                 return
             result = revert_result_from_srv(future.result())
             if result.successful:
-                supervision.revert_succeeded()
+                # Counted also when a newer evaluation replaced the plan meanwhile: the
+                # trainer applies every revert it accepts.
+                supervision.revert_accepted(plan)
                 self.get_logger().warning(
                     f'{ns or "/"}: trainer accepted the revert to checkpoint {plan.target_id}'
+                    + (' (superseded by a newer decision since)' if superseded else '')
                     + (f': {clip(result.reason)}' if result.reason else ''))
+            elif superseded:
+                self.get_logger().info(f'{ns or "/"}: trainer refused the superseded revert to '
+                                       f'checkpoint {plan.target_id}: {clip(result.reason)}')
             else:
                 self._revert_failed(ns, supervision, f'trainer refused: {clip(result.reason)}')
         except Exception as exc:  # an odd response must not stop the node
@@ -351,9 +415,10 @@ class SupervisorNode(Node):
 
 
 def main(args=None):
-    """Run the supervisor until Ctrl-C or shutdown."""
+    """Run the supervisor until Ctrl-C (exit 0) or shutdown; bad parameters exit 2."""
     rclpy.init(args=args)
     node = None
+    code = 0
     try:
         node = SupervisorNode()
         rclpy.spin(node)
@@ -362,13 +427,23 @@ def main(args=None):
     except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
         if node is not None:
             raise
-        print(f'ctrlz supervisor: {exc}', file=sys.stderr)  # bad parameters: say which
-        return 2
+        if rclpy.ok():
+            print(f'ctrlz supervisor: {exc}', file=sys.stderr)  # bad parameters: say which
+            code = 2
+    except Exception:
+        # rclpy's SIGINT handler shuts the context down at once, and Python raises
+        # KeyboardInterrupt only at the next bytecode: a start-up step that touches the dead
+        # context in between (a publisher, a timer, a guard condition) fails with RCLError.
+        if rclpy.ok():
+            raise
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+        try:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
+        except KeyboardInterrupt:  # a second Ctrl-C while cleaning up: leave quietly
+            pass
+    return code
 
 
 if __name__ == '__main__':

@@ -3,21 +3,21 @@
 Every supervisor parameter is a launch argument of the same name (``ros2 launch ... --show-args``
 lists them); an argument left empty is not passed, so ``params_file`` (by default the shipped
 ``share/ctrlz_ros/config/supervisor.yaml``) or the node's default decides. ``trainers`` empty
-(the default) is discovery mode; ``trainers:='["/robot1", "/robot2"]'`` supervises that list.
+(like its default, ``["*"]``) is discovery mode; ``trainers:='["/robot1", "/robot2"]'``
+supervises that list.
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from ctrlz_msgs_py.launch_support import load_parameters, typed_overrides
+from ctrlz_msgs_py.launch_support import typed_overrides
+from ctrlz_ros.config import defaults
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 PACKAGE = 'ctrlz_ros'
-#: Parameters without a default in the YAML file (trainers: absent means discovery).
-EXTRA = {'trainers': []}
 
 
 def default_params_file() -> str:
@@ -25,8 +25,8 @@ def default_params_file() -> str:
 
 
 def parameter_defaults() -> dict:
-    """:return: Every supervisor parameter with its default, from the shipped YAML file."""
-    return {**EXTRA, **load_parameters(default_params_file())}
+    """:return: Every supervisor parameter with its default (SupervisorConfig's)."""
+    return defaults()
 
 
 def supervisor_node(arguments: dict, namespace: str, params_file: str, log_level: str = 'info'):

@@ -1,0 +1,214 @@
+"""The supervisor's configuration: every setting, one field each, the one source of truth.
+
+The node declares one ROS parameter per :class:`SupervisorConfig` field, of the same name, with
+the field's help as its description, its range and choices in the descriptor, and
+``read_only`` for the fields that cannot change after start (:func:`iter_fields`). The launch
+files, the shipped YAML, the experiment runner and the demo take their defaults from here,
+and a test checks the README's table against it. Pure: no rclpy, no torch.
+
+A field is either *applied* when set at run time (``runtime=True``: the node re-creates its
+timers or uses the value from the next message or attempt on) or ``read_only``. The safety
+fields (``test``, ``threshold``) become read-only too with ``lock_safety_parameters``.
+"""
+
+from dataclasses import dataclass, field, fields
+import math
+from typing import Any, Dict, Iterator, Mapping, Optional, Tuple
+
+from ctrlz_msgs_py import names
+
+from .history import POLICIES
+from .statistics import TESTS
+
+#: The paper's and the design's significance threshold.
+DEFAULT_THRESHOLD = 0.1
+
+#: ``trainers`` entry meaning "discover every trainer on the graph". A real value, not an empty
+#: list, because rclpy's GetParameters answers nothing at all when one requested parameter is
+#: unset (so ``ros2 param dump`` printed ``{}``), and rcl's parameter-file parser refuses an
+#: empty sequence (so ``trainers: []`` could never be read back). ``*`` is no valid namespace.
+DISCOVER = '*'
+
+_BIG = 2 ** 62  # int64-safe bound for sizes and counts with no natural maximum
+
+
+def _option(default, help: str, *, runtime: bool = False, low=None, high=None,
+            choices: Tuple[str, ...] = ()):
+    """A field with its help (the parameter's description) and its ROS descriptor facts."""
+    return field(default=default, metadata={'help': help, 'runtime': runtime, 'low': low,
+                                            'high': high, 'choices': choices})
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """All settings of one supervisor. Build with keywords, check with :meth:`validate`."""
+
+    # --- what is supervised, and how it is judged -----------------------------------------
+    trainers: Tuple[str, ...] = _option(
+        (DISCOVER,), 'Trainer namespaces to supervise, e.g. ["/robot1", "/robot2"]; ["*"] (the '
+        'default; an empty list too) discovers every */ctrlz/evaluation topic on the graph, '
+        'and keeps discovering.')
+    test: str = _option(
+        'mann_whitney', 'Continual-improvement test: ' + ', '.join(TESTS) + '. Applied from '
+        'the next evaluation on.', runtime=True, choices=TESTS)
+    threshold: float = _option(
+        DEFAULT_THRESHOLD, 'Revert when min rho over the history is below this; 0 never '
+        'reverts. Applied from the next evaluation on.', runtime=True, low=0.0, high=1.0)
+    history: str = _option(
+        'all', 'Checkpoints kept: all, or best_k (the k best by mean return).', choices=POLICIES)
+    k: int = _option(10, 'Checkpoints kept when history is best_k; also the best checkpoints '
+                         'whose weights max_weights_bytes never evicts.', low=1, high=1_000_000)
+    store_dir: str = _option(
+        '', 'Directory where the history (and decisions.csv) is persisted durably; empty keeps '
+        'it in memory. A restarted supervisor reloads it and carries on.')
+
+    # --- timers (ROS clock; see the README's "Clocks") -------------------------------------
+    discovery_period_s: float = _option(
+        2.0, 'Seconds between graph scans for trainers (discovery mode). Applied at once: the '
+        'timer is re-created.', runtime=True, low=0.001, high=1e6)
+    diagnostics_period_s: float = _option(
+        1.0, 'Seconds between /diagnostics messages. Applied at once: the timer is re-created.',
+        runtime=True, low=0.001, high=1e6)
+
+    # --- reverts -----------------------------------------------------------------------------
+    revert_attempts: int = _option(
+        5, 'Attempts of one revert call (service absent, refused, no response) before giving '
+        'up. Applied from the next attempt on.', runtime=True, low=1, high=1_000_000)
+    revert_backoff_s: float = _option(
+        0.5, 'First retry delay of a failed revert, doubled after each failure. Applied from '
+        'the next failure on.', runtime=True, low=0.0, high=1e6)
+    revert_timeout_s: float = _option(
+        5.0, 'Seconds to wait for a revert response. Applied from the next check on.',
+        runtime=True, low=0.001, high=1e6)
+
+    # --- bounds on what arrives ------------------------------------------------------------
+    max_checkpoint_bytes: int = _option(
+        256 * 1024 * 1024, 'Larger checkpoint messages are dropped. Applied from the next '
+        'message on.', runtime=True, low=1, high=_BIG)
+    max_returns: int = _option(
+        100_000, 'Evaluations with more returns are dropped. Applied from the next message on.',
+        runtime=True, low=1, high=_BIG)
+    stale_after_s: float = _option(
+        -1.0, 'Warn in diagnostics when a trainer has sent no evaluation for this long; -1: '
+        'automatic, 3 x its evaluation period (at least 30 s; 10 min before its second '
+        'evaluation); 0 disables. Applied from the next diagnostics message on.',
+        runtime=True, low=-1.0, high=1e9)
+    auth_key_file: str = _option(
+        '', 'Shared key file: sign revert requests and refuse evaluations and checkpoints '
+        'without a valid hmac; empty: no authentication.')
+    lock_safety_parameters: bool = _option(
+        False, 'Make test and threshold read-only after start.')
+    max_id_step: int = _option(
+        1000, 'Refuse an evaluation (or checkpoint) id more than this past the last one. '
+        'Applied from the next message on.', runtime=True, low=1, high=_BIG)
+    max_weights_bytes: int = _option(
+        1 << 30, 'Bound on the weights held per trainer run (memory without a store, disk with '
+        'one); the oldest outside the best k go first, never a pending revert target. Applied '
+        'from the next checkpoint on.', runtime=True, low=1, high=_BIG)
+    max_runs: int = _option(
+        4, 'Trainer runs held per namespace (one history each); the least recently active one '
+        'without a pending revert goes first.', low=1, high=1_000_000)
+
+    # --- checks ------------------------------------------------------------------------------
+
+    @property
+    def namespaces(self) -> Tuple[str, ...]:
+        """The explicit trainer namespaces, normalized; empty in discovery mode."""
+        return tuple(names.normalize_namespace(ns) for ns in self.trainers if ns != DISCOVER)
+
+    @property
+    def discovery(self) -> bool:
+        """Whether the supervisor discovers trainers (no explicit namespace given)."""
+        return not self.namespaces
+
+    def validate(self) -> 'SupervisorConfig':
+        """
+        Check every field.
+
+        :return: ``self``.
+        :raises ValueError: Naming every offending field and why.
+        """
+        problems = [p for p in (problem(f.name, getattr(self, f.name)) for f in fields(self))
+                    if p]
+        if problems:
+            raise ValueError('invalid parameters: ' + '; '.join(problems))
+        return self
+
+    def to_dict(self) -> Dict[str, Any]:
+        """:return: The fields by name (tuples as lists), as a parameter file holds them."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> 'SupervisorConfig':
+        """
+        :param values: Field values by name (ROS parameters, a parsed YAML file); absent ones
+            keep their defaults; integers for doubles become doubles.
+        :raises ValueError: On an unknown name.
+        """
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise ValueError(f'unknown supervisor parameter(s): {", ".join(unknown)}')
+        converted = {}
+        for name, value in values.items():
+            kind = known[name].type
+            if kind is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            elif name == 'trainers':
+                value = tuple(value) if isinstance(value, (list, tuple)) else value
+            converted[name] = value
+        return cls(**converted)
+
+
+def problem(name: str, value) -> Optional[str]:
+    """:return: What is wrong with one field's value, or None (the one validation rule)."""
+    meta = _FIELDS[name].metadata
+    kind = _FIELDS[name].type
+    if kind is bool and not isinstance(value, bool):
+        return f'{name} must be true or false, got {value!r}'
+    if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+        return f'{name} must be an integer, got {value!r}'
+    if kind is float and (isinstance(value, bool) or not isinstance(value, (int, float))
+                          or not math.isfinite(value)):
+        return f'{name} must be a finite number, got {value!r}'
+    if kind is str and not isinstance(value, str):
+        return f'{name} must be a string, got {value!r}'
+    if meta['choices'] and value not in meta['choices']:
+        return f'{name} must be one of {", ".join(meta["choices"])}, got {value!r}'
+    low, high = meta['low'], meta['high']
+    if low is not None and not low <= value <= high:
+        return f'{name} must be in [{low:g}, {high:g}], got {value}'
+    if name == 'stale_after_s' and value < 0 and value != -1:
+        return f'{name} must be >= 0, or -1 (automatic), got {value}'
+    if name == 'trainers':
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            return f'trainers must be a list of namespaces, got {value!r}'
+        if DISCOVER in value and len(value) > 1:
+            return f'trainers: "{DISCOVER}" (discovery) cannot be mixed with namespaces'
+        for ns in value:
+            if ns != DISCOVER:
+                try:
+                    names.normalize_namespace(ns)
+                except ValueError as exc:
+                    return str(exc)
+    return None
+
+
+_FIELDS = {f.name: f for f in fields(SupervisorConfig)}
+#: Fields that change what gets reverted; read-only with lock_safety_parameters:=true.
+SAFETY = ('test', 'threshold')
+
+
+def iter_fields() -> Iterator[Tuple[str, Any, str, dict]]:
+    """:return: ``(name, default, help, facts)`` per field, in declaration order; ``facts``
+    holds ``runtime``, ``read_only``, ``low``, ``high``, ``choices``."""
+    for f in fields(SupervisorConfig):
+        facts = dict(f.metadata)
+        facts['read_only'] = not facts['runtime']
+        yield f.name, f.default, facts.pop('help'), facts
+
+
+def defaults() -> Dict[str, Any]:
+    """:return: Every parameter's default, as a parameter file holds it."""
+    return SupervisorConfig().to_dict()

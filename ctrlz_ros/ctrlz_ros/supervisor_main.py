@@ -1,0 +1,22 @@
+"""The supervisor's entry point, light enough to catch a Ctrl-C during the imports.
+
+``ctrlz_ros.supervisor_node`` imports rclpy and numpy, which takes a second or more under load;
+a Ctrl-C then raises KeyboardInterrupt from inside an import, before rclpy's own handler is
+installed. Importing it here, inside a ``try``, makes that an ordinary exit 0 like any other
+Ctrl-C (agent_node.trainer_main does the same for the trainer).
+"""
+
+import sys
+
+
+def main(args=None) -> int:
+    """Run :func:`ctrlz_ros.supervisor_node.main`; Ctrl-C while importing it exits 0."""
+    try:
+        from ctrlz_ros.supervisor_node import main as supervisor_main
+    except KeyboardInterrupt:
+        return 0
+    return supervisor_main(args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

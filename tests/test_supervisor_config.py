@@ -1,0 +1,101 @@
+"""SupervisorConfig, the one source of the supervisor's settings: its rules, and everything made
+from it (the node's descriptors, the shipped YAML, the launch defaults, the runner's and the
+demo's defaults, the README table). Pure: no ROS graph."""
+
+from dataclasses import fields
+from pathlib import Path
+import re
+
+from ctrlz_msgs_py.launch_support import load_parameters
+from ctrlz_ros.config import (
+    DEFAULT_THRESHOLD, defaults, DISCOVER, iter_fields, problem, SupervisorConfig,
+)
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_every_field_has_help_a_valid_default_and_is_applied_or_read_only():
+    config = SupervisorConfig().validate()
+    assert config.discovery and config.namespaces == ()
+    for name, default, help_text, facts in iter_fields():
+        assert len(help_text) > 20, name
+        assert facts['read_only'] != facts['runtime'], name
+        assert problem(name, default) is None, name
+    read_only = {n for n, _, _, f in iter_fields() if f['read_only']}
+    assert read_only == {'trainers', 'history', 'k', 'store_dir', 'auth_key_file',
+                         'lock_safety_parameters', 'max_runs'}
+
+
+@pytest.mark.parametrize('name, value, words', [
+    ('threshold', 1.5, 'threshold must be in [0, 1]'),
+    ('threshold', float('nan'), 'finite number'),
+    ('threshold', True, 'finite number'),
+    ('test', 'median', 'test must be one of mann_whitney, gaussian, mean'),
+    ('history', 'best', 'history must be one of all, best_k'),
+    ('k', 0, 'k must be in [1,'),
+    ('k', 2.0, 'k must be an integer'),
+    ('diagnostics_period_s', 0.0, 'diagnostics_period_s must be in'),
+    ('revert_backoff_s', -0.1, 'revert_backoff_s must be in [0,'),
+    ('stale_after_s', -0.5, 'or -1 (automatic)'),
+    ('lock_safety_parameters', 1, 'true or false'),
+    ('trainers', ['robot 1'], 'invalid ROS namespace'),
+    ('trainers', ['*', '/robot1'], 'cannot be mixed'),
+])
+def test_invalid_values_are_refused_naming_the_field(name, value, words):
+    assert words in problem(name, value)
+    with pytest.raises(ValueError, match=re.escape(words)):
+        SupervisorConfig.from_dict({name: value}).validate()
+
+
+def test_integers_for_doubles_lists_for_trainers_and_discovery_spellings():
+    config = SupervisorConfig.from_dict({'threshold': 0, 'trainers': ['robot1', '/r2/']})
+    assert config.threshold == 0.0 and isinstance(config.threshold, float)
+    assert config.namespaces == ('/robot1', '/r2') and not config.discovery
+    for trainers in ([], [DISCOVER]):
+        assert SupervisorConfig.from_dict({'trainers': trainers}).validate().discovery
+    with pytest.raises(ValueError, match='unknown supervisor parameter'):
+        SupervisorConfig.from_dict({'treshold': 0.1})
+
+
+def test_shipped_yaml_is_the_config_defaults():
+    from scripts.write_yaml import render_supervisor
+    path = REPO / 'ctrlz_ros' / 'config' / 'supervisor.yaml'
+    assert path.read_text() == render_supervisor(), 'regenerate: python scripts/write_yaml.py'
+    assert load_parameters(path) == defaults()
+
+
+def test_runner_and_demo_take_their_defaults_from_the_config():
+    from experiments.params import SUPERVISOR_FLOATS
+    from experiments.variants import parse_variant
+    from scripts.demo import parse_args
+    assert set(SUPERVISOR_FLOATS) == {f.name for f in fields(SupervisorConfig)
+                                      if f.type is float}
+    assert parse_variant('ctrlz-mann_whitney').threshold == DEFAULT_THRESHOLD
+    args = parse_args([])
+    assert (args.test, args.threshold) == (SupervisorConfig().test, SupervisorConfig().threshold)
+    with pytest.raises(SystemExit):
+        parse_args(['--threshold', '2'])
+
+
+def _readme_table():
+    text = (REPO / 'README.md').read_text()
+    section = text.split('### Supervisor parameters', 1)[1].split('\n### ', 1)[0]
+    rows = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip('|').split('|')]
+        if len(cells) == 4 and cells[0].startswith('`'):
+            rows[cells[0].strip('`')] = cells
+    return rows
+
+
+def test_readme_table_matches_the_config():
+    rows = _readme_table()
+    assert list(rows) == [name for name, _, _, _ in iter_fields()]
+    for name, default, _, facts in iter_fields():
+        _, shown, when, _ = rows[name]
+        value = list(default) if isinstance(default, tuple) else default
+        text = {True: 'true', False: 'false'}.get(value) if isinstance(value, bool) else (
+            "''" if value == '' else '["*"]' if value == [DISCOVER] else str(value))
+        assert shown == f'`{text}`', name
+        assert when == ('read-only' if facts['read_only'] else 'applied'), name

@@ -1,0 +1,291 @@
+"""The supervisor as a ROS user meets it: Ctrl-C at any moment, parameters applied at run time
+or read-only, ``ros2 param dump`` round trips, ``use_sim_time``, and its decisions as data.
+
+Every test starts the real supervisor (as ``ros2 run`` would) in a domain of its own, talks to
+it through the real parameter services and topics, and stops it with a real SIGINT.
+"""
+
+import signal
+import threading
+import time
+
+from ctrlz_msgs_py import names
+from ctrlz_msgs_py.convert import decision_from_msg
+from ctrlz_msgs_py.qos import DECISION_QOS, DIAGNOSTICS_QOS
+from ctrlz_ros.decision_log import DECISIONS, read_decisions
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import pytest
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+import yaml
+
+from conftest import wait_for
+from standin import DiagnosticsListener, StandInTrainer
+from test_supervisor_ros import feed, IMPROVING, start, supervisor_argv, until_status
+
+pytestmark = pytest.mark.ros
+
+COLLAPSE = [0.0] * 20
+
+
+def assert_clean_interrupt(sup, when: str):
+    code = sup.stop(signal.SIGINT, timeout=30)
+    out = sup.output()
+    assert code == 0, f'Ctrl-C {when}: exit {code}\n{out[-3000:]}'
+    for bad in ('FATAL', 'Traceback', 'RCLError', 'KeyboardInterrupt'):
+        assert bad not in out, f'Ctrl-C {when}: {bad} in the output\n{out[-3000:]}'
+
+
+def _call(future, what, proc):
+    wait_for(future.done, 30, what, proc=proc)
+    return future.result()
+
+
+def _client(ros_context, proc, name='param_probe'):
+    client = AsyncParameterClient(ros_context.node(name), '/ctrlz_supervisor')
+    wait_for(client.services_are_ready, 60, 'the parameter services', proc=proc)
+    return client
+
+
+def _set(client, proc, **values):
+    params = [Parameter(k, value=v) for k, v in values.items()]
+    return _call(client.set_parameters(params), 'set_parameters', proc).results
+
+
+# -- Ctrl-C -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('delay', [0.2, 0.6, 1.2, 2.5])
+def test_ctrl_c_during_start_up_exits_zero(processes, domain_id, tmp_path, delay):
+    sup = processes(supervisor_argv('trainers:=["/r1"]', f'store_dir:={tmp_path / "store"}'),
+                    domain_id)
+    time.sleep(delay)
+    started = 'supervising' in sup.output()
+    assert_clean_interrupt(sup, f'{delay} s into start-up')
+    if started:
+        pytest.skip(f'the supervisor had finished starting within {delay} s on this machine')
+
+
+def test_ctrl_c_while_supervising_exits_zero_and_keeps_the_decisions(processes, ros_context,
+                                                                     tmp_path):
+    store = tmp_path / 'store'
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', f'store_dir:={store}')
+    node = ros_context.node('standin')
+    trainer = StandInTrainer(node, '/r1')
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    for i in range(3):
+        feed(trainer, diag, sup, i, IMPROVING[i])
+    assert_clean_interrupt(sup, 'while supervising')
+    # A clean exit flushes the writer: every decision is in the file.
+    assert [d.checkpoint for d in read_decisions(store / DECISIONS)] == [0, 1, 2]
+
+
+@pytest.mark.parametrize('pending', ['service absent, retrying', 'request in flight'])
+def test_ctrl_c_with_a_revert_pending_exits_zero(processes, ros_context, pending):
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', 'revert_attempts:=1000',
+                'revert_timeout_s:=60.0')
+    node = ros_context.node('standin')
+    absent = pending.startswith('service absent')
+    trainer = StandInTrainer(node, '/r1', serve=not absent, respond_after_s=8.0)
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    feed(trainer, diag, sup, 0, IMPROVING[3])
+    trainer.evaluate(1, COLLAPSE)
+    if absent:
+        until_status(diag, '/r1', lambda s: 'not available' in s.message, sup)
+    else:
+        wait_for(trainer.requested.is_set, 30, 'the revert request', proc=sup)
+    assert 'accepted the revert' not in sup.output()
+    assert_clean_interrupt(sup, f'with a revert pending ({pending})')
+
+
+# -- parameters -------------------------------------------------------------------------------
+
+def _dump(client, proc) -> dict:
+    """What `ros2 param dump` does: list every name, then GetParameters for all of them."""
+    listed = _call(client.list_parameters(), 'list_parameters', proc).result.names
+    values = _call(client.get_parameters(list(listed)), 'get_parameters', proc).values
+    return {n: parameter_value_to_python(v) for n, v in zip(listed, values)}
+
+
+@pytest.mark.parametrize('mode', ['discovery', 'explicit'])
+def test_param_dump_round_trips_through_a_params_file(processes, ros_context, tmp_path, mode):
+    from ctrlz_ros.config import iter_fields
+    given = [] if mode == 'discovery' else [
+        'trainers:=["/r1", "/r2"]', 'threshold:=0', 'history:=best_k', 'k:=3',
+        f'store_dir:={tmp_path / "store"}', 'diagnostics_period_s:=0.5', 'stale_after_s:=0']
+    sup = processes(supervisor_argv(*given), ros_context.domain_id, name='first')
+    dumped = _dump(_client(ros_context, sup), sup)
+    # Every parameter answered (in discovery mode this was {}: trainers was unset).
+    assert set(dumped) >= {name for name, _, _, _ in iter_fields()}
+    assert dumped['trainers'] == (['*'] if mode == 'discovery' else ['/r1', '/r2'])
+    if mode == 'explicit':
+        assert dumped['threshold'] == 0.0 and dumped['k'] == 3
+    path = tmp_path / 'dump.yaml'
+    path.write_text(yaml.safe_dump({'/ctrlz_supervisor': {'ros__parameters': dumped}}))
+    assert_clean_interrupt(sup, 'after the dump')
+
+    again = processes(supervisor_argv() + ['--params-file', str(path)], ros_context.domain_id,
+                      name='second')
+    assert _dump(_client(ros_context, again, 'param_probe2'), again) == dumped
+    assert_clean_interrupt(again, 'after the reload')
+
+
+def test_read_only_parameters_are_described_and_refused(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]')
+    client = _client(ros_context, sup)
+    described = _call(client.describe_parameters(['history', 'threshold', 'k', 'test']),
+                      'describe_parameters', sup).descriptors
+    by_name = {d.name: d for d in described}
+    assert by_name['history'].read_only and by_name['k'].read_only
+    assert not by_name['threshold'].read_only and not by_name['test'].read_only
+    assert (by_name['threshold'].floating_point_range[0].from_value,
+            by_name['threshold'].floating_point_range[0].to_value) == (0.0, 1.0)
+    assert by_name['k'].integer_range[0].from_value == 1
+    assert 'mann_whitney' in by_name['test'].additional_constraints
+    (result,) = _set(client, sup, history='best_k')
+    assert not result.successful and 'read-only' in result.reason
+    (result,) = _set(client, sup, test='median')
+    assert not result.successful and 'test must be one of' in result.reason
+    (result,) = _set(client, sup, threshold=0.05)
+    assert result.successful
+    assert sup.alive()
+
+
+def _rate(messages, seconds: float) -> float:
+    before = len(messages)
+    time.sleep(seconds)
+    return (len(messages) - before) / seconds
+
+
+def test_diagnostics_period_is_applied_when_set(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]')  # period 0.2 s
+    node = ros_context.node('rate_probe')
+    messages = []
+    node.create_subscription(DiagnosticArray, names.DIAGNOSTICS_TOPIC, messages.append,
+                             DIAGNOSTICS_QOS)
+    wait_for(lambda: len(messages) >= 3, 30, '/diagnostics', proc=sup)
+    fast = _rate(messages, 3.0)
+    (result,) = _set(_client(ros_context, sup), sup, diagnostics_period_s=1.5)
+    assert result.successful
+    time.sleep(1.6)  # the first period of the re-created timer
+    slow = _rate(messages, 4.5)
+    assert fast >= 2.5 and slow <= 1.2, (fast, slow)  # about 5/s, then about 0.67/s
+
+
+def test_discovery_period_is_applied_when_set(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'discovery_period_s:=600.0')
+    node = ros_context.node('standin')
+    diag = DiagnosticsListener(node)
+    trainer = StandInTrainer(node, '/found')
+    client = _client(ros_context, sup)
+    time.sleep(2.0)
+    assert diag.get('/found') is None  # the first scan is 10 minutes away
+    (result,) = _set(client, sup, discovery_period_s=0.2)
+    assert result.successful
+    wait_for(trainer.subscribed, 30, 'discovery with the new period', proc=sup)
+    assert 'discovered trainer /found' in sup.output()
+
+
+def test_revert_attempts_and_backoff_apply_from_the_next_attempt(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', 'revert_attempts:=1000',
+                'revert_backoff_s:=30.0')
+    node = ros_context.node('standin')
+    trainer = StandInTrainer(node, '/r1', refuse_first=10_000)
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    feed(trainer, diag, sup, 0, IMPROVING[3])
+    trainer.evaluate(1, COLLAPSE)
+    wait_for(lambda: len(trainer.reverts()) == 1, 30, 'the first attempt', proc=sup)
+    # The retry is 30 s away; settings changed now apply from the next failure on.
+    (a, b) = _set(_client(ros_context, sup), sup, revert_attempts=3, revert_backoff_s=0.1)
+    assert a.successful and b.successful
+    # The pending 30 s backoff was decided under the old setting; the new ones govern what
+    # follows it, so the plan is given up after the 3rd attempt.
+    until_status(diag, '/r1', lambda s: s.failed_reverts == 1, sup, timeout=60)
+    assert len(trainer.reverts()) == 3
+
+
+# -- clocks -----------------------------------------------------------------------------------
+
+def test_use_sim_time_without_clock_keeps_every_timer_and_deadline(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', 'use_sim_time:=true',
+                'revert_attempts:=20')
+    node = ros_context.node('standin')
+    stamps = []
+    node.create_subscription(DiagnosticArray, names.DIAGNOSTICS_TOPIC,
+                             lambda m: stamps.append(m.header.stamp.sec
+                                                     + 1e-9 * m.header.stamp.nanosec),
+                             DIAGNOSTICS_QOS)
+    trainer = StandInTrainer(node, '/r1', refuse_first=2)
+    diag = DiagnosticsListener(node)
+    wait_for(lambda: len(stamps) >= 5, 30, 'diagnostics on sim time without /clock', proc=sup)
+    assert set(stamps) == {0.0}  # the stamps are sim time, which has not started
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    feed(trainer, diag, sup, 0, IMPROVING[3])
+    trainer.evaluate(1, COLLAPSE)
+    # Two refusals, retried after the (steady) backoff, then accepted.
+    until_status(diag, '/r1', lambda s: s.reverts == 1, sup, timeout=30)
+    assert len(trainer.reverts()) == 3
+
+
+# -- decisions as data ------------------------------------------------------------------------
+
+def test_every_decision_is_published_and_appended_to_decisions_csv(processes, ros_context,
+                                                                   tmp_path):
+    store = tmp_path / 'store'
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', f'store_dir:={store}')
+    node = ros_context.node('standin')
+    decisions = []
+    node.create_subscription(DiagnosticStatus, names.decision_topic('/r1'),
+                             lambda m: decisions.append(decision_from_msg(m)), DECISION_QOS)
+    trainer = StandInTrainer(node, '/r1')
+    diag = DiagnosticsListener(node)
+    wait_for(lambda: trainer.subscribed() and node.count_publishers(
+        names.decision_topic('/r1')) > 0, 30, 'supervisor topics', proc=sup)
+    for i in range(3):
+        feed(trainer, diag, sup, i, IMPROVING[i])
+    trainer.evaluate(3, COLLAPSE)
+    wait_for(lambda: len(decisions) == 4, 30, 'four decisions', proc=sup)
+    assert [(d.checkpoint, d.revert, d.target) for d in decisions] == [
+        (0, False, None), (1, False, None), (2, False, None), (3, True, 2)]
+    last = decisions[-1]
+    assert last.namespace == '/r1' and last.run_id == 'standin' and last.min_rho == 0.0
+    assert (last.test, last.threshold, last.compared, last.returns) == ('mann_whitney', 0.1, 3,
+                                                                        20)
+    assert decisions[0].reason == 'no earlier checkpoint' and decisions[0].min_rho is None
+    until_status(diag, '/r1', lambda s: s.reverts == 1 and dict(s.extra)['pending_writes'] == '0',
+                 sup)
+    assert read_decisions(store / DECISIONS) == decisions
+
+
+def test_an_accepted_revert_superseded_in_flight_is_counted(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]')
+    node = ros_context.node('standin')
+    # Each response takes 2 s: the next evaluation's decision lands while it is on its way.
+    trainer = StandInTrainer(node, '/r1', respond_after_s=2.0)
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    feed(trainer, diag, sup, 0, IMPROVING[3])
+    trainer.evaluate(1, COLLAPSE)
+    wait_for(trainer.requested.is_set, 30, 'the first revert request', proc=sup)
+    trainer.evaluate(2, COLLAPSE)  # a newer verdict replaces the plan in flight
+    status = until_status(diag, '/r1', lambda s: s.reverts == 2, sup, timeout=30)
+    assert len(trainer.accepted) == 2 and status.failed_reverts == 0
+    assert 'superseded by a newer decision since' in sup.output()
+    assert sup.alive()
+
+
+def test_decision_publisher_is_there_for_discovered_trainers(processes, ros_context):
+    sup = start(processes, ros_context.domain_id, 'discovery_period_s:=0.2')
+    node = ros_context.node('standin')
+    got = threading.Event()
+    node.create_subscription(DiagnosticStatus, names.decision_topic('/d1'),
+                             lambda m: got.set(), DECISION_QOS)
+    trainer = StandInTrainer(node, '/d1')
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'discovery', proc=sup)
+    wait_for(lambda: node.count_publishers(names.decision_topic('/d1')) > 0, 30,
+             'the decision publisher', proc=sup)
+    feed(trainer, diag, sup, 0, IMPROVING[0])
+    wait_for(got.is_set, 30, 'a decision', proc=sup)
