@@ -5,7 +5,6 @@ from the real codec) and serves ``<ns>/ctrlz/revert``, recording every call.
 """
 
 import threading
-import time
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint
@@ -50,6 +49,9 @@ class StandInTrainer:
         #: set when a revert request has arrived: a response still on its way.
         self.respond_after_s = respond_after_s
         self.requested = threading.Event()
+        #: Set to answer a held response at once (before the test tears the node down).
+        self.release = threading.Event()
+        self.responses = 0
         self.service = node.create_service(SetParametersAtomically,
                                            names.revert_service(namespace),
                                            self._on_revert) if serve else None
@@ -69,7 +71,9 @@ class StandInTrainer:
             self.accepted.add((record.checkpoint_id, record.trigger_id))
         self.requested.set()
         if self.respond_after_s:
-            time.sleep(self.respond_after_s)
+            self.release.wait(self.respond_after_s)
+        with self._lock:
+            self.responses += 1
         return revert_result_to_srv(RevertResult(True, 'scheduled'), response)
 
     def reverts(self):

@@ -13,14 +13,17 @@ import time
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint
-from ctrlz_msgs_py.convert import checkpoint_to_msg, episode_return_to_msg, evaluation_to_msg
+from ctrlz_msgs_py.convert import (
+    checkpoint_to_msg, decision_from_msg, episode_return_to_msg, evaluation_to_msg,
+)
 from ctrlz_msgs_py.qos import EPISODE_RETURN_QOS
-from ctrlz_msgs_py.records import EpisodeReturn, Evaluation, SupervisorStatus
+from ctrlz_msgs_py.records import DecisionRecord, EpisodeReturn, Evaluation, SupervisorStatus
 from ctrlz_ros.cli import export as cli_export
 from ctrlz_ros.cli import CliError
 from ctrlz_ros.cli.record import dependencies, message_definition
 from ctrlz_ros.cli.status import render
 from ctrlz_ros.cli.watch import DecisionFeed
+from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
 from std_msgs.msg import Float64, Float64MultiArray
@@ -53,6 +56,23 @@ def test_status_table_lists_each_trainer():
     assert lines[0].split()[:3] == ['NAMESPACE', 'LEVEL', 'CHECKPOINTS']
     assert lines[1].split()[:3] == ['/a', 'OK', '1']
     assert lines[2].split() == ['/b', 'WARN', '3', '0', '2', '0.0125', '1', '0', 'retrying']
+
+
+def test_decision_feed_shows_topic_decisions_instead_of_derived_ones():
+    feed_ = DecisionFeed(clock=lambda: 't')
+    feed_.decision_topics.add('/r')
+    base = dict(namespace='/r', test='mann_whitney', threshold=0.1)
+    feed_.status(SupervisorStatus(**base, checkpoints=1, evaluations=1, last_checkpoint=0))
+    feed_.status(SupervisorStatus(**base, checkpoints=2, evaluations=2, last_checkpoint=1,
+                                  last_min_rho=0.0))
+    feed_.decision(DecisionRecord(namespace='/r', checkpoint=1, revert=True, target=0, argmin=0,
+                                  min_rho=0.0, compared=1, test='mann_whitney', threshold=0.1,
+                                  mean=1.0, returns=20, reason='rho 0 < 0.1 against checkpoint 0'))
+    assert feed_.events == [
+        't /r: supervised, 1 checkpoints, 0 reverts, test mann_whitney threshold 0.1',
+        't /r: decision on checkpoint 1: min rho 0 vs threshold 0.1 -> REVERT to checkpoint 0 '
+        '(rho 0 < 0.1 against checkpoint 0)',
+    ]
 
 
 def test_decision_feed_turns_status_changes_into_decisions():
@@ -170,7 +190,10 @@ def test_watch_shows_evaluations_and_the_revert_decision(processes, ros_context,
              'the revert in the watch view', proc=watch)
     out = watch.output()
     assert '/w1: evaluation of checkpoint 1: mean 1.45 over 10 episodes' in out
-    assert 'decision on checkpoint 1: min rho 0 vs threshold 0.2 -> REVERT' in out
+    # From the decision topic, with the supervisor's reason, once (not again from diagnostics).
+    assert out.count('decision on checkpoint 1: min rho 0 vs threshold 0.2 -> REVERT to '
+                     'checkpoint 0 (rho 0 < 0.2 against checkpoint 0') == 1, out
+    assert out.count('decision on checkpoint 0:') == 1, out
     assert watch.stop(signal.SIGINT) == 0 and 'Traceback' not in watch.output()
 
 
@@ -306,6 +329,12 @@ def test_record_writes_mcap_that_decodes_to_what_was_published(processes, ros_co
     assert [m.data for m in by_topic['/m1/ctrlz/episode_return']] == sent_returns
     assert [m.layout.dim[0].label for m in by_topic['/m1/ctrlz/checkpoint']] == [
         'checkpoint/0', 'checkpoint/1']
+    assert schemas['/m1/ctrlz/decision'] == 'diagnostic_msgs/msg/DiagnosticStatus'
+    decisions = [decision_from_msg(deserialize_message(data, DiagnosticStatus))
+                 for data in raw['/m1/ctrlz/decision']]
+    assert [(d.namespace, d.checkpoint, d.revert, d.threshold) for d in decisions] == [
+        ('/m1', 0, False, 0.0), ('/m1', 1, False, 0.0)]
+    assert [m.message for m in by_topic['/m1/ctrlz/decision']] == [d.reason for d in decisions]
     statuses = [s for m in by_topic['/diagnostics'] for s in m.status]
     assert statuses and statuses[-1].name == 'ctrlz supervisor: /m1'
     assert {kv.key: kv.value for kv in statuses[-1].values}['evaluations'] == '2'

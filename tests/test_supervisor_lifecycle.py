@@ -97,6 +97,9 @@ def test_ctrl_c_with_a_revert_pending_exits_zero(processes, ros_context, pending
         wait_for(trainer.requested.is_set, 30, 'the revert request', proc=sup)
     assert 'accepted the revert' not in sup.output()
     assert_clean_interrupt(sup, f'with a revert pending ({pending})')
+    if not absent:  # answer the held request now, while the stand-in's node still exists
+        trainer.release.set()
+        wait_for(lambda: trainer.responses == 1, 10, 'the held response sent')
 
 
 # -- parameters -------------------------------------------------------------------------------

@@ -14,7 +14,7 @@ import time
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.qos import (
-    CHECKPOINT_QOS, DIAGNOSTICS_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS,
+    CHECKPOINT_QOS, DECISION_QOS, DIAGNOSTICS_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS,
 )
 
 from . import CliError, FAILED
@@ -24,9 +24,9 @@ PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'in
 SEPARATOR = '=' * 80
 
 #: Per-namespace contract topics: (topic of a namespace, type, QoS, recorded only on request).
-#: A decision topic, when the contract gets one, is one more row here.
 NAMESPACE_TOPICS = (
     (names.evaluation_topic, names.EVALUATION_TYPE, EVALUATION_QOS, False),
+    (names.decision_topic, names.DECISION_TYPE, DECISION_QOS, False),
     (names.episode_return_topic, names.EPISODE_RETURN_TYPE, EPISODE_RETURN_QOS, False),
     (names.checkpoint_topic, names.CHECKPOINT_TYPE, CHECKPOINT_QOS, True),
 )

@@ -1,9 +1,10 @@
 """``ctrlz watch``: a live view of the supervised trainers, with decisions as they happen.
 
-Events come from sources, each a subscription that feeds :class:`DecisionFeed`: for now the
-supervisor's ``/diagnostics`` (whose counters change when it decides) and every trainer's
-evaluations. A supervisor decision topic, when the contract gets one, is one more source:
-add a function to :data:`SOURCES` that subscribes to it and calls ``feed.decision(...)``.
+Events come from sources, each a subscription that feeds :class:`DecisionFeed`: the
+supervisor's decisions on ``<ns>/ctrlz/decision`` (one line per decision, with its reason), its
+``/diagnostics`` (reverts accepted, failures, level changes) and every trainer's evaluations.
+A namespace whose decision topic is watched gets its decision lines from there only; without it
+(a bare :class:`DecisionFeed`) they are derived from the diagnostics counters.
 """
 
 import datetime
@@ -12,8 +13,8 @@ import threading
 import time
 
 from ctrlz_msgs_py import names
-from ctrlz_msgs_py.convert import evaluation_from_msg
-from ctrlz_msgs_py.qos import EVALUATION_QOS
+from ctrlz_msgs_py.convert import decision_from_msg, evaluation_from_msg
+from ctrlz_msgs_py.qos import DECISION_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import ContractError
 
 from .status import LEVELS, render, StatusListener
@@ -25,6 +26,8 @@ class DecisionFeed:
     def __init__(self, clock=None, keep: int = 200):
         self._clock = clock or (lambda: datetime.datetime.now().strftime('%H:%M:%S'))
         self._last = {}
+        #: Namespaces whose decisions come from their decision topic.
+        self.decision_topics = set()
         self._lock = threading.Lock()
         self.events = []
         self._keep = keep
@@ -45,7 +48,8 @@ class DecisionFeed:
                            f'{status.reverts} reverts, test {status.test} threshold '
                            f'{status.threshold:g}')
                 return
-            if status.evaluations > before.evaluations and status.last_checkpoint is not None:
+            if (status.evaluations > before.evaluations and status.last_checkpoint is not None
+                    and status.namespace not in self.decision_topics):
                 rho = '-' if status.last_min_rho is None else f'{status.last_min_rho:.3g}'
                 verdict = ('REVERT' if status.reverts > before.reverts
                            or status.last_revert_target != before.last_revert_target
@@ -71,10 +75,14 @@ class DecisionFeed:
             self._emit(f'{namespace or "/"}: {kind} of checkpoint {evaluation.checkpoint_id}: '
                        f'mean {mean:.2f} over {len(evaluation.returns)} episodes')
 
-    def decision(self, namespace: str, text: str) -> None:
-        """A decision read from a dedicated decision topic (for a future source)."""
+    def decision(self, record) -> None:
+        """A decision (:class:`~ctrlz_msgs_py.records.DecisionRecord`) from its topic."""
+        rho = '-' if record.min_rho is None else f'{record.min_rho:.3g}'
+        verdict = f'REVERT to checkpoint {record.target}' if record.revert else 'keep'
         with self._lock:
-            self._emit(f'{namespace or "/"}: {text}')
+            self._emit(f'{record.namespace or "/"}: decision on checkpoint {record.checkpoint}: '
+                       f'min rho {rho} vs threshold {record.threshold:g} -> {verdict} '
+                       f'({record.reason})')
 
     def drain(self, since: int):
         with self._lock:
@@ -105,9 +113,28 @@ def _evaluations_source(session, feed, state):
                                          EVALUATION_QOS)
 
 
+def _decisions_source(session, feed, state):
+    from diagnostic_msgs.msg import DiagnosticStatus
+    subscribed = state.setdefault('decisions', set())
+    for ns in state['namespaces'] or session.namespaces():
+        if ns in subscribed:
+            continue
+        subscribed.add(ns)
+        feed.decision_topics.add(ns)
+
+        def on_msg(msg):
+            try:
+                feed.decision(decision_from_msg(msg))
+            except ContractError:
+                pass
+
+        session.node.create_subscription(DiagnosticStatus, names.decision_topic(ns), on_msg,
+                                         DECISION_QOS)
+
+
 #: Sources set up once; REFRESHED ones are called again as trainers appear on the graph.
 SOURCES = (_diagnostics_source,)
-REFRESHED = (_evaluations_source,)
+REFRESHED = (_decisions_source, _evaluations_source)
 
 
 def run(args) -> int:
