@@ -150,7 +150,8 @@ def test_record_says_when_nothing_arrives_and_still_writes_a_valid_file(domain_i
         summary = make_reader(f).get_summary()
     assert summary.statistics.message_count == 0
     assert {c.topic for c in summary.channels.values()} == {
-        '/diagnostics', '/none/ctrlz/evaluation', '/none/ctrlz/episode_return'}
+        '/diagnostics', '/none/ctrlz/evaluation', '/none/ctrlz/episode_return',
+        '/none/ctrlz/decision'}
     bad = ctrlz(domain_id, 'record', tmp_path / 'x.bag')
     assert bad.returncode == 1 and 'must end in .mcap' in bad.stderr
 
