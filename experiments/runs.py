@@ -72,8 +72,9 @@ def run_stats(run_dir: Path) -> Dict:
     s = summarize(ep)
     decisions = read_decisions(run_dir / 'supervisor' / DECISIONS)
     try:
-        eval_episodes = json.loads((run_dir / 'config.json').read_text())['eval_episodes']
-    except (OSError, ValueError, KeyError, TypeError):
+        config = json.loads((run_dir / 'config.json').read_text())
+        eval_episodes = config.get('config', config)['eval_episodes']  # the config in force
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         eval_episodes = 1
     return {
         'episodes': s.episodes, 'train_episodes': s.train_episodes,

@@ -16,14 +16,20 @@ import subprocess
 import sys
 import time
 
+from ctrlz_msgs_py.records import DecisionRecord
+from ctrlz_ros.decision_log import DecisionLog, DECISIONS, read_decisions
+from ctrlz_ros.journal import Writer
 import numpy as np
 import pytest
 
-from experiments.episodes import EpisodeTail, read_episodes, running_mean, summarize
+from experiments.episodes import (
+    EpisodeTail, evaluations_published, read_episodes, running_mean, summarize,
+)
 from experiments.grid import GridError, load_grid
 from experiments.launch import node_argv, NodeProcess
-from experiments.logs import live_event, supervisor_decisions
+from experiments.live import decision_line
 from experiments.params import format_value
+from experiments.runs import run_stats
 from experiments.stats import (
     bootstrap_mean, bootstrap_poi, probability_of_improvement, rng_for,
 )
@@ -121,7 +127,11 @@ def test_grid_runs_complete_with_their_files(grid_run):
         if ctrlz:
             assert done['supervisor_exit'] == 0
             assert 1 <= done['evaluations_judged'] <= done['evaluations_published']
-            assert 'evaluated' in (run_dir / 'supervisor.log').read_text()
+            # The judgments come from the store's decisions.csv, not the log.
+            decisions = read_decisions(run_dir / 'supervisor' / DECISIONS)
+            assert len(decisions) == done['evaluations_judged']
+            assert done['revert_requests'] == sum(d.revert for d in decisions)
+            assert len({d.namespace for d in decisions}) == 1
             # the store keeps the evaluations; the checkpoint blobs are pruned once done
             # The history journal of the trainer's run (one JSON line per change).
             assert list((run_dir / 'supervisor').glob('*/runs/*/journal.jsonl'))
@@ -380,17 +390,52 @@ def test_episodes_as_they_grow_and_their_summary(tmp_path):
     assert s.evaluations == 3 and s.best == (2, 3.0, 55)  # ties go to the newest checkpoint
 
 
-def test_the_one_log_parser():
-    log = ('[INFO] [1.0] [ctrlz_supervisor]: /demo: checkpoint 3 evaluated (min rho 0.02 vs 1): '
-           'rho below threshold -> revert to checkpoint 1\n'
-           '[INFO] [2.0] [ctrlz_supervisor]: /demo: checkpoint 4 evaluated (min rho 0.5 vs 1): '
-           'improving\n[INFO] [3.0] [ctrlz_supervisor]: discovered trainer /demo')
-    decisions = supervisor_decisions(log)
-    assert [(d['checkpoint'], d['revert_to']) for d in decisions] == [(3, 1), (4, None)]
-    lines = log.splitlines()
-    assert live_event('supervisor', lines[0]).endswith('-> REVERT to checkpoint 1')
-    assert live_event('supervisor', lines[2]) is None
-    assert live_event('trainer', '[ERROR] [4.0] [ctrlz_trainer]: boom') == '  trainer: boom'
+def _decision(checkpoint, revert):
+    return DecisionRecord(namespace='/demo', checkpoint=checkpoint, revert=revert,
+                          target=1 if revert else None, argmin=1, min_rho=0.02 if revert else 0.5,
+                          compared=checkpoint, test='mann_whitney', threshold=0.1, mean=2.0,
+                          returns=2, reason='rho 0.02 < 0.1' if revert else 'min rho 0.5 >= 0.1')
+
+
+def test_run_stats_come_from_the_files_not_the_logs(tmp_path):
+    # No log at all: episodes.csv, config.json and the store's decisions.csv say everything.
+    (tmp_path / 'episodes.csv').write_text(
+        'env_step,episode,phase,return,length,checkpoint,reverted\n'
+        '10,0,train,1.0,10,-1,0\n20,1,eval,2.0,10,0,0\n30,2,eval,2.0,10,0,0\n'
+        '40,3,train,1.0,10,0,0\n50,4,eval,1.0,10,1,0\n60,5,eval,1.0,10,1,0\n'
+        '70,6,train,5.0,10,0,1\n80,7,eval,4.0,10,2,0\n')  # the last phase was cut: 1 of 2
+    (tmp_path / 'config.json').write_text(json.dumps({'config': {'eval_episodes': 2}}))
+    writer = Writer(threaded=False)
+    log = DecisionLog(tmp_path / 'supervisor', writer)
+    log.append(_decision(0, False))
+    log.append(_decision(1, True))
+    stats = run_stats(tmp_path)
+    assert (stats['evaluations_published'], stats['evaluations_judged'],
+            stats['revert_requests'], stats['reverts']) == (2, 2, 1, 1)
+    assert stats['mean_lifetime_return'] == pytest.approx(7.0 / 3)
+    assert not list(tmp_path.glob('*.log'))
+
+
+def test_committed_runs_give_the_same_evaluation_counts_from_their_episodes():
+    # docs/results holds runs made when the runner still read the logs; the count from the
+    # trainer's episodes.csv must agree with the log's on every one of them.
+    checked = 0
+    for done_path in sorted(REPO.glob('docs/results/*/runs/**/done.json')):
+        done = json.loads(done_path.read_text())
+        config = json.loads((done_path.parent / 'config.json').read_text())
+        config = config.get('config', config)
+        got = evaluations_published(read_episodes(done_path.parent / 'episodes.csv'),
+                                    config['eval_episodes'])
+        assert got == done['evaluations_published'], done_path
+        checked += 1
+    assert checked >= 20
+
+
+def test_live_view_lines_for_decisions():
+    assert decision_line(_decision(3, True)) == (
+        '  supervisor: checkpoint 3 (mean 2.00, 2 returns): rho 0.02 < 0.1 -> REVERT to '
+        'checkpoint 1')
+    assert decision_line(_decision(4, False)).endswith('min rho 0.5 >= 0.1')
 
 
 def test_readme_examples_are_the_shipped_files():
