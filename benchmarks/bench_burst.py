@@ -10,14 +10,16 @@
 
 Prints figures; it is not a test. Run (domain 10..139, never the experiment grid's)::
 
-    source setup.bash
-    ROS_DOMAIN_ID=77 python benchmarks/bench_burst.py --domain 77
+    ROS_DOMAIN_ID=77 bash scripts/with_env.sh .venv/bin/python -m benchmarks.bench_burst \
+        --domain 77
+
+The trainer's steps/s come from its episodes.csv (:class:`experiments.episodes.StepMeter`),
+never from its log text.
 """
 
 import argparse
 import os
 from pathlib import Path
-import re
 import signal
 import subprocess
 import sys
@@ -35,6 +37,7 @@ from ctrlz_msgs_py.convert import (  # noqa: E402
 from ctrlz_msgs_py.qos import DIAGNOSTICS_QOS, EVALUATION_QOS, REVERT_SERVICE_QOS  # noqa: E402
 from ctrlz_msgs_py.records import ContractError, Evaluation, RevertRequest  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from experiments.episodes import StepMeter  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rcl_interfaces.srv import SetParametersAtomically  # noqa: E402
@@ -151,10 +154,22 @@ def supervisor_phase(spin, domain, ns, count, rate, work, history=()):
 def flood_phase(spin, domain, work, requests, clients):
     ns = '/flood'
     log = Path(work) / 'trainer.log'
+    out = Path(work) / 'flood-trainer'
     trainer = start([exe('agent_node', 'trainer'), '--ros-args', '-r', f'__ns:={ns}',
                      '-p', 'env:=InvertedPendulum-v5', '-p', 'algo:=reinforce',
                      '-p', 'total_steps:=100000000', '-p', 'train_episodes:=5',
-                     '-p', 'eval_episodes:=2', '-p', 'progress_period_s:=1.0'], domain, log)
+                     '-p', 'eval_episodes:=2', '-p', 'progress_period_s:=1.0',
+                     '-p', f'output_dir:={out}'], domain, log)
+    # The trainer's steps/s from its episodes.csv (no log text), polled in a thread.
+    meter = StepMeter(out / 'episodes.csv')
+    polling = threading.Event()
+
+    def poll():
+        while not polling.is_set():
+            meter.poll()
+            time.sleep(0.05)
+    poller = threading.Thread(target=poll, daemon=True)
+    poller.start()
     try:
         # Deep response queues, so the bench counts every answer the trainer sends.
         calls = [spin.node.create_client(SetParametersAtomically, names.revert_service(ns),
@@ -162,17 +177,16 @@ def flood_phase(spin, domain, work, requests, clients):
                  for _ in range(clients)]
         assert wait(lambda: all(c.service_is_ready() for c in calls), 60), 'no revert service'
 
-        def rates():
-            return [float(x) for x in re.findall(r'\| (\d+) steps/s', log.read_text())]
-        assert wait(lambda: len(rates()) >= 4, 60), 'no progress lines'
-        before = rates()[-3:]
+        assert wait(lambda: len(meter.samples) >= 2 and meter.samples[-1][0]
+                    - meter.samples[0][0] >= 4.0, 60), 'no episodes'
+        before = meter.rate(start=time.monotonic() - 3.0)
         answered = [0]
         lock = threading.Lock()
 
         def done(_):
             with lock:
                 answered[0] += 1
-        mark = len(rates())
+        mark = time.monotonic()
         begin = time.perf_counter()
         futures = []
         for i in range(requests):
@@ -185,12 +199,14 @@ def flood_phase(spin, domain, work, requests, clients):
         ok = wait(lambda: answered[0] >= requests and valid.done(), 60)
         flood_s = time.perf_counter() - begin
         time.sleep(2.5)
-        during = rates()[mark:]
+        during = meter.rate(start=mark)
         result = valid.result().result if valid.done() else None
         return dict(requests=requests, answered=answered[0], all_answered=ok,
                     flood_s=flood_s, steps_before=before, steps_during=during,
                     valid_answer=None if result is None else (result.successful, result.reason))
     finally:
+        polling.set()
+        poller.join(5)
         stop(trainer)
 
 
@@ -233,8 +249,8 @@ def main():
             flood = flood_phase(spin, args.domain, work, args.requests, args.clients)
             print(f'revert flood: {flood["answered"]}/{flood["requests"]} concurrent requests '
                   f'answered in {flood["flood_s"]:.2f} s; valid request answered: '
-                  f'{flood["valid_answer"]}; trainer steps/s before {flood["steps_before"]}, '
-                  f'during/after {flood["steps_during"]}')
+                  f'{flood["valid_answer"]}; trainer steps/s before {flood["steps_before"]:.0f}, '
+                  f'during/after {flood["steps_during"]:.0f} (from its episodes.csv)')
     finally:
         spin.close()
     print(f'logs in {work}')

@@ -3,9 +3,10 @@
 
 Both arms run the same trainer node process (Ctrl-Z protocol on: it evaluates and publishes
 checkpoints either way), one with a real supervisor process subscribed (storing every checkpoint
-to disk and testing every evaluation), one with nobody listening. The figure is the trainer's own
-training time (its closing log line: steps over the wall time of the training loop), so start-up
-is excluded. Arms alternate, A B A B ..., and the ratio of medians is printed.
+to disk and testing every evaluation), one with nobody listening. The figure is the trainer's
+steps/s from its episodes.csv, from the first episode row to the last (polled every 50 ms; no
+log text is parsed), so start-up is excluded. Arms alternate, A B A B ..., and the ratio of
+medians is printed.
 
 Run from the repository root: ``bash scripts/with_env.sh .venv/bin/python -m
 benchmarks.bench_overhead`` (after ``make install``); the nodes start with the tooling's
@@ -15,19 +16,20 @@ launcher (:mod:`experiments.launch`). The target is a ratio of at least 0.99.
 import argparse
 import os
 from pathlib import Path
-import re
 import statistics
 import tempfile
+import time
 
+from experiments.episodes import StepMeter
 from experiments.launch import node_argv, NodeProcess
-
-DONE = re.compile(r'(\d+) steps in ([\d.]+) s \(([\d.]+) steps/s\)')
 
 
 def one_run(args, domain, supervised, workdir):
     params = [f'env:={args.env}', f'algo:={args.algo}', f'total_steps:={args.steps}',
               f'train_episodes:={args.train_episodes}', f'eval_episodes:={args.eval_episodes}',
               'seed:=0', 'progress_period_s:=30.0']
+    out = Path(workdir) / f'run-{domain}-{supervised}-{time.monotonic_ns()}'
+    params.append(f'output_dir:={out}')
     sup = None
     if supervised:
         sup = NodeProcess(node_argv('ctrlz_ros', 'supervisor', '-p', 'trainers:=["/bench"]',
@@ -38,12 +40,16 @@ def one_run(args, domain, supervised, workdir):
         argv = node_argv('agent_node', 'trainer', '-r', '__ns:=/bench',
                          *[arg for p in params for arg in ('-p', p)])
         trainer = NodeProcess(argv, domain, Path(workdir) / 'trainer.log')
-        trainer.proc.wait(3600)
-        output = trainer.output()
-        match = DONE.search(output)
-        if trainer.poll() != 0 or not match:
-            raise SystemExit(f'trainer failed ({trainer.poll()}):\n{output[-3000:]}')
-        return float(match.group(3))
+        meter = StepMeter(out / 'episodes.csv')
+        deadline = time.monotonic() + 3600
+        while trainer.poll() is None and time.monotonic() < deadline:
+            meter.poll()
+            time.sleep(0.05)
+        meter.poll()
+        rate = meter.rate()
+        if trainer.poll() != 0 or rate != rate:  # NaN: fewer than two episodes seen
+            raise SystemExit(f'trainer failed ({trainer.poll()}):\n{trainer.output()[-3000:]}')
+        return rate
     finally:
         if trainer is not None:
             trainer.stop()

@@ -5,6 +5,7 @@ import csv
 from dataclasses import dataclass, field
 import math
 from pathlib import Path
+import time
 from typing import Dict, List, NamedTuple, Optional, Tuple
 
 import numpy as np
@@ -93,6 +94,33 @@ class EpisodeTail:
     def rows(self) -> List[EpisodeRow]:
         rows = (parse_row(r) for r in csv.reader(self._tail.lines()))
         return [r for r in rows if r is not None]
+
+
+class StepMeter:
+    """
+    A trainer's steps/s from its growing episodes.csv (no log text): each :meth:`poll` stamps
+    the env step of the rows that appeared since the last one with the time it saw them.
+    Poll often (every 0.05-0.1 s): a rate is only as exact as the polling.
+    """
+
+    def __init__(self, path: Path, clock=None):
+        self._tail = EpisodeTail(path)
+        self._clock = clock or time.monotonic
+        #: ``(time seen, env step)``, one per poll that found new rows.
+        self.samples: List[Tuple[float, int]] = []
+
+    def poll(self) -> None:
+        rows = self._tail.rows()
+        if rows:
+            self.samples.append((self._clock(), max(r.env_step for r in rows)))
+
+    def rate(self, start: float = float('-inf'), end: float = float('inf')) -> float:
+        """:return: Steps/s between the first and the last sample in ``[start, end]``
+        (NaN with fewer than two)."""
+        inside = [(t, s) for t, s in self.samples if start <= t <= end]
+        if len(inside) < 2 or inside[-1][0] <= inside[0][0]:
+            return math.nan
+        return (inside[-1][1] - inside[0][1]) / (inside[-1][0] - inside[0][0])
 
 
 def evaluation_points(ep: Episodes) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
