@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from experiments.episodes import (
-    EpisodeTail, evaluations_published, read_episodes, running_mean, summarize,
+    EpisodeTail, evaluations_published, read_episodes, running_mean, StepMeter, summarize,
 )
 from experiments.grid import GridError, load_grid
 from experiments.launch import node_argv, NodeProcess
@@ -462,3 +462,21 @@ def test_snapshot_keeps_finished_runs_and_restores_them(tmp_path):
     assert snapshot.restore(tmp_path / 'snap', fresh) == 1
     assert (fresh / 'e' / 'a' / 'v' / 'seed0' / 'done.json').is_file()
     assert snapshot.restore(tmp_path / 'snap', fresh) == 0  # already there
+
+
+def test_step_meter_measures_steps_per_second_from_episodes_csv(tmp_path):
+    path = tmp_path / 'episodes.csv'
+    now = [0.0]
+    meter = StepMeter(path, clock=lambda: now[0])
+    meter.poll()  # no file yet
+    path.write_text('env_step,episode,phase,return,length,checkpoint,reverted\n'
+                    '100,0,train,1.0,100,-1,0\n')
+    meter.poll()
+    assert meter.rate() != meter.rate()  # NaN: one sample
+    for t, step in ((1.0, 400), (2.0, 700), (3.0, 1300)):
+        now[0] = t
+        with open(path, 'a') as f:
+            f.write(f'{step},1,train,1.0,300,-1,0\n')
+        meter.poll()
+    assert meter.rate() == pytest.approx(400.0)
+    assert meter.rate(start=2.0) == pytest.approx(600.0)
