@@ -29,7 +29,8 @@ BUILTIN = {'use_sim_time', 'start_type_description_service'}  # rclpy declares t
 
 
 def supervisor_defaults():
-    return {'trainers': [], **load_parameters(SUPERVISOR_YAML)}  # as supervisor.launch.py
+    from ctrlz_ros.config import defaults
+    return defaults()  # as both launch files (the shipped YAML holds the same: a test checks)
 
 
 def launch_ros_accepts(params: dict) -> None:
