@@ -101,7 +101,7 @@ def test_trainer_yaml_lists_every_trainer_parameter_with_its_default():
     from agent_node.config import iter_fields
     expected = {n: list(d) if isinstance(d, tuple) else d for n, d, _ in iter_fields()}
     assert load_parameters(TRAINER_YAML) == expected, \
-        'regenerate it: python scripts/write_trainer_yaml.py'
+        'regenerate it: python scripts/write_yaml.py'
 
 
 def test_yaml_files_ship_in_share_config():
