@@ -297,8 +297,11 @@ def test_record_writes_mcap_that_decodes_to_what_was_published(processes, ros_co
     path = tmp_path / 'run.mcap'
     rec = processes([CTRLZ, 'record', path, '/m1', '--checkpoints'], domain, name='record')
     wait_for(lambda: trainer.checkpoint_pub.get_subscription_count() >= 2
-             and returns_pub.get_subscription_count() >= 1, 30, 'the recorder subscribed',
-             proc=rec)
+             and returns_pub.get_subscription_count() >= 1
+             and node.count_subscribers(names.decision_topic('/m1')) >= 1, 30,
+             'the recorder subscribed', proc=rec)
+    # Decisions are volatile: give the supervisor's publisher a moment to match the recorder.
+    time.sleep(1.0)
     sent_returns = [1.5, -2.25, 3.0]
     for value in sent_returns:
         returns_pub.publish(episode_return_to_msg(EpisodeReturn(value)))

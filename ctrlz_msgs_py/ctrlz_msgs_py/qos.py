@@ -32,10 +32,11 @@ DIAGNOSTICS_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 #: Decisions are events: reliable, so a recorder or a watcher misses none while it runs, and
-#: volatile (the durable record of them is the store's decisions.csv).
+#: transient-local for the last 100, so one that joins (or matches) a moment late still gets
+#: the recent ones. The durable record of all of them is the store's decisions.csv.
 DECISION_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=100,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 #: The revert service (trainer side): a deep request queue, so that a flood of requests
 #: cannot push the supervisor's request out before the trainer takes it.
