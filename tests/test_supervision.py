@@ -196,5 +196,5 @@ def test_a_sent_revert_stays_until_answered_so_the_counts_agree():
     s.on_evaluation(ev(8, -4000))
     old = s.plan
     s.plan = None
-    s.revert_succeeded(old)
+    s.revert_accepted(old)
     assert s.reverts == 2

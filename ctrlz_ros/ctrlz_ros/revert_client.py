@@ -28,15 +28,17 @@ class RevertClient:
     :param timeout_s: ``timeout_s()`` returns the seconds an attempt may take (a parameter).
     :param key: The HMAC key requests are signed with, or None.
     :param durable_wait_s: How long the callback waits for a plan's journal line.
+    :param clock: The timers' clock (steady time, whatever ``use_sim_time`` says).
     """
 
     def __init__(self, node, current: Callable, timeout_s: Callable[[], float], key=None,
-                 durable_wait_s: float = 0.25):
+                 durable_wait_s: float = 0.25, clock=None):
         self._node = node
         self._current = current
         self._timeout_s = timeout_s
         self._key = key
         self._durable_wait_s = durable_wait_s
+        self._clock = clock
         self._clients: Dict[str, object] = {}
         self._in_flight: Dict[str, object] = {}
         #: The one pending timer (backoff, durability or timeout) of each namespace.
@@ -101,7 +103,7 @@ class RevertClient:
                 # counts (its own count has it); nothing else is done with it.
                 if not future.cancelled() and future.exception() is None \
                         and revert_result_from_srv(future.result()).successful:
-                    supervision.revert_succeeded(plan)
+                    supervision.revert_accepted(plan)
                 return
             if plan.in_flight_since is None:
                 return  # timed out already
@@ -157,7 +159,7 @@ class RevertClient:
                 self._node.get_logger().error(
                     f'{ns or "/"}: revert timer: {type(exc).__name__}: {clip(exc)}')
 
-        timer = self._node.create_timer(max(delay, 1e-4), fire)
+        timer = self._node.create_timer(max(delay, 1e-4), fire, clock=self._clock)
         self._timers[ns] = timer
 
     def _disarm(self, ns: str) -> None:

@@ -95,20 +95,21 @@ class Reverting:
         plan.not_before = now + self.backoff_s * 2 ** (plan.attempts - 1)
         return True
 
-    def revert_succeeded(self, plan: Optional[RevertPlan] = None):
-        """
-        Record that the trainer accepted a revert (clears a given-up ERROR).
+    def revert_succeeded(self):
+        """Record that the trainer accepted the planned revert (clears a given-up ERROR)."""
+        self.revert_accepted(self.plan)
 
-        :param plan: The plan accepted: the current one (None), or one a newer decision
-            replaced while it was in flight, which the trainer applied all the same, so it
-            counts (the trainer's own count has it).
+    def revert_accepted(self, plan: RevertPlan):
         """
-        accepted = self.plan if plan is None else plan
+        Record that the trainer accepted ``plan``: the current plan (which is then done), or
+        one a newer evaluation replaced while its call was in flight. The trainer applies
+        every revert it accepts, so each one counts, superseded or not.
+        """
         self.reverts += 1
-        self.last_revert_target = accepted.target_id
-        if accepted is self.plan:
+        self.last_revert_target = plan.target_id
+        if self.plan is plan:
             self.plan = None
-        self.gave_up = False
+            self.gave_up = False
         self._save_state()
 
     # -- diagnostics ------------------------------------------------------------------------
