@@ -160,6 +160,10 @@ class TrainerConfig:
         1, 'CPU threads of torch in the trainer process; 1 by default: 400-300 networks at batch '
         '100 gain little from more, and parallel runs must not oversubscribe the cores. '
         '0 = torch default.')
+    fused_update: bool = _option(
+        True, 'td3/ddpg on a CPU: update without autograd, on one flat parameter buffer per '
+        'network (agent_node/fused.py; the same arithmetic, tested against autograd and the '
+        'recorded reference). False = the autograd update. Ignored on a CUDA device.')
 
     # --- defaults, checks, serialization -------------------------------------------------
 

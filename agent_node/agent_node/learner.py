@@ -143,7 +143,8 @@ def make_learner(config: TrainerConfig, obs_space: gym.Space, act_space: gym.Spa
 
     common = dict(discount=config.discount, tau=config.tau, lr=config.lr,
                   optimizer=config.optimizer, batch_size=config.batch_size, hidden=config.hidden,
-                  expl_noise=config.expl_noise, noise_scale=config.noise_scale)
+                  expl_noise=config.expl_noise, noise_scale=config.noise_scale,
+                  fused_update=config.fused_update)
     if config.algo == 'td3':
         td3_config = TD3Config.td3(target_noise=config.policy_noise, noise_clip=config.noise_clip,
                                    policy_delay=config.policy_freq, **common)

@@ -67,6 +67,10 @@ class TD3Config:
     cuda_graphs: bool = True
     """On a CUDA device, replay each update as a captured CUDA graph (see
     :mod:`agent_node.cuda_graphs`); False: eager kernels. Ignored on a CPU."""
+    fused_update: bool = True
+    """On a CPU, update without autograd on flat parameter buffers (see
+    :mod:`agent_node.fused`; the same arithmetic); False: the autograd update. Ignored on a
+    CUDA device."""
 
     @classmethod
     def td3(cls, **hyperparameters) -> 'TD3Config':
@@ -121,6 +125,11 @@ class TD3:
         self._noise_std = config.target_noise * self.noise_unit
         self._noise_limit = config.noise_clip * self.noise_unit
         self._actor_params = list(self.actor.parameters())
+        # Before anything takes views of the parameters: the fused path moves them.
+        self._fused = None
+        if config.fused_update and self.device.type == 'cpu':
+            from .fused import FusedUpdate
+            self._fused = FusedUpdate(self)
         #: Gradient steps so far; its phase decides the delayed actor updates.
         self.n_updates = 0
         # One observation: numpy on views of the actor's weights, a fraction of torch's dispatch.
@@ -183,6 +192,8 @@ class TD3:
         """
         if self._graphed is not None:
             return self._graphed.update(buffer)
+        if self._fused is not None:
+            return self._fused.update(buffer)
         batch = buffer.sample(self.config.batch_size)
         self.n_updates += 1
         y = self.target_q(batch.next_obs, batch.rewards, batch.not_done)
@@ -241,3 +252,5 @@ class TD3:
         self.n_updates = counters['td3/n_updates']
         if self._graphed is not None:  # the optimizers' state tensors are new ones
             self._graphed.reset()
+        if self._fused is not None:
+            self._fused.reset()

@@ -39,3 +39,4 @@
     auth_key_file: ''
     progress_period_s: 5.0
     torch_threads: 1
+    fused_update: true
