@@ -5,7 +5,9 @@ Paper configuration (Hopper-v5 sizes: 11 observations, 3 actions; 400-300, batch
 RMSProp, one torch thread), a replay buffer of 20,000 random transitions. Each phase is timed
 in thread CPU time (other load on a shared machine shows less than in wall time) around the same
 calls :meth:`agent_node.td3.TD3.update` makes; the actor and soft update run every
-``policy_delay``-th update and are reported per update (i.e. averaged over all).
+``policy_delay``-th update and are reported per update (i.e. averaged over all). Both update
+paths run, alternating: ``fused`` (the CPU default, :mod:`agent_node.fused`) and ``autograd``
+(``fused_update=False``).
 
     python benchmarks/bench_update.py --updates 1000
 """
@@ -25,9 +27,12 @@ from agent_node.buffer import ReplayBuffer  # noqa: E402
 from agent_node.td3 import TD3, TD3Config  # noqa: E402
 
 
-def split(algo: str, updates: int, warmup: int = 50):
+def split(algo: str, path: str, updates: int, warmup: int = 50):
     make = TD3Config.td3 if algo == 'td3' else TD3Config.ddpg
-    agent = TD3(11, 3, -np.ones(3, np.float32), np.ones(3, np.float32), make(), seed=0)
+    agent = TD3(11, 3, -np.ones(3, np.float32), np.ones(3, np.float32),
+                make(fused_update=path == 'fused'), seed=0)
+    # The same four phases, on the fused path's own methods or the autograd ones.
+    steps = agent._fused if path == 'fused' else agent
     rng = np.random.default_rng(0)
     buffer = ReplayBuffer(11, 3, 1_000_000, np.random.default_rng(1))
     for i in range(20_000):
@@ -42,17 +47,17 @@ def split(algo: str, updates: int, warmup: int = 50):
         batch = buffer.sample(agent.config.batch_size)
         t1 = clock()
         agent.n_updates += 1
-        y = agent.target_q(batch.next_obs, batch.rewards, batch.not_done)
+        y = steps.target_q(batch.next_obs, batch.rewards, batch.not_done)
         t2 = clock()
-        agent.critic_step(batch.obs, batch.actions, y)
+        steps.critic_step(batch.obs, batch.actions, y)
         t3 = clock()
         times['sample'] += t1 - t0
         times['targets'] += t2 - t1
         times['critic'] += t3 - t2
         if agent.n_updates % agent.config.policy_delay == 0:
-            agent.actor_step(batch.obs)
+            steps.actor_step(batch.obs)
             t4 = clock()
-            agent.update_targets()
+            steps.update_targets()
             times['actor'] += t4 - t3
             times['soft'] += clock() - t4
     return {k: 1e3 * v / updates for k, v in times.items()}
@@ -63,6 +68,8 @@ def main(argv=None):
     parser.add_argument('--updates', type=int, default=1000)
     parser.add_argument('--repeats', type=int, default=3, help='the best total counts')
     parser.add_argument('--flush-denormal', action='store_true')
+    parser.add_argument('--paths', nargs='+', default=['fused', 'autograd'],
+                        choices=['fused', 'autograd'])
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     if args.flush_denormal:
@@ -70,10 +77,14 @@ def main(argv=None):
     print(f'torch {torch.__version__}, 1 thread; ms per update (best of {args.repeats} '
           f'runs of {args.updates} updates)')
     for algo in ('td3', 'ddpg'):
-        best = min((split(algo, args.updates) for _ in range(args.repeats)),
-                   key=lambda t: sum(t.values()))
-        print(f'{algo:<5}' + ''.join(f'{k} {v:6.3f}  ' for k, v in best.items())
-              + f'total {sum(best.values()):6.3f}')
+        runs = {path: [] for path in args.paths}
+        for _ in range(args.repeats):  # alternating, so that both paths see the same load
+            for path in args.paths:
+                runs[path].append(split(algo, path, args.updates))
+        for path, splits in runs.items():
+            best = min(splits, key=lambda t: sum(t.values()))
+            print(f'{algo:<5}{path:<9}' + ''.join(f'{k} {v:6.3f}  ' for k, v in best.items())
+                  + f'total {sum(best.values()):6.3f}')
     return 0
 
 

@@ -210,7 +210,8 @@ def test_static_tensor_update_of_the_cuda_graph_path_is_the_eager_update():
                     rng.normal(size=3), terminated=(i % 4 == 0))
         return buf
 
-    cfg = TD3Config.td3(hidden=(5, 4), batch_size=8)
+    # The graphs capture the autograd update (the CPU's fused path is another summation order).
+    cfg = TD3Config.td3(hidden=(5, 4), batch_size=8, fused_update=False)
     eager, graphed = make(cfg), make(cfg)
     buf_eager, buf_graphed = device_buffer(), device_buffer()
     static = GraphedUpdate(graphed, use_graphs=False)
