@@ -40,7 +40,7 @@ def same(a, b):
 
 def test_td3_target_is_clipped_double_q_with_clipped_smoothing_noise():
     # A large noise std makes the clip active, a large bound makes the action clip active.
-    cfg = TD3Config.td3(hidden=(5, 4), batch_size=16, target_noise=3.0, noise_clip=0.5)
+    cfg = TD3Config.td3(hidden=(5, 4), batch_size=16, policy_noise=3.0, noise_clip=0.5)
     td3 = make(cfg)
     batch = buffer().sample(16)
     g = torch.Generator().manual_seed(0)
@@ -82,9 +82,9 @@ def test_critic_loss_is_sum_of_both_mse_against_the_target():
     assert 'actor_loss' not in metrics  # first update of a delay-2 schedule
 
 
-def test_ddpg_has_one_critic_and_no_target_noise():
+def test_ddpg_has_one_critic_and_no_policy_noise():
     ddpg = make(TD3Config.ddpg(hidden=(5, 4), batch_size=16))
-    assert len(ddpg.critics) == 1 and ddpg.config.policy_delay == 1
+    assert len(ddpg.critics) == 1 and ddpg.config.policy_freq == 1
     batch = buffer().sample(16)
     state = ddpg.noise_generator.get_state()
     y = ddpg.target_q(batch.next_obs, batch.rewards, batch.not_done)
@@ -93,10 +93,10 @@ def test_ddpg_has_one_critic_and_no_target_noise():
     assert torch.allclose(y, expected, atol=1e-6, rtol=0)
     assert torch.equal(ddpg.noise_generator.get_state(), state)  # no noise was drawn
     with pytest.raises(TypeError):
-        TD3Config.ddpg(policy_delay=2)
+        TD3Config.ddpg(policy_freq=2)
 
 
-def test_policy_delay_and_soft_update():
+def test_policy_freq_and_soft_update():
     tau = 0.1
     td3 = make(TD3Config.td3(hidden=(5, 4), batch_size=8, tau=tau))
     buf = buffer()

@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parents[1]
 PURE = {
     'ctrlz_msgs_py': (('ctrlz_msgs_py', 'ctrlz_msgs_py.names', 'ctrlz_msgs_py.records',
                        'ctrlz_msgs_py.codec', 'ctrlz_msgs_py.convert', 'ctrlz_msgs_py.auth',
-                       'ctrlz_msgs_py.launch_support'),  # not qos: rclpy's
+                       'ctrlz_msgs_py.launch_support', 'ctrlz_msgs_py.polling'),  # not qos: rclpy's
                       ('rclpy', 'torch')),
     'ctrlz_ros': (('ctrlz_ros.statistics', 'ctrlz_ros.decision', 'ctrlz_ros.history',
                    'ctrlz_ros.store', 'ctrlz_ros.supervision', 'ctrlz_ros.journal',
@@ -31,6 +31,9 @@ PURE = {
                     'agent_node.buffer', 'agent_node.checkpointing', 'agent_node.td3',
                     'agent_node.reinforce', 'agent_node.learner', 'agent_node.loop'),
                    ('rclpy',)),
+    # the loop's events and the run files: the tooling reads episodes.csv through them
+    'agent_node.events': (('agent_node.events', 'agent_node.recording'),
+                          ('rclpy', 'torch', 'gymnasium')),
     # the tooling imports rclpy only to look at the graph, inside the launcher's probe
     'experiments': (('experiments.cli', 'experiments.report', 'experiments.live',
                      'scripts.demo'),

@@ -266,7 +266,7 @@ class FusedUpdate:
         agent.n_updates += 1
         y = self.target_q(batch.next_obs, batch.rewards, batch.not_done)
         metrics = {'critic_loss': self.critic_step(batch.obs, batch.actions, y)}
-        if agent.n_updates % agent.config.policy_delay == 0:
+        if agent.n_updates % agent.config.policy_freq == 0:
             metrics['actor_loss'] = self.actor_step(batch.obs)
             self.update_targets()
         return metrics
@@ -276,7 +276,7 @@ class FusedUpdate:
         """As :meth:`TD3.target_q`, drawing the same noise from the same generator."""
         agent = self.agent
         next_actions, _ = self.actor_target.forward(next_obs)
-        if agent.config.target_noise > 0:
+        if agent.config.policy_noise > 0:
             noise = torch.randn(next_actions.shape, generator=agent.noise_generator)
             noise = (noise * agent._noise_std).clamp(-agent._noise_limit, agent._noise_limit)
             next_actions = (next_actions + noise).clamp(agent.action_low, agent.action_high)
