@@ -5,6 +5,7 @@ import csv
 from dataclasses import dataclass, field
 import math
 from pathlib import Path
+import time
 from typing import Dict, List, Optional, Tuple
 
 # The trainer's schema, in one place (agent_node.events: the record and its columns, read and
@@ -74,6 +75,33 @@ class EpisodeTail:
         return [r for r in rows if r is not None]
 
 
+class StepMeter:
+    """
+    A trainer's steps/s from its growing episodes.csv (no log text): each :meth:`poll` stamps
+    the env step of the rows that appeared since the last one with the time it saw them.
+    Poll often (every 0.05-0.1 s): a rate is only as exact as the polling.
+    """
+
+    def __init__(self, path: Path, clock=None):
+        self._tail = EpisodeTail(path)
+        self._clock = clock or time.monotonic
+        #: ``(time seen, env step)``, one per poll that found new rows.
+        self.samples: List[Tuple[float, int]] = []
+
+    def poll(self) -> None:
+        rows = self._tail.rows()
+        if rows:
+            self.samples.append((self._clock(), max(r.env_step for r in rows)))
+
+    def rate(self, start: float = float('-inf'), end: float = float('inf')) -> float:
+        """:return: Steps/s between the first and the last sample in ``[start, end]``
+        (NaN with fewer than two)."""
+        inside = [(t, s) for t, s in self.samples if start <= t <= end]
+        if len(inside) < 2 or inside[-1][0] <= inside[0][0]:
+            return math.nan
+        return (inside[-1][1] - inside[0][1]) / (inside[-1][0] - inside[0][0])
+
+
 def evaluation_points(ep: Episodes) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     :return: ``(env_step, mean return, checkpoint id)`` of every complete evaluation (its
@@ -91,6 +119,19 @@ def evaluation_points(ep: Episodes) -> Tuple[np.ndarray, np.ndarray, np.ndarray]
         means.append(rets[chunk].mean())
         ids.append(cps[chunk[0]])
     return np.asarray(steps), np.asarray(means), np.asarray(ids)
+
+
+def evaluations_published(ep: Episodes, eval_episodes: int) -> int:
+    """
+    :return: How many evaluations the trainer published, from its episodes: the checkpoints
+        with a complete first evaluation phase (``eval_episodes`` episodes; a phase cut by the
+        budget was never published, a re-evaluation is not a new evaluation), or, for rolling
+        evaluation (no evaluation episodes), the checkpoints trained from.
+    """
+    if not ep.eval.any():
+        return int(np.unique(ep.checkpoint[ep.checkpoint >= 0]).size)
+    ids, counts = np.unique(ep.checkpoint[ep.eval], return_counts=True)
+    return int((counts >= max(1, int(eval_episodes))).sum())
 
 
 def revert_points(ep: Episodes) -> List[Tuple[int, int]]:

@@ -29,7 +29,8 @@ BUILTIN = {'use_sim_time', 'start_type_description_service'}  # rclpy declares t
 
 
 def supervisor_defaults():
-    return {'trainers': [], **load_parameters(SUPERVISOR_YAML)}  # as supervisor.launch.py
+    from ctrlz_ros.config import defaults
+    return defaults()  # as both launch files (the shipped YAML holds the same: a test checks)
 
 
 def launch_ros_accepts(params: dict) -> None:
@@ -100,7 +101,7 @@ def test_trainer_yaml_lists_every_trainer_parameter_with_its_default():
     from agent_node.config import iter_fields
     expected = {n: list(d) if isinstance(d, tuple) else d for n, d, _ in iter_fields()}
     assert load_parameters(TRAINER_YAML) == expected, \
-        'regenerate it: python scripts/write_trainer_yaml.py'
+        'regenerate it: python scripts/write_yaml.py'
 
 
 def test_yaml_files_ship_in_share_config():
