@@ -31,7 +31,7 @@ class StandInTrainer:
     """Publishes evaluations and checkpoints on demand; serves and records reverts."""
 
     def __init__(self, node, namespace: str, refuse_first: int = 0, serve: bool = True,
-                 run_id: str = 'standin', key=None):
+                 run_id: str = 'standin', key=None, respond_after_s: float = 0.0):
         self.node = node
         self.namespace = namespace
         self.run_id = run_id
@@ -45,6 +45,13 @@ class StandInTrainer:
         self.calls = []
         self._lock = threading.Lock()
         self._refuse = refuse_first
+        #: Seconds each accepted revert's response is held back (the executor waits too), and
+        #: set when a revert request has arrived: a response still on its way.
+        self.respond_after_s = respond_after_s
+        self.requested = threading.Event()
+        #: Set to answer a held response at once (before the test tears the node down).
+        self.release = threading.Event()
+        self.responses = 0
         self.service = node.create_service(SetParametersAtomically,
                                            names.revert_service(namespace),
                                            self._on_revert) if serve else None
@@ -62,6 +69,11 @@ class StandInTrainer:
             return revert_result_to_srv(RevertResult(False, 'busy (scripted refusal)'), response)
         with self._lock:
             self.accepted.add((record.checkpoint_id, record.trigger_id))
+        self.requested.set()
+        if self.respond_after_s:
+            self.release.wait(self.respond_after_s)
+        with self._lock:
+            self.responses += 1
         return revert_result_to_srv(RevertResult(True, 'scheduled'), response)
 
     def reverts(self):

@@ -127,7 +127,7 @@ def test_persisted_history_and_counters_survive_a_restart(tmp_path):
 
 def test_best_k_evicts_weights_from_memory_and_disk(tmp_path):
     store = HistoryStore(tmp_path)
-    s = Supervision('/r1', policy='best_k', k=2, store=store)
+    s = Supervision('/r1', retention='best_k', k=2, store=store)
     for i, base in enumerate([50, 10, 60, 70]):
         s.on_evaluation(ev(i, base))
         s.on_checkpoint(i, tiny_checkpoint(i))
@@ -137,11 +137,11 @@ def test_best_k_evicts_weights_from_memory_and_disk(tmp_path):
 
 
 def test_an_id_evicted_before_a_restart_stays_refused(tmp_path):
-    s = Supervision('/r1', policy='best_k', k=1, store=HistoryStore(tmp_path))
+    s = Supervision('/r1', retention='best_k', k=1, store=HistoryStore(tmp_path))
     s.on_evaluation(ev(0, 100))
     s.on_evaluation(ev(1, 0))  # the worse one is evicted at once
     assert s.history.ids() == [0]
-    again = Supervision('/r1', policy='best_k', k=1, store=HistoryStore(tmp_path))
+    again = Supervision('/r1', retention='best_k', k=1, store=HistoryStore(tmp_path))
     with pytest.raises(Dropped):
         again.on_evaluation(ev(1, 50))
     assert again.history.ids() == [0] and again.history.last_id == 1
@@ -171,3 +171,30 @@ def test_reevaluation_is_pooled_once_and_dilutes_a_lucky_checkpoint(tmp_path):
     with pytest.raises(Dropped) as replay:
         again.on_reevaluation(Evaluation(1, (1.0,), reevaluation=1))
     assert replay.value.replay
+
+
+def test_a_sent_revert_stays_until_answered_so_the_counts_agree():
+    # The trainer counts every revert it applies; so must the supervisor: a plan once sent is
+    # neither superseded nor replaced by newer evaluations until the trainer answers.
+    s = Supervision('/r1')
+    for cid in range(3):
+        s.on_evaluation(ev(cid, 100 * cid))
+    s.on_evaluation(ev(3, -1000))
+    first = s.plan
+    s.revert_sent(1.0)
+    s.on_evaluation(ev(4, -2000))  # would revert too
+    s.on_evaluation(ev(5, 500))  # would supersede an unsent plan
+    assert s.plan is first and first.trigger_id == 3
+    s.revert_succeeded()
+    assert s.reverts == 1 and s.plan is None
+    # Unsent, it gives way to the newer evaluation.
+    s.on_evaluation(ev(6, -3000))
+    assert s.plan is not None and s.plan.trigger_id == 6
+    s.on_evaluation(ev(7, 900))
+    assert s.plan is None
+    # A plan a newer decision did replace in flight (an older supervisor's) counts if applied.
+    s.on_evaluation(ev(8, -4000))
+    old = s.plan
+    s.plan = None
+    s.revert_accepted(old)
+    assert s.reverts == 2

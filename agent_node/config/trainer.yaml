@@ -42,3 +42,4 @@
     resume_timeout_s: 60.0
     progress_period_s: 5.0
     torch_threads: 1
+    fused_update: true

@@ -2,9 +2,9 @@
 
 Every trainer lives in a namespace ``<ns>`` (for example ``/robot1``, or the root ``''``) and
 exposes ``<ns>/ctrlz/episode_return``, ``<ns>/ctrlz/evaluation``, ``<ns>/ctrlz/checkpoint`` and
-the service ``<ns>/ctrlz/revert``. The supervisor publishes ``/diagnostics`` and, for trainers
-that resume or lack a revert target, serves ``<ns>/ctrlz/fetch`` and sends the checkpoint on
-``<ns>/ctrlz/restore``.
+the service ``<ns>/ctrlz/revert``. The supervisor publishes ``/diagnostics`` and each decision on
+``<ns>/ctrlz/decision``; for trainers that resume or lack a revert target, it serves
+``<ns>/ctrlz/fetch`` and sends the checkpoint on ``<ns>/ctrlz/restore``.
 """
 
 import re
@@ -16,6 +16,7 @@ CHECKPOINT = 'checkpoint'
 REVERT = 'revert'
 FETCH = 'fetch'
 RESTORE = 'restore'
+DECISION = 'decision'
 DIAGNOSTICS_TOPIC = '/diagnostics'
 
 EPISODE_RETURN_TYPE = 'std_msgs/msg/Float64'
@@ -23,6 +24,7 @@ EVALUATION_TYPE = 'std_msgs/msg/Float64MultiArray'
 CHECKPOINT_TYPE = 'std_msgs/msg/UInt8MultiArray'
 REVERT_TYPE = 'rcl_interfaces/srv/SetParametersAtomically'
 DIAGNOSTICS_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
+DECISION_TYPE = 'diagnostic_msgs/msg/DiagnosticStatus'
 
 # ROS name tokens: letters, digits, underscores; a token must not start with a digit.
 _TOKEN = r'[A-Za-z_][A-Za-z0-9_]*'
@@ -86,6 +88,11 @@ def fetch_service(namespace: str) -> str:
 def restore_topic(namespace: str) -> str:
     """:return: ``<ns>/ctrlz/restore`` (published by the supervisor)."""
     return _name(namespace, RESTORE)
+
+
+def decision_topic(namespace: str) -> str:
+    """:return: ``<ns>/ctrlz/decision`` (the supervisor's decisions about that trainer)."""
+    return _name(namespace, DECISION)
 
 
 def namespace_of_evaluation_topic(topic: str):

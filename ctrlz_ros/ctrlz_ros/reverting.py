@@ -30,6 +30,9 @@ class RevertPlan:
     #: The writer ticket of the journal line that holds this plan: no attempt before it is
     #: durable, so a supervisor killed after deciding resumes the plan.
     ticket: int = 0
+    #: Loaded from the journal after a restart: possibly applied already (see
+    #: :meth:`~.supervision.Supervision.on_evaluation`).
+    resumed: bool = False
 
     def to_state(self) -> dict:
         return {'target_id': self.target_id, 'rho': self.rho, 'reason': self.reason,
@@ -94,10 +97,19 @@ class Reverting:
 
     def revert_succeeded(self):
         """Record that the trainer accepted the planned revert (clears a given-up ERROR)."""
+        self.revert_accepted(self.plan)
+
+    def revert_accepted(self, plan: RevertPlan):
+        """
+        Record that the trainer accepted ``plan``: the current plan (which is then done), or
+        one a newer evaluation replaced while its call was in flight. The trainer applies
+        every revert it accepts, so each one counts, superseded or not.
+        """
         self.reverts += 1
-        self.last_revert_target = self.plan.target_id
-        self.plan = None
-        self.gave_up = False
+        self.last_revert_target = plan.target_id
+        if self.plan is plan:
+            self.plan = None
+            self.gave_up = False
         self._save_state()
 
     # -- diagnostics ------------------------------------------------------------------------

@@ -13,15 +13,17 @@ import logging
 import time
 from typing import Dict, Optional
 
-from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint
+from ctrlz_msgs_py.codec import CheckpointError, verify_checkpoint
 from ctrlz_msgs_py.records import (
     clip, Evaluation,
 )
 import numpy as np
 
 from .decision import Decision, decide
-from .history import DuplicateCheckpointError, History, HistoryError, Record
-from .journal import encode_document, encode_line, encode_record, JOURNAL, load_journal, Writer
+from .documents import encode_document, encode_record
+from .history import History
+from .journal import encode_line, JOURNAL, load_journal, Writer
+from .record import DuplicateCheckpointError, HistoryError, Record
 from .reverting import Reverting, RevertPlan
 from .statistics import ReturnsError, validate_returns
 from .store import HistoryStore
@@ -52,7 +54,8 @@ class Supervision(Reverting):
     :param namespace: The trainer's namespace (normalized, e.g. ``'/robot1'``).
     :param test: ``mann_whitney``, ``gaussian`` or ``mean``.
     :param threshold: Revert when the minimum rho is below it.
-    :param policy: ``all`` or ``best_k``.
+    :param retention: The history's retention rule, ``all`` or ``best_k`` (the node's
+        ``history`` parameter).
     :param k: The bound for ``best_k``.
     :param store: Where to persist the history (scoped to the run), or None for memory only.
     :param writer: The :class:`~.journal.Writer` that does the store's writes; None: writes
@@ -70,7 +73,7 @@ class Supervision(Reverting):
     """
 
     def __init__(self, namespace: str, *, test: str = 'mann_whitney', threshold: float = 0.1,
-                 policy: str = 'all', k: Optional[int] = None,
+                 retention: str = 'all', k: Optional[int] = None,
                  store: Optional[HistoryStore] = None, writer: Optional[Writer] = None,
                  max_attempts: int = 5, backoff_s: float = 0.5, max_id_step: int = 1000,
                  max_weights_bytes: int = 1 << 30, keep_best: int = 10, run_id: str = '',
@@ -88,7 +91,7 @@ class Supervision(Reverting):
         self._log = logger or logging.getLogger('ctrlz_ros.supervision')
         self.writer = writer if writer is not None or store is None else Writer(
             self._log, threaded=False)
-        self.history = History(policy, k)
+        self.history = History(retention, k)
         #: Checkpoint bytes by id, when no store holds them (the store keeps them on disk).
         self._blobs: Dict[int, bytes] = {}
         #: Size of the weights held (memory or disk) by id.
@@ -134,7 +137,7 @@ class Supervision(Reverting):
         # The highest id ever seen, so that an id evicted before the restart stays refused.
         last_id = state.get('last_id')
         self.history = History.from_records(
-            merged.values(), self.history.policy, self.history.k,
+            merged.values(), self.history.retention, self.history.k,
             last_id=last_id if isinstance(last_id, int) and last_id >= 0 else None)
         for cid in set(with_checkpoint) & set(self.history.ids()):
             try:
@@ -152,6 +155,7 @@ class Supervision(Reverting):
         if isinstance(state.get('plan'), dict):
             self.plan = RevertPlan.from_state(state['plan'])
             if self.plan is not None:
+                self.plan.resumed = True
                 self._log.warning(
                     f'{self.namespace or "/"}: resuming the revert to checkpoint '
                     f'{self.plan.target_id} decided before the restart')
@@ -169,8 +173,13 @@ class Supervision(Reverting):
                      plan=None if self.plan is None else self.plan.to_state())
         return state
 
-    def _journal(self, record_json: Optional[str] = None, delete=None) -> int:
-        """Queue one journal line with the current state; :return: its ticket (0: no store)."""
+    def _journal(self, record_json: Optional[str] = None, delete=None,
+                 urgent: bool = False) -> int:
+        """
+        Queue one journal line with the current state; :return: its ticket (0: no store).
+
+        :param urgent: A revert plan waits for this line: the writer goes at once.
+        """
         if self.store is None:
             return 0
         self._seq += 1
@@ -178,18 +187,19 @@ class Supervision(Reverting):
         if self._journal_path is None:  # computed once: this runs per message
             self._journal_path = self.store.namespace_dir(self.namespace) / JOURNAL
         ticket = self.writer.append(self._journal_path,
-                                    encode_line(self._seq, self.state(), record_json, delete))
+                                    encode_line(self._seq, self.state(), record_json, delete),
+                                    urgent)
         if self._journal_lines > 2 * len(self.history) + 1000:
-            ticket = self._compact(self._journal_path.parent)
+            ticket = self._compact(self._journal_path.parent, urgent)
         return ticket
 
-    def _compact(self, directory) -> int:
+    def _compact(self, directory, urgent: bool = False) -> int:
         # Drops, evictions and pools leave lines that no longer matter: rewrite the live ones.
         self._seq += 1
         lines = [encode_line(self._seq, self.state(), encode_record(r))
                  for r in self.history.records()] or [encode_line(self._seq, self.state())]
         self._journal_lines = len(lines)
-        return self.writer.put(directory / JOURNAL, b''.join(lines))
+        return self.writer.put(directory / JOURNAL, b''.join(lines), urgent)
 
     def _save_state(self) -> int:
         return self._journal()
@@ -262,18 +272,25 @@ class Supervision(Reverting):
         self.last_decision = decision
         for old in evicted:
             self._forget(old)
-        if self.plan is not None and self.plan.in_flight_since is None:
+        # A plan once sent (or resumed after a restart, killed before its answer) may have
+        # been applied: it stays until the trainer answers (a repeat is answered as done), never
+        # superseded or replaced, so the supervisor's revert count stays the trainer's. A plan
+        # not sent yet gives way to the newer evaluation.
+        busy = self.plan is not None and (self.plan.attempts > 0 or self.plan.resumed)
+        if self.plan is not None and not busy:
             self._log.info(
                 f'{self.namespace or "/"}: revert to {self.plan.target_id} superseded by the '
                 f'evaluation of checkpoint {cid}')
             self.plan = None
-        if decision.revert and decision.target_id is not None \
+        if decision.revert and decision.target_id is not None and not busy \
                 and decision.target_id not in evicted:  # best_k: never a target just evicted
             self.plan = RevertPlan(target_id=decision.target_id, rho=decision.min_rho,
                                    reason=decision.reason, trigger_id=cid)
         # With best_k, a checkpoint worse than all k kept ones is evicted at once.
-        ticket = self._journal(record_json if cid in self.history else None, evicted)
-        if self.plan is not None and self.plan.trigger_id == cid:
+        planned = self.plan is not None and self.plan.trigger_id == cid
+        ticket = self._journal(record_json if cid in self.history else None, evicted,
+                               urgent=planned)
+        if planned:
             self.plan.ticket = ticket
         if cid in self._blobs and cid in self.history and self.store is not None:
             self.writer.put(self.store.checkpoint_path(self.namespace, cid), self._blobs.pop(cid))
@@ -317,13 +334,14 @@ class Supervision(Reverting):
         Record a checkpoint's weights.
 
         :param label_id: The id in the message label; must match the metadata.
-        :param blob: The safetensors bytes; decoded and verified (sha256), never unpickled.
+        :param blob: The safetensors bytes; validated and verified (sha256, hashed from the
+            bytes themselves: no copy, no arrays), never unpickled.
         :return: The checkpoint id.
         :raises Dropped: For garbage, a mismatched id, an id that is neither in the history
             nor newer than it (within ``max_id_step``), or a second blob for the same id.
         """
         try:
-            meta = decode_checkpoint(blob).meta
+            meta = verify_checkpoint(blob)
         except CheckpointError as exc:
             raise self.drop(f'checkpoint dropped: {exc}') from None
         cid = meta.checkpoint_id
