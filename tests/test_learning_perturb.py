@@ -62,3 +62,16 @@ def test_integers_stay_at_least_one_and_discount_below_one():
 
 def test_reinforce_keeps_no_warmup():
     assert perturb(TrainerConfig(algo='reinforce'), 1).start_steps == 0
+
+
+def test_run_settings_are_settled_before_the_loop():
+    from agent_node.perturb import RunSettings
+    given = TrainerConfig(env='InvertedPendulum-v5', algo='td3', perturb_seed=3)
+    settings = RunSettings.settle(given)
+    assert settings.base == given.validate().resolved()
+    assert settings.config == perturb(given, 3)
+    assert settings.perturb_seed == 3 and settings.factors == perturbation_factors(3)
+    plain = RunSettings.settle(TrainerConfig(env='InvertedPendulum-v5', algo='td3'))
+    assert plain.config == plain.base and plain.factors == {} and plain.perturb_seed == -1
+    with pytest.raises(ValueError):
+        RunSettings.settle(TrainerConfig(env='InvertedPendulum-v5', algo='td3', total_steps=0))

@@ -61,7 +61,7 @@ import json
 import math
 import secrets
 from collections import deque
-from typing import Dict, Iterable, List, Optional, Tuple
+from typing import Dict, Iterable, List, Optional, Tuple, Union
 
 import gymnasium as gym
 import numpy as np
@@ -81,28 +81,28 @@ from .events import (
 )
 from .learner import make_learner
 from .networks import resolve_device
-from .perturb import perturb, perturbation_factors
+from .perturb import RunSettings
 
 
 class TrainingLoop:
     """
-    :param config: The run's settings; validated, resolved, and perturbed if ``perturb_seed``
-        is set (:attr:`config` is then the config in force, :attr:`base_config` the one given).
+    :param settings: The run's settings, perturbed config included, built before the loop
+        (:meth:`RunSettings.settle`); a plain config is settled here, as a convenience.
+        :attr:`config` is the config in force, :attr:`base_config` the one given.
     :param listeners: Called with every event (:mod:`agent_node.events`), in this order;
         more with :meth:`subscribe`. An exception from a listener propagates out of
         :meth:`step`.
     :raises ValueError: On an invalid config or an unavailable device.
     """
 
-    def __init__(self, config: TrainerConfig, listeners: Iterable[Listener] = ()):
-        self.base_config = config.validate().resolved()
-        self.perturb_seed = self.base_config.perturb_seed
-        if self.perturb_seed >= 0:
-            self.perturb_factors: Dict[str, float] = perturbation_factors(self.perturb_seed)
-            self.config = perturb(self.base_config, self.perturb_seed).validate()
-        else:
-            self.perturb_factors = {}
-            self.config = self.base_config
+    def __init__(self, settings: Union[RunSettings, TrainerConfig],
+                 listeners: Iterable[Listener] = ()):
+        if isinstance(settings, TrainerConfig):
+            settings = RunSettings.settle(settings)
+        self.base_config = settings.base
+        self.config = settings.config
+        self.perturb_seed = settings.perturb_seed
+        self.perturb_factors: Dict[str, float] = dict(settings.factors)
         cfg = self.config
         self.run_id = cfg.run_id or f'{cfg.algo}-{cfg.env}-s{cfg.seed}-{secrets.token_hex(4)}'
         self._listeners: List[Listener] = list(listeners)

@@ -32,7 +32,7 @@ buffer only a shrink would act), REINFORCE's initial log-std (not in Fujimoto et
 own N, M and threshold (the method under test, not the base learner), and the run settings.
 """
 
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from typing import Dict
 
 import numpy as np
@@ -90,3 +90,28 @@ def perturb(config: TrainerConfig, seed: int) -> TrainerConfig:
         reinforce_hidden=tuple(_scale_int(w, f['hidden'], 1) for w in base.reinforce_hidden),
         perturb_seed=-1,
     )
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """
+    A run's config, settled once before the loop is built: the config given (validated and
+    resolved), the one in force (perturbed when ``perturb_seed`` >= 0) and the factors used.
+    """
+
+    base: TrainerConfig  #: the config given, validated and resolved
+    config: TrainerConfig  #: the config in force
+    perturb_seed: int = -1  #: the perturbation seed, or -1 (not perturbed)
+    factors: Dict[str, float] = field(default_factory=dict)  #: name -> factor, in draw order
+
+    @classmethod
+    def settle(cls, config: TrainerConfig) -> 'RunSettings':
+        """
+        :return: The settings of a run of ``config``.
+        :raises ValueError: On an invalid config.
+        """
+        base = config.validate().resolved()
+        if base.perturb_seed < 0:
+            return cls(base, base)
+        return cls(base, perturb(base, base.perturb_seed).validate(), base.perturb_seed,
+                   perturbation_factors(base.perturb_seed))

@@ -39,6 +39,7 @@ from .config import (
 )
 from .events import EpisodeRecord, EvaluationDone, ReevaluationDone, RevertApplied
 from .loop import TrainingLoop
+from .perturb import RunSettings
 from .recording import RateMeter, RunFiles
 
 #: Parameters that may change while training; every other one is fixed for the run.
@@ -93,8 +94,10 @@ class TrainerNode(Node):
 
         if config.torch_threads > 0:
             torch.set_num_threads(config.torch_threads)
-        self.loop = TrainingLoop(config)
-        self.config = self.loop.config  # resolved, and perturbed when perturb_seed is set
+        # The config in force is settled (resolved, perturbed) before the loop is built.
+        settings = RunSettings.settle(config)
+        self.loop = TrainingLoop(settings)
+        self.config = settings.config
         # The publishers, the revert service (it schedules into the loop's targets) and the
         # fetch of checkpoints from the supervisor; the loop keeps its own ids and encoding.
         self.link = TrainerLink(self, run_id=self.loop.run_id,
@@ -114,10 +117,10 @@ class TrainerNode(Node):
                + (' (rolling evaluation)' if self.config.rolling else '')
                if self.config.ctrlz else 'baseline: no evaluation phases'))
         self.get_logger().info(f'config in force: {self.config.to_json()}')
-        if self.loop.perturb_factors:
+        if settings.factors:
             self.get_logger().info(
-                f'hyperparameters perturbed with seed {self.loop.perturb_seed}: '
-                + ', '.join(f'{k} x{v:.3f}' for k, v in self.loop.perturb_factors.items()))
+                f'hyperparameters perturbed with seed {settings.perturb_seed}: '
+                + ', '.join(f'{k} x{v:.3f}' for k, v in settings.factors.items()))
         if self.config.output_dir:
             self.get_logger().info(
                 f'episodes are recorded in {self.config.output_dir}/episodes.csv')
