@@ -36,6 +36,7 @@ def timed(function, arguments):
     return np.array(durations)
 
 
+# Long on purpose: one timing block per figure the script prints, in print order.
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--checkpoints', type=int, default=1000, help='history size K')

@@ -194,6 +194,7 @@ def process_usage(pid: int):
     return cpu, rss
 
 
+# Long on purpose: the benchmark's phases (start, fill, collapse, measure, stop) in order.
 def orchestrate(args):
     work = Path(tempfile.mkdtemp(prefix='ctrlz-bench-scale-'))
     namespaces = [f'/t{i:04d}' for i in range(args.trainers)]

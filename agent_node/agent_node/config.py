@@ -197,6 +197,7 @@ class TrainerConfig:
             changes['start_steps'] = 10_000 if base in LONG_WARMUP_ENVS else 1_000
         return replace(self, **changes)
 
+    # Long on purpose: one rule per field, in field order, so a rule is found by its field.
     def validate(self) -> 'TrainerConfig':
         """
         Check every field.

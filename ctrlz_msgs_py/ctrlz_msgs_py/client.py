@@ -79,6 +79,7 @@ class TrainerLink:
     :param max_fetch_bytes: Larger checkpoints sent back are refused unread.
     """
 
+    # Long on purpose: the contract's wiring in one place (publishers, service, QoS, fetch).
     def __init__(self, node_or_namespace: Union[Any, str], *, run_id: str = '',
                  algorithm: str = 'custom', max_local_checkpoints: int = 100,
                  targets: Optional[RevertTargets] = None, auth_key_file: str = '',

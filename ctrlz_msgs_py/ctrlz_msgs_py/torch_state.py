@@ -78,6 +78,7 @@ def state_tensors(modules: Mapping[str, torch.nn.Module],
     return out
 
 
+# Long on purpose: every check comes before any tensor is written (all or nothing).
 def load_state_tensors(tensors: Mapping[str, np.ndarray],
                        modules: Mapping[str, torch.nn.Module],
                        optimizers: Mapping[str, torch.optim.Optimizer],

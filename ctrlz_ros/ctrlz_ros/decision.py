@@ -158,6 +158,7 @@ def _mann_whitney_candidates(current: np.ndarray, history: History,
     return rows, rho_mann_whitney_rows(current, history.values(rows), counts[rows])
 
 
+# Long on purpose: Algorithm 1's test in its steps; each test's kernel is elsewhere.
 def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_whitney',
            threshold: float = DEFAULT_THRESHOLD) -> Decision:
     """

@@ -224,6 +224,7 @@ class Supervision(Reverting):
         self._journal()
         return Dropped(reason)
 
+    # Long on purpose: validate, decide, then change memory: one order, read in one place.
     def on_evaluation(self, evaluation: Evaluation, stamp: float = 0.0,
                       env_step: Optional[int] = None) -> Decision:
         """
