@@ -262,7 +262,8 @@ def test_every_decision_is_published_and_appended_to_decisions_csv(processes, ro
     assert read_decisions(store / DECISIONS) == decisions
 
 
-def test_an_accepted_revert_superseded_in_flight_is_counted(processes, ros_context):
+def test_a_revert_in_flight_is_neither_replaced_nor_lost_and_every_accepted_one_counts(
+        processes, ros_context):
     sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]')
     node = ros_context.node('standin')
     # Each response takes 2 s: the next evaluation's decision lands while it is on its way.
@@ -272,10 +273,15 @@ def test_an_accepted_revert_superseded_in_flight_is_counted(processes, ros_conte
     feed(trainer, diag, sup, 0, IMPROVING[3])
     trainer.evaluate(1, COLLAPSE)
     wait_for(trainer.requested.is_set, 30, 'the first revert request', proc=sup)
-    trainer.evaluate(2, COLLAPSE)  # a newer verdict replaces the plan in flight
+    # A newer verdict while the call is in flight: the sent plan may already be applied, so it
+    # stays until answered (not replaced), and is counted once accepted.
+    trainer.evaluate(2, COLLAPSE)
+    status = until_status(diag, '/r1', lambda s: s.reverts == 1, sup, timeout=30)
+    assert len(trainer.accepted) == 1 and status.failed_reverts == 0
+    # The next collapse after the answer is a revert of its own: both counted, as the trainer.
+    trainer.evaluate(3, COLLAPSE)
     status = until_status(diag, '/r1', lambda s: s.reverts == 2, sup, timeout=30)
     assert len(trainer.accepted) == 2 and status.failed_reverts == 0
-    assert 'superseded by a newer decision since' in sup.output()
     assert sup.alive()
 
 
