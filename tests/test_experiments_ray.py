@@ -64,9 +64,14 @@ def run_cli(*args, env=None, timeout=240):
 
 def files_under(root: Path):
     # The supervisor stores each run under its run id, which ends in random hex (a new run is
-    # a new history): the same layout, under a different name.
-    return sorted(re.sub(r'/runs/[^/]+-[0-9a-f]{8}/', '/runs/<run id>/',
-                         str(p.relative_to(root))) for p in root.rglob('*') if p.is_file())
+    # a new history): the same layout, under a different name. Which checkpoints' weights it
+    # stored depends on when DDS matched it with the trainer, not on the backend: checkpoints
+    # are transient-local for the latest 4 only, and this tiny trainer can publish dozens
+    # before a loaded machine has matched them. So the weight files count as one entry.
+    names = (re.sub(r'/runs/[^/]+-[0-9a-f]{8}/', '/runs/<run id>/', str(p.relative_to(root)))
+             for p in root.rglob('*') if p.is_file())
+    return sorted({re.sub(r'/checkpoints/\d+\.safetensors$', '/checkpoints/<weights>', n)
+                   for n in names})
 
 
 def runs_csv_without_wall(report_dir: Path):
