@@ -93,27 +93,11 @@ def _valid_mask(previous: np.ndarray, counts: np.ndarray) -> np.ndarray:
 
 def rho_mann_whitney(current, previous, counts, *, check: bool = True) -> np.ndarray:
     """
-    Compute the Mann-Whitney rho of the current evaluation against each earlier one.
-
-    ``rho = P(C > P) + 0.5 P(C = P) = U / (n m)``, with ``U`` the Mann-Whitney U statistic of the
-    current returns ``C`` (``n`` of them) against an earlier evaluation ``P`` (``m`` returns).
-
-    Deviation from the paper: its eq. (1) counts only ``C > P`` and so gives rho = 0 for two
-    identical evaluations (e.g. a solved InvertedPendulum returning 1000 in every episode),
-    which would trigger a pointless revert. Here ties count one half, as in the U statistic
-    (and rliable's probability of improvement): identical evaluations give rho = 0.5.
-
-    Vectorised: ``np.searchsorted`` of the whole matrix into the sorted current returns (once
-    per side, for ties), no Python loop over checkpoints. Rows need not be sorted, but sorted
-    rows (as the history keeps them) search about twice as fast. For
-    repeated decisions against a long history, :func:`rho_mann_whitney_pooled` is faster still.
-
-    :param current: The current evaluation's returns, 1-D.
-    :param previous: ``(K, Mmax)`` earlier returns, each row NaN-padded after ``counts[k]``.
-    :param counts: ``(K,)`` integer number of valid returns per row, each in ``[1, Mmax]``.
-    :param check: False skips checking ``previous`` and ``counts`` (trusted callers only).
-    :return: ``(K,)`` float64 rho values in ``[0, 1]``.
-    :raises ReturnsError: If the inputs are invalid.
+    The Mann-Whitney rho (the definition, ties counting one half, is in
+    :func:`ctrlz_ros.statistics.rho_mann_whitney_rows`) of ``current`` against each row of
+    the ``(K, Mmax)`` NaN-padded ``previous`` (``counts[k]`` valid returns per row), by one
+    ``np.searchsorted`` of the whole matrix per side: a form independent of the production
+    kernel's pooled rows. :raises ReturnsError: If the inputs are invalid.
     """
     current = validate_returns(current, name='current')
     previous, counts = _check_previous(previous, counts, check)
