@@ -250,6 +250,8 @@ def orchestrate(args):
         (work / 'fill.json').write_text(json.dumps({'at': at}))
         deadline = time.monotonic() + args.fill_timeout
         while diagnostics.evaluations() < expected and time.monotonic() < deadline:
+            if not supervisor.alive():
+                raise SystemExit('the supervisor exited:\n' + supervisor.output()[-2000:])
             time.sleep(0.05)
         # Diagnostics come every 0.5 s: the processing time is at most that much shorter.
         fill_s = time.time() - at

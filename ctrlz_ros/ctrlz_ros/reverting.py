@@ -127,12 +127,13 @@ class Reverting:
 
     def status(self, now: Optional[float] = None, stale_after_s: float = 0.0, *,
                watched_since: Optional[float] = None,
-               publisher_gone: bool = False) -> SupervisorStatus:
+               publisher_gone: bool = False, extra=()) -> SupervisorStatus:
         """
         :param stale_after_s: Warn after this long without an evaluation; 0: never; < 0: the
             automatic time (:meth:`auto_stale_after_s`).
         :param watched_since: When the trainer was first seen, for one that never evaluates.
         :param publisher_gone: The trainer's evaluation publisher has left the graph.
+        :param extra: More ``(key, value)`` pairs for the status (the node's own).
         :return: This trainer's diagnostics.
         """
         best = self.history.best()
@@ -165,7 +166,7 @@ class Reverting:
                  ('reevaluations', str(self.reevaluations)),
                  ('missed_evaluations', str(self.missed_evaluations)),
                  ('run_id', self.run_id),
-                 ('last_problem', self.last_problem))
+                 ('last_problem', self.last_problem)) + tuple(extra)
         return SupervisorStatus(
             namespace=self.namespace, level=level, message=message,
             checkpoints=len(self.history), evaluations=self.evaluations, reverts=self.reverts,

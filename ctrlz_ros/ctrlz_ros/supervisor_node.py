@@ -15,7 +15,6 @@ that is paused or absent must not stop diagnostics, discovery or reverts. ``use_
 applies to the message stamps (``/diagnostics`` headers), as ROS tools expect.
 """
 
-import dataclasses
 import sys
 import time
 
@@ -46,6 +45,11 @@ from .runs import TrainerRuns
 from .serving import CheckpointServer
 from .store import HistoryStore
 from .supervision import Dropped, Supervision
+
+#: Trainers per /diagnostics message: a slice's work (~10 ms for 100 on a loaded core) is
+#: what an evaluation may wait behind.
+DIAGNOSTICS_SLICE = 50
+
 
 class SupervisorNode(Node):
     """Supervise trainers: record evaluations and checkpoints, test, revert, diagnose."""
@@ -80,6 +84,12 @@ class SupervisorNode(Node):
 
         self._diagnostics = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS_TOPIC,
                                                   DIAGNOSTICS_QOS)
+        #: The trainers of the diagnostics round in progress, and each one's last status and
+        #: its message.
+        self._diagnostics_round = []
+        self._status_msgs = {}
+        self._diagnostics_slice = self.create_timer(1e-3, self._publish_diagnostics_slice,
+                                                    clock=self._steady, autostart=False)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -311,26 +321,51 @@ class SupervisorNode(Node):
     # -- diagnostics ------------------------------------------------------------------------
 
     def _publish_diagnostics(self):
+        """Start a round of /diagnostics: one message per slice of trainers (see below)."""
+        if self._diagnostics_round:
+            return  # the last round is still going: it is the current state soon enough
+        self._diagnostics_round = sorted(self._trainers)
+        self._publish_diagnostics_slice()
+
+    def _publish_diagnostics_slice(self):
+        # One DiagnosticArray per DIAGNOSTICS_SLICE trainers, each later slice its own
+        # executor event (the slice timer; the events executor has no guard conditions), so
+        # evaluations waiting in the queue run between the slices: a round for 1,000 trainers
+        # at once blocked the executor ~200 ms.
         try:
             now = time.monotonic()
             stale = self._param('stale_after_s')
+            pending = str(0 if self._writer is None else self._writer.pending)
+            chunk = self._diagnostics_round[:DIAGNOSTICS_SLICE]
+            del self._diagnostics_round[:DIAGNOSTICS_SLICE]
             msg = DiagnosticArray()
             msg.header.stamp = self.get_clock().now().to_msg()
-            statuses = []
-            for ns, runs in sorted(self._trainers.items()):
-                publishers = self.count_publishers(names.evaluation_topic(ns))
+            for ns in chunk:
+                runs = self._trainers[ns]
+                # The evaluation subscription's matched publishers: O(1), where a graph query
+                # (count_publishers) walks every endpoint, O(trainers^2) per round: 1.6 s
+                # with 1,000 trainers, during which no evaluation was processed (bench_scale).
+                publishers = self._subscriptions_by_ns[ns][0].get_publisher_count()
                 if publishers:
                     self._publisher_seen.add(ns)
                 gone = ns in self._publisher_seen and publishers == 0
-                status = runs.current.status(now, stale, watched_since=self._watched_since[ns],
-                                             publisher_gone=gone)
-                pending = 0 if self._writer is None else self._writer.pending
-                statuses.append(status_to_msg(dataclasses.replace(status, extra=status.extra + (
-                    ('pending_writes', str(pending)), ('runs', str(len(runs)))))))
-            msg.status = statuses
+                status = runs.current.status(
+                    now, stale, watched_since=self._watched_since[ns], publisher_gone=gone,
+                    extra=(('pending_writes', pending), ('runs', str(len(runs)))))
+                # Most trainers did not change since the last round: reuse their message.
+                cached = self._status_msgs.get(ns)
+                if cached is None or cached[0] != status:
+                    cached = self._status_msgs[ns] = (status, status_to_msg(status))
+                msg.status.append(cached[1])
             self._diagnostics.publish(msg)
         except Exception as exc:
+            self._diagnostics_round = []
             self.get_logger().error(f'diagnostics: {type(exc).__name__}: {clip(exc)}')
+        if self._diagnostics_round:
+            if self._diagnostics_slice.is_canceled():
+                self._diagnostics_slice.reset()
+        elif not self._diagnostics_slice.is_canceled():
+            self._diagnostics_slice.cancel()
 
     def destroy_node(self):
         if self._writer is not None:
