@@ -10,7 +10,7 @@ timers of that trainer. The decisions (attempts, backoff, giving up) are the ROS
 """
 
 import time
-from typing import Callable, Dict
+from typing import Callable, Dict, Set
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.convert import revert_request_to_srv, revert_result_from_srv
@@ -43,6 +43,11 @@ class RevertClient:
         self._in_flight: Dict[str, object] = {}
         #: The one pending timer (backoff, durability or timeout) of each namespace.
         self._timers: Dict[str, object] = {}
+        #: Namespaces whose service was found ready, and no attempt failed since: their next
+        #: attempt goes without asking again. The check is a graph query that walks every
+        #: endpoint (2 ms with 300 trainers, more with more), on the path of every revert;
+        #: after a failure (a trainer restarting, say) it is made again before each retry.
+        self._ready: Set[str] = set()
 
     def watch(self, ns: str) -> None:
         """Create the trainer's client, and send a plan resumed from the store."""
@@ -75,9 +80,12 @@ class RevertClient:
                 return
             now = time.monotonic()
         client = self._clients[ns]
-        if not client.service_is_ready():
-            self._failed(ns, supervision, f'service {names.revert_service(ns)} is not available')
-            return
+        if ns not in self._ready:
+            if not client.service_is_ready():
+                self._failed(ns, supervision,
+                             f'service {names.revert_service(ns)} is not available')
+                return
+            self._ready.add(ns)
         request = revert_request_to_srv(RevertRequest(
             checkpoint_id=plan.target_id, reason=plan.reason, rho=float(plan.rho),
             trigger_id=plan.trigger_id), key=self._key, namespace=ns)
@@ -132,6 +140,7 @@ class RevertClient:
         self._failed(ns, supervision, f'no response within {timeout:g} s')
 
     def _failed(self, ns: str, supervision, error: str) -> None:
+        self._ready.discard(ns)
         target = supervision.plan.target_id
         log = self._node.get_logger()
         if supervision.revert_failed(time.monotonic(), error):

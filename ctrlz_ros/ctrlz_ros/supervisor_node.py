@@ -270,6 +270,10 @@ class SupervisorNode(Node):
             self.get_logger().info(f'{ns or "/"}: run {evaluation.run_id or "(untagged)"} is '
                                    f'now the current run')
         runs.activate(evaluation.run_id)
+        if decision.revert:
+            # Sent first (once its journal line is durable when there is a store): the log line
+            # and the decision message cost ~1.5 ms, which the request need not wait for.
+            self._reverts.dispatch(ns)
         text = (f'{ns or "/"}: checkpoint {decision.checkpoint_id} evaluated '
                 f'(mean {decision.current_mean:.2f}, {len(evaluation.returns)} returns): '
                 f'{decision.reason}')
@@ -279,9 +283,6 @@ class SupervisorNode(Node):
         else:
             self.get_logger().info(text)
         self._publish_decision(ns, evaluation, decision)
-        if decision.revert:
-            # Sent from here, once its journal line is durable when there is a store.
-            self._reverts.dispatch(ns)
 
     def _publish_decision(self, ns: str, evaluation, decision):
         record = DecisionRecord(
