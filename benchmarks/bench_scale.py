@@ -14,7 +14,9 @@ topic and revert service per namespace. Three phases:
 
 Prints reverts correct / expected (one request per trainer, to its best checkpoint, for the
 collapse), the collapse-published -> revert-request-received latency (p50 / p99 / max), the
-evaluations/s, and the supervisor's RSS and CPU in each phase. Not a test.
+evaluations/s, and the supervisor's RSS and CPU in each phase, and where a revert's time goes (from the
+supervisor's log lines; with ``--log-level info`` also until the response is handled). Not a
+test.
 
 Run (domain 10..139, never the experiment grid's)::
 
@@ -25,22 +27,18 @@ import argparse
 import json
 import os
 from pathlib import Path
+import re
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 
 from ctrlz_msgs_py import names
-from ctrlz_msgs_py.convert import (
-    evaluation_to_msg, revert_request_from_srv, revert_result_to_srv, status_from_msg,
-)
-from ctrlz_msgs_py.qos import DIAGNOSTICS_QOS, EVALUATION_QOS
+from ctrlz_msgs_py.convert import evaluation_to_msg, revert_request_from_srv, revert_result_to_srv
+from ctrlz_msgs_py.qos import EVALUATION_QOS
 from ctrlz_msgs_py.records import ContractError, Evaluation, RevertResult
-from diagnostic_msgs.msg import DiagnosticArray
+from ctrlz_msgs_py.testing import DiagnosticsListener, SpunContext
 import numpy as np
-import rclpy
-from rclpy.experimental import EventsExecutor
 from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import Float64MultiArray
 
@@ -107,21 +105,11 @@ def sleep_until(wall: float):
 def host(args):
     work = Path(args.work)
     namespaces = args.namespaces.split(',')
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=args.domain)
-    node = rclpy.create_node(f'scale_host_{args.host}', context=context)
-    trainers = [StandIn(node, ns) for ns in namespaces]
     # The events executor, as the supervisor's: the stand-ins' own wake-ups stay out of the
     # measured latency.
-    executor = EventsExecutor(context=context)
-    executor.add_node(node)
-    stop = threading.Event()
-
-    def spin():
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.05)
-    spinner = threading.Thread(target=spin, daemon=True)
-    spinner.start()
+    ros = SpunContext(args.domain, events=True)
+    node = ros.node(f'scale_host_{args.host}')
+    trainers = [StandIn(node, ns) for ns in namespaces]
     try:
         deadline = time.monotonic() + args.discovery_timeout
         while any(t.publisher.get_subscription_count() == 0 for t in trainers):
@@ -154,33 +142,14 @@ def host(args):
         results = {t.ns: {'collapse_at': t.collapse_at, 'calls': t.calls} for t in trainers}
         (work / f'host{args.host}.json').write_text(json.dumps(results))
     finally:
-        stop.set()
-        spinner.join(5)
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        ros.close()
 
 
 # -- the orchestrator ------------------------------------------------------------------------
 
-class Diagnostics:
-    def __init__(self, node):
-        self.latest = {}
-        self._lock = threading.Lock()
-        node.create_subscription(DiagnosticArray, names.DIAGNOSTICS_TOPIC, self._on_msg,
-                                 DIAGNOSTICS_QOS)
-
-    def _on_msg(self, msg):
-        for status in msg.status:
-            try:
-                record = status_from_msg(status)
-            except ContractError:
-                continue
-            with self._lock:
-                self.latest[record.namespace] = record
-
-    def evaluations(self) -> int:
-        with self._lock:
-            return sum(s.evaluations for s in self.latest.values())
+def evaluations(diagnostics) -> int:
+    """:return: The evaluations the supervisor reports having processed, over all trainers."""
+    return sum(s.evaluations for s in diagnostics.snapshot().values())
 
 
 def process_usage(pid: int):
@@ -217,19 +186,8 @@ def orchestrate(args):
              '--discovery-timeout', str(args.discovery_timeout)],
             env=env, stdout=open(work / f'host{h}.log', 'wb'), stderr=subprocess.STDOUT,
             start_new_session=True))
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=args.domain)
-    node = rclpy.create_node('scale_bench', context=context)
-    diagnostics = Diagnostics(node)
-    executor = EventsExecutor(context=context)
-    executor.add_node(node)
-    stop = threading.Event()
-
-    def spin():
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.05)
-    spinner = threading.Thread(target=spin, daemon=True)
-    spinner.start()
+    ros = SpunContext(args.domain, events=True)
+    diagnostics = DiagnosticsListener(ros.node('scale_bench'))
     try:
         started = time.monotonic()
         for h in range(args.hosts):
@@ -249,14 +207,17 @@ def orchestrate(args):
         at = time.time() + 1.0
         (work / 'fill.json').write_text(json.dumps({'at': at}))
         deadline = time.monotonic() + args.fill_timeout
-        while diagnostics.evaluations() < expected and time.monotonic() < deadline:
+        while evaluations(diagnostics) < expected and time.monotonic() < deadline:
             if not supervisor.alive():
                 raise SystemExit('the supervisor exited:\n' + supervisor.output()[-2000:])
             time.sleep(0.05)
         # Diagnostics come every 0.5 s: the processing time is at most that much shorter.
         fill_s = time.time() - at
         cpu1, rss1 = process_usage(supervisor.proc.pid)
-        processed = diagnostics.evaluations()
+        processed = evaluations(diagnostics)
+        # Parsing 2,000 statuses/s (1,000 trainers) took a share of the 2 cores the measured
+        # phase needs; it is not measured there.
+        diagnostics.close()
         print(f'fill: {processed}/{expected} evaluations processed in {fill_s:.2f} s -> '
               f'{processed / fill_s:.0f} evaluations/s sustained; supervisor CPU '
               f'{(cpu1 - cpu0) / fill_s * 100:.0f}% of a core, RSS {rss0:.0f} -> {rss1:.0f} MB',
@@ -270,11 +231,9 @@ def orchestrate(args):
         steady_s = time.time() - at
         cpu2, rss2 = process_usage(supervisor.proc.pid)
         report(args, results, steady_s, cpu2 - cpu1, rss2)
+        breakdown(results, work / 'supervisor.log')
     finally:
-        stop.set()
-        spinner.join(5)
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+        ros.close()
         for proc in hosts:
             try:
                 proc.wait(10)
@@ -304,6 +263,47 @@ def report(args, results, steady_s, cpu_s, rss):
         print(f'collapse published -> revert request received ({values.size}): p50 '
               f'{np.percentile(values, 50):.1f} ms, p99 {np.percentile(values, 99):.1f} ms, '
               f'max {values.max():.1f} ms')
+
+
+_LINE = re.compile(r'\[(\w+)\] \[([\d.]+)\] \[ctrlz_supervisor\]: (/t\d+): (.*)')
+
+
+def breakdown(results, log: Path):
+    """
+    Where a revert's time goes, from the supervisor's warning lines (their wall-clock stamps,
+    the same clock as the stand-ins'): the decision's line is written just after the request
+    is sent, the "accepted" line when the response is handled.
+    """
+    decided, answered, failed = {}, {}, 0
+    for line in log.read_text(errors='replace').splitlines():
+        match = _LINE.match(line)
+        if match is None:
+            continue
+        stamp, ns, text = float(match.group(2)), match.group(3), match.group(4)
+        if '-> revert to checkpoint' in text:
+            decided.setdefault(ns, stamp)
+        elif 'accepted the revert' in text:
+            answered.setdefault(ns, stamp)
+        elif 'failed (' in text:
+            failed += 1
+    parts = {'collapse published -> decided (request sent)': [],
+             'decided -> request received': [], 'decided -> response handled': []}
+    for ns, result in results.items():
+        if ns not in decided or result['collapse_at'] is None:
+            continue
+        parts['collapse published -> decided (request sent)'].append(
+            decided[ns] - result['collapse_at'])
+        if result['calls']:
+            parts['decided -> request received'].append(result['calls'][0][0] - decided[ns])
+        if ns in answered:
+            parts['decided -> response handled'].append(answered[ns] - decided[ns])
+    print(f'where the time goes ({len(decided)} decided, {len(answered)} answered, {failed} '
+          'failed attempts):')
+    for name, values in parts.items():
+        if values:
+            values = np.array(values) * 1e3
+            print(f'  {name}: p50 {np.percentile(values, 50):.1f} ms, p99 '
+                  f'{np.percentile(values, 99):.1f} ms, max {values.max():.1f} ms')
 
 
 def main():

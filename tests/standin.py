@@ -10,11 +10,11 @@ from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint
 from ctrlz_msgs_py.convert import (
     checkpoint_to_msg, evaluation_to_msg, revert_request_from_srv, revert_result_to_srv,
-    status_from_msg,
 )
-from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DIAGNOSTICS_QOS, EVALUATION_QOS
+from ctrlz_msgs_py.qos import CHECKPOINT_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import ContractError, Evaluation, RevertResult
-from diagnostic_msgs.msg import DiagnosticArray
+# The kit's listener, under the name the tests import it by.
+from ctrlz_msgs_py.testing import DiagnosticsListener  # noqa: F401
 import numpy as np
 from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
@@ -99,26 +99,3 @@ class StandInTrainer:
         self.evaluation_pub.publish(evaluation_to_msg(
             Evaluation(checkpoint_id, tuple(returns), reevaluation=n, run_id=self.run_id),
             key=self.key, namespace=self.namespace))
-
-
-class DiagnosticsListener:
-    """Keeps the latest ctrlz status of every trainer seen on /diagnostics."""
-
-    def __init__(self, node):
-        self.latest = {}
-        self._lock = threading.Lock()
-        node.create_subscription(DiagnosticArray, names.DIAGNOSTICS_TOPIC, self._on_msg,
-                                 DIAGNOSTICS_QOS)
-
-    def _on_msg(self, msg):
-        for status in msg.status:
-            try:
-                record = status_from_msg(status)
-            except ContractError:
-                continue
-            with self._lock:
-                self.latest[record.namespace] = record
-
-    def get(self, namespace: str):
-        with self._lock:
-            return self.latest.get(namespace)

@@ -267,6 +267,28 @@ def test_revert_to_absent_service_is_retried_and_succeeds_when_it_appears(proces
     assert [c.checkpoint_id for c in server.reverts()] == [0]
 
 
+def test_revert_service_found_ready_is_checked_again_after_a_failure(processes, ros_context):
+    # The readiness check is a graph query, made off the revert path once per trainer: a
+    # service that leaves afterwards costs one timeout, and every retry checks it again.
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', 'revert_attempts:=50',
+                'revert_timeout_s:=1.0')
+    node = ros_context.node('standin')
+    trainer = StandInTrainer(node, '/r1')
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    feed(trainer, diag, sup, 0, IMPROVING[2])
+    feed(trainer, diag, sup, 1, IMPROVING[3])
+    trainer.evaluate(2, [0.0] * 20)
+    until_status(diag, '/r1', lambda s: s.reverts == 1, sup)
+    node.destroy_service(trainer.service)  # the trainer's service leaves
+    trainer.evaluate(3, [0.0] * 20)
+    until_status(diag, '/r1', lambda s: 'not available' in s.message, sup)
+    assert 'no response within 1 s' in sup.output()  # sent unchecked, then checked
+    server = StandInTrainer(ros_context.node('standin_service'), '/r1')  # it comes back
+    until_status(diag, '/r1', lambda s: s.reverts == 2, sup)
+    assert [(c.checkpoint_id, c.trigger_id) for c in server.reverts()] == [(1, 3)]
+
+
 def test_invalid_parameter_is_refused_with_a_clear_error(processes, domain_id):
     sup = start(processes, domain_id, 'test:=median')
     sup.proc.wait(30)

@@ -43,7 +43,7 @@ from . import names
 from .codec import Checkpoint, decode_checkpoint
 from .convert import (
     checkpoint_from_msg, episode_return_from_msg, evaluation_from_msg, revert_request_to_srv,
-    revert_result_from_srv,
+    revert_result_from_srv, status_from_msg,
 )
 from .polling import poll
 from .qos import CHECKPOINT_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS
@@ -278,6 +278,49 @@ def check_trainer(probe: TrainerProbe, *, weights: bool = True, restore: bool = 
         check_revert_restores(probe)
 
 
+class DiagnosticsListener:
+    """
+    The latest ctrlz status of every trainer a supervisor reports on ``/diagnostics``.
+
+    :param node: An rclpy node that something spins (e.g. a :class:`SpunContext`'s).
+    """
+
+    def __init__(self, node):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from .qos import DIAGNOSTICS_QOS
+        #: namespace -> :class:`~ctrlz_msgs_py.records.SupervisorStatus`
+        self.latest = {}
+        self._lock = threading.Lock()
+        self._node = node
+        self._subscription = node.create_subscription(DiagnosticArray, names.DIAGNOSTICS_TOPIC,
+                                                      self._on_msg, DIAGNOSTICS_QOS)
+
+    def _on_msg(self, msg):
+        for status in msg.status:
+            try:
+                record = status_from_msg(status)
+            except ContractError:
+                continue  # another publisher's diagnostics
+            with self._lock:
+                self.latest[record.namespace] = record
+
+    def get(self, namespace: str):
+        """:return: The trainer's latest status, or None."""
+        with self._lock:
+            return self.latest.get(namespace)
+
+    def snapshot(self) -> dict:
+        """:return: A copy of the latest status of every trainer."""
+        with self._lock:
+            return dict(self.latest)
+
+    def close(self) -> None:
+        """Stop listening (the statuses held stay)."""
+        if self._subscription is not None:
+            self._node.destroy_subscription(self._subscription)
+            self._subscription = None
+
+
 class SpunContext:
     """
     An rclpy Context of its own in one ROS domain, its executor spun in a background thread
@@ -285,15 +328,20 @@ class SpunContext:
     spun with it and destroyed by :meth:`close`. A context manager.
 
     :param domain_id: The ROS domain.
+    :param events: Spin with rclpy's EventsExecutor (as the supervisor does: each callback as
+        its event comes, no wait set rebuilt per wake over every entity) instead of the
+        SingleThreadedExecutor. For many entities (benchmarks with hundreds of trainers).
     """
 
-    def __init__(self, domain_id: int):
+    def __init__(self, domain_id: int, events: bool = False):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.experimental import EventsExecutor
         self.domain_id = domain_id
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = (EventsExecutor if events else SingleThreadedExecutor)(
+            context=self.context)
         self.nodes = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._spin, daemon=True)

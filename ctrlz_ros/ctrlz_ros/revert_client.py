@@ -43,10 +43,10 @@ class RevertClient:
         self._in_flight: Dict[str, object] = {}
         #: The one pending timer (backoff, durability or timeout) of each namespace.
         self._timers: Dict[str, object] = {}
-        #: Namespaces whose service was found ready, and no attempt failed since: their next
-        #: attempt goes without asking again. The check is a graph query that walks every
-        #: endpoint (2 ms with 300 trainers, more with more), on the path of every revert;
-        #: after a failure (a trainer restarting, say) it is made again before each retry.
+        #: Namespaces whose service was found ready (by :meth:`prepare` or an attempt), and no
+        #: attempt failed since: their next attempt goes without asking again. The check is a
+        #: graph query that walks every endpoint (2 ms with 300 trainers, more with more); a
+        #: service gone since costs one timeout, and every retry checks again.
         self._ready: Set[str] = set()
 
     def watch(self, ns: str) -> None:
@@ -54,6 +54,19 @@ class RevertClient:
         self._clients[ns] = self._node.create_client(SetParametersAtomically,
                                                      names.revert_service(ns))
         self.dispatch(ns)
+
+    def prepare(self, ns: str) -> None:
+        """
+        Check the trainer's service off the revert path (after an evaluation that did not
+        revert), so that its first revert need not: once found ready, it is not asked again
+        until an attempt fails.
+        """
+        try:
+            if ns not in self._ready and self._clients[ns].service_is_ready():
+                self._ready.add(ns)
+        except Exception as exc:  # a callback must never take the node down
+            self._node.get_logger().error(
+                f'{ns or "/"}: revert service check: {type(exc).__name__}: {clip(exc)}')
 
     # -- sending ----------------------------------------------------------------------------
 
@@ -122,7 +135,9 @@ class RevertClient:
             result = revert_result_from_srv(future.result())
             if result.successful:
                 supervision.revert_succeeded()
-                self._node.get_logger().warning(
+                # Info: the decision's line was the warning. An enabled rclpy log call costs
+                # ~1 ms (it looks its caller up on disk), on the executor every revert waits on.
+                self._node.get_logger().info(
                     f'{ns or "/"}: trainer accepted the revert to checkpoint {plan.target_id}'
                     + (f': {clip(result.reason)}' if result.reason else ''))
             else:

@@ -283,6 +283,8 @@ class SupervisorNode(Node):
         else:
             self.get_logger().info(text)
         self._publish_decision(ns, evaluation, decision)
+        if not decision.revert:
+            self._reverts.prepare(ns)
 
     def _publish_decision(self, ns: str, evaluation, decision):
         record = DecisionRecord(
