@@ -14,9 +14,9 @@ topic and revert service per namespace. Three phases:
 
 Prints reverts correct / expected (one request per trainer, to its best checkpoint, for the
 collapse), the collapse-published -> revert-request-received latency (p50 / p99 / max), the
-evaluations/s, and the supervisor's RSS and CPU in each phase, and where a revert's time goes (from the
-supervisor's log lines; with ``--log-level info`` also until the response is handled). Not a
-test.
+evaluations/s, the supervisor's RSS and CPU in each phase, and where a revert's time goes
+(from the supervisor's log lines; with ``--log-level info`` also until the response is
+handled). Not a test.
 
 Run (domain 10..139, never the experiment grid's)::
 
