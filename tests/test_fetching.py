@@ -70,7 +70,7 @@ def test_a_restored_checkpoint_is_bounded_before_it_is_read_and_signed_as_its_ow
     blob = tiny_checkpoint(4)
     msg = restore_to_msg(4, blob, key=KEY, namespace='/r')
     assert restore_from_msg(msg, key=KEY, namespace='/r') == (4, blob)
-    with pytest.raises(ContractError, match='expected 1 to 10'):
+    with pytest.raises(ContractError, match='more than the limit 10'):
         restore_from_msg(msg, max_bytes=10)
     with pytest.raises(AuthError):
         restore_from_msg(restore_to_msg(4, blob), key=KEY, namespace='/r')

@@ -7,7 +7,7 @@ message that says what is wrong; none of them trusts the sender.
 import array
 import math
 import re
-from typing import Dict, Optional, Tuple
+from typing import Callable, Dict, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue, SetParametersResult
@@ -180,12 +180,8 @@ def checkpoint_to_msg(checkpoint_id: int, data: bytes, *, key: Optional[bytes] =
 
     ``uint8[]`` crosses rclpy as a buffer (milliseconds for megabytes), unlike ``byte[]``.
     """
-    msg = UInt8MultiArray()
-    _layout(msg, checkpoint_id, len(data))
-    if key is not None:
-        _tag(msg, 'hmac', checkpoint_tag(key, namespace, checkpoint_id, data))
-    msg.data = bytes(data)
-    return msg
+    return blob_to_msg(checkpoint_id, data, None if key is None else (
+        lambda: checkpoint_tag(key, namespace, checkpoint_id, data)))
 
 
 def checkpoint_from_msg(msg: UInt8MultiArray, *, max_bytes: Optional[int] = None,
@@ -199,18 +195,45 @@ def checkpoint_from_msg(msg: UInt8MultiArray, *, max_bytes: Optional[int] = None
     :raises ContractError: On a bad label, an empty or oversized payload;
         :class:`~.auth.AuthError` on a missing or bad hmac when ``key`` is given.
     """
+    return blob_from_msg(msg, 'checkpoint', max_bytes, None if key is None else (
+        lambda checkpoint_id, data: checkpoint_tag(key, namespace, checkpoint_id, data)))
+
+
+def blob_to_msg(checkpoint_id: int, data: bytes,
+                sign: Optional[Callable[[], str]] = None) -> UInt8MultiArray:
+    """
+    :return: The ``UInt8MultiArray`` of a checkpoint's bytes: the label, then the ``hmac/<hex>``
+        dim that ``sign()`` gives, if any. The checkpoint and the restore topic both carry it.
+    """
+    msg = UInt8MultiArray()
+    _layout(msg, checkpoint_id, len(data))
+    if sign is not None:
+        _tag(msg, 'hmac', sign())
+    msg.data = bytes(data)
+    return msg
+
+
+def blob_from_msg(msg: UInt8MultiArray, what: str, max_bytes: Optional[int],
+                  tag: Optional[Callable[[int, bytes], str]] = None) -> Tuple[int, bytes]:
+    """
+    The inverse of :func:`blob_to_msg`: the label is parsed and the size bounded before the
+    bytes are copied, and the hmac, if ``tag`` is given, checked against ``tag(id, bytes)``.
+
+    :param what: Names the payload in errors ("checkpoint", "restored checkpoint").
+    :raises ContractError: On a bad label, an empty or oversized payload;
+        :class:`~.auth.AuthError` on a missing or bad hmac.
+    """
     checkpoint_id = parse_checkpoint_label(msg.layout)
     tags = parse_tags(msg.layout, ('hmac',))
     size = len(msg.data)
     if size == 0:
-        raise ContractError(f'checkpoint {checkpoint_id} message is empty')
+        raise ContractError(f'{what} {checkpoint_id} message is empty')
     if max_bytes is not None and size > max_bytes:
         raise ContractError(
-            f'checkpoint {checkpoint_id} is {size} bytes, more than the limit {max_bytes}')
+            f'{what} {checkpoint_id} is {size} bytes, more than the limit {max_bytes}')
     data = msg.data.tobytes() if hasattr(msg.data, 'tobytes') else bytes(msg.data)
-    if key is not None:
-        check_tag(checkpoint_tag(key, namespace, checkpoint_id, data), tags.get('hmac', ''),
-                  f'checkpoint {checkpoint_id}')
+    if tag is not None:
+        check_tag(tag(checkpoint_id, data), tags.get('hmac', ''), f'{what} {checkpoint_id}')
     return checkpoint_id, data
 
 

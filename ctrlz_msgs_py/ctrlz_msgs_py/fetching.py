@@ -38,7 +38,7 @@ from std_msgs.msg import UInt8MultiArray
 from . import names
 from .auth import check_tag, fetch_tag, restore_tag
 from .codec import CheckpointError, decode_checkpoint, decode_checkpoint_meta
-from .convert import _layout, _param, _tag, parse_checkpoint_label, parse_tags
+from .convert import _param, blob_from_msg, blob_to_msg
 from .records import _check_id, clip, ContractError, RUN_ID_PATTERN
 
 SELECTS = ('best', 'latest', 'id')
@@ -187,12 +187,8 @@ def _no_constant(text):
 def restore_to_msg(checkpoint_id: int, data: bytes, *, key: Optional[bytes] = None,
                    namespace: str = '') -> UInt8MultiArray:
     """:return: The message for ``<namespace>/ctrlz/restore`` (signed with ``key``)."""
-    msg = UInt8MultiArray()
-    _layout(msg, checkpoint_id, len(data))
-    if key is not None:
-        _tag(msg, 'hmac', restore_tag(key, namespace, checkpoint_id, data))
-    msg.data = bytes(data)
-    return msg
+    return blob_to_msg(checkpoint_id, data, None if key is None else (
+        lambda: restore_tag(key, namespace, checkpoint_id, data)))
 
 
 def restore_from_msg(msg, *, max_bytes: int = DEFAULT_MAX_BYTES, key: Optional[bytes] = None,
@@ -201,17 +197,8 @@ def restore_from_msg(msg, *, max_bytes: int = DEFAULT_MAX_BYTES, key: Optional[b
     :return: The label's id and the bytes, bounded before they are copied.
     :raises ContractError: On a bad label, an empty or oversized payload, a bad hmac.
     """
-    checkpoint_id = parse_checkpoint_label(msg.layout)
-    tags = parse_tags(msg.layout, ('hmac',))
-    size = len(msg.data)
-    if size == 0 or size > max_bytes:
-        raise ContractError(f'restored checkpoint {checkpoint_id} is {size} bytes: expected 1 '
-                            f'to {max_bytes}')
-    data = msg.data.tobytes() if hasattr(msg.data, 'tobytes') else bytes(msg.data)
-    if key is not None:
-        check_tag(restore_tag(key, namespace, checkpoint_id, data), tags.get('hmac', ''),
-                  f'restored checkpoint {checkpoint_id}')
-    return checkpoint_id, data
+    return blob_from_msg(msg, 'restored checkpoint', max_bytes, None if key is None else (
+        lambda checkpoint_id, data: restore_tag(key, namespace, checkpoint_id, data)))
 
 
 @dataclass(frozen=True)
