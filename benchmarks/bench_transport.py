@@ -5,6 +5,10 @@
    supervisor process holds it decoded and verified (the stamp of its debug line "checkpoint N
    held", same machine clock), and until it is durable in the store (the file appears under
    its final name, which happens only after fsync and rename, in the writer thread).
+   ``--transport both`` (the default) measures it with Fast DDS's default transports and with
+   the shipped shared-memory-only profile (``share/ctrlz_msgs_py/config/fastdds_shm.xml``,
+   via ``FASTRTPS_DEFAULT_PROFILES_FILE``), in alternating rounds, each in a process of its
+   own (Fast DDS reads the profile once per process), and prints both side by side.
 2. revert: a ``<ns>/ctrlz/revert`` call from this process to a real trainer node process that
    is training (InvertedPendulum-v5, small networks), from ``call_async`` to the response.
 
@@ -14,14 +18,18 @@ launcher (:mod:`experiments.launch`).
 """
 
 import argparse
+import json
 import os
 from pathlib import Path
 import re
 import statistics
+import subprocess
+import sys
 import tempfile
 import threading
 import time
 
+from ament_index_python.packages import get_package_share_directory
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint
 from ctrlz_msgs_py.convert import (
@@ -37,6 +45,23 @@ from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from experiments.launch import node_argv, NodeProcess
+
+
+#: Fast DDS's default transports, and the shipped shared-memory-only profile.
+TRANSPORTS = ('default', 'shm')
+
+
+def shm_profile() -> str:
+    """:return: The path of the installed shared-memory-only Fast DDS profile."""
+    return str(Path(get_package_share_directory('ctrlz_msgs_py')) / 'config' / 'fastdds_shm.xml')
+
+
+def transport_env(transport: str) -> dict:
+    """:return: This process's environment with ``transport``'s Fast DDS profile (or none)."""
+    env = {k: v for k, v in os.environ.items() if k != 'FASTRTPS_DEFAULT_PROFILES_FILE'}
+    if transport == 'shm':
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = shm_profile()
+    return env
 
 
 def start(pkg, exe, params, domain, log_path, *extra):
@@ -132,14 +157,61 @@ def bench_revert(node, domain, repeats, workdir):
         stop(trainer)
 
 
+def compare(args) -> None:
+    """Run the checkpoint benchmark per transport in alternating rounds; print both."""
+    results = {t: {'held': [], 'callback': [], 'durable': []} for t in TRANSPORTS}
+    for round_ in range(args.rounds):
+        for transport in TRANSPORTS:
+            child = subprocess.run(
+                [sys.executable, '-m', 'benchmarks.bench_transport', '--transport', transport,
+                 '--repeats', str(args.repeats), '--size-mb', str(args.size_mb), '--domain',
+                 str(args.domain), '--skip-revert', '--json'],
+                env=transport_env(transport), capture_output=True, text=True, timeout=600)
+            if child.returncode != 0:
+                raise SystemExit(f'{transport} round {round_ + 1} failed:\n{child.stdout}'
+                                 f'{child.stderr}')
+            figures = json.loads(child.stdout.strip().splitlines()[-1])
+            for name, values in results[transport].items():
+                values.extend(figures[name])
+            print(f'round {round_ + 1} {transport}: held median '
+                  f'{statistics.median(figures["held"]) * 1e3:.1f} ms', flush=True)
+    print(f'load average {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
+    medians = {}
+    for transport, figures in results.items():
+        held, callback, durable = figures['held'], figures['callback'], figures['durable']
+        medians[transport] = statistics.median(held)
+        print(f'{transport:7s} checkpoint ({args.size_mb} MB) publish -> held: median '
+              f'{statistics.median(held) * 1e3:.1f} ms (min {min(held) * 1e3:.1f}, max '
+              f'{max(held) * 1e3:.1f}) over {len(held)}; the callback median '
+              f'{statistics.median(callback) * 1e3:.2f} ms; durable median '
+              f'{statistics.median(durable) * 1e3:.1f} ms')
+    print(f'shm / default held median: {medians["shm"] / medians["default"]:.2f}')
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--repeats', type=int, default=20)
     parser.add_argument('--size-mb', type=int, default=2)
     parser.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 57)))
     parser.add_argument('--skip-revert', action='store_true')
+    parser.add_argument('--transport', choices=(*TRANSPORTS, 'both'), default='both',
+                        help='Fast DDS transports for the checkpoint benchmark (default: both, '
+                        'side by side)')
+    parser.add_argument('--rounds', type=int, default=2,
+                        help='with --transport both: alternating rounds per transport')
+    parser.add_argument('--json', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args()
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    if args.transport == 'both':
+        compare(args)
+        if args.skip_revert:
+            return
+    else:
+        # Before rclpy.init: Fast DDS reads the profile when this process's participant starts,
+        # and the supervisor inherits it.
+        env = transport_env(args.transport)
+        os.environ.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
+        os.environ.update(env)
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=args.domain)
@@ -156,19 +228,8 @@ def main():
     spinner.start()
     try:
         with tempfile.TemporaryDirectory() as workdir:
-            times, held, callback, size = bench_checkpoint(node, args.domain, args.repeats,
-                                                           args.size_mb, workdir)
-            print(f'load average {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
-            print(f'checkpoint publish -> decoded, verified, held by the supervisor '
-                  f'({size / 1e6:.2f} MB, {len(held)} runs): median '
-                  f'{statistics.median(held) * 1e3:.1f} ms, min {min(held) * 1e3:.1f} ms, '
-                  f'max {max(held) * 1e3:.1f} ms')
-            print(f'  of which in the supervisor\'s callback (unwrap, verify, hold, queue): median '
-                  f'{statistics.median(callback) * 1e3:.2f} ms, max {max(callback) * 1e3:.2f} ms'
-                  '; the rest is the DDS transfer of the 2 MB message')
-            print(f'checkpoint publish -> durable in the store (fsync, off the executor): '
-                  f'median {statistics.median(times) * 1e3:.1f} ms, '
-                  f'min {min(times) * 1e3:.1f} ms, max {max(times) * 1e3:.1f} ms')
+            if args.transport != 'both':
+                report_checkpoint(node, args, workdir)
             if not args.skip_revert:
                 times, answers = bench_revert(node, args.domain, args.repeats, workdir)
                 print(f'revert call -> response from a training trainer ({len(times)} runs): '
@@ -180,6 +241,25 @@ def main():
         node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown(context=context)
+
+
+def report_checkpoint(node, args, workdir) -> None:
+    times, held, callback, size = bench_checkpoint(node, args.domain, args.repeats,
+                                                   args.size_mb, workdir)
+    if args.json:
+        print(json.dumps({'held': held, 'callback': callback, 'durable': times}))
+        return
+    print(f'load average {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
+    print(f'checkpoint publish -> decoded, verified, held by the supervisor '
+          f'({size / 1e6:.2f} MB, {len(held)} runs, {args.transport} transport): median '
+          f'{statistics.median(held) * 1e3:.1f} ms, min {min(held) * 1e3:.1f} ms, '
+          f'max {max(held) * 1e3:.1f} ms')
+    print(f'  of which in the supervisor\'s callback (unwrap, verify, hold, queue): median '
+          f'{statistics.median(callback) * 1e3:.2f} ms, max {max(callback) * 1e3:.2f} ms'
+          '; the rest is the DDS transfer of the message')
+    print(f'checkpoint publish -> durable in the store (fsync, off the executor): '
+          f'median {statistics.median(times) * 1e3:.1f} ms, '
+          f'min {min(times) * 1e3:.1f} ms, max {max(times) * 1e3:.1f} ms')
 
 
 if __name__ == '__main__':
