@@ -79,6 +79,7 @@ def test_a_killed_trainer_resumes_from_the_supervisor_and_fetches_an_evicted_tar
     assert status.checkpoints - before.checkpoints == status.evaluations - before.evaluations
     assert dict(status.extra)['run_id'] == run_id
     assert HistoryStore(store_dir).runs('/r') == [run_id]
+    assert dict(status.extra)['checkpoints_sent'] == '1'  # the resume's
 
     # A revert to a checkpoint the resumed trainer never held (from before the kill, not the
     # one it resumed from) is fetched from the supervisor, then accepted and restored.
@@ -103,13 +104,19 @@ def test_a_killed_trainer_resumes_from_the_supervisor_and_fetches_an_evicted_tar
     assert target_sha.startswith(applied.group(1))
     assert f'checkpoint {target} fetched from the supervisor' in second.output()
     assert 'sent checkpoint' in sup.output() and sup.alive() and second.alive()
+    until_status(diag, '/r', lambda s: dict(s.extra)['checkpoints_sent'] == '2', sup,
+                 what='the second checkpoint sent counted')
 
 
 def test_resume_without_a_stored_checkpoint_exits_1_with_a_reason(processes, ros_context):
     sup = start(processes, ros_context.domain_id, 'trainers:=["/empty"]')
+    diag = DiagnosticsListener(ros_context.node('observer'))
     trainer = processes(node_argv('agent_node', 'trainer', '-r', '__ns:=/empty', *params(
         *SMALL, 'resume:=true', 'resume_timeout_s:=20')), ros_context.domain_id, name='trainer')
     wait_for(lambda: trainer.poll() is not None, 90, 'the trainer to exit')
     assert trainer.poll() == 1
     assert 'cannot resume: the supervisor refused: no' in trainer.output(), trainer.output()
+    status = until_status(diag, '/empty', lambda s: int(dict(s.extra)['fetches_refused']) >= 1,
+                          sup, what='the refused fetch counted')
+    assert dict(status.extra)['checkpoints_sent'] == '0'
     assert sup.alive()

@@ -326,7 +326,9 @@ class SupervisorNode(Node):
                                              publisher_gone=gone)
                 pending = 0 if self._writer is None else self._writer.pending
                 statuses.append(status_to_msg(dataclasses.replace(status, extra=status.extra + (
-                    ('pending_writes', str(pending)), ('runs', str(len(runs)))))))
+                    ('pending_writes', str(pending)), ('runs', str(len(runs))),
+                    ('checkpoints_sent', str(self._serving.sent.get(ns, 0))),
+                    ('fetches_refused', str(self._serving.refused.get(ns, 0)))))))
             msg.status = statuses
             self._diagnostics.publish(msg)
         except Exception as exc:
