@@ -354,7 +354,9 @@ class SupervisorNode(Node):
                 gone = ns in self._publisher_seen and publishers == 0
                 status = runs.current.status(
                     now, stale, watched_since=self._watched_since[ns], publisher_gone=gone,
-                    extra=(('pending_writes', pending), ('runs', str(len(runs)))))
+                    extra=(('pending_writes', pending), ('runs', str(len(runs))),
+                           ('checkpoints_sent', str(self._serving.sent.get(ns, 0))),
+                           ('fetches_refused', str(self._serving.refused.get(ns, 0)))))
                 # Most trainers did not change since the last round: reuse their message.
                 cached = self._status_msgs.get(ns)
                 if cached is None or cached[0] != status:
