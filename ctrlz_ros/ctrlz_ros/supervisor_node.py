@@ -46,8 +46,8 @@ from .serving import CheckpointServer
 from .store import HistoryStore
 from .supervision import Dropped, Supervision
 
-#: Trainers per /diagnostics message: a slice's work (~10 ms for 100 on a loaded core) is
-#: what an evaluation may wait behind.
+#: Trainers per /diagnostics message: a slice's work (3-8 ms of CPU for 50, 3-35 ms on the
+#: loaded 2 cores of bench_scale) is what an evaluation may wait behind.
 DIAGNOSTICS_SLICE = 50
 
 
