@@ -15,6 +15,7 @@ that is paused or absent must not stop diagnostics, discovery or reverts. ``use_
 applies to the message stamps (``/diagnostics`` headers), as ROS tools expect.
 """
 
+import inspect
 import sys
 import time
 
@@ -385,6 +386,10 @@ def main(args=None):
     code = 0
     try:
         node = SupervisorNode()
+        # rclpy's logger finds each enabled line's caller with inspect, whose first lookup
+        # scans every loaded module from disk: 60 ms, in the first revert's callback when the
+        # log level hides the start-up lines (bench_scale). Paid here instead.
+        inspect.getmodule(inspect.currentframe())
         # The events executor dispatches each message as it comes; the default one rebuilds
         # a wait set over every entity per wake, ~20 ms with 100 trainers (bench_scale).
         # Its spin() did not return here, so: spin_once until shutdown.
