@@ -176,6 +176,26 @@ def test_diagnostics_period_is_applied_when_set(processes, ros_context):
     assert fast >= 2.5 and slow <= 1.2, (fast, slow)  # about 5/s, then about 0.67/s
 
 
+def test_diagnostics_of_many_trainers_come_in_slices_that_cover_every_one(processes,
+                                                                         ros_context):
+    # One message per 50 trainers (evaluations run between the slices), each round whole.
+    watched = [f'/s{i:03d}' for i in range(120)]
+    sup = start(processes, ros_context.domain_id,
+                'trainers:=[' + ', '.join(f'"{ns}"' for ns in watched) + ']')
+    node = ros_context.node('slice_probe')
+    messages = []
+    node.create_subscription(DiagnosticArray, names.DIAGNOSTICS_TOPIC, messages.append,
+                             DIAGNOSTICS_QOS)
+    trainer = StandInTrainer(node, '/s007')
+    diag = DiagnosticsListener(node)
+    wait_for(lambda: len(messages) >= 9, 60, 'three rounds of /diagnostics', proc=sup)
+    feed(trainer, diag, sup, 0, IMPROVING[1])  # a status that changes, among cached ones
+    sizes = [len(m.status) for m in list(messages)]
+    assert max(sizes) == 50 and set(sizes) <= {50, 20}, sizes
+    assert set(diag.snapshot()) == set(watched)
+    assert diag.get('/s007').evaluations == 1 and diag.get('/s008').evaluations == 0
+
+
 def test_discovery_period_is_applied_when_set(processes, ros_context):
     sup = start(processes, ros_context.domain_id, 'discovery_period_s:=600.0')
     node = ros_context.node('standin')
