@@ -20,8 +20,7 @@ never from its log text.
 import argparse
 import os
 from pathlib import Path
-import signal
-import subprocess
+import pstats
 import sys
 import tempfile
 import threading
@@ -29,7 +28,6 @@ import time
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-from ament_index_python.packages import get_package_prefix  # noqa: E402
 from ctrlz_msgs_py import names  # noqa: E402
 from ctrlz_msgs_py.convert import (  # noqa: E402
     evaluation_to_msg, revert_request_to_srv, status_from_msg,
@@ -39,32 +37,20 @@ from ctrlz_msgs_py.qos import DIAGNOSTICS_QOS, EVALUATION_QOS, REVERT_SERVICE_QO
 from ctrlz_msgs_py.records import ContractError, Evaluation, RevertRequest  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from experiments.episodes import StepMeter  # noqa: E402
+from experiments.launch import node_argv, NodeProcess  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rcl_interfaces.srv import SetParametersAtomically  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 
-def exe(pkg, name):
-    return str(Path(get_package_prefix(pkg)) / 'lib' / pkg / name)
-
-
-def start(argv, domain, log):
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1')
-    env['PATH'] = os.pathsep.join([str(Path(sys.executable).parent), env.get('PATH', '')])
-    return subprocess.Popen(argv, env=env, stdout=open(log, 'wb'), stderr=subprocess.STDOUT,
-                            start_new_session=True)
-
-
-def stop(proc):
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(5)
+def start(package, name, ros_args, domain, log, profile=None):
+    """Start a node as ``ros2 run`` does (:mod:`experiments.launch`); with ``profile`` (a
+    path), under cProfile, which writes its stats there when the node exits on SIGINT."""
+    argv = node_argv(package, name, *ros_args)
+    if profile is not None:
+        argv = [sys.executable, '-m', 'cProfile', '-o', str(profile), *argv]
+    return NodeProcess(argv, domain, log)
 
 
 class Spinner:
@@ -104,13 +90,14 @@ def wait(predicate, timeout) -> bool:
     return bool(poll(predicate, timeout, 0.02))
 
 
-def supervisor_phase(spin, domain, ns, count, rate, work, history=()):
+def supervisor_phase(spin, domain, ns, count, rate, work, history=(), profile=None):
     store = tempfile.mkdtemp(prefix='ctrlz-bench-store-', dir=work)
     extra = [x for p in history for x in ('-p', p)]
-    sup = start([exe('ctrlz_ros', 'supervisor'), '--ros-args', '-p', f'trainers:=["{ns}"]',
-                 '-p', f'store_dir:={store}', '-p', 'diagnostics_period_s:=0.2',
-                 '-p', 'threshold:=0.0', *extra, '--log-level', 'warn'], domain,
-                Path(work) / f'supervisor{ns.replace("/", "-")}.log')
+    sup = start('ctrlz_ros', 'supervisor',
+                ['-p', f'trainers:=["{ns}"]', '-p', f'store_dir:={store}',
+                 '-p', 'diagnostics_period_s:=0.2', '-p', 'threshold:=0.0', *extra,
+                 '--log-level', 'warn'], domain,
+                Path(work) / f'supervisor{ns.replace("/", "-")}.log', profile)
     pub = spin.node.create_publisher(Float64MultiArray, names.evaluation_topic(ns),
                                      EVALUATION_QOS)
     try:
@@ -120,9 +107,12 @@ def supervisor_phase(spin, domain, ns, count, rate, work, history=()):
         begin = time.perf_counter()
         for i, msg in enumerate(msgs):
             if rate:
-                target = begin + i / rate
-                while time.perf_counter() < target:
-                    pass
+                # Paced by sleeping, not spinning: a busy-wait publisher would take a core
+                # from the supervisor it measures (this machine has two). Evaluations due
+                # within the sleep's granularity go out together; the rate stays ``rate``.
+                ahead = begin + i / rate - time.perf_counter()
+                if ahead > 0.001:
+                    time.sleep(ahead)
             pub.publish(msg)
         published_s = time.perf_counter() - begin
 
@@ -144,18 +134,18 @@ def supervisor_phase(spin, domain, ns, count, rate, work, history=()):
                     dropped=s.dropped_messages if s else None)
     finally:
         spin.node.destroy_publisher(pub)
-        stop(sup)
+        sup.stop()
 
 
 def flood_phase(spin, domain, work, requests, clients):
     ns = '/flood'
     log = Path(work) / 'trainer.log'
     out = Path(work) / 'flood-trainer'
-    trainer = start([exe('agent_node', 'trainer'), '--ros-args', '-r', f'__ns:={ns}',
-                     '-p', 'env:=InvertedPendulum-v5', '-p', 'algo:=reinforce',
-                     '-p', 'total_steps:=100000000', '-p', 'train_episodes:=5',
-                     '-p', 'eval_episodes:=2', '-p', 'progress_period_s:=1.0',
-                     '-p', f'output_dir:={out}'], domain, log)
+    trainer = start('agent_node', 'trainer',
+                    ['-r', f'__ns:={ns}', '-p', 'env:=InvertedPendulum-v5',
+                     '-p', 'algo:=reinforce', '-p', 'total_steps:=100000000',
+                     '-p', 'train_episodes:=5', '-p', 'eval_episodes:=2',
+                     '-p', 'progress_period_s:=1.0', '-p', f'output_dir:={out}'], domain, log)
     # The trainer's steps/s from its episodes.csv (no log text), polled in a thread.
     meter = StepMeter(out / 'episodes.csv')
     polling = threading.Event()
@@ -203,7 +193,20 @@ def flood_phase(spin, domain, work, requests, clients):
     finally:
         polling.set()
         poller.join(5)
-        stop(trainer)
+        trainer.stop()
+
+
+def report_profile(path, label, lines=30):
+    """Print the supervisor's main-thread profile: by own time, then by cumulative time."""
+    if not Path(path).exists():
+        print(f'profile ({label}): none written ({path})')
+        return
+    stats = pstats.Stats(str(path), stream=sys.stdout)
+    stats.strip_dirs()
+    print(f'profile ({label}), by own time:')
+    stats.sort_stats('tottime').print_stats(lines)
+    print(f'profile ({label}), by cumulative time:')
+    stats.sort_stats('cumulative').print_stats(lines)
 
 
 def main():
@@ -215,32 +218,46 @@ def main():
     parser.add_argument('--requests', type=int, default=1000)
     parser.add_argument('--clients', type=int, default=20)
     parser.add_argument('--skip-flood', action='store_true')
+    parser.add_argument('--skip-burst', action='store_true')
+    parser.add_argument('--history', choices=('all', 'best_k', 'both'), default='both',
+                        help='which sustained phases to run')
+    parser.add_argument('--profile', action='store_true',
+                        help='run each sustained supervisor under cProfile and print where '
+                             'its main thread spent the time')
     args = parser.parse_args()
     if not 10 <= args.domain <= 139:
         parser.error('use a domain in 10..139 (140..229 belong to the experiment grid)')
     work = tempfile.mkdtemp(prefix='ctrlz-bench-burst-')
     spin = Spinner(args.domain)
     try:
-        burst = supervisor_phase(spin, args.domain, '/burst', args.burst, 0.0, work)
+        burst = None if args.skip_burst else supervisor_phase(
+            spin, args.domain, '/burst', args.burst, 0.0, work)
         print(f'burst: {burst["published"]} evaluations published in '
               f'{burst["published_s"] * 1e3:.0f} ms; processed {burst["processed"]}, counted '
               f'missed {burst["missed"]} (+{burst["tail_missed"]} lost at the tail), dropped '
               f'{burst["dropped"]}; settled in {burst["elapsed_s"]:.2f} s (diagnostics every '
-              f'0.2 s) -> {burst["processed"] / burst["elapsed_s"]:.0f} evaluations/s')
+              f'0.2 s) -> {burst["processed"] / burst["elapsed_s"]:.0f} evaluations/s') \
+            if burst is not None else None
         count = int(args.rate * args.seconds)
         # history=all: the test runs against every earlier checkpoint, so its cost grows with
         # the history; best_k (k=10) keeps it constant and measures the ingest and store path.
-        for label, history in (('history=all', ()), ('history=best_k k=10',
-                                                    ('history:=best_k', 'k:=10'))):
-            ns = '/sustained_' + ('all' if not history else 'best_k')
+        phases = (('all', 'history=all', ()),
+                  ('best_k', 'history=best_k k=10', ('history:=best_k', 'k:=10')))
+        for mode, label, history in phases:
+            if args.history not in (mode, 'both'):
+                continue
+            ns = '/sustained_' + mode
+            profile = Path(work) / f'supervisor-{mode}.prof' if args.profile else None
             sustained = supervisor_phase(spin, args.domain, ns, count, args.rate, work,
-                                         history)
+                                         history, profile)
             print(f'sustained ({label}): {count} evaluations at {args.rate:.0f}/s (published in '
                   f'{sustained["published_s"]:.2f} s); processed {sustained["processed"]}, '
                   f'missed {sustained["missed"]}; all processed and durable after '
                   f'{sustained["elapsed_s"]:.2f} s -> '
                   f'{sustained["processed"] / sustained["elapsed_s"]:.0f} evaluations/s with a '
                   'store')
+            if profile is not None:
+                report_profile(profile, label)
         if not args.skip_flood:
             flood = flood_phase(spin, args.domain, work, args.requests, args.clients)
             print(f'revert flood: {flood["answered"]}/{flood["requests"]} concurrent requests '

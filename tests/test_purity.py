@@ -26,7 +26,7 @@ PURE = {
                    'ctrlz_ros.store', 'ctrlz_ros.supervision', 'ctrlz_ros.journal',
                    'ctrlz_ros.reverting', 'ctrlz_ros.runs', 'ctrlz_ros.config',
                    'ctrlz_ros.decision_log', 'ctrlz_ros.record', 'ctrlz_ros.documents',
-                   'ctrlz_ros.files', 'ctrlz_ros.namespace_keys',
+                   'ctrlz_ros.files', 'ctrlz_ros.namespace_keys', 'ctrlz_ros.line_budget',
                    # the store-reading subcommands work without a ROS graph
                    'ctrlz_ros.cli.history', 'ctrlz_ros.cli.export'),
                   ('rclpy', 'torch')),

@@ -410,9 +410,12 @@ def decision_from_values(kv) -> DecisionRecord:
         raise ContractError(f'bad decision field: {clip(exc)}') from None
 
 
-def decision_to_msg(record: DecisionRecord) -> DiagnosticStatus:
-    """:return: The DiagnosticStatus of a decision (level WARN for a revert)."""
-    values = decision_values(record)
+def decision_to_msg(record: DecisionRecord, values=None) -> DiagnosticStatus:
+    """
+    :param values: ``decision_values(record)``, when the caller has them already.
+    :return: The DiagnosticStatus of a decision (level WARN for a revert).
+    """
+    values = decision_values(record) if values is None else values
     return DiagnosticStatus(level=bytes([1 if record.revert else 0]),
                             name=decision_name(record.namespace), message=record.reason,
                             hardware_id=record.namespace or '/',

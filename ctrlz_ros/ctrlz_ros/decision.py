@@ -19,8 +19,8 @@ import numpy as np
 from ctrlz_ros.config import DEFAULT_THRESHOLD
 from ctrlz_ros.history import History
 from ctrlz_ros.statistics import (
-    check_test, moments, ReturnsError, rho_gaussian_from_moments, rho_mann_whitney_rows,
-    rho_mean_from_means, validate_returns)
+    check_test, moments, moments_of_valid, ReturnsError, rho_gaussian_from_moments,
+    rho_mann_whitney_rows, rho_mean_from_means, validate_returns)
 
 __all__ = ['Decision', 'decide', 'check_threshold', 'rho_against_history']
 
@@ -195,7 +195,7 @@ def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_w
         raise TypeError(f'checkpoint_id must be an integer, got {checkpoint_id!r}')
     checkpoint_id = int(checkpoint_id)
     current = validate_returns(returns, min_size=2 if test == 'gaussian' else 1)
-    current_moments = moments(current)
+    current_moments = moments_of_valid(current)
     current_mean = current_moments[0]
     all_ids, _, all_means = history.summary()
     keep = _kept(all_ids, history, checkpoint_id)

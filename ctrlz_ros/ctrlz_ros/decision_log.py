@@ -61,9 +61,13 @@ class DecisionLog:
         if size == 0:
             writer.append(self.path, encode_row(DECISION_FIELDS))
 
-    def append(self, record: DecisionRecord) -> int:
-        """Queue one row; :return: the writer's ticket."""
-        values = decision_values(record)
+    def append(self, record: DecisionRecord, values=None) -> int:
+        """
+        Queue one row; :return: the writer's ticket.
+
+        :param values: ``decision_values(record)``, when the caller has them already.
+        """
+        values = decision_values(record) if values is None else values
         return self._writer.append(self.path, encode_row(values[k] for k in DECISION_FIELDS))
 
 

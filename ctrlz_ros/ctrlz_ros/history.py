@@ -23,7 +23,7 @@ import numpy as np
 
 from ctrlz_ros.record import (
     check_id, DuplicateCheckpointError, HistoryError, OutOfOrderCheckpointError, Record)
-from ctrlz_ros.statistics import moments, validate_returns
+from ctrlz_ros.statistics import moments, moments_of_valid, validate_returns
 
 __all__ = [
     'RETENTIONS',
@@ -243,8 +243,8 @@ class History:
         """
         checkpoint_id = self.check_new(checkpoint_id)
         returns = validate_returns(returns)
-        mean, variance = moments(returns)
-        record = Record(checkpoint_id, returns, mean, env_step, stamp, reevaluations)
+        mean, variance = moments_of_valid(returns)
+        record = Record.of_valid(checkpoint_id, returns, mean, env_step, stamp, reevaluations)
 
         # Everything is validated: from here on nothing can fail but memory.
         row = self._size

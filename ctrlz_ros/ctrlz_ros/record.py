@@ -90,6 +90,24 @@ class Record:
         returns = validate_returns(returns)
         return cls(checkpoint_id, returns, moments(returns)[0], env_step, stamp)
 
+    @classmethod
+    def of_valid(cls, checkpoint_id: int, returns: np.ndarray, mean: float,
+                 env_step: Optional[int], stamp: float, reevaluations: int) -> 'Record':
+        """
+        A record of fields already checked, built without checking them again (the history's
+        add, per evaluation): ``returns`` is a fresh array from
+        :func:`~ctrlz_ros.statistics.validate_returns` (made read-only here), the id from
+        :func:`check_id`.
+        """
+        returns.setflags(write=False)
+        record = object.__new__(cls)
+        for name, value in (('checkpoint_id', checkpoint_id), ('returns', returns),
+                            ('mean', float(mean)),
+                            ('env_step', None if env_step is None else int(env_step)),
+                            ('stamp', float(stamp)), ('reevaluations', int(reevaluations))):
+            object.__setattr__(record, name, value)
+        return record
+
     def __eq__(self, other):
         if not isinstance(other, Record):
             return NotImplemented

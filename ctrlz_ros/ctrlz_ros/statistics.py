@@ -112,7 +112,11 @@ def moments(returns) -> Tuple[float, float]:
     :return: ``(mean, variance)``; the variance is NaN for a single return.
     :raises ReturnsError: If the returns are invalid.
     """
-    values = validate_returns(returns)
+    return moments_of_valid(validate_returns(returns))
+
+
+def moments_of_valid(values: np.ndarray) -> Tuple[float, float]:
+    """:func:`moments` of returns that :func:`validate_returns` gave (not checked again)."""
     size = values.size
     low = float(values.min())
     deviation = values - low

@@ -23,7 +23,7 @@ from ctrlz_msgs_py import names
 from ctrlz_msgs_py.auth import AuthError, load_key
 from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint_meta
 from ctrlz_msgs_py.convert import (
-    checkpoint_from_msg, decision_to_msg, evaluation_from_msg, status_to_msg,
+    checkpoint_from_msg, decision_to_msg, decision_values, evaluation_from_msg, status_to_msg,
 )
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, DIAGNOSTICS_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import clip, ContractError, DecisionRecord, MAX_DECISION_REASON
@@ -40,6 +40,7 @@ from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 from .config import problem, SAFETY, SupervisorConfig
 from .decision_log import DecisionLog
 from .journal import Writer
+from .line_budget import LineBudget
 from .parameters import declare_all
 from .revert_client import RevertClient
 from .runs import TrainerRuns
@@ -66,6 +67,9 @@ class SupervisorNode(Node):
         self._decision_log = DecisionLog(self._store.directory, self._writer) \
             if self._store is not None else None
         self._decision_pubs = {}
+        # Per-evaluation info lines: 10 per second per trainer, the rest summed up (every
+        # decision is on <ns>/ctrlz/decision and in decisions.csv all the same).
+        self._lines = LineBudget(per_s=10)
         self._trainers = {}
         # A revert goes out the moment it is decided (or its plan durable); no polling.
         self._reverts = RevertClient(self, lambda ns: self._trainers[ns].current,
@@ -205,9 +209,7 @@ class SupervisorNode(Node):
         self._watched_since[ns] = time.monotonic()
         self._subscriptions_by_ns[ns] = (
             self.create_subscription(Float64MultiArray, names.evaluation_topic(ns),
-                                     lambda msg, ns=ns: self._guarded(ns, 'evaluation',
-                                                                      self._on_evaluation, msg),
-                                     EVALUATION_QOS),
+                                     self._evaluation_callback(ns), EVALUATION_QOS),
             self.create_subscription(UInt8MultiArray, names.checkpoint_topic(ns),
                                      lambda msg, ns=ns: self._guarded(ns, 'checkpoint',
                                                                       self._on_checkpoint, msg),
@@ -217,6 +219,10 @@ class SupervisorNode(Node):
                                                         names.decision_topic(ns), DECISION_QOS)
         self._reverts.watch(ns)
         self._serving.watch(ns, self._trainers[ns])
+
+    def _evaluation_callback(self, ns: str):
+        """:return: What the evaluation subscription of ``ns`` calls (bench_ingest too)."""
+        return lambda msg: self._guarded(ns, 'evaluation', self._on_evaluation, msg)
 
     def _guarded(self, ns: str, what: str, handler, msg):
         # The net under every input callback: whatever a message does to the handler, it is
@@ -260,18 +266,28 @@ class SupervisorNode(Node):
             self.get_logger().info(f'{ns or "/"}: run {evaluation.run_id or "(untagged)"} is '
                                    f'now the current run')
         runs.activate(evaluation.run_id)
-        text = (f'{ns or "/"}: checkpoint {decision.checkpoint_id} evaluated '
-                f'(mean {decision.current_mean:.2f}, {len(evaluation.returns)} returns): '
-                f'{decision.reason}')
-        # rclpy fixes a severity per call site, so each severity has its own call.
+        # rclpy fixes a severity per call site, so each severity has its own call. A revert
+        # always has its line; the others have a budget (a burst must not pay a line each).
         if decision.revert:
-            self.get_logger().warning(f'{text} -> revert to checkpoint {decision.target_id}')
+            self.get_logger().warning(f'{self._evaluated(ns, evaluation, decision)} -> revert '
+                                      f'to checkpoint {decision.target_id}')
         else:
-            self.get_logger().info(text)
+            skipped = self._lines.take(ns, time.monotonic())
+            if skipped >= 0:
+                self.get_logger().info(
+                    self._evaluated(ns, evaluation, decision)
+                    + (f' ({skipped} evaluation lines left out before this one: see '
+                       f'{names.decision_topic(ns)})' if skipped else ''))
         self._publish_decision(ns, evaluation, decision)
         if decision.revert:
             # Sent from here, once its journal line is durable when there is a store.
             self._reverts.dispatch(ns)
+
+    @staticmethod
+    def _evaluated(ns: str, evaluation, decision) -> str:
+        return (f'{ns or "/"}: checkpoint {decision.checkpoint_id} evaluated '
+                f'(mean {decision.current_mean:.2f}, {len(evaluation.returns)} returns): '
+                f'{decision.reason}')
 
     def _publish_decision(self, ns: str, evaluation, decision):
         record = DecisionRecord(
@@ -281,9 +297,10 @@ class SupervisorNode(Node):
             mean=float(decision.current_mean), returns=len(evaluation.returns),
             reason=decision.reason[:MAX_DECISION_REASON], run_id=evaluation.run_id,
             stamp=time.time())
+        values = decision_values(record)  # once, for the row and the message
         if self._decision_log is not None:
-            self._decision_log.append(record)
-        self._decision_pubs[ns].publish(decision_to_msg(record))
+            self._decision_log.append(record, values)
+        self._decision_pubs[ns].publish(decision_to_msg(record, values))
 
     def _on_checkpoint(self, ns: str, msg: UInt8MultiArray):
         began = time.perf_counter()
