@@ -37,8 +37,9 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 
-#: The stages timed (module, attribute, label, depth): each wrapped with a perf_counter pair
-#: (~1 us), far lighter than cProfile; the inner ones are parts of the outer one above them.
+#: The stages timed (module, attribute, label, depth): each wrapped in a pair of calls to the
+#: thread's CPU clock (~1 us; CPU, not wall time, so that other processes on the shared cores
+#: do not count), far lighter than cProfile; the inner ones are parts of the outer one above.
 STAGES = (
     ('ctrlz_ros.supervisor_node', 'evaluation_from_msg', 'convert (evaluation_from_msg)', 0),
     ('ctrlz_ros.supervision', 'Supervision.on_evaluation', 'Supervision.on_evaluation', 0),
@@ -70,7 +71,7 @@ class Split:
             self._undo.append((owner, name, original))
 
     def _timed(self, function, label):
-        totals, clock = self.totals, time.perf_counter
+        totals, clock = self.totals, time.thread_time
 
         @functools.wraps(function)
         def timed(*args, **kwargs):
@@ -86,6 +87,7 @@ class Split:
             setattr(owner, name, original)
 
     def report(self, n, callback_s):
+        """:param callback_s: The callback thread's CPU time over the ``n`` evaluations."""
         outer = 0.0
         for _, _, label, depth in STAGES:
             if depth == 0:
@@ -93,6 +95,7 @@ class Split:
             print(f'  {"  " * depth}{label:<40} {self.totals[label] / n * 1e6:8.1f} us')
         print(f'  {"rest of the callback (logging, guards)":<40} '
               f'{(callback_s - outer) / n * 1e6:8.1f} us')
+        print('  (CPU time of the callback thread, per evaluation)')
 
 
 def make_node(context, ns, store, history):
@@ -120,7 +123,7 @@ def run(args, history, profile):
         deserialize_s = time.perf_counter() - began
         profiler = cProfile.Profile() if profile else None
         callback = node._evaluation_callback(ns)
-        began, cpu = time.perf_counter(), time.process_time()
+        began, cpu, main = time.perf_counter(), time.process_time(), time.thread_time()
         if profiler is not None:
             profiler.enable()
         for msg in msgs:
@@ -128,6 +131,7 @@ def run(args, history, profile):
         if profiler is not None:
             profiler.disable()
         callback_s = time.perf_counter() - began
+        main_s = time.thread_time() - main
         node._writer.flush()
         durable_s = time.perf_counter() - began
         cpu_s = time.process_time() - cpu
@@ -138,9 +142,10 @@ def run(args, history, profile):
               f'{deserialize_s / n * 1e6:.1f} us, callback {callback_s / n * 1e6:.1f} us '
               f'per evaluation ({n / callback_s:.0f}/s); all durable after {durable_s:.2f} s '
               f'({node._writer.batches} writer batches); process CPU {cpu_s / n * 1e6:.1f} us '
-              f'per evaluation (both threads)' + (' [under cProfile]' if profile else ''))
+              f'per evaluation (both threads), {main_s / n * 1e6:.1f} us in the callback thread'
+              + (' [under cProfile]' if profile else ''))
         if split is not None:
-            split.report(n, callback_s)
+            split.report(n, main_s)
         if profiler is not None:
             stats = pstats.Stats(profiler, stream=sys.stdout)
             stats.strip_dirs().sort_stats('cumulative').print_stats(args.lines)
