@@ -45,3 +45,15 @@ class LineBudget:
         window[1] += 1
         skipped, window[2] = window[2], 0
         return int(skipped)
+
+    def left_out(self, key: str, now: float) -> int:
+        """
+        :return: How many lines of ``key`` were left out and not yet reported, once their
+            window is over (0 before), and forget them: for a summary line after a burst that
+            no later line reports.
+        """
+        window = self._windows.get(key)
+        if window is None or not window[2] or now - window[0] < self.window_s:
+            return 0
+        skipped, window[2] = window[2], 0
+        return int(skipped)

@@ -335,6 +335,10 @@ class SupervisorNode(Node):
             msg.header.stamp = self.get_clock().now().to_msg()
             statuses = []
             for ns, runs in sorted(self._trainers.items()):
+                skipped = self._lines.left_out(ns, now)
+                if skipped:  # the end of a burst: no later line will say it
+                    self.get_logger().info(f'{ns or "/"}: {skipped} evaluation lines left out '
+                                           f'(see {names.decision_topic(ns)})')
                 publishers = self.count_publishers(names.evaluation_topic(ns))
                 if publishers:
                     self._publisher_seen.add(ns)
