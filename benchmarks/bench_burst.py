@@ -44,6 +44,12 @@ from rcl_interfaces.srv import SetParametersAtomically  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 
+def cpu_seconds(pid: int) -> float:
+    """:return: The CPU time (user + system) a process has used so far, all its threads."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
 def start(package, name, ros_args, domain, log, profile=None):
     """Start a node as ``ros2 run`` does (:mod:`experiments.launch`); with ``profile`` (a
     path), under cProfile, which writes its stats there when the node exits on SIGINT."""
@@ -104,6 +110,7 @@ def supervisor_phase(spin, domain, ns, count, rate, work, history=(), profile=No
         assert wait(lambda: pub.get_subscription_count() > 0, 30), 'supervisor not subscribed'
         msgs = [evaluation_to_msg(Evaluation(i, tuple(float(i + j) for j in range(20)),
                                              run_id='bench')) for i in range(count)]
+        cpu = cpu_seconds(sup.proc.pid)
         begin = time.perf_counter()
         for i, msg in enumerate(msgs):
             if rate:
@@ -122,6 +129,7 @@ def supervisor_phase(spin, domain, ns, count, rate, work, history=(), profile=No
             return s is not None and s.evaluations + int(extra.get('missed_evaluations', 0)) \
                 >= count - 1 and extra.get('pending_writes') == '0'
         done = wait(settled, 120)
+        cpu = cpu_seconds(sup.proc.pid) - cpu
         s = spin.status.get(ns)
         # Diagnostics come every 0.2 s: the processing time is bounded by this.
         elapsed = time.perf_counter() - begin
@@ -131,7 +139,8 @@ def supervisor_phase(spin, domain, ns, count, rate, work, history=(), profile=No
         tail = 0 if s is None or s.last_checkpoint is None else count - 1 - s.last_checkpoint
         return dict(published=count, published_s=published_s, processed=evaluations,
                     missed=missed, tail_missed=tail, settled=done, elapsed_s=elapsed,
-                    dropped=s.dropped_messages if s else None)
+                    dropped=s.dropped_messages if s else None,
+                    cpu_us=cpu / max(evaluations, 1) * 1e6)
     finally:
         spin.node.destroy_publisher(pub)
         sup.stop()
@@ -236,7 +245,8 @@ def main():
               f'{burst["published_s"] * 1e3:.0f} ms; processed {burst["processed"]}, counted '
               f'missed {burst["missed"]} (+{burst["tail_missed"]} lost at the tail), dropped '
               f'{burst["dropped"]}; settled in {burst["elapsed_s"]:.2f} s (diagnostics every '
-              f'0.2 s) -> {burst["processed"] / burst["elapsed_s"]:.0f} evaluations/s') \
+              f'0.2 s) -> {burst["processed"] / burst["elapsed_s"]:.0f} evaluations/s; '
+              f'{burst["cpu_us"]:.0f} us of supervisor CPU per evaluation') \
             if burst is not None else None
         count = int(args.rate * args.seconds)
         # history=all: the test runs against every earlier checkpoint, so its cost grows with
@@ -255,7 +265,8 @@ def main():
                   f'missed {sustained["missed"]}; all processed and durable after '
                   f'{sustained["elapsed_s"]:.2f} s -> '
                   f'{sustained["processed"] / sustained["elapsed_s"]:.0f} evaluations/s with a '
-                  'store')
+                  f'store; the supervisor process used {sustained["cpu_us"]:.0f} us of CPU per '
+                  'evaluation (all its threads)')
             if profile is not None:
                 report_profile(profile, label)
         if not args.skip_flood:

@@ -49,6 +49,12 @@ def assert_consistent(history, expected):
         rows = [len(expected) - 1, 0]
         np.testing.assert_array_equal(history.values(rows),
                                       np.concatenate([rebuilt[k] for k in rows]))
+    # A run of rows as a slice (a buffer slice when there are no holes, else gathered).
+    for first, stop in ((0, len(expected)), (1, len(expected)), (0, len(expected) - 1),
+                        (1, 1)):
+        want = [rebuilt[k] for k in range(first, stop)]
+        np.testing.assert_array_equal(history.values(slice(first, stop)),
+                                      np.concatenate(want) if want else np.zeros(0))
     if expected:
         top = max(r.mean for r in expected)
         assert history.best().checkpoint_id == max(

@@ -20,7 +20,7 @@ from ctrlz_ros.config import DEFAULT_THRESHOLD
 from ctrlz_ros.history import History
 from ctrlz_ros.statistics import (
     check_test, moments, moments_of_valid, ReturnsError, rho_gaussian_from_moments,
-    rho_mann_whitney_rows, rho_mean_from_means, validate_returns)
+    rho_mann_whitney_rows, rho_mann_whitney_sorted, rho_mean_from_means, validate_returns)
 
 __all__ = ['Decision', 'decide', 'check_threshold', 'rho_against_history']
 
@@ -155,7 +155,11 @@ def _mann_whitney_candidates(current: np.ndarray, history: History,
         rows = np.flatnonzero(above)
         return rows, np.ones(rows.size)
     counts = history.summary()[1]
-    return rows, rho_mann_whitney_rows(current, history.values(rows), counts[rows])
+    # rows ascend (flatnonzero); a run of them reads the history's buffer as one slice.
+    first, last = int(rows[0]), int(rows[-1])
+    run = slice(first, last + 1) if last - first + 1 == rows.size else rows
+    # current is validated (decide): sorted once here, not validated again.
+    return rows, rho_mann_whitney_sorted(np.sort(current), history.values(run), counts[rows])
 
 
 # Long on purpose: Algorithm 1's test in its steps; each test's kernel is elsewhere.

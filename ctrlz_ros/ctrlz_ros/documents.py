@@ -9,6 +9,8 @@ import json
 import math
 from typing import Any, Dict, List
 
+import numpy as np
+
 from ctrlz_ros.record import Record
 from ctrlz_ros.statistics import moments, ReturnsError, validate_returns
 
@@ -81,6 +83,7 @@ def encode_document(checkpoint_id: int, returns, mean: float, env_step, stamp: f
     """:return: The JSON of a record not built yet (the same form as :func:`encode_record`)."""
     return json.dumps({
         'format': FORMAT_VERSION, 'checkpoint_id': int(checkpoint_id),
-        'returns': [float(r) for r in returns], 'mean': float(mean),
+        # tolist: Python floats at once (repr-exact), not one numpy scalar at a time.
+        'returns': np.asarray(returns, dtype=np.float64).tolist(), 'mean': float(mean),
         'env_step': None if env_step is None else int(env_step), 'stamp': float(stamp),
         'reevaluations': 0}, allow_nan=False, separators=(',', ':'))

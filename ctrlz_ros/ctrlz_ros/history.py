@@ -205,7 +205,8 @@ class History:
         """
         Return held evaluations' returns, each sorted ascending, one evaluation after another.
 
-        :param rows: Row indices (ascending or not) into :meth:`summary`; None: every row.
+        :param rows: Row indices (ascending or not) or a slice of rows, into :meth:`summary`;
+            None: every row.
         :return: ``(N,)`` float64, the returns of ``rows`` in that order (``counts[rows]`` of
             each); read-only, valid until the next change.
         """
@@ -213,6 +214,16 @@ class History:
             if self._end == self._live:  # no holes: the rows lie in order already
                 return _view(self._values[:self._end])
             rows = slice(0, self._size)
+        elif isinstance(rows, slice):
+            first, stop, step = rows.indices(self._size)  # within the held rows
+            if not range(first, stop, step):
+                return _view(self._values[:0])
+            if step == 1 and self._end == self._live:
+                # No holes, a run of rows (a decision's overlapping ones, mostly): a slice of
+                # the buffer, which holds the rows in order.
+                return _view(self._values[self._starts[first]:
+                                          self._starts[stop - 1] + self._counts[stop - 1]])
+            rows = slice(first, stop, step)
         starts, counts = self._starts[rows], self._counts[rows]
         offsets = np.cumsum(counts) - counts
         index = np.arange(int(counts.sum())) + np.repeat(starts - offsets, counts)

@@ -153,6 +153,11 @@ def rho_mann_whitney_rows(current, values, counts) -> np.ndarray:
     """
     current = validate_returns(current, name='current')
     current.sort()
+    return rho_mann_whitney_sorted(current, values, counts)
+
+
+def rho_mann_whitney_sorted(current: np.ndarray, values, counts) -> np.ndarray:
+    """:func:`rho_mann_whitney_rows` of current returns already validated and sorted."""
     counts = np.asarray(counts, dtype=np.int64)
     if counts.size == 0:
         return np.zeros(0)
