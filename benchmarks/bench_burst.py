@@ -44,9 +44,10 @@ from rcl_interfaces.srv import SetParametersAtomically  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 
-def cpu_seconds(pid: int) -> float:
-    """:return: The CPU time (user + system) a process has used so far, all its threads."""
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+def cpu_seconds(pid: int, thread=None) -> float:
+    """:return: The CPU time (user + system) a process (or one of its threads) has used."""
+    path = f'/proc/{pid}/stat' if thread is None else f'/proc/{pid}/task/{thread}/stat'
+    fields = Path(path).read_text().rsplit(')', 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
@@ -110,7 +111,7 @@ def supervisor_phase(spin, domain, ns, count, rate, work, history=(), profile=No
         assert wait(lambda: pub.get_subscription_count() > 0, 30), 'supervisor not subscribed'
         msgs = [evaluation_to_msg(Evaluation(i, tuple(float(i + j) for j in range(20)),
                                              run_id='bench')) for i in range(count)]
-        cpu = cpu_seconds(sup.proc.pid)
+        cpu, main = cpu_seconds(sup.proc.pid), cpu_seconds(sup.proc.pid, sup.proc.pid)
         begin = time.perf_counter()
         for i, msg in enumerate(msgs):
             if rate:
@@ -130,6 +131,7 @@ def supervisor_phase(spin, domain, ns, count, rate, work, history=(), profile=No
                 >= count - 1 and extra.get('pending_writes') == '0'
         done = wait(settled, 120)
         cpu = cpu_seconds(sup.proc.pid) - cpu
+        main = cpu_seconds(sup.proc.pid, sup.proc.pid) - main  # the executor's thread
         s = spin.status.get(ns)
         # Diagnostics come every 0.2 s: the processing time is bounded by this.
         elapsed = time.perf_counter() - begin
@@ -140,7 +142,8 @@ def supervisor_phase(spin, domain, ns, count, rate, work, history=(), profile=No
         return dict(published=count, published_s=published_s, processed=evaluations,
                     missed=missed, tail_missed=tail, settled=done, elapsed_s=elapsed,
                     dropped=s.dropped_messages if s else None,
-                    cpu_us=cpu / max(evaluations, 1) * 1e6)
+                    cpu_us=cpu / max(evaluations, 1) * 1e6,
+                    main_us=main / max(evaluations, 1) * 1e6)
     finally:
         spin.node.destroy_publisher(pub)
         sup.stop()
@@ -266,7 +269,8 @@ def main():
                   f'{sustained["elapsed_s"]:.2f} s -> '
                   f'{sustained["processed"] / sustained["elapsed_s"]:.0f} evaluations/s with a '
                   f'store; the supervisor process used {sustained["cpu_us"]:.0f} us of CPU per '
-                  'evaluation (all its threads)')
+                  f'evaluation ({sustained["main_us"]:.0f} us in the executor thread, the rest '
+                  'in DDS and the writer)')
             if profile is not None:
                 report_profile(profile, label)
         if not args.skip_flood:
