@@ -51,12 +51,30 @@ def cpu_seconds(pid: int, thread=None) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
+#: Runs a node script under cProfile timed by the main thread's CPU clock (not wall time:
+#: the executor's waits and the other processes on the shared cores do not count), and writes
+#: the stats when it exits (on SIGINT).
+_PROFILED = """
+import cProfile, runpy, sys, time
+out, sys.argv = sys.argv[1], sys.argv[2:]
+profiler = cProfile.Profile(time.thread_time)
+profiler.enable()
+try:
+    runpy.run_path(sys.argv[0], run_name='__main__')
+except SystemExit:
+    pass
+finally:
+    profiler.disable()
+    profiler.dump_stats(out)
+"""
+
+
 def start(package, name, ros_args, domain, log, profile=None):
     """Start a node as ``ros2 run`` does (:mod:`experiments.launch`); with ``profile`` (a
-    path), under cProfile, which writes its stats there when the node exits on SIGINT."""
+    path), under cProfile (:data:`_PROFILED`), which writes its stats there."""
     argv = node_argv(package, name, *ros_args)
     if profile is not None:
-        argv = [sys.executable, '-m', 'cProfile', '-o', str(profile), *argv]
+        argv = [sys.executable, '-c', _PROFILED, str(profile), *argv]
     return NodeProcess(argv, domain, log)
 
 
@@ -234,8 +252,8 @@ def main():
     parser.add_argument('--history', choices=('all', 'best_k', 'both'), default='both',
                         help='which sustained phases to run')
     parser.add_argument('--profile', action='store_true',
-                        help='run each sustained supervisor under cProfile and print where '
-                             'its main thread spent the time')
+                        help='run each sustained supervisor under cProfile (main-thread CPU '
+                             'time) and print where it went')
     args = parser.parse_args()
     if not 10 <= args.domain <= 139:
         parser.error('use a domain in 10..139 (140..229 belong to the experiment grid)')

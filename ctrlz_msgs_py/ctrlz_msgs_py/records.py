@@ -79,11 +79,16 @@ class Evaluation:
             raise ContractError(f'bad run id {clip(self.run_id, 64)!r}: expected '
                                 f'{RUN_ID_PATTERN}')
         try:
-            returns = tuple(float(r) for r in self.returns)
+            returns = tuple(map(float, self.returns))
         except (TypeError, ValueError) as exc:
             raise ContractError(f'returns must be numbers: {exc}') from None
         if not returns:
             raise ContractError(f'evaluation of checkpoint {self.checkpoint_id} has no returns')
+        # The common case in one pass of builtins (per evaluation: a burst is thousands per
+        # second); the loop below only finds what is wrong, and where.
+        if all(map(math.isfinite, returns)) and max(map(abs, returns)) <= MAX_ABS_RETURN:
+            object.__setattr__(self, 'returns', returns)
+            return
         for i, r in enumerate(returns):
             if not math.isfinite(r):
                 raise ContractError(
