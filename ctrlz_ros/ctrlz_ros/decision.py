@@ -140,26 +140,27 @@ def _mann_whitney_candidates(current: np.ndarray, history: History,
     overlapping rows' returns.
     """
     lows, highs = history.bounds()
-    # Comparisons with NaN-free bounds; the current returns are validated, finite.
-    below = lows > current.max()
-    above = highs < current.min()
+    # current is validated (decide): sorted once here, for its ends and the exact rho.
+    ordered = np.sort(current)
+    # Comparisons with NaN-free bounds; the current returns are finite.
+    below = lows > ordered[-1]
     if keep is not None:
         below &= keep
-        above &= keep
     rows = np.flatnonzero(below)
     if rows.size:
         return rows, np.zeros(rows.size)
-    overlap = ~above if keep is None else keep & ~above
+    overlap = highs >= ordered[0]  # not entirely below the current returns
+    if keep is not None:
+        overlap &= keep
     rows = np.flatnonzero(overlap)
     if rows.size == 0:
-        rows = np.flatnonzero(above)
+        rows = np.flatnonzero(keep) if keep is not None else np.arange(lows.size)
         return rows, np.ones(rows.size)
     counts = history.summary()[1]
     # rows ascend (flatnonzero); a run of them reads the history's buffer as one slice.
     first, last = int(rows[0]), int(rows[-1])
     run = slice(first, last + 1) if last - first + 1 == rows.size else rows
-    # current is validated (decide): sorted once here, not validated again.
-    return rows, rho_mann_whitney_sorted(np.sort(current), history.values(run), counts[rows])
+    return rows, rho_mann_whitney_sorted(ordered, history.values(run), counts[rows])
 
 
 # Long on purpose: Algorithm 1's test in its steps; each test's kernel is elsewhere.
@@ -221,7 +222,8 @@ def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_w
     tied = np.flatnonzero(rhos == min_rho)
     if tied.size > 1:
         tied = tied[means[tied] == means[tied].max()]
-    row = int(tied[np.argmax(ids[tied])])
+    # rows ascend, and so do their ids: the newest of the tied is the last.
+    row = int(tied[-1])
     argmin_id = int(ids[row])
     revert = min_rho < threshold
     rho_text, threshold_text = _numbers(min_rho, threshold)
