@@ -3,7 +3,11 @@
 1. Burst: 2,000 evaluations published as fast as possible to a supervisor with a store;
    every one must end up processed or counted in ``missed_evaluations``.
 2. Sustained: evaluations at a fixed rate (default 2,500/s) for a few seconds, with a store:
-   the supervisor must keep up (processed rate >= 2,000/s).
+   the supervisor must keep up (processed rate >= 2,000/s). The publisher sleeps between
+   evaluations (a busy-wait would take one of the supervisor's cores); besides the rate, the
+   supervisor process's CPU time per evaluation (from /proc: all threads, and the executor's
+   thread alone) is printed, the steadier figure on shared cores. ``--profile`` runs the
+   supervisor under cProfile on its main thread's CPU clock and prints where the time went.
 3. Revert flood: 1,000 concurrent revert requests (from 20 clients) to a real trainer while
    it trains; every one answered, the trainer's steps/s during the flood, and a valid
    request sent during the flood answered.
@@ -13,7 +17,8 @@ Prints figures; it is not a test. Run (domain 10..139, never the experiment grid
     ROS_DOMAIN_ID=77 bash scripts/with_env.sh .venv/bin/python -m benchmarks.bench_burst \
         --domain 77
 
-The trainer's steps/s come from its episodes.csv (:class:`experiments.episodes.StepMeter`),
+The nodes are started by :mod:`experiments.launch` (``node_argv``, ``NodeProcess``), as the
+runner and the tests start them. The trainer's steps/s come from its episodes.csv (:class:`experiments.episodes.StepMeter`),
 never from its log text.
 """
 
