@@ -18,8 +18,8 @@ Prints figures; it is not a test. Run (domain 10..139, never the experiment grid
         --domain 77
 
 The nodes are started by :mod:`experiments.launch` (``node_argv``, ``NodeProcess``), as the
-runner and the tests start them. The trainer's steps/s come from its episodes.csv (:class:`experiments.episodes.StepMeter`),
-never from its log text.
+runner and the tests start them. The trainer's steps/s come from its episodes.csv
+(:class:`experiments.episodes.StepMeter`), never from its log text.
 """
 
 import argparse
