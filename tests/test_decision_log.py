@@ -25,6 +25,20 @@ def test_message_round_trip_and_level():
         assert decision_from_msg(msg) == r
 
 
+def test_a_refilled_message_equals_a_new_one():
+    first, second = record(), DecisionRecord(
+        namespace='', checkpoint=0, revert=False, target=None, argmin=None, min_rho=None,
+        compared=0, test='mean', threshold=0.0, mean=1.0, returns=1, reason='no earlier')
+    msg = decision_to_msg(first)
+    refilled = decision_to_msg(second, into=msg)
+    assert refilled is msg and refilled == decision_to_msg(second)
+    assert decision_from_msg(refilled) == second
+    # Not one of ours (other keys): a new message, the other left alone.
+    other = decision_to_msg(first)
+    other.values[0].key = 'x'
+    assert decision_to_msg(second, into=other) is not other and other.values[0].key == 'x'
+
+
 def test_bad_messages_are_refused():
     msg = decision_to_msg(record())
     msg.name = 'something else'

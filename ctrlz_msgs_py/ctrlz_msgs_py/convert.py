@@ -433,16 +433,30 @@ def decision_from_values(kv) -> DecisionRecord:
         raise ContractError(f'bad decision field: {clip(exc)}') from None
 
 
-def decision_to_msg(record: DecisionRecord, values=None) -> DiagnosticStatus:
+def decision_to_msg(record: DecisionRecord, values=None,
+                    into: Optional[DiagnosticStatus] = None) -> DiagnosticStatus:
     """
     :param values: ``decision_values(record)``, when the caller has them already.
+    :param into: A message made by this function before, to fill again instead of building a
+        new one (a publisher that sends thousands per second: the 14 ``KeyValue`` objects are
+        most of the cost). ``publish`` serializes at once, so the message may be refilled as
+        soon as it returns.
     :return: The DiagnosticStatus of a decision (level WARN for a revert).
     """
     values = decision_values(record) if values is None else values
-    return DiagnosticStatus(level=bytes([1 if record.revert else 0]),
-                            name=decision_name(record.namespace), message=record.reason,
-                            hardware_id=record.namespace or '/',
-                            values=[KeyValue(key=k, value=values[k]) for k in DECISION_FIELDS])
+    if into is None or [kv.key for kv in into.values] != list(DECISION_FIELDS):
+        return DiagnosticStatus(level=bytes([1 if record.revert else 0]),
+                                name=decision_name(record.namespace), message=record.reason,
+                                hardware_id=record.namespace or '/',
+                                values=[KeyValue(key=k, value=values[k])
+                                        for k in DECISION_FIELDS])
+    into.level = bytes([1 if record.revert else 0])
+    into.name = decision_name(record.namespace)
+    into.message = record.reason
+    into.hardware_id = record.namespace or '/'
+    for kv, key in zip(into.values, DECISION_FIELDS):
+        kv.value = values[key]
+    return into
 
 
 def decision_from_msg(msg: DiagnosticStatus) -> DecisionRecord:

@@ -67,6 +67,7 @@ class SupervisorNode(Node):
         self._decision_log = DecisionLog(self._store.directory, self._writer) \
             if self._store is not None else None
         self._decision_pubs = {}
+        self._decision_msgs = {}
         # Per-evaluation info lines: 10 per second per trainer, the rest summed up (every
         # decision is on <ns>/ctrlz/decision and in decisions.csv all the same).
         self._lines = LineBudget(per_s=10)
@@ -266,28 +267,24 @@ class SupervisorNode(Node):
             self.get_logger().info(f'{ns or "/"}: run {evaluation.run_id or "(untagged)"} is '
                                    f'now the current run')
         runs.activate(evaluation.run_id)
-        # rclpy fixes a severity per call site, so each severity has its own call. A revert
-        # always has its line; the others have a budget (a burst must not pay a line each).
-        if decision.revert:
-            self.get_logger().warning(f'{self._evaluated(ns, evaluation, decision)} -> revert '
-                                      f'to checkpoint {decision.target_id}')
-        else:
-            skipped = self._lines.take(ns, time.monotonic())
-            if skipped >= 0:
-                self.get_logger().info(
-                    self._evaluated(ns, evaluation, decision)
-                    + (f' ({skipped} evaluation lines left out before this one: see '
-                       f'{names.decision_topic(ns)})' if skipped else ''))
+        # A revert always has its line; the others have a budget (a burst must not pay a line
+        # each), and the text is built only for a line written.
+        skipped = 0 if decision.revert else self._lines.take(ns, time.monotonic())
+        if skipped >= 0:
+            text = (f'{ns or "/"}: checkpoint {decision.checkpoint_id} evaluated '
+                    f'(mean {decision.current_mean:.2f}, {len(evaluation.returns)} returns): '
+                    f'{decision.reason}')
+            # rclpy fixes a severity per call site, so each severity has its own call.
+            if decision.revert:
+                self.get_logger().warning(f'{text} -> revert to checkpoint {decision.target_id}')
+            else:
+                self.get_logger().info(text + (f' ({skipped} evaluation lines left out before '
+                                               f'this one: see {names.decision_topic(ns)})'
+                                               if skipped else ''))
         self._publish_decision(ns, evaluation, decision)
         if decision.revert:
             # Sent from here, once its journal line is durable when there is a store.
             self._reverts.dispatch(ns)
-
-    @staticmethod
-    def _evaluated(ns: str, evaluation, decision) -> str:
-        return (f'{ns or "/"}: checkpoint {decision.checkpoint_id} evaluated '
-                f'(mean {decision.current_mean:.2f}, {len(evaluation.returns)} returns): '
-                f'{decision.reason}')
 
     def _publish_decision(self, ns: str, evaluation, decision):
         record = DecisionRecord(
@@ -300,7 +297,10 @@ class SupervisorNode(Node):
         values = decision_values(record)  # once, for the row and the message
         if self._decision_log is not None:
             self._decision_log.append(record, values)
-        self._decision_pubs[ns].publish(decision_to_msg(record, values))
+        # One message per trainer, refilled: publish serializes it before it returns.
+        msg = self._decision_msgs[ns] = decision_to_msg(record, values,
+                                                        into=self._decision_msgs.get(ns))
+        self._decision_pubs[ns].publish(msg)
 
     def _on_checkpoint(self, ns: str, msg: UInt8MultiArray):
         began = time.perf_counter()
