@@ -120,13 +120,14 @@ def wait(predicate, timeout) -> bool:
     return bool(poll(predicate, timeout, 0.02))
 
 
-def supervisor_phase(spin, domain, ns, count, rate, work, history=(), profile=None):
+def supervisor_phase(spin, domain, ns, count, rate, work, history=(), profile=None,
+                     log_level='warn'):
     store = tempfile.mkdtemp(prefix='ctrlz-bench-store-', dir=work)
     extra = [x for p in history for x in ('-p', p)]
     sup = start('ctrlz_ros', 'supervisor',
                 ['-p', f'trainers:=["{ns}"]', '-p', f'store_dir:={store}',
                  '-p', 'diagnostics_period_s:=0.2', '-p', 'threshold:=0.0', *extra,
-                 '--log-level', 'warn'], domain,
+                 '--log-level', log_level], domain,
                 Path(work) / f'supervisor{ns.replace("/", "-")}.log', profile)
     pub = spin.node.create_publisher(Float64MultiArray, names.evaluation_topic(ns),
                                      EVALUATION_QOS)
@@ -256,6 +257,9 @@ def main():
     parser.add_argument('--skip-burst', action='store_true')
     parser.add_argument('--history', choices=('all', 'best_k', 'both'), default='both',
                         help='which sustained phases to run')
+    parser.add_argument('--log-level', default='warn', choices=('debug', 'info', 'warn'),
+                        help="the supervisor's log level (its default is info: a line per "
+                             'evaluation, within its budget)')
     parser.add_argument('--profile', action='store_true',
                         help='run each sustained supervisor under cProfile (main-thread CPU '
                              'time) and print where it went')
@@ -266,7 +270,7 @@ def main():
     spin = Spinner(args.domain)
     try:
         burst = None if args.skip_burst else supervisor_phase(
-            spin, args.domain, '/burst', args.burst, 0.0, work)
+            spin, args.domain, '/burst', args.burst, 0.0, work, log_level=args.log_level)
         print(f'burst: {burst["published"]} evaluations published in '
               f'{burst["published_s"] * 1e3:.0f} ms; processed {burst["processed"]}, counted '
               f'missed {burst["missed"]} (+{burst["tail_missed"]} lost at the tail), dropped '
@@ -285,7 +289,7 @@ def main():
             ns = '/sustained_' + mode
             profile = Path(work) / f'supervisor-{mode}.prof' if args.profile else None
             sustained = supervisor_phase(spin, args.domain, ns, count, args.rate, work,
-                                         history, profile)
+                                         history, profile, args.log_level)
             print(f'sustained ({label}): {count} evaluations at {args.rate:.0f}/s (published in '
                   f'{sustained["published_s"]:.2f} s); processed {sustained["processed"]}, '
                   f'missed {sustained["missed"]}; all processed and durable after '
