@@ -163,11 +163,19 @@ class Summary:
     eval_steps: int            #: env steps spent in evaluation episodes
     reverts: List[Tuple[int, int]]  #: :func:`revert_points`
     lifetime: float            #: mean return of the training episodes (NaN without any)
+    #: the training episodes' returns weighted by their lengths: the mean over env steps of
+    #: the training curve (each step scored with its episode's return; NaN without any)
+    step_weighted: float = math.nan
     evaluations: int = 0       #: evaluation phases (re-evaluations included)
     eval_means: Dict[int, float] = field(default_factory=dict)  #: checkpoint -> latest mean
     #: ``(checkpoint, mean, env_step)`` of the highest evaluation mean (ties: the newest id,
     #: as the supervisor breaks them), None without evaluations
     best: Optional[Tuple[int, float, int]] = None
+
+
+def _length_weighted(returns: np.ndarray, lengths: np.ndarray) -> float:
+    total = int(lengths.sum())
+    return float((returns * lengths).sum() / total) if total > 0 else math.nan
 
 
 def summarize(ep: Episodes) -> Summary:
@@ -184,5 +192,6 @@ def summarize(ep: Episodes) -> Summary:
         env_steps=int(ep.env_step[-1]) if len(ep) else 0,
         eval_steps=int(ep.length[~train].sum()), reverts=revert_points(ep),
         lifetime=float(ep.return_[train].mean()) if train.any() else math.nan,
+        step_weighted=_length_weighted(ep.return_[train], ep.length[train]),
         evaluations=len(means),
         eval_means=dict(zip(ids.tolist(), means.tolist())), best=best)

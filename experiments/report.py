@@ -35,6 +35,9 @@ from experiments.variants import parse_variant, variant_order
 
 Key = Tuple[str, str, str]  # (env, algo, variant)
 CI = Tuple[float, float, float]  # (point, low, high)
+#: The per-run scores the report compares: the mean lifetime return (per training episode, the
+#: headline) and the step-weighted one (per env step: the mean of the training curve).
+METRICS = ('lifetime', 'step_weighted')
 
 
 class Run:
@@ -52,6 +55,7 @@ class Run:
         self.train_steps = ep.env_step[ep.train]
         self.train_returns = ep.return_[ep.train]
         self.lifetime = summary.lifetime
+        self.step_weighted = summary.step_weighted
         self.eval_steps = summary.eval_steps
         self.reverts = len(summary.reverts)
         config = _config_in_force(run_dir)
@@ -106,36 +110,47 @@ class Results:
         self.by_key: Dict[Key, List[Run]] = {}
         for r in sorted(runs, key=lambda r: r.seed):
             self.by_key.setdefault(r.key, []).append(r)
-        #: mean lifetime return with its CI over seeds
-        self.lifetime: Dict[Key, CI] = {
-            key: bootstrap_mean([np.array([r.lifetime for r in lst])], reps,
-                                rng_for(seed, 'lifetime', *key))
-            for key, lst in self.by_key.items()}
-        self.poi, self.poi_aggregate = self._probability_of_improvement()
+        #: per metric (:data:`METRICS`): its mean over seeds with a CI, and P(improvement)
+        #: per (env, algo, variant) and per (algo, variant) over envs
+        self.mean: Dict[str, Dict[Key, CI]] = {}
+        self.poi_by: Dict[str, Dict[Key, CI]] = {}
+        self.poi_aggregate_by: Dict[str, Dict] = {}
+        for metric in METRICS:
+            tag = 'lifetime' if metric == 'lifetime' else f'lifetime-{metric}'
+            self.mean[metric] = {
+                key: bootstrap_mean([np.array([getattr(r, metric) for r in lst])], reps,
+                                    rng_for(seed, tag, *key))
+                for key, lst in self.by_key.items()}
+            self.poi_by[metric], self.poi_aggregate_by[metric] = \
+                self._probability_of_improvement(metric)
+        self.lifetime = self.mean['lifetime']
+        self.poi, self.poi_aggregate = self.poi_by['lifetime'], self.poi_aggregate_by['lifetime']
         self.sweeps = self._threshold_sweeps()
 
-    def scores(self, env: str, algo: str, variant: str) -> np.ndarray:
-        """:return: The seeds' mean lifetime returns."""
-        return np.array([r.lifetime for r in self.by_key.get((env, algo, variant), [])])
+    def scores(self, env: str, algo: str, variant: str, metric: str = 'lifetime') -> np.ndarray:
+        """:return: The seeds' values of ``metric`` (default: mean lifetime return)."""
+        return np.array([getattr(r, metric) for r in self.by_key.get((env, algo, variant), [])])
 
-    def _probability_of_improvement(self):
-        """:return: P(variant > baseline) per (env, algo, variant), and per (algo, variant)
-        over envs with the number of envs."""
+    def _probability_of_improvement(self, metric: str):
+        """:return: P(variant > baseline) in ``metric`` per (env, algo, variant), and per
+        (algo, variant) over envs with the number of envs."""
+        tag = '' if metric == 'lifetime' else f'-{metric}'
         poi: Dict[Key, CI] = {}
         aggregate: Dict[Tuple[str, str], Tuple[float, float, float, int]] = {}
         for algo in self.algos:
             for v in self.others:
                 pairs = []
                 for env in self.envs:
-                    x, y = self.scores(env, algo, v), self.scores(env, algo, 'baseline')
+                    x = self.scores(env, algo, v, metric)
+                    y = self.scores(env, algo, 'baseline', metric)
                     if len(x) and len(y):
                         poi[(env, algo, v)] = bootstrap_poi(
-                            [(x, y)], self.reps, rng_for(self.seed, 'poi', env, algo, v))
+                            [(x, y)], self.reps, rng_for(self.seed, 'poi' + tag, env, algo, v))
                         pairs.append((x, y))
                 if pairs:
                     aggregate[(algo, v)] = (*bootstrap_poi(
-                        pairs, self.reps, rng_for(self.seed, 'poi-aggregate', algo, v)),
-                        len(pairs))
+                        pairs, self.reps,
+                        rng_for(self.seed, 'poi-aggregate' + tag, algo, v)), len(pairs))
         return poi, aggregate
 
     def _threshold_sweeps(self) -> Dict[str, List[str]]:

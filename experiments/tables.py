@@ -26,13 +26,14 @@ def write_runs_csv(runs: Sequence, path: Path) -> None:
     with open(path, 'w', newline='') as f:
         w = csv.writer(f)
         w.writerow(('env', 'algo', 'variant', 'seed', 'threshold', 'mean_lifetime_return',
-                    'train_episodes', 'reverts', 'revert_requests', 'total_steps',
-                    'eval_steps', 'wall_s', 'lr'))
+                    'step_weighted_return', 'train_episodes', 'reverts', 'revert_requests',
+                    'total_steps', 'eval_steps', 'wall_s', 'lr'))
         for r in sorted(runs, key=lambda r: (r.env, r.algo, r.variant, r.seed)):
             w.writerow((r.env, r.algo, r.variant, r.seed,
                         '' if r.threshold is None else r.threshold, repr(r.lifetime),
-                        len(r.train_returns), r.reverts, r.done.get('revert_requests', ''),
-                        r.total_steps, r.eval_steps, r.wall_s, '' if r.lr is None else r.lr))
+                        repr(r.step_weighted), len(r.train_returns), r.reverts,
+                        r.done.get('revert_requests', ''), r.total_steps, r.eval_steps,
+                        r.wall_s, '' if r.lr is None else r.lr))
 
 
 def write_results_md(res, made: List[Tuple[str, str]], src: Path, unfinished: List[str],
@@ -43,7 +44,7 @@ def write_results_md(res, made: List[Tuple[str, str]], src: Path, unfinished: Li
              + (f'; {len(unfinished)} unfinished, left out: ' + ', '.join(
                  f'`{u}`' for u in unfinished) if unfinished else '') + '.', '',
              *definitions(res.reps), *results_table(res), *poi_aggregate_table(res),
-             *threshold_table(res), '', '## Figures', '']
+             *step_weighted_table(res), *threshold_table(res), '', '## Figures', '']
     for title, name in made:
         lines += [f'### {title}', '', f'![{title}]({name})', '']
     lines += ['Tables: `runs.csv` (one row per run), `episodes_tidy.csv` (every episode).', '']
@@ -71,7 +72,15 @@ def definitions(reps: int) -> List[str]:
         '- **gain**: mean lifetime return of the variant minus the baseline\'s (95% '
         'bootstrap CI); **gain / extra 1k steps**: gain divided by the extra eval steps in '
         'thousands; not defined for 0 extra steps (rolling), so gain and extra steps are '
-        'reported separately.', '']
+        'reported separately.',
+        '- **step-weighted lifetime return**: the training episodes\' returns weighted by '
+        'their lengths, i.e. the mean over env steps of the training curve (each step scored '
+        'with its episode\'s return), closer to the paper\'s curves against timesteps. Where '
+        'episode lengths vary (InvertedPendulum: a few steps while failing, 1,000 once '
+        'balanced), the per-episode mean is dominated by the many short early episodes, and '
+        'a run that spends its later steps evaluating has fewer long training episodes to '
+        'offset them; the step-weighted mean is not. Same CIs and P(improvement), computed '
+        'on it.', '']
 
 
 def results_table(res) -> List[str]:
@@ -109,6 +118,42 @@ def _results_row(res, env, algo, v, lst, has_base: bool, base_eval: float) -> st
     return (f'| {env} | {algo} | {v} | {len(lst)} | {point:.2f} [{lo:.2f}, {hi:.2f}] | '
             f'{poi_text} | {reverts:.2f} | {extra:.0f} ({100 * share:.1f}%) | {gain_text} | '
             f'{per_k} |')
+
+
+def step_weighted_table(res) -> List[str]:
+    """The step-weighted lifetime return per (env, algo, variant), with P(improvement) and the
+    gain over the baseline, and P(improvement) aggregated over envs."""
+    metric = 'step_weighted'
+    lines = ['', '## Step-weighted lifetime return (the training curve\'s mean over env steps)',
+             '', '| env | algo | variant | n seeds | step-weighted return [95% CI] | '
+             'P(improvement over baseline) [95% CI] | gain over baseline [95% CI] |',
+             '|---|---|---|---:|---|---|---|']
+    for env in res.envs:
+        for algo in res.algos:
+            has_base = (env, algo, 'baseline') in res.by_key
+            for v in res.variants:
+                if (env, algo, v) not in res.by_key:
+                    continue
+                point, lo, hi = res.mean[metric][(env, algo, v)]
+                p = res.poi_by[metric].get((env, algo, v))
+                poi_text = '—' if p is None else f'{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]'
+                gain_text = '—'
+                if v != 'baseline' and has_base:
+                    g = bootstrap_difference(
+                        res.scores(env, algo, v, metric),
+                        res.scores(env, algo, 'baseline', metric), res.reps,
+                        rng_for(res.seed, 'gain-step-weighted', env, algo, v))
+                    gain_text = f'{g[0]:+.2f} [{g[1]:+.2f}, {g[2]:+.2f}]'
+                lines.append(f'| {env} | {algo} | {v} | {len(res.by_key[(env, algo, v)])} | '
+                             f'{point:.2f} [{lo:.2f}, {hi:.2f}] | {poi_text} | {gain_text} |')
+    aggregate = sorted(res.poi_aggregate_by[metric].items(),
+                       key=lambda kv: (kv[0][0], res.variants.index(kv[0][1])))
+    if aggregate:
+        lines += ['', '| algo | variant | n envs | P(improvement), step-weighted [95% CI] |',
+                  '|---|---|---:|---|']
+        lines += [f'| {algo} | {v} | {n} | {p:.2f} [{lo:.2f}, {hi:.2f}] |'
+                  for (algo, v), (p, lo, hi, n) in aggregate]
+    return lines
 
 
 def poi_aggregate_table(res) -> List[str]:

@@ -184,6 +184,7 @@ def test_report_renders_every_variant(grid_run, tmp_path):
     for variant in TINY_GRID['variants']:
         assert f'| {variant} |' in md
     assert 'mean lifetime return' in md and 'P(improvement' in md
+    assert "## Step-weighted lifetime return (the training curve's mean over env steps)" in md
     with open(report / 'runs.csv') as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 4
@@ -191,6 +192,9 @@ def test_report_renders_every_variant(grid_run, tmp_path):
         ep = read_episodes(out / row['env'] / row['algo'] / row['variant'] / f'seed{row["seed"]}'
                            / 'episodes.csv')
         assert float(row['mean_lifetime_return']) == pytest.approx(ep.return_[ep.train].mean())
+        train_lengths = ep.length[ep.train]
+        assert float(row['step_weighted_return']) == pytest.approx(
+            (ep.return_[ep.train] * train_lengths).sum() / train_lengths.sum())
         assert int(row['eval_steps']) == int(ep.length[ep.eval].sum())
     with open(report / 'episodes_tidy.csv') as f:
         assert next(csv.reader(f)) == ['env', 'algo', 'variant', 'seed', 'env_step', 'phase',
@@ -387,6 +391,8 @@ def test_episodes_as_they_grow_and_their_summary(tmp_path):
     s = summarize(read_episodes(path))
     assert (s.episodes, s.train_episodes, s.eval_steps, s.env_steps) == (5, 2, 30, 55)
     assert s.reverts == [(30, 0)] and s.lifetime == pytest.approx(1.75)
+    # Per env step: 10 steps at 1.5 and 15 at 2.0, not one episode each.
+    assert s.step_weighted == pytest.approx((10 * 1.5 + 15 * 2.0) / 25)
     assert s.evaluations == 3 and s.best == (2, 3.0, 55)  # ties go to the newest checkpoint
 
 
