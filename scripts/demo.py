@@ -85,7 +85,8 @@ def summary_lines(title: str, c: Summary, wall_s: float) -> List[str]:
     if c.best is not None:
         cp, mean, step = c.best
         lines.append(f'  best checkpoint: {cp} (evaluation mean {mean:.1f}, at step {step})')
-    lines.append(f'  mean lifetime return (training episodes): {c.lifetime:.2f}')
+    lines.append(f'  mean lifetime return (training episodes): {c.lifetime:.2f}; '
+                 f'step-weighted: {c.step_weighted:.2f}')
     return lines
 
 
@@ -93,8 +94,10 @@ def baseline_lines(c: Summary, b: Summary, wall_s: float) -> List[str]:
     """The baseline's part of the summary, and the difference."""
     return [f'baseline : {b.env_steps} env steps, {b.train_episodes} training episodes, '
             f'wall {_dur(wall_s)}',
-            f'  mean lifetime return (training episodes): {b.lifetime:.2f}',
-            f'Ctrl-Z - baseline: {c.lifetime - b.lifetime:+.2f} mean lifetime return '
+            f'  mean lifetime return (training episodes): {b.lifetime:.2f}; '
+            f'step-weighted: {b.step_weighted:.2f}',
+            f'Ctrl-Z - baseline: {c.lifetime - b.lifetime:+.2f} mean lifetime return, '
+            f'{c.step_weighted - b.step_weighted:+.2f} step-weighted '
             '(one seed: an anecdote, not a result; see `python -m experiments`)']
 
 

@@ -211,7 +211,8 @@ def test_demo_smoke(tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert (out / 'demo.png').stat().st_size > 1000
     summary = (out / 'summary.txt').read_text()
-    for text in ('reverts', 'best checkpoint', 'mean lifetime return', 'wall', 'baseline'):
+    for text in ('reverts', 'best checkpoint', 'mean lifetime return', 'step-weighted', 'wall',
+                 'baseline'):
         assert text in summary, text
     assert 'supervisor: checkpoint' in proc.stdout  # the decisions, as they happen
     assert 'Ctrl-Z: step' in proc.stdout  # the progress line
