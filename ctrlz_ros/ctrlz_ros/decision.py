@@ -19,8 +19,8 @@ import numpy as np
 from ctrlz_ros.config import DEFAULT_THRESHOLD
 from ctrlz_ros.history import History
 from ctrlz_ros.statistics import (
-    check_test, moments, ReturnsError, rho_gaussian_from_moments, rho_mann_whitney_rows,
-    rho_mean_from_means, validate_returns)
+    check_test, moments, moments_of_valid, ReturnsError, rho_gaussian_from_moments,
+    rho_mann_whitney_rows, rho_mann_whitney_sorted, rho_mean_from_means, validate_returns)
 
 __all__ = ['Decision', 'decide', 'check_threshold', 'rho_against_history']
 
@@ -140,22 +140,27 @@ def _mann_whitney_candidates(current: np.ndarray, history: History,
     overlapping rows' returns.
     """
     lows, highs = history.bounds()
-    # Comparisons with NaN-free bounds; the current returns are validated, finite.
-    below = lows > current.max()
-    above = highs < current.min()
+    # current is validated (decide): sorted once here, for its ends and the exact rho.
+    ordered = np.sort(current)
+    # Comparisons with NaN-free bounds; the current returns are finite.
+    below = lows > ordered[-1]
     if keep is not None:
         below &= keep
-        above &= keep
     rows = np.flatnonzero(below)
     if rows.size:
         return rows, np.zeros(rows.size)
-    overlap = ~above if keep is None else keep & ~above
+    overlap = highs >= ordered[0]  # not entirely below the current returns
+    if keep is not None:
+        overlap &= keep
     rows = np.flatnonzero(overlap)
     if rows.size == 0:
-        rows = np.flatnonzero(above)
+        rows = np.flatnonzero(keep) if keep is not None else np.arange(lows.size)
         return rows, np.ones(rows.size)
     counts = history.summary()[1]
-    return rows, rho_mann_whitney_rows(current, history.values(rows), counts[rows])
+    # rows ascend (flatnonzero); a run of them reads the history's buffer as one slice.
+    first, last = int(rows[0]), int(rows[-1])
+    run = slice(first, last + 1) if last - first + 1 == rows.size else rows
+    return rows, rho_mann_whitney_sorted(ordered, history.values(run), counts[rows])
 
 
 # Long on purpose: Algorithm 1's test in its steps; each test's kernel is elsewhere.
@@ -195,7 +200,7 @@ def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_w
         raise TypeError(f'checkpoint_id must be an integer, got {checkpoint_id!r}')
     checkpoint_id = int(checkpoint_id)
     current = validate_returns(returns, min_size=2 if test == 'gaussian' else 1)
-    current_moments = moments(current)
+    current_moments = moments_of_valid(current)
     current_mean = current_moments[0]
     all_ids, _, all_means = history.summary()
     keep = _kept(all_ids, history, checkpoint_id)
@@ -217,7 +222,8 @@ def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_w
     tied = np.flatnonzero(rhos == min_rho)
     if tied.size > 1:
         tied = tied[means[tied] == means[tied].max()]
-    row = int(tied[np.argmax(ids[tied])])
+    # rows ascend, and so do their ids: the newest of the tied is the last.
+    row = int(tied[-1])
     argmin_id = int(ids[row])
     revert = min_rho < threshold
     rho_text, threshold_text = _numbers(min_rho, threshold)

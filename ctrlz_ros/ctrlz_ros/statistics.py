@@ -112,7 +112,11 @@ def moments(returns) -> Tuple[float, float]:
     :return: ``(mean, variance)``; the variance is NaN for a single return.
     :raises ReturnsError: If the returns are invalid.
     """
-    values = validate_returns(returns)
+    return moments_of_valid(validate_returns(returns))
+
+
+def moments_of_valid(values: np.ndarray) -> Tuple[float, float]:
+    """:func:`moments` of returns that :func:`validate_returns` gave (not checked again)."""
     size = values.size
     low = float(values.min())
     deviation = values - low
@@ -149,6 +153,11 @@ def rho_mann_whitney_rows(current, values, counts) -> np.ndarray:
     """
     current = validate_returns(current, name='current')
     current.sort()
+    return rho_mann_whitney_sorted(current, values, counts)
+
+
+def rho_mann_whitney_sorted(current: np.ndarray, values, counts) -> np.ndarray:
+    """:func:`rho_mann_whitney_rows` of current returns already validated and sorted."""
     counts = np.asarray(counts, dtype=np.int64)
     if counts.size == 0:
         return np.zeros(0)

@@ -23,7 +23,7 @@ from ctrlz_msgs_py import names
 from ctrlz_msgs_py.auth import AuthError, load_key
 from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint_meta
 from ctrlz_msgs_py.convert import (
-    checkpoint_from_msg, decision_to_msg, evaluation_from_msg, status_to_msg,
+    checkpoint_from_msg, decision_to_msg, decision_values, evaluation_from_msg, status_to_msg,
 )
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, DIAGNOSTICS_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import clip, ContractError, DecisionRecord, MAX_DECISION_REASON
@@ -40,6 +40,7 @@ from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 from .config import problem, SAFETY, SupervisorConfig
 from .decision_log import DecisionLog
 from .journal import Writer
+from .line_budget import LineBudget
 from .parameters import declare_all
 from .revert_client import RevertClient
 from .runs import TrainerRuns
@@ -71,6 +72,10 @@ class SupervisorNode(Node):
         self._decision_log = DecisionLog(self._store.directory, self._writer) \
             if self._store is not None else None
         self._decision_pubs = {}
+        self._decision_msgs = {}
+        # Per-evaluation info lines: 10 per second per trainer, the rest summed up (every
+        # decision is on <ns>/ctrlz/decision and in decisions.csv all the same).
+        self._lines = LineBudget(per_s=10)
         self._trainers = {}
         # A revert goes out the moment it is decided (or its plan durable); no polling.
         self._reverts = RevertClient(self, lambda ns: self._trainers[ns].current,
@@ -216,9 +221,7 @@ class SupervisorNode(Node):
         self._watched_since[ns] = time.monotonic()
         self._subscriptions_by_ns[ns] = (
             self.create_subscription(Float64MultiArray, names.evaluation_topic(ns),
-                                     lambda msg, ns=ns: self._guarded(ns, 'evaluation',
-                                                                      self._on_evaluation, msg),
-                                     EVALUATION_QOS),
+                                     self._evaluation_callback(ns), EVALUATION_QOS),
             self.create_subscription(UInt8MultiArray, names.checkpoint_topic(ns),
                                      lambda msg, ns=ns: self._guarded(ns, 'checkpoint',
                                                                       self._on_checkpoint, msg),
@@ -228,6 +231,10 @@ class SupervisorNode(Node):
                                                         names.decision_topic(ns), DECISION_QOS)
         self._reverts.watch(ns)
         self._serving.watch(ns, self._trainers[ns])
+
+    def _evaluation_callback(self, ns: str):
+        """:return: What the evaluation subscription of ``ns`` calls (bench_ingest too)."""
+        return lambda msg: self._guarded(ns, 'evaluation', self._on_evaluation, msg)
 
     def _guarded(self, ns: str, what: str, handler, msg):
         # The net under every input callback: whatever a message does to the handler, it is
@@ -275,14 +282,20 @@ class SupervisorNode(Node):
             # Sent first (once its journal line is durable when there is a store): the log line
             # and the decision message cost ~1.5 ms, which the request need not wait for.
             self._reverts.dispatch(ns)
-        text = (f'{ns or "/"}: checkpoint {decision.checkpoint_id} evaluated '
-                f'(mean {decision.current_mean:.2f}, {len(evaluation.returns)} returns): '
-                f'{decision.reason}')
-        # rclpy fixes a severity per call site, so each severity has its own call.
-        if decision.revert:
-            self.get_logger().warning(f'{text} -> revert to checkpoint {decision.target_id}')
-        else:
-            self.get_logger().info(text)
+        # A revert always has its line; the others have a budget (a burst must not pay a line
+        # each), and the text is built only for a line written.
+        skipped = 0 if decision.revert else self._lines.take(ns, time.monotonic())
+        if skipped >= 0:
+            text = (f'{ns or "/"}: checkpoint {decision.checkpoint_id} evaluated '
+                    f'(mean {decision.current_mean:.2f}, {len(evaluation.returns)} returns): '
+                    f'{decision.reason}')
+            # rclpy fixes a severity per call site, so each severity has its own call.
+            if decision.revert:
+                self.get_logger().warning(f'{text} -> revert to checkpoint {decision.target_id}')
+            else:
+                self.get_logger().info(text + (f' ({skipped} evaluation lines left out before '
+                                               f'this one: see {names.decision_topic(ns)})'
+                                               if skipped else ''))
         self._publish_decision(ns, evaluation, decision)
         if not decision.revert:
             self._reverts.prepare(ns)
@@ -295,9 +308,13 @@ class SupervisorNode(Node):
             mean=float(decision.current_mean), returns=len(evaluation.returns),
             reason=decision.reason[:MAX_DECISION_REASON], run_id=evaluation.run_id,
             stamp=time.time())
+        values = decision_values(record)  # once, for the row and the message
         if self._decision_log is not None:
-            self._decision_log.append(record)
-        self._decision_pubs[ns].publish(decision_to_msg(record))
+            self._decision_log.append(record, values)
+        # One message per trainer, refilled: publish serializes it before it returns.
+        msg = self._decision_msgs[ns] = decision_to_msg(record, values,
+                                                        into=self._decision_msgs.get(ns))
+        self._decision_pubs[ns].publish(msg)
 
     def _on_checkpoint(self, ns: str, msg: UInt8MultiArray):
         began = time.perf_counter()
@@ -346,6 +363,10 @@ class SupervisorNode(Node):
             msg.header.stamp = self.get_clock().now().to_msg()
             for ns in chunk:
                 runs = self._trainers[ns]
+                skipped = self._lines.left_out(ns, now)
+                if skipped:  # the end of a burst: no later line will say it
+                    self.get_logger().info(f'{ns or "/"}: {skipped} evaluation lines left out '
+                                           f'(see {names.decision_topic(ns)})')
                 # The evaluation subscription's matched publishers: O(1), where a graph query
                 # (count_publishers) walks every endpoint, O(trainers^2) per round: 1.6 s
                 # with 1,000 trainers, during which no evaluation was processed (bench_scale).
