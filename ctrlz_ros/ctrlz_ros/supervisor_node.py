@@ -23,11 +23,11 @@ from ctrlz_msgs_py import names
 from ctrlz_msgs_py.auth import AuthError, load_key
 from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint_meta
 from ctrlz_msgs_py.convert import (
-    checkpoint_from_msg, decision_to_msg, decision_values, evaluation_from_msg, status_to_msg,
+    checkpoint_from_msg, decision_to_msg, decision_values, evaluation_from_msg,
 )
-from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, DIAGNOSTICS_QOS, EVALUATION_QOS
+from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import clip, ContractError, DecisionRecord, MAX_DECISION_REASON
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.clock import Clock, ClockType
@@ -39,6 +39,7 @@ from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from .config import problem, SAFETY, SupervisorConfig
 from .decision_log import DecisionLog
+from .diagnostics_rounds import DiagnosticsRounds
 from .journal import Writer
 from .line_budget import LineBudget
 from .parameters import declare_all
@@ -47,11 +48,6 @@ from .runs import TrainerRuns
 from .serving import CheckpointServer
 from .store import HistoryStore
 from .supervision import Dropped, Supervision
-
-#: Trainers per /diagnostics message: a slice's work (3-8 ms of CPU for 50, 3-35 ms on the
-#: loaded 2 cores of bench_scale) is what an evaluation may wait behind.
-DIAGNOSTICS_SLICE = 50
-
 
 class SupervisorNode(Node):
     """Supervise trainers: record evaluations and checkpoints, test, revert, diagnose."""
@@ -88,14 +84,7 @@ class SupervisorNode(Node):
         # Stored weights go back to trainers that resume or lack a revert target.
         self._serving = CheckpointServer(self, self._key)
 
-        self._diagnostics = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS_TOPIC,
-                                                  DIAGNOSTICS_QOS)
-        #: The trainers of the diagnostics round in progress, and each one's last status and
-        #: its message.
-        self._diagnostics_round = []
-        self._status_msgs = {}
-        self._diagnostics_slice = self.create_timer(1e-3, self._publish_diagnostics_slice,
-                                                    clock=self._steady, autostart=False)
+        self._diagnostics = DiagnosticsRounds(self, self._status, self._steady)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -342,57 +331,30 @@ class SupervisorNode(Node):
     # -- diagnostics ------------------------------------------------------------------------
 
     def _publish_diagnostics(self):
-        """Start a round of /diagnostics: one message per slice of trainers (see below)."""
-        if self._diagnostics_round:
-            return  # the last round is still going: it is the current state soon enough
-        self._diagnostics_round = sorted(self._trainers)
-        self._publish_diagnostics_slice()
+        self._stale_after_s = self._param('stale_after_s')  # once per round, not per trainer
+        self._diagnostics.start(self._trainers)
 
-    def _publish_diagnostics_slice(self):
-        # One DiagnosticArray per DIAGNOSTICS_SLICE trainers, each later slice its own
-        # executor event (the slice timer; the events executor has no guard conditions), so
-        # evaluations waiting in the queue run between the slices: a round for 1,000 trainers
-        # at once blocked the executor ~200 ms.
-        try:
-            now = time.monotonic()
-            stale = self._param('stale_after_s')
-            pending = str(0 if self._writer is None else self._writer.pending)
-            chunk = self._diagnostics_round[:DIAGNOSTICS_SLICE]
-            del self._diagnostics_round[:DIAGNOSTICS_SLICE]
-            msg = DiagnosticArray()
-            msg.header.stamp = self.get_clock().now().to_msg()
-            for ns in chunk:
-                runs = self._trainers[ns]
-                skipped = self._lines.left_out(ns, now)
-                if skipped:  # the end of a burst: no later line will say it
-                    self.get_logger().info(f'{ns or "/"}: {skipped} evaluation lines left out '
-                                           f'(see {names.decision_topic(ns)})')
-                # The evaluation subscription's matched publishers: O(1), where a graph query
-                # (count_publishers) walks every endpoint, O(trainers^2) per round: 1.6 s
-                # with 1,000 trainers, during which no evaluation was processed (bench_scale).
-                publishers = self._subscriptions_by_ns[ns][0].get_publisher_count()
-                if publishers:
-                    self._publisher_seen.add(ns)
-                gone = ns in self._publisher_seen and publishers == 0
-                status = runs.current.status(
-                    now, stale, watched_since=self._watched_since[ns], publisher_gone=gone,
-                    extra=(('pending_writes', pending), ('runs', str(len(runs))),
-                           ('checkpoints_sent', str(self._serving.sent.get(ns, 0))),
-                           ('fetches_refused', str(self._serving.refused.get(ns, 0)))))
-                # Most trainers did not change since the last round: reuse their message.
-                cached = self._status_msgs.get(ns)
-                if cached is None or cached[0] != status:
-                    cached = self._status_msgs[ns] = (status, status_to_msg(status))
-                msg.status.append(cached[1])
-            self._diagnostics.publish(msg)
-        except Exception as exc:
-            self._diagnostics_round = []
-            self.get_logger().error(f'diagnostics: {type(exc).__name__}: {clip(exc)}')
-        if self._diagnostics_round:
-            if self._diagnostics_slice.is_canceled():
-                self._diagnostics_slice.reset()
-        elif not self._diagnostics_slice.is_canceled():
-            self._diagnostics_slice.cancel()
+    def _status(self, ns: str, now: float):
+        """:return: The status of the trainer in ``ns`` for /diagnostics."""
+        runs = self._trainers[ns]
+        skipped = self._lines.left_out(ns, now)
+        if skipped:  # the end of a burst: no later line will say it
+            self.get_logger().info(f'{ns or "/"}: {skipped} evaluation lines left out '
+                                   f'(see {names.decision_topic(ns)})')
+        # The evaluation subscription's matched publishers: O(1), where a graph query
+        # (count_publishers) walks every endpoint, O(trainers^2) per round: 1.6 s with 1,000
+        # trainers, during which no evaluation was processed (bench_scale).
+        publishers = self._subscriptions_by_ns[ns][0].get_publisher_count()
+        if publishers:
+            self._publisher_seen.add(ns)
+        gone = ns in self._publisher_seen and publishers == 0
+        return runs.current.status(
+            now, self._stale_after_s, watched_since=self._watched_since[ns],
+            publisher_gone=gone,
+            extra=(('pending_writes', str(0 if self._writer is None else self._writer.pending)),
+                   ('runs', str(len(runs))),
+                   ('checkpoints_sent', str(self._serving.sent.get(ns, 0))),
+                   ('fetches_refused', str(self._serving.refused.get(ns, 0)))))
 
     def destroy_node(self):
         if self._writer is not None:
