@@ -41,9 +41,10 @@ from std_msgs.msg import Float64, Float64MultiArray, UInt8MultiArray
 
 from . import names
 from .codec import Checkpoint, decode_checkpoint
+from .listening import DiagnosticsListener  # noqa: F401 (part of the kit)
 from .convert import (
     checkpoint_from_msg, episode_return_from_msg, evaluation_from_msg, revert_request_to_srv,
-    revert_result_from_srv, status_from_msg,
+    revert_result_from_srv,
 )
 from .polling import poll
 from .qos import CHECKPOINT_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS
@@ -276,49 +277,6 @@ def check_trainer(probe: TrainerProbe, *, weights: bool = True, restore: bool = 
     check_revert_accepts_known_id(probe)
     if restore:
         check_revert_restores(probe)
-
-
-class DiagnosticsListener:
-    """
-    The latest ctrlz status of every trainer a supervisor reports on ``/diagnostics``.
-
-    :param node: An rclpy node that something spins (e.g. a :class:`SpunContext`'s).
-    """
-
-    def __init__(self, node):
-        from diagnostic_msgs.msg import DiagnosticArray
-        from .qos import DIAGNOSTICS_QOS
-        #: namespace -> :class:`~ctrlz_msgs_py.records.SupervisorStatus`
-        self.latest = {}
-        self._lock = threading.Lock()
-        self._node = node
-        self._subscription = node.create_subscription(DiagnosticArray, names.DIAGNOSTICS_TOPIC,
-                                                      self._on_msg, DIAGNOSTICS_QOS)
-
-    def _on_msg(self, msg):
-        for status in msg.status:
-            try:
-                record = status_from_msg(status)
-            except ContractError:
-                continue  # another publisher's diagnostics
-            with self._lock:
-                self.latest[record.namespace] = record
-
-    def get(self, namespace: str):
-        """:return: The trainer's latest status, or None."""
-        with self._lock:
-            return self.latest.get(namespace)
-
-    def snapshot(self) -> dict:
-        """:return: A copy of the latest status of every trainer."""
-        with self._lock:
-            return dict(self.latest)
-
-    def close(self) -> None:
-        """Stop listening (the statuses held stay)."""
-        if self._subscription is not None:
-            self._node.destroy_subscription(self._subscription)
-            self._subscription = None
 
 
 class SpunContext:

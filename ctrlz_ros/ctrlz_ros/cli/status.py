@@ -1,12 +1,9 @@
 """``ctrlz status``: a table of the supervised trainers, from ``/diagnostics``."""
 
-import threading
 import time
 
-from ctrlz_msgs_py import names
-from ctrlz_msgs_py.convert import status_from_msg
-from ctrlz_msgs_py.qos import DIAGNOSTICS_QOS
-from ctrlz_msgs_py.records import ContractError, SupervisorStatus
+from ctrlz_msgs_py.listening import DiagnosticsListener
+from ctrlz_msgs_py.records import SupervisorStatus
 
 LEVELS = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
 COLUMNS = ('NAMESPACE', 'LEVEL', 'CHECKPOINTS', 'BEST', 'LAST', 'LAST RHO', 'REVERTS',
@@ -32,39 +29,10 @@ def render(statuses) -> str:
     return '\n'.join(line.rstrip() for line in lines)
 
 
-class StatusListener:
-    """Keeps the latest ctrlz status per namespace; calls ``on_status`` on each new one."""
-
-    def __init__(self, node, on_status=None):
-        from diagnostic_msgs.msg import DiagnosticArray
-        self.latest = {}
-        self.first_at = None
-        self._lock = threading.Lock()
-        self._on_status = on_status
-        node.create_subscription(DiagnosticArray, names.DIAGNOSTICS_TOPIC, self._on_msg,
-                                 DIAGNOSTICS_QOS)
-
-    def _on_msg(self, msg):
-        for entry in msg.status:
-            try:
-                status = status_from_msg(entry)
-            except ContractError:
-                continue  # another publisher's diagnostics
-            with self._lock:
-                self.latest[status.namespace] = status
-                self.first_at = self.first_at or time.monotonic()
-            if self._on_status is not None:
-                self._on_status(status, entry)
-
-    def snapshot(self):
-        with self._lock:
-            return dict(self.latest)
-
-
 def run(args) -> int:
     from .session import Session, wait
     with Session('ctrlz_status') as session:
-        listener = StatusListener(session.node)
+        listener = DiagnosticsListener(session.node)
         wait(lambda: listener.first_at, args.timeout,
              'no ctrlz supervisor published on /diagnostics')
         # One message per supervisor per period: give every supervisor time to speak.

@@ -14,10 +14,11 @@ import time
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.convert import decision_from_msg, evaluation_from_msg
+from ctrlz_msgs_py.listening import DiagnosticsListener
 from ctrlz_msgs_py.qos import DECISION_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import ContractError
 
-from .status import LEVELS, render, StatusListener
+from .status import LEVELS, render
 
 
 class DecisionFeed:
@@ -90,7 +91,7 @@ class DecisionFeed:
 
 
 def _diagnostics_source(session, feed, state):
-    state['listener'] = StatusListener(
+    state['listener'] = DiagnosticsListener(
         session.node, on_status=lambda s, msg: feed.status(s, {v.key: v.value for v in msg.values}))
 
 
