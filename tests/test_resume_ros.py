@@ -69,8 +69,10 @@ def test_a_killed_trainer_resumes_from_the_supervisor_and_fetches_an_evicted_tar
     assert int(step) == stored.meta.env_step
     # Ids continue past every id the supervisor saw, in the same run and history.
     assert next_id > max(e.checkpoint_id for e in evaluations)
-    wait_for(lambda: any(e.checkpoint_id == next_id for e in recorder.evaluations), 180,
-             'the first evaluation after the resume', proc=second)
+    # The checkpoint and its evaluation are two topics: either may reach the observer first.
+    wait_for(lambda: any(e.checkpoint_id == next_id for e in recorder.evaluations)
+             and next_id in recorder.checkpoints, 180,
+             'the first evaluation (and its checkpoint) after the resume', proc=second)
     after = [e for e in recorder.evaluations if e.checkpoint_id >= next_id]
     assert after[0].checkpoint_id == next_id and after[0].run_id == run_id
     assert recorder.checkpoints[next_id].meta.env_step > int(step)
