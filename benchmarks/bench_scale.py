@@ -38,6 +38,7 @@ from ctrlz_msgs_py.convert import evaluation_to_msg, revert_request_from_srv, re
 from ctrlz_msgs_py.qos import EVALUATION_QOS
 from ctrlz_msgs_py.records import ContractError, Evaluation, RevertResult
 from ctrlz_msgs_py.testing import DiagnosticsListener, SpunContext
+from ctrlz_ros.heap import freeze_survivors
 import numpy as np
 from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import Float64MultiArray
@@ -116,12 +117,18 @@ def host(args):
             if time.monotonic() > deadline:
                 raise SystemExit(f'host {args.host}: the supervisor did not subscribe')
             time.sleep(0.1)
+        # The stand-ins' own full collections (76 ms seen) would land in the measured
+        # latency: their survivors leave the collector's reach, as the supervisor's do.
+        if args.freeze_heap:
+            freeze_survivors()
         (work / f'ready{args.host}').write_text('{}')
         control = wait_for(work / 'fill.json', 3600)
         sleep_until(control['at'])
         for trainer in trainers:
             for checkpoint_id in range(FILL):
                 trainer.evaluate(checkpoint_id, improving(checkpoint_id))
+        if args.freeze_heap:
+            freeze_survivors()
         control = wait_for(work / 'steady.json', 3600)
         # Trainer i evaluates at its offset in each period: N / period evaluations/s.
         schedule = []
@@ -168,7 +175,8 @@ def orchestrate(args):
     work = Path(tempfile.mkdtemp(prefix='ctrlz-bench-scale-'))
     namespaces = [f'/t{i:04d}' for i in range(args.trainers)]
     params = ['-p', 'trainers:=[' + ', '.join(f'"{ns}"' for ns in namespaces) + ']',
-              '-p', 'diagnostics_period_s:=0.5']
+              '-p', 'diagnostics_period_s:=0.5',
+              '-p', f'freeze_heap:={str(args.freeze_heap).lower()}']
     if args.store:
         params += ['-p', f'store_dir:={work / "store"}']
     supervisor = NodeProcess(node_argv('ctrlz_ros', 'supervisor', *params, '--log-level',
@@ -183,7 +191,8 @@ def orchestrate(args):
              '--hosts', str(args.hosts), '--total', str(args.trainers),
              '--namespaces', ','.join(mine), '--work', str(work), '--domain', str(args.domain),
              '--period', str(args.period), '--answer-timeout', str(args.answer_timeout),
-             '--discovery-timeout', str(args.discovery_timeout)],
+             '--discovery-timeout', str(args.discovery_timeout)]
+            + ([] if args.freeze_heap else ['--no-freeze-heap']),
             env=env, stdout=open(work / f'host{h}.log', 'wb'), stderr=subprocess.STDOUT,
             start_new_session=True))
     ros = SpunContext(args.domain, events=True)
@@ -201,6 +210,7 @@ def orchestrate(args):
         print(f'{args.trainers} trainers on {args.hosts} host process(es); discovery '
               f'{discovered_s:.1f} s (incl. {args.settle:.0f} s settle); store: '
               f'{"yes" if args.store else "no"}; supervisor log level {args.log_level}; '
+              f'freeze_heap {str(args.freeze_heap).lower()}; '
               f'load average {" ".join(f"{x:.2f}" for x in os.getloadavg())}', flush=True)
         expected = args.trainers * FILL
         cpu0, rss0 = process_usage(supervisor.proc.pid)
@@ -315,6 +325,9 @@ def main():
                         ', so 20 s for 1,000)')
     parser.add_argument('--store', action='store_true', help='give the supervisor a store_dir')
     parser.add_argument('--log-level', default='warn')
+    parser.add_argument('--no-freeze-heap', dest='freeze_heap', action='store_false',
+                        help="CPython's collector in the supervisor (freeze_heap:=false) and the "
+                        'stand-ins, for the side-by-side comparison')
     parser.add_argument('--settle', type=float, default=5.0)
     parser.add_argument('--fill-timeout', type=float, default=300.0)
     parser.add_argument('--answer-timeout', type=float, default=15.0)

@@ -24,6 +24,7 @@
     stale_after_s: -1.0
     auth_key_file: ''
     lock_safety_parameters: false
+    freeze_heap: true
     max_id_step: 1000
     max_weights_bytes: 1073741824
     max_runs: 4

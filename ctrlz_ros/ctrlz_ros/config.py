@@ -98,6 +98,10 @@ class SupervisorConfig:
         'without a valid hmac; empty: no authentication.')
     lock_safety_parameters: bool = _option(
         False, 'Make test and threshold read-only after start.')
+    freeze_heap: bool = _option(
+        True, 'After start-up and each diagnostics round, move the objects that survived to '
+        "the garbage collector's permanent generation, so that no full collection walks the "
+        'history (76-170 ms pauses with 1,000 trainers); false: CPython\'s default.')
     max_id_step: int = _option(
         1000, 'Refuse an evaluation (or checkpoint) id more than this past the last one. '
         'Applied from the next message on.', runtime=True, low=1, high=_BIG)

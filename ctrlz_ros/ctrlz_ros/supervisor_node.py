@@ -35,11 +35,13 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from .config import problem, SAFETY, SupervisorConfig
 from .decision_log import DecisionLog
 from .diagnostics_rounds import DiagnosticsRounds
+from .heap import freeze_survivors
 from .journal import Writer
 from .line_budget import LineBudget
 from .parameters import declare_all
@@ -101,6 +103,10 @@ class SupervisorNode(Node):
             self._watch(ns)
         self._diagnostics_timer = self.create_timer(
             p['diagnostics_period_s'], self._publish_diagnostics, clock=self._steady)
+        # A full collection would walk everything made so far (freeze_heap, ctrlz_ros.heap).
+        self._freeze_heap = p['freeze_heap']
+        if self._freeze_heap:
+            freeze_survivors()
         self.get_logger().info(
             f'supervising {", ".join(self._explicit) if self._explicit else "every trainer found"}'
             f' with test={self._test} threshold={self._threshold} history={p["history"]}'
@@ -332,6 +338,8 @@ class SupervisorNode(Node):
 
     def _publish_diagnostics(self):
         self._stale_after_s = self._param('stale_after_s')  # once per round, not per trainer
+        if self._freeze_heap:
+            freeze_survivors()
         self._diagnostics.start(self._trainers)
 
     def _status(self, ns: str, now: float):
@@ -375,11 +383,14 @@ def main(args=None):
         inspect.getmodule(inspect.currentframe())
         # The events executor dispatches each message as it comes; the default one rebuilds
         # a wait set over every entity per wake, ~20 ms with 100 trainers (bench_scale).
-        # Its spin() did not return here, so: spin_once until shutdown.
+        # Its spin() did not return at shutdown here, and each spin_once() walks every entity
+        # of the node in Python (with 1,000 trainers, ~12,000 with their QoS event handlers),
+        # for one event: so it spins for half a second at a time, on a future never done.
         executor = EventsExecutor()
         executor.add_node(node)
+        never = Future()
         while rclpy.ok():
-            executor.spin_once(timeout_sec=0.5)
+            executor.spin_until_future_complete(never, timeout_sec=0.5)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
