@@ -85,3 +85,32 @@ def wait_for(predicate, timeout: float, what: str, interval: float = 0.05, proc=
         pytest.fail(f'{what}: process exited with {proc.proc.returncode}\n{proc.output()}')
     tail = f'\n--- log ---\n{proc.output()[-4000:]}' if proc is not None else ''
     pytest.fail(f'timed out after {timeout} s waiting for {what}{tail}')
+
+
+@pytest.fixture
+def inprocess_supervisor(domain_id):
+    """
+    Make real :class:`~ctrlz_ros.supervisor_node.SupervisorNode` objects in this process (a
+    context of their own, in the test's domain, not spun: tests drive their callbacks, as
+    ``benchmarks.bench_ingest`` does). ``make(namespace, **parameters)``; destroyed at the end.
+    """
+    import gc
+    import rclpy
+    from rclpy.parameter import Parameter
+    from ctrlz_ros.supervisor_node import SupervisorNode
+    made = []
+
+    def make(namespace: str, **params):
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=domain_id)
+        overrides = [Parameter('trainers', value=[namespace])]
+        overrides += [Parameter(name, value=value) for name, value in params.items()]
+        node = SupervisorNode(context=context, parameter_overrides=overrides)
+        made.append((node, context))
+        return node
+
+    yield make
+    for node, context in made:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+    gc.unfreeze()  # freeze_heap: the rest of the test session collects as usual

@@ -11,31 +11,6 @@ import gc
 from ctrlz_msgs_py.convert import evaluation_to_msg
 from ctrlz_msgs_py.records import Evaluation
 from ctrlz_ros.heap import freeze_survivors
-from ctrlz_ros.supervisor_node import SupervisorNode
-import pytest
-import rclpy
-from rclpy.parameter import Parameter
-
-
-@pytest.fixture
-def supervisor(domain_id):
-    made = []
-
-    def make(**params):
-        context = rclpy.Context()
-        rclpy.init(context=context, domain_id=domain_id)
-        overrides = [Parameter('trainers', value=['/heap'])]
-        overrides += [Parameter(name, value=value) for name, value in params.items()]
-        node = SupervisorNode(context=context, parameter_overrides=overrides)
-        made.append((node, context))
-        return node
-
-    gc.unfreeze()
-    yield make
-    for node, context in made:
-        node.destroy_node()
-        rclpy.shutdown(context=context)
-    gc.unfreeze()  # the rest of the test session collects as usual
 
 
 def evaluation(i: int):
@@ -54,8 +29,9 @@ def test_freeze_survivors_moves_what_is_alive_out_of_the_collected_generations()
         gc.unfreeze()
 
 
-def test_the_supervisor_freezes_at_start_and_each_round_and_stays_bounded(supervisor):
-    node = supervisor(history='best_k', k=5, threshold=0.0)
+def test_the_supervisor_freezes_at_start_and_each_round_and_stays_bounded(inprocess_supervisor):
+    gc.unfreeze()
+    node = inprocess_supervisor('/heap', history='best_k', k=5, threshold=0.0)
     assert gc.get_freeze_count() > 10_000  # start-up froze rclpy's and the node's objects
     callback = node._evaluation_callback('/heap')
     counts = []
@@ -70,7 +46,11 @@ def test_the_supervisor_freezes_at_start_and_each_round_and_stays_bounded(superv
     assert counts[-1] - counts[9] < 300, counts
 
 
-def test_freeze_heap_false_leaves_the_collector_as_cpython_has_it(supervisor):
-    node = supervisor(freeze_heap=False)
+def test_freeze_heap_false_leaves_the_collector_as_cpython_has_it(inprocess_supervisor):
+    gc.unfreeze()
+    node = inprocess_supervisor('/heap', freeze_heap=False)
     node._publish_diagnostics()
-    assert gc.get_freeze_count() == 0
+    try:
+        assert gc.get_freeze_count() == 0
+    finally:
+        gc.unfreeze()

@@ -19,6 +19,9 @@ from rcl_interfaces.srv import SetParametersAtomically
 
 __all__ = ['RevertClient']
 
+#: Seconds between two of :meth:`RevertClient.prepare`'s checks of an absent service.
+PREPARE_PERIOD_S = 1.0
+
 
 class RevertClient:
     """
@@ -48,6 +51,10 @@ class RevertClient:
         #: graph query that walks every endpoint (2 ms with 300 trainers, more with more); a
         #: service gone since costs one timeout, and every retry checks again.
         self._ready: Set[str] = set()
+        #: When :meth:`prepare` may next ask about a service it found absent: once a second,
+        #: not once per evaluation (a trainer without the service, or a flood of evaluations
+        #: for a namespace nobody serves, would pay the graph query on each).
+        self._next_check: Dict[str, float] = {}
 
     def watch(self, ns: str) -> None:
         """Create the trainer's client, and send a plan resumed from the store."""
@@ -62,8 +69,15 @@ class RevertClient:
         until an attempt fails.
         """
         try:
-            if ns not in self._ready and self._clients[ns].service_is_ready():
+            if ns in self._ready:
+                return
+            now = time.monotonic()
+            if now < self._next_check.get(ns, 0.0):
+                return
+            if self._clients[ns].service_is_ready():
                 self._ready.add(ns)
+            else:
+                self._next_check[ns] = now + PREPARE_PERIOD_S
         except Exception as exc:  # a callback must never take the node down
             self._node.get_logger().error(
                 f'{ns or "/"}: revert service check: {type(exc).__name__}: {clip(exc)}')
