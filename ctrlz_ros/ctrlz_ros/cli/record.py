@@ -144,7 +144,7 @@ class Recorder:
 
 
 def run(args) -> int:
-    from .session import Session, where
+    from .session import ctrl_c_sets, Session, where
     if not args.out.endswith('.mcap'):
         raise CliError(f'{args.out}: the output file must end in .mcap', FAILED)
     namespaces = [names.normalize_namespace(ns) for ns in args.namespaces]
@@ -155,8 +155,9 @@ def run(args) -> int:
             which = ', '.join(n or '/' for n in namespaces) or 'every trainer found'
             print(f'recording to {args.out} ({which}); Ctrl-C stops', flush=True)
             started, warned = time.monotonic(), False
-            try:
-                while args.duration <= 0 or time.monotonic() - started < args.duration:
+            with ctrl_c_sets() as stop:
+                while not stop.is_set() and (args.duration <= 0
+                                             or time.monotonic() - started < args.duration):
                     recorder.refresh(session.namespaces())
                     if not warned and time.monotonic() - started > args.timeout \
                             and not sum(recorder.counts.values()):
@@ -164,9 +165,7 @@ def run(args) -> int:
                         print(f'ctrlz record: nothing received in {args.timeout:g} s ({where()}); '
                               'still recording', file=sys.stderr, flush=True)
                         warned = True
-                    time.sleep(0.5)
-            except KeyboardInterrupt:
-                pass
+                    stop.wait(0.5)
     finally:
         if recorder is not None:
             recorder.close()

@@ -1,6 +1,8 @@
 """One rclpy context and node for a CLI command, spun in a background thread."""
 
+from contextlib import contextmanager
 import os
+import signal
 import threading
 
 from ctrlz_msgs_py import names
@@ -62,6 +64,23 @@ class Session:
             if ns is not None:
                 found.add(ns)
         return sorted(found)
+
+
+@contextmanager
+def ctrl_c_sets():
+    """
+    While inside, Ctrl-C (SIGINT) sets the yielded event instead of raising KeyboardInterrupt
+    wherever the main thread happens to be. A command's loop refreshes its subscriptions
+    (rclpy calls that hold entity handles); interrupted inside one, a handle stayed held and
+    the context never shut down: ``ctrlz watch`` and ``ctrlz record`` then hung after Ctrl-C
+    (seen in tests/test_cli.py under load). The loop checks the event and sleeps on it.
+    """
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def wait(predicate, timeout: float, nothing: str, interval: float = 0.05):

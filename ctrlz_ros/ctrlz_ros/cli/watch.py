@@ -139,7 +139,7 @@ REFRESHED = (_decisions_source, _evaluations_source)
 
 
 def run(args) -> int:
-    from .session import Session, wait
+    from .session import ctrl_c_sets, Session, wait
     feed = DecisionFeed()
     live = sys.stdout.isatty() and not args.plain
     with Session('ctrlz_watch') as session:
@@ -150,8 +150,9 @@ def run(args) -> int:
         wait(lambda: listener.first_at, args.timeout,
              'no ctrlz supervisor published on /diagnostics')
         seen, started, refreshed = 0, time.monotonic(), time.monotonic()
-        try:
-            while args.duration <= 0 or time.monotonic() - started < args.duration:
+        with ctrl_c_sets() as stop:
+            while not stop.is_set() and (args.duration <= 0
+                                         or time.monotonic() - started < args.duration):
                 if time.monotonic() - refreshed > 2.0:
                     for source in REFRESHED:
                         source(session, feed, state)
@@ -165,9 +166,7 @@ def run(args) -> int:
                     for line in new:
                         print(line)
                 sys.stdout.flush()
-                time.sleep(0.25 if not live else 0.5)
-        except KeyboardInterrupt:
-            pass
+                stop.wait(0.25 if not live else 0.5)
     return 0
 
 
