@@ -175,7 +175,7 @@ def orchestrate(args):
     work = Path(tempfile.mkdtemp(prefix='ctrlz-bench-scale-'))
     namespaces = [f'/t{i:04d}' for i in range(args.trainers)]
     params = ['-p', 'trainers:=[' + ', '.join(f'"{ns}"' for ns in namespaces) + ']',
-              '-p', 'diagnostics_period_s:=0.5',
+              '-p', f'diagnostics_period_s:={args.diagnostics_period}',
               '-p', f'freeze_heap:={str(args.freeze_heap).lower()}']
     if args.store:
         params += ['-p', f'store_dir:={work / "store"}']
@@ -210,7 +210,8 @@ def orchestrate(args):
         print(f'{args.trainers} trainers on {args.hosts} host process(es); discovery '
               f'{discovered_s:.1f} s (incl. {args.settle:.0f} s settle); store: '
               f'{"yes" if args.store else "no"}; supervisor log level {args.log_level}; '
-              f'freeze_heap {str(args.freeze_heap).lower()}; '
+              f'freeze_heap {str(args.freeze_heap).lower()}; /diagnostics every '
+              f'{args.diagnostics_period:g} s; '
               f'load average {" ".join(f"{x:.2f}" for x in os.getloadavg())}', flush=True)
         expected = args.trainers * FILL
         cpu0, rss0 = process_usage(supervisor.proc.pid)
@@ -221,7 +222,8 @@ def orchestrate(args):
             if not supervisor.alive():
                 raise SystemExit('the supervisor exited:\n' + supervisor.output()[-2000:])
             time.sleep(0.05)
-        # Diagnostics come every 0.5 s: the processing time is at most that much shorter.
+        # Diagnostics come every --diagnostics-period s: the processing time is at most that
+        # much shorter.
         fill_s = time.time() - at
         cpu1, rss1 = process_usage(supervisor.proc.pid)
         processed = evaluations(diagnostics)
@@ -325,6 +327,9 @@ def main():
                         ', so 20 s for 1,000)')
     parser.add_argument('--store', action='store_true', help='give the supervisor a store_dir')
     parser.add_argument('--log-level', default='warn')
+    parser.add_argument('--diagnostics-period', type=float, default=0.5,
+                        help="the supervisor's diagnostics_period_s (its default is 1.0; 0.5 "
+                        'here since the first figures, for a finer fill time)')
     parser.add_argument('--no-freeze-heap', dest='freeze_heap', action='store_false',
                         help="CPython's collector in the supervisor (freeze_heap:=false) and the "
                         'stand-ins, for the side-by-side comparison')
