@@ -71,9 +71,10 @@ def ctrl_c_sets():
     """
     While inside, Ctrl-C (SIGINT) sets the yielded event instead of raising KeyboardInterrupt
     wherever the main thread happens to be. A command's loop refreshes its subscriptions
-    (rclpy calls that hold entity handles); interrupted inside one, a handle stayed held and
-    the context never shut down: ``ctrlz watch`` and ``ctrlz record`` then hung after Ctrl-C
-    (seen in tests/test_cli.py under load). The loop checks the event and sleeps on it.
+    (rclpy calls that hold entity handles); a KeyboardInterrupt raised inside one can leave a
+    handle held, and the context then does not shut down (once, under load, a test saw
+    ``ctrlz watch`` ignore SIGINT for 15 s; not reproduced since). The loop checks the event
+    and sleeps on it.
     """
     stop = threading.Event()
     previous = signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
