@@ -306,12 +306,8 @@ class SpunContext:
         self._thread.start()
 
     def _spin(self):
-        from rclpy.task import Future
-        # 50 ms at a time on a future never done: each spin_once() of the events executor
-        # walks every entity of its nodes in Python for one event.
-        never = Future()
         while not self._stop.is_set() and self.context.ok():
-            self.executor.spin_until_future_complete(never, timeout_sec=0.05)
+            self.executor.spin_once(timeout_sec=0.05)
 
     def node(self, name: str, namespace: str = ''):
         """:return: A new node in this context, spun from now on."""

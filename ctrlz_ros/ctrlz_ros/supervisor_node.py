@@ -35,7 +35,6 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from rclpy.task import Future
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from .config import problem, SAFETY, SupervisorConfig
@@ -383,14 +382,14 @@ def main(args=None):
         inspect.getmodule(inspect.currentframe())
         # The events executor dispatches each message as it comes; the default one rebuilds
         # a wait set over every entity per wake, ~20 ms with 100 trainers (bench_scale).
-        # Its spin() did not return at shutdown here, and each spin_once() walks every entity
-        # of the node in Python (with 1,000 trainers, ~12,000 with their QoS event handlers),
-        # for one event: so it spins for half a second at a time, on a future never done.
+        # Its spin() did not return here, and neither, once in a full test run, did
+        # spin_until_future_complete(timeout) after SIGINT; so: spin_once until shutdown (it
+        # walks every entity of the node in Python for each event, ~5% of the CPU with 1,000
+        # trainers, but it stops).
         executor = EventsExecutor()
         executor.add_node(node)
-        never = Future()
         while rclpy.ok():
-            executor.spin_until_future_complete(never, timeout_sec=0.5)
+            executor.spin_once(timeout_sec=0.5)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
