@@ -26,6 +26,15 @@ def thread_env() -> Dict[str, str]:
     return {'OMP_NUM_THREADS': '1', 'MKL_NUM_THREADS': '1'}
 
 
+def waiting_for_supervisor(trainer_params: Mapping, timeout_s: float = 30.0) -> Dict:
+    """
+    :return: ``trainer_params`` with ``wait_for_supervisor_s`` (unless set): the supervisor
+        being on the graph does not mean the trainer's discovery has paired with it, and in CI
+        a 1 s run published all 40 of its evaluations before the two matched.
+    """
+    return {'wait_for_supervisor_s': timeout_s, **trainer_params}
+
+
 @dataclass
 class PairResult:
     """How a trainer/supervisor pair ended."""
@@ -81,6 +90,9 @@ def run_pair(run_dir: Path, namespace: str, trainer_params: Mapping,
         if error is None and stop_event.is_set():
             error = 'interrupted'
         if error is None:
+            if supervisor is not None:
+                trainer_params = waiting_for_supervisor(trainer_params,
+                                                        supervisor_ready_timeout_s)
             trainer = NodeProcess(trainer_command(namespace, trainer_params),
                                   domain, run_dir / 'trainer.log', env, cwd=run_dir)
             error = _watch(trainer, supervisor, stop_event, t0, timeout_s, on_tick, tick_s)

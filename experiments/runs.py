@@ -29,7 +29,7 @@ from experiments.episodes import evaluations_published, read_episodes, summarize
 from experiments.files import atomic_write_json, log_tail
 from experiments.grid import RunSpec
 from experiments.launch import DomainPool, install_signal_handlers, stop_all
-from experiments.pair import PairResult, run_pair, thread_env
+from experiments.pair import PairResult, run_pair, thread_env, waiting_for_supervisor
 from experiments.params import supervisor_command, trainer_command
 
 
@@ -105,6 +105,7 @@ def execute_run(spec: RunSpec, out: Path, pool: DomainPool, stop: threading.Even
     supervisor = None
     if spec.supervisor is not None:
         supervisor = {**spec.supervisor, 'store_dir': str(run_dir / 'supervisor')}
+        trainer = waiting_for_supervisor(trainer)  # what run_pair starts, in run.json too
     domain = pool.acquire()
     try:
         _write_run_json(run_dir, spec, trainer, supervisor, domain, extra_env)

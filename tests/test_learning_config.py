@@ -56,6 +56,8 @@ def test_resolved_keeps_explicit_values_and_lr_has_a_real_default():
     (dict(rolling=True, eval_episodes=40), 'rolling'), (dict(seed=1.5), 'seed'),
     (dict(ctrlz=1), 'ctrlz'), (dict(max_local_checkpoints=0), 'max_local_checkpoints'),
     (dict(perturb_seed=-2), 'perturb_seed'), (dict(expl_noise=-0.1), 'expl_noise'),
+    (dict(wait_for_supervisor_s=-1.0), 'wait_for_supervisor_s'),
+    (dict(wait_for_supervisor_s=float('nan')), 'wait_for_supervisor_s'),
 ])
 def test_validate_names_the_bad_field(changes, word):
     with pytest.raises(ValueError, match=word):

@@ -35,8 +35,8 @@ def test_a_killed_trainer_resumes_from_the_supervisor_and_fetches_an_evicted_tar
     sup = start(processes, domain, 'trainers:=["/r"]', 'threshold:=0.0',
                 f'store_dir:={store_dir}')
     trainer_args = (*SMALL, 'total_steps:=1000000', 'seed:=5')
-    first = processes(node_argv('agent_node', 'trainer', '-r', '__ns:=/r',
-                                *params(*trainer_args)), domain, name='trainer')
+    first = processes(node_argv('agent_node', 'trainer', '-r', '__ns:=/r', *params(
+        *trainer_args, 'wait_for_supervisor_s:=60')), domain, name='trainer')
     node = ros_context.node('observer')
     recorder = Recorder(node, '/r')
     diag = DiagnosticsListener(node)
@@ -85,11 +85,13 @@ def test_a_killed_trainer_resumes_from_the_supervisor_and_fetches_an_evicted_tar
 
     # A revert to a checkpoint the resumed trainer never held (from before the kill, not the
     # one it resumed from) is fetched from the supervisor, then accepted and restored.
-    target = min(e.checkpoint_id for e in evaluations if e.checkpoint_id != cid)
-    # Its sha256 from the supervisor's store: the observer may have matched the trainer after
-    # the early checkpoints left the transient-local window.
-    target_sha = decode_checkpoint(HistoryStore(store_dir).for_run(run_id)
-                                   .checkpoint_path('/r', target).read_bytes()).meta.sha256
+    # One whose weights the supervisor stored: on a fast machine it may have matched the
+    # trainer after the first checkpoints left their transient-local window (depth 4), and
+    # holds their evaluations only. Its sha256 from the store, for the same reason.
+    store = HistoryStore(store_dir).for_run(run_id)
+    target = min(e.checkpoint_id for e in evaluations if e.checkpoint_id != cid
+                 and store.checkpoint_path('/r', e.checkpoint_id).exists())
+    target_sha = decode_checkpoint(store.checkpoint_path('/r', target).read_bytes()).meta.sha256
     assert shas.get(target, target_sha) == target_sha
     client = node.create_client(SetParametersAtomically, names.revert_service('/r'))
     request = revert_request_to_srv(RevertRequest(target, reason='test: an evicted target',

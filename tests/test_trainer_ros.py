@@ -4,6 +4,7 @@ import csv
 import json
 import re
 import threading
+import time
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import decode_checkpoint
@@ -148,3 +149,23 @@ def test_trainer_refuses_a_bad_parameter(processes, domain_id):
     trainer.proc.wait(60)
     assert trainer.proc.returncode != 0
     assert "algo must be one of" in trainer.output()
+
+
+def test_trainer_waits_for_a_supervisor_before_its_first_step(processes, ros_context, tmp_path):
+    # wait_for_supervisor_s: no step until the evaluation and checkpoint topics are matched.
+    out = tmp_path / 'run'
+    trainer = processes(node_argv('agent_node', 'trainer', '-r', '__ns:=/w', *params(
+        *SMALL, 'total_steps:=1000000', 'wait_for_supervisor_s:=120', f'output_dir:={out}')),
+        ros_context.domain_id, name='trainer')
+    wait_for(lambda: 'waiting up to 120 s for a supervisor to subscribe' in trainer.output(),
+             120, 'the wait announced', proc=trainer)
+    time.sleep(2.0)  # ~1,000 steps' worth: none is taken while nobody listens
+    assert not (out / 'episodes.csv').exists() or len(
+        list(csv.DictReader(open(out / 'episodes.csv')))) == 0, trainer.output()
+    recorder = Recorder(ros_context.node('listener'), '/w')
+    wait_for(lambda: re.search(r'a supervisor subscribed after [\d.]+ s: training',
+                               trainer.output()), 60, 'the wait ended', proc=trainer)
+    # Subscribed before the first step: the very first evaluation and checkpoint arrive.
+    wait_for(lambda: recorder.evaluations and 0 in recorder.checkpoints, 120,
+             'the first evaluation and checkpoint', proc=trainer)
+    assert recorder.evaluations[0].checkpoint_id == 0

@@ -165,6 +165,12 @@ class TrainerConfig:
     resume_timeout_s: float = _option(
         60.0, 'How long resume waits for the supervisor and the checkpoint, in seconds; then '
         'the trainer exits 1.')
+    wait_for_supervisor_s: float = _option(
+        0.0, 'Before the first step, wait up to this many seconds until the evaluation and '
+        'checkpoint topics each have a matched subscriber (a supervisor that DDS discovery has '
+        'paired with this trainer), then train. 0 = start at once: the learning never waits for '
+        'the supervisor. The grid runner sets it for supervised runs, so that a short run on a '
+        'fast machine is not over before discovery.')
     progress_period_s: float = _option(
         5.0, 'Period of progress reports and the window of the steps-per-second measurement, '
         'in seconds.')
@@ -261,6 +267,8 @@ class TrainerConfig:
              f'{self.perturb_seed}')
         need(self.max_local_checkpoints >= 1,
              f'max_local_checkpoints must be >= 1, got {self.max_local_checkpoints}')
+        need(math.isfinite(self.wait_for_supervisor_s) and self.wait_for_supervisor_s >= 0,
+             f'wait_for_supervisor_s must be >= 0, got {self.wait_for_supervisor_s}')
         need(self.progress_period_s > 0,
              f'progress_period_s must be > 0, got {self.progress_period_s}')
         need(self.resume_from in RESUME_FROM,

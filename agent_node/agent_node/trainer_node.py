@@ -54,7 +54,7 @@ RANGES = {
     'max_local_checkpoints': (1, _BIG), 'perturb_seed': (-1, _BIG), 'torch_threads': (0, 1024),
     'tau': (0.0, 1.0), 'expl_noise': (0.0, 1e9), 'policy_noise': (0.0, 1e9),
     'noise_clip': (0.0, 1e9), 'progress_period_s': (0.001, 1e9),
-    'resume_timeout_s': (0.001, 1e9),
+    'resume_timeout_s': (0.001, 1e9), 'wait_for_supervisor_s': (0.0, 1e9),
 }
 CHOICES = {'algo': ALGORITHMS, 'optimizer': OPTIMIZERS, 'eval_actions': EVAL_ACTIONS,
            'noise_scale': NOISE_SCALES, 'resume_from': RESUME_FROM}
@@ -159,6 +159,8 @@ class TrainerNode(Node):
         code = 0
         started = time.perf_counter()
         try:
+            if self.config.ctrlz and self.config.wait_for_supervisor_s > 0:
+                self._wait_for_supervisor()
             if self.config.resume and not self._resume():
                 code = 1
                 return
@@ -185,6 +187,19 @@ class TrainerNode(Node):
                 self._wake.trigger()
             except Exception:  # the context is gone already: nobody is waiting
                 pass
+
+    def _wait_for_supervisor(self) -> None:
+        # Only before the first step: once training runs, it never waits for anybody.
+        timeout = self.config.wait_for_supervisor_s
+        self.get_logger().info(f'waiting up to {timeout:g} s for a supervisor to subscribe')
+        began = time.monotonic()
+        if self.link.wait_for_supervisor(timeout, self._stop):
+            self.get_logger().info(
+                f'a supervisor subscribed after {time.monotonic() - began:.2f} s: training')
+        elif not self._interrupted():
+            self.get_logger().warning(
+                f'no supervisor subscribed within {timeout:g} s; training without waiting '
+                '(transient-local evaluations still reach one that joins later)')
 
     def _resume(self) -> bool:
         """:return: Whether the loop continues from the supervisor's stored checkpoint."""

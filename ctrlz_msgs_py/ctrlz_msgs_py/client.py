@@ -350,6 +350,26 @@ class TrainerLink:
             f'checkpoint id {self.next_checkpoint_id}')
         return fetched
 
+    def wait_for_supervisor(self, timeout_s: float,
+                            stop: Optional[threading.Event] = None) -> bool:
+        """
+        Wait until the evaluation and checkpoint publishers each have a matched subscriber
+        (a supervisor, as far as the graph can tell), at most ``timeout_s`` seconds. Call it
+        from the learning loop's thread before training; the executor goes on meanwhile.
+
+        :return: True once both are matched; False when ``timeout_s`` passed or ``stop`` was
+            set first.
+        """
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        stop = stop or threading.Event()
+        while not (self._evaluation_pub.get_subscription_count() > 0
+                   and self._checkpoint_pub.get_subscription_count() > 0):
+            if time.monotonic() >= deadline or stop.wait(0.05):
+                return False
+        return True
+
     # -- shutdown -------------------------------------------------------------------------------
 
     def close(self) -> None:
