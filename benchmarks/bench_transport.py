@@ -9,6 +9,8 @@
    the shipped shared-memory-only profile (``share/ctrlz_msgs_py/config/fastdds_shm.xml``,
    via ``FASTRTPS_DEFAULT_PROFILES_FILE``), in alternating rounds, each in a process of its
    own (Fast DDS reads the profile once per process), and prints both side by side.
+   ``--malloc both`` (the default) does so with the supervisor's ``tune_malloc`` on and off
+   (:mod:`ctrlz_ros.malloc`), so every round runs four configurations in turn.
 2. revert: a ``<ns>/ctrlz/revert`` call from this process to a real trainer node process that
    is training (InvertedPendulum-v5, small networks), from ``call_async`` to the response.
 
@@ -49,6 +51,8 @@ from experiments.launch import node_argv, NodeProcess
 
 #: Fast DDS's default transports, and the shipped shared-memory-only profile.
 TRANSPORTS = ('default', 'shm')
+#: The supervisor's allocator: tune_malloc:=true (its default) and false (glibc's thresholds).
+MALLOC = ('tuned', 'glibc')
 
 
 def shm_profile() -> str:
@@ -89,11 +93,12 @@ def wait(predicate, timeout, what):
         raise SystemExit(f'timed out waiting for {what}')
 
 
-def bench_checkpoint(node, domain, repeats, size_mb, workdir):
+def bench_checkpoint(node, domain, repeats, size_mb, workdir, malloc='tuned'):
     store = Path(workdir) / 'store'
     log = Path(workdir) / 'supervisor.log'
     sup = start('ctrlz_ros', 'supervisor',
-                ['trainers:=["/bench"]', f'store_dir:={store}', 'threshold:=0.0'], domain,
+                ['trainers:=["/bench"]', f'store_dir:={store}', 'threshold:=0.0',
+                 f'tune_malloc:={str(malloc == "tuned").lower()}'], domain,
                 log, '--log-level', 'ctrlz_supervisor:=debug')
     try:
         ev_pub = node.create_publisher(Float64MultiArray, names.evaluation_topic('/bench'),
@@ -158,34 +163,44 @@ def bench_revert(node, domain, repeats, workdir):
 
 
 def compare(args) -> None:
-    """Run the checkpoint benchmark per transport in alternating rounds; print both."""
-    results = {t: {'held': [], 'callback': [], 'durable': []} for t in TRANSPORTS}
+    """Run the checkpoint benchmark per configuration in alternating rounds; print all."""
+    transports = TRANSPORTS if args.transport == 'both' else (args.transport,)
+    mallocs = MALLOC if args.malloc == 'both' else (args.malloc,)
+    configs = [(t, m) for t in transports for m in mallocs]
+    results = {c: {'held': [], 'callback': [], 'durable': []} for c in configs}
     for round_ in range(args.rounds):
-        for transport in TRANSPORTS:
+        for transport, malloc in configs:
             child = subprocess.run(
                 [sys.executable, '-m', 'benchmarks.bench_transport', '--transport', transport,
-                 '--repeats', str(args.repeats), '--size-mb', str(args.size_mb), '--domain',
-                 str(args.domain), '--skip-revert', '--json'],
+                 '--malloc', malloc, '--repeats', str(args.repeats), '--size-mb',
+                 str(args.size_mb), '--domain', str(args.domain), '--skip-revert', '--json'],
                 env=transport_env(transport), capture_output=True, text=True, timeout=600)
             if child.returncode != 0:
-                raise SystemExit(f'{transport} round {round_ + 1} failed:\n{child.stdout}'
-                                 f'{child.stderr}')
+                raise SystemExit(f'{transport}/{malloc} round {round_ + 1} failed:\n'
+                                 f'{child.stdout}{child.stderr}')
             figures = json.loads(child.stdout.strip().splitlines()[-1])
-            for name, values in results[transport].items():
+            for name, values in results[transport, malloc].items():
                 values.extend(figures[name])
-            print(f'round {round_ + 1} {transport}: held median '
+            print(f'round {round_ + 1} {transport}/{malloc}: held median '
                   f'{statistics.median(figures["held"]) * 1e3:.1f} ms', flush=True)
     print(f'load average {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
     medians = {}
-    for transport, figures in results.items():
+    for (transport, malloc), figures in results.items():
         held, callback, durable = figures['held'], figures['callback'], figures['durable']
-        medians[transport] = statistics.median(held)
-        print(f'{transport:7s} checkpoint ({args.size_mb} MB) publish -> held: median '
-              f'{statistics.median(held) * 1e3:.1f} ms (min {min(held) * 1e3:.1f}, max '
-              f'{max(held) * 1e3:.1f}) over {len(held)}; the callback median '
+        medians[transport, malloc] = statistics.median(held)
+        print(f'{transport:7s} {malloc:5s} checkpoint ({args.size_mb} MB) publish -> held: '
+              f'median {statistics.median(held) * 1e3:.1f} ms (min {min(held) * 1e3:.1f}, '
+              f'max {max(held) * 1e3:.1f}) over {len(held)}; the callback median '
               f'{statistics.median(callback) * 1e3:.2f} ms; durable median '
               f'{statistics.median(durable) * 1e3:.1f} ms')
-    print(f'shm / default held median: {medians["shm"] / medians["default"]:.2f}')
+    for malloc in mallocs:
+        if len(transports) == 2:
+            print(f'{malloc}: shm / default held median: '
+                  f'{medians["shm", malloc] / medians["default", malloc]:.2f}')
+    for transport in transports:
+        if len(mallocs) == 2:
+            print(f'{transport}: tuned / glibc held median: '
+                  f'{medians[transport, "tuned"] / medians[transport, "glibc"]:.2f}')
 
 
 def main():
@@ -197,12 +212,15 @@ def main():
     parser.add_argument('--transport', choices=(*TRANSPORTS, 'both'), default='both',
                         help='Fast DDS transports for the checkpoint benchmark (default: both, '
                         'side by side)')
+    parser.add_argument('--malloc', choices=(*MALLOC, 'both'), default='both',
+                        help="the supervisor's tune_malloc on (tuned), off (glibc), or both "
+                        'side by side (the default)')
     parser.add_argument('--rounds', type=int, default=2,
-                        help='with --transport both: alternating rounds per transport')
+                        help='with both of either: alternating rounds per configuration')
     parser.add_argument('--json', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args()
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    if args.transport == 'both':
+    if args.transport == 'both' or args.malloc == 'both':
         compare(args)
         if args.skip_revert:
             return
@@ -228,7 +246,7 @@ def main():
     spinner.start()
     try:
         with tempfile.TemporaryDirectory() as workdir:
-            if args.transport != 'both':
+            if args.transport != 'both' and args.malloc != 'both':
                 report_checkpoint(node, args, workdir)
             if not args.skip_revert:
                 times, answers = bench_revert(node, args.domain, args.repeats, workdir)
@@ -245,13 +263,14 @@ def main():
 
 def report_checkpoint(node, args, workdir) -> None:
     times, held, callback, size = bench_checkpoint(node, args.domain, args.repeats,
-                                                   args.size_mb, workdir)
+                                                   args.size_mb, workdir, args.malloc)
     if args.json:
         print(json.dumps({'held': held, 'callback': callback, 'durable': times}))
         return
     print(f'load average {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
     print(f'checkpoint publish -> decoded, verified, held by the supervisor '
-          f'({size / 1e6:.2f} MB, {len(held)} runs, {args.transport} transport): median '
+          f'({size / 1e6:.2f} MB, {len(held)} runs, {args.transport} transport, {args.malloc} '
+          f'malloc): median '
           f'{statistics.median(held) * 1e3:.1f} ms, min {min(held) * 1e3:.1f} ms, '
           f'max {max(held) * 1e3:.1f} ms')
     print(f'  of which in the supervisor\'s callback (unwrap, verify, hold, queue): median '

@@ -24,7 +24,7 @@ def test_every_field_has_help_a_valid_default_and_is_applied_or_read_only():
         assert problem(name, default) is None, name
     read_only = {n for n, _, _, f in iter_fields() if f['read_only']}
     assert read_only == {'trainers', 'history', 'k', 'store_dir', 'auth_key_file',
-                         'lock_safety_parameters', 'max_runs', 'freeze_heap'}
+                         'lock_safety_parameters', 'max_runs', 'freeze_heap', 'tune_malloc'}
 
 
 @pytest.mark.parametrize('name, value, words', [

@@ -25,6 +25,7 @@
     auth_key_file: ''
     lock_safety_parameters: false
     freeze_heap: true
+    tune_malloc: true
     max_id_step: 1000
     max_weights_bytes: 1073741824
     max_runs: 4

@@ -102,6 +102,11 @@ class SupervisorConfig:
         True, 'After start-up and each diagnostics round, move the objects that survived to '
         "the garbage collector's permanent generation, so that no full collection walks the "
         'history (76-170 ms pauses with 1,000 trainers); false: CPython\'s default.')
+    tune_malloc: bool = _option(
+        True, "At start, raise glibc's mmap threshold (32 MB) and trim threshold (16 MB), so "
+        "that a checkpoint's megabyte copies reuse mapped pages instead of faulting fresh "
+        'ones (publish -> held 14 -> 6-7 ms for 2 MB); costs up to 16 MB of freed memory per '
+        "malloc arena kept in RSS. false: glibc's defaults (or the MALLOC_* environment).")
     max_id_step: int = _option(
         1000, 'Refuse an evaluation (or checkpoint) id more than this past the last one. '
         'Applied from the next message on.', runtime=True, low=1, high=_BIG)

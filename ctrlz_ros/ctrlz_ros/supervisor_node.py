@@ -41,6 +41,7 @@ from .config import problem, SAFETY, SupervisorConfig
 from .decision_log import DecisionLog
 from .diagnostics_rounds import DiagnosticsRounds
 from .heap import freeze_survivors
+from .malloc import tune_malloc
 from .journal import Writer
 from .line_budget import LineBudget
 from .parameters import declare_all
@@ -102,6 +103,8 @@ class SupervisorNode(Node):
             self._watch(ns)
         self._diagnostics_timer = self.create_timer(
             p['diagnostics_period_s'], self._publish_diagnostics, clock=self._steady)
+        if p['tune_malloc'] and not tune_malloc():
+            self.get_logger().info('tune_malloc: this C library has no mallopt; left as it is')
         # A full collection would walk everything made so far (freeze_heap, ctrlz_ros.heap).
         self._freeze_heap = p['freeze_heap']
         if self._freeze_heap:
