@@ -34,9 +34,8 @@ import time
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 from ctrlz_msgs_py import names  # noqa: E402
-from ctrlz_msgs_py.convert import (  # noqa: E402
-    evaluation_to_msg, revert_request_to_srv, status_from_msg,
-)
+from ctrlz_msgs_py.convert import evaluation_to_msg, revert_request_to_srv  # noqa: E402
+from ctrlz_msgs_py.diagnostics import status_from_msg  # noqa: E402
 from ctrlz_msgs_py.polling import poll  # noqa: E402
 from ctrlz_msgs_py.qos import DIAGNOSTICS_QOS, EVALUATION_QOS, REVERT_SERVICE_QOS  # noqa: E402
 from ctrlz_msgs_py.records import ContractError, Evaluation, RevertRequest  # noqa: E402

@@ -13,9 +13,8 @@ import time
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint
-from ctrlz_msgs_py.convert import (
-    checkpoint_to_msg, decision_from_msg, episode_return_to_msg, evaluation_to_msg,
-)
+from ctrlz_msgs_py.convert import checkpoint_to_msg, episode_return_to_msg, evaluation_to_msg
+from ctrlz_msgs_py.diagnostics import decision_from_msg
 from ctrlz_msgs_py.qos import EPISODE_RETURN_QOS
 from ctrlz_msgs_py.records import DecisionRecord, EpisodeReturn, Evaluation, SupervisorStatus
 from ctrlz_ros.cli import export as cli_export

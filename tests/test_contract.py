@@ -12,8 +12,8 @@ from ctrlz_msgs_py.codec import (
 from ctrlz_msgs_py.convert import (
     checkpoint_from_msg, checkpoint_to_msg, evaluation_from_msg, evaluation_to_msg,
     revert_request_from_srv, revert_request_to_srv, revert_result_from_srv, revert_result_to_srv,
-    status_from_msg, status_to_msg,
 )
+from ctrlz_msgs_py.diagnostics import status_from_msg, status_to_msg
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import (
     ContractError, Evaluation, LEVEL_WARN, RevertRequest, RevertResult, SupervisorStatus,

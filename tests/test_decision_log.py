@@ -1,6 +1,6 @@
 """decisions.csv and the decision message: the same fields, bounded, durable, torn-line safe."""
 
-from ctrlz_msgs_py.convert import decision_from_msg, decision_to_msg
+from ctrlz_msgs_py.diagnostics import decision_from_msg, decision_to_msg
 from ctrlz_msgs_py.records import ContractError, DECISION_FIELDS, DecisionRecord
 from ctrlz_ros.decision_log import DecisionLog, DECISIONS, parse_lines, read_decisions
 from ctrlz_ros.journal import Writer

@@ -23,6 +23,7 @@ torch.set_num_threads(1)
 LOW = np.array([-1.0, 0.0, -2.0], dtype=np.float32)
 HIGH = np.array([1.0, 2.0, 2.0], dtype=np.float32)
 RTOL, ATOL = 1e-4, 1e-5
+ADAM_ACTOR_RTOL = 3e-3
 
 REFERENCE = {
     'td3-rmsprop': {
@@ -127,7 +128,15 @@ def test_first_updates_match_the_reference(name):
         if expected_actor is None:
             assert 'actor_loss' not in metrics
         else:
-            assert float(metrics['actor_loss']) == pytest.approx(expected_actor, rel=RTOL)
+            # The actor loss is a batch mean of -Q with small Q of both signs (cancellation),
+            # and Adam's first steps are +-lr whatever the gradient's size, so float rounding
+            # of another CPU's kernels moves it: by 3e-5 at update 4 and 2e-4 at update 6 on
+            # an AMD EPYC (2026-12-21; the action after six updates by 1e-3) while y and the
+            # critic loss held to 1e-4. A wrong minibatch, noise or formula moves it by whole
+            # units.
+            assert float(metrics['actor_loss']) == pytest.approx(
+                expected_actor, rel=ADAM_ACTOR_RTOL if optimizer == 'adam' else RTOL)
     with torch.no_grad():
         action = agent.actor(torch.linspace(-1, 1, 11)[None])[0].numpy()
-    assert np.allclose(action, REFERENCE[name]['action_after'], rtol=RTOL, atol=ATOL)
+    assert np.allclose(action, REFERENCE[name]['action_after'],
+                       rtol=ADAM_ACTOR_RTOL if optimizer == 'adam' else RTOL, atol=ATOL)

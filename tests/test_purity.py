@@ -20,13 +20,14 @@ PURE = {
     'ctrlz_msgs_py': (('ctrlz_msgs_py', 'ctrlz_msgs_py.names', 'ctrlz_msgs_py.records',
                        'ctrlz_msgs_py.codec', 'ctrlz_msgs_py.convert', 'ctrlz_msgs_py.auth',
                        'ctrlz_msgs_py.fetching', 'ctrlz_msgs_py.launch_support',
-                       'ctrlz_msgs_py.polling'),  # not qos: rclpy's
+                       'ctrlz_msgs_py.polling', 'ctrlz_msgs_py.diagnostics'),  # not qos: rclpy's
                       ('rclpy', 'torch')),
     'ctrlz_ros': (('ctrlz_ros.statistics', 'ctrlz_ros.decision', 'ctrlz_ros.history',
                    'ctrlz_ros.store', 'ctrlz_ros.supervision', 'ctrlz_ros.journal',
                    'ctrlz_ros.reverting', 'ctrlz_ros.runs', 'ctrlz_ros.config',
                    'ctrlz_ros.decision_log', 'ctrlz_ros.record', 'ctrlz_ros.documents',
                    'ctrlz_ros.files', 'ctrlz_ros.namespace_keys', 'ctrlz_ros.line_budget',
+                   'ctrlz_ros.heap', 'ctrlz_ros.malloc',
                    # the store-reading subcommands work without a ROS graph
                    'ctrlz_ros.cli.history', 'ctrlz_ros.cli.export'),
                   ('rclpy', 'torch')),

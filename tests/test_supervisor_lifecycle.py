@@ -10,7 +10,7 @@ import threading
 import time
 
 from ctrlz_msgs_py import names
-from ctrlz_msgs_py.convert import decision_from_msg
+from ctrlz_msgs_py.diagnostics import decision_from_msg
 from ctrlz_msgs_py.qos import DECISION_QOS, DIAGNOSTICS_QOS
 from ctrlz_ros.decision_log import DECISIONS, read_decisions
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus

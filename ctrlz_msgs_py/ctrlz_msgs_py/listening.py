@@ -11,7 +11,7 @@ from typing import Callable, Optional
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
 from . import names
-from .convert import status_from_msg
+from .diagnostics import status_from_msg
 from .qos import DIAGNOSTICS_QOS
 from .records import ContractError, SupervisorStatus
 

@@ -15,7 +15,7 @@ import io
 from pathlib import Path
 from typing import Iterable, List, Union
 
-from ctrlz_msgs_py.convert import decision_from_values, decision_values
+from ctrlz_msgs_py.diagnostics import decision_from_values, decision_values
 from ctrlz_msgs_py.records import clip, ContractError, DECISION_FIELDS, DecisionRecord
 
 from .journal import Writer

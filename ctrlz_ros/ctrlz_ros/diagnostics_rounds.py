@@ -11,7 +11,7 @@ import time
 from typing import Callable, Dict, List, Tuple
 
 from ctrlz_msgs_py import names
-from ctrlz_msgs_py.convert import status_to_msg
+from ctrlz_msgs_py.diagnostics import status_to_msg
 from ctrlz_msgs_py.qos import DIAGNOSTICS_QOS
 from ctrlz_msgs_py.records import clip, SupervisorStatus
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus

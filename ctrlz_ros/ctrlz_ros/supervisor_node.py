@@ -22,9 +22,8 @@ import time
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.auth import AuthError, load_key
 from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint_meta
-from ctrlz_msgs_py.convert import (
-    checkpoint_from_msg, decision_to_msg, decision_values, evaluation_from_msg,
-)
+from ctrlz_msgs_py.convert import checkpoint_from_msg, evaluation_from_msg
+from ctrlz_msgs_py.diagnostics import decision_to_msg, decision_values
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import clip, ContractError, DecisionRecord, MAX_DECISION_REASON
 from diagnostic_msgs.msg import DiagnosticStatus

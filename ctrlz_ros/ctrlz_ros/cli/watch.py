@@ -13,7 +13,8 @@ import threading
 import time
 
 from ctrlz_msgs_py import names
-from ctrlz_msgs_py.convert import decision_from_msg, evaluation_from_msg
+from ctrlz_msgs_py.convert import evaluation_from_msg
+from ctrlz_msgs_py.diagnostics import decision_from_msg
 from ctrlz_msgs_py.listening import DiagnosticsListener
 from ctrlz_msgs_py.qos import DECISION_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import ContractError
