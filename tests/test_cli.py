@@ -299,8 +299,6 @@ def test_record_writes_mcap_that_decodes_to_what_was_published(processes, ros_co
              and returns_pub.get_subscription_count() >= 1
              and node.count_subscribers(names.decision_topic('/m1')) >= 1, 30,
              'the recorder subscribed', proc=rec)
-    # Decisions are volatile: give the supervisor's publisher a moment to match the recorder.
-    time.sleep(1.0)
     sent_returns = [1.5, -2.25, 3.0]
     for value in sent_returns:
         returns_pub.publish(episode_return_to_msg(EpisodeReturn(value)))
@@ -310,6 +308,9 @@ def test_record_writes_mcap_that_decodes_to_what_was_published(processes, ros_co
     sent = [evaluation_to_msg(Evaluation(cid, tuple(r), run_id=trainer.run_id))
             for cid, r in evaluations]
     wait_for(lambda: (s := diag.get('/m1')) is not None and s.evaluations == 2, 30, 'diagnostics')
+    # Decisions are transient-local: a recorder that matched the supervisor late still gets them.
+    wait_for(lambda: 'receiving /m1/ctrlz/decision' in rec.output(), 30, 'the decisions',
+             proc=rec)
     time.sleep(1.0)  # a few more /diagnostics messages
     assert rec.stop(signal.SIGINT) == 0, rec.output()
     assert '/m1/ctrlz/evaluation: 2' in rec.output()

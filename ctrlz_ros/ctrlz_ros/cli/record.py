@@ -133,6 +133,8 @@ class Recorder:
             self._writer.add_message(channel_id=channel, log_time=now, publish_time=now,
                                      data=bytes(data), sequence=self.counts[topic])
             self.counts[topic] += 1
+            if self.counts[topic] == 1:  # the operator sees what is arriving, once per topic
+                print(f'receiving {topic}', flush=True)
 
         self._subscriptions.append(self._node.create_subscription(
             _message_class(type_name), topic, on_raw, qos, raw=True))
