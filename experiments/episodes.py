@@ -166,6 +166,9 @@ class Summary:
     #: the training episodes' returns weighted by their lengths: the mean over env steps of
     #: the training curve (each step scored with its episode's return; NaN without any)
     step_weighted: float = math.nan
+    #: mean return of the training episodes that start after the random warm-up (the
+    #: ``start_steps`` of td3/ddpg; every episode for reinforce); NaN without any
+    after_warmup: float = math.nan
     evaluations: int = 0       #: evaluation phases (re-evaluations included)
     eval_means: Dict[int, float] = field(default_factory=dict)  #: checkpoint -> latest mean
     #: ``(checkpoint, mean, env_step)`` of the highest evaluation mean (ties: the newest id,
@@ -178,9 +181,14 @@ def _length_weighted(returns: np.ndarray, lengths: np.ndarray) -> float:
     return float((returns * lengths).sum() / total) if total > 0 else math.nan
 
 
-def summarize(ep: Episodes) -> Summary:
-    """:return: The :class:`Summary` of a run's episodes."""
+def summarize(ep: Episodes, start_steps: int = 0) -> Summary:
+    """
+    :param start_steps: The run's random warm-up in env steps (its config in force), for
+        :attr:`Summary.after_warmup`.
+    :return: The :class:`Summary` of a run's episodes.
+    """
     train = ep.train
+    learned = train & (ep.env_step - ep.length >= start_steps)
     steps, means, ids = evaluation_points(ep)
     best = None
     if len(means):
@@ -193,5 +201,6 @@ def summarize(ep: Episodes) -> Summary:
         eval_steps=int(ep.length[~train].sum()), reverts=revert_points(ep),
         lifetime=float(ep.return_[train].mean()) if train.any() else math.nan,
         step_weighted=_length_weighted(ep.return_[train], ep.length[train]),
+        after_warmup=float(ep.return_[learned].mean()) if learned.any() else math.nan,
         evaluations=len(means),
         eval_means=dict(zip(ids.tolist(), means.tolist())), best=best)

@@ -36,8 +36,9 @@ from experiments.variants import parse_variant, variant_order
 Key = Tuple[str, str, str]  # (env, algo, variant)
 CI = Tuple[float, float, float]  # (point, low, high)
 #: The per-run scores the report compares: the mean lifetime return (per training episode, the
-#: headline) and the step-weighted one (per env step: the mean of the training curve).
-METRICS = ('lifetime', 'step_weighted')
+#: headline), the step-weighted one (per env step: the mean of the training curve) and the
+#: mean over the training episodes after the random warm-up.
+METRICS = ('lifetime', 'step_weighted', 'after_warmup')
 
 
 class Run:
@@ -51,14 +52,15 @@ class Run:
         self.threshold = spec.get('threshold')
         self.done = done
         self.episodes = ep = read_episodes(run_dir / 'episodes.csv')
-        summary = summarize(ep)
+        config = _config_in_force(run_dir)
+        summary = summarize(ep, max(0, int(config.get('start_steps') or 0)))
         self.train_steps = ep.env_step[ep.train]
         self.train_returns = ep.return_[ep.train]
         self.lifetime = summary.lifetime
         self.step_weighted = summary.step_weighted
+        self.after_warmup = summary.after_warmup
         self.eval_steps = summary.eval_steps
         self.reverts = len(summary.reverts)
-        config = _config_in_force(run_dir)
         self.lr = config.get('lr', spec['trainer'].get('lr'))
         self.total_steps = int(config.get('total_steps') or spec['trainer'].get('total_steps')
                                or summary.env_steps)

@@ -27,13 +27,13 @@ def write_runs_csv(runs: Sequence, path: Path) -> None:
         w = csv.writer(f)
         w.writerow(('env', 'algo', 'variant', 'seed', 'threshold', 'mean_lifetime_return',
                     'step_weighted_return', 'train_episodes', 'reverts', 'revert_requests',
-                    'total_steps', 'eval_steps', 'wall_s', 'lr'))
+                    'total_steps', 'eval_steps', 'wall_s', 'lr', 'after_warmup_return'))
         for r in sorted(runs, key=lambda r: (r.env, r.algo, r.variant, r.seed)):
             w.writerow((r.env, r.algo, r.variant, r.seed,
                         '' if r.threshold is None else r.threshold, repr(r.lifetime),
                         repr(r.step_weighted), len(r.train_returns), r.reverts,
                         r.done.get('revert_requests', ''), r.total_steps, r.eval_steps,
-                        r.wall_s, '' if r.lr is None else r.lr))
+                        r.wall_s, '' if r.lr is None else r.lr, repr(r.after_warmup)))
 
 
 def write_results_md(res, made: List[Tuple[str, str]], src: Path, unfinished: List[str],
@@ -44,7 +44,8 @@ def write_results_md(res, made: List[Tuple[str, str]], src: Path, unfinished: Li
              + (f'; {len(unfinished)} unfinished, left out: ' + ', '.join(
                  f'`{u}`' for u in unfinished) if unfinished else '') + '.', '',
              *definitions(res.reps), *results_table(res), *poi_aggregate_table(res),
-             *step_weighted_table(res), *threshold_table(res), '', '## Figures', '']
+             *step_weighted_table(res), *after_warmup_table(res), *threshold_table(res), '',
+             '## Figures', '']
     for title, name in made:
         lines += [f'### {title}', '', f'![{title}]({name})', '']
     lines += ['Tables: `runs.csv` (one row per run), `episodes_tidy.csv` (every episode).', '']
@@ -80,7 +81,13 @@ def definitions(reps: int) -> List[str]:
         'balanced), the per-episode mean is dominated by the many short early episodes, and '
         'a run that spends its later steps evaluating has fewer long training episodes to '
         'offset them; the step-weighted mean is not. Same CIs and P(improvement), computed '
-        'on it.', '']
+        'on it.',
+        '- **lifetime return after the warm-up**: the mean lifetime return over the training '
+        'episodes that start after the random warm-up (td3/ddpg `start_steps` of the config in '
+        'force; reinforce has none, so it equals the mean lifetime return). Every method '
+        'plays the same warm-up episodes, but a Ctrl-Z run has fewer training episodes after '
+        'it (its evaluation episodes are not counted), so the warm-up weighs more in its '
+        'per-episode mean; this one leaves it out. Same CIs and P(improvement).', '']
 
 
 def results_table(res) -> List[str]:
@@ -123,9 +130,22 @@ def _results_row(res, env, algo, v, lst, has_base: bool, base_eval: float) -> st
 def step_weighted_table(res) -> List[str]:
     """The step-weighted lifetime return per (env, algo, variant), with P(improvement) and the
     gain over the baseline, and P(improvement) aggregated over envs."""
-    metric = 'step_weighted'
-    lines = ['', '## Step-weighted lifetime return (the training curve\'s mean over env steps)',
-             '', '| env | algo | variant | n seeds | step-weighted return [95% CI] | '
+    return metric_table(res, 'step_weighted', 'Step-weighted lifetime return (the training '
+                        "curve's mean over env steps)", 'step-weighted', 'gain-step-weighted')
+
+
+def after_warmup_table(res) -> List[str]:
+    """The same for the lifetime return after the random warm-up."""
+    return metric_table(res, 'after_warmup', 'Lifetime return after the warm-up (training '
+                        'episodes that start after start_steps)', 'after warm-up',
+                        'gain-after-warmup')
+
+
+def metric_table(res, metric: str, heading: str, name: str, gain_tag: str) -> List[str]:
+    """A metric of :data:`experiments.report.METRICS` per (env, algo, variant), with
+    P(improvement) and the gain over the baseline, and P(improvement) aggregated over envs."""
+    lines = ['', f'## {heading}',
+             '', f'| env | algo | variant | n seeds | {name} return [95% CI] | '
              'P(improvement over baseline) [95% CI] | gain over baseline [95% CI] |',
              '|---|---|---|---:|---|---|---|']
     for env in res.envs:
@@ -142,14 +162,14 @@ def step_weighted_table(res) -> List[str]:
                     g = bootstrap_difference(
                         res.scores(env, algo, v, metric),
                         res.scores(env, algo, 'baseline', metric), res.reps,
-                        rng_for(res.seed, 'gain-step-weighted', env, algo, v))
+                        rng_for(res.seed, gain_tag, env, algo, v))
                     gain_text = f'{g[0]:+.2f} [{g[1]:+.2f}, {g[2]:+.2f}]'
                 lines.append(f'| {env} | {algo} | {v} | {len(res.by_key[(env, algo, v)])} | '
                              f'{point:.2f} [{lo:.2f}, {hi:.2f}] | {poi_text} | {gain_text} |')
     aggregate = sorted(res.poi_aggregate_by[metric].items(),
                        key=lambda kv: (kv[0][0], res.variants.index(kv[0][1])))
     if aggregate:
-        lines += ['', '| algo | variant | n envs | P(improvement), step-weighted [95% CI] |',
+        lines += ['', f'| algo | variant | n envs | P(improvement), {name} [95% CI] |',
                   '|---|---|---:|---|']
         lines += [f'| {algo} | {v} | {n} | {p:.2f} [{lo:.2f}, {hi:.2f}] |'
                   for (algo, v), (p, lo, hi, n) in aggregate]

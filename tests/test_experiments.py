@@ -9,6 +9,7 @@ validation and the report's statistics.
 
 import csv
 import json
+import math
 import os
 from pathlib import Path
 import signal
@@ -185,6 +186,7 @@ def test_report_renders_every_variant(grid_run, tmp_path):
         assert f'| {variant} |' in md
     assert 'mean lifetime return' in md and 'P(improvement' in md
     assert "## Step-weighted lifetime return (the training curve's mean over env steps)" in md
+    assert '## Lifetime return after the warm-up' in md
     with open(report / 'runs.csv') as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 4
@@ -196,6 +198,8 @@ def test_report_renders_every_variant(grid_run, tmp_path):
         assert float(row['step_weighted_return']) == pytest.approx(
             (ep.return_[ep.train] * train_lengths).sum() / train_lengths.sum())
         assert int(row['eval_steps']) == int(ep.length[ep.eval].sum())
+        learned = ep.train & (ep.env_step - ep.length >= TINY_TRAINER['start_steps'])
+        assert float(row['after_warmup_return']) == pytest.approx(ep.return_[learned].mean())
     with open(report / 'episodes_tidy.csv') as f:
         assert next(csv.reader(f)) == ['env', 'algo', 'variant', 'seed', 'env_step', 'phase',
                                        'return']
@@ -395,6 +399,11 @@ def test_episodes_as_they_grow_and_their_summary(tmp_path):
     # Per env step: 10 steps at 1.5 and 15 at 2.0, not one episode each.
     assert s.step_weighted == pytest.approx((10 * 1.5 + 15 * 2.0) / 25)
     assert s.evaluations == 3 and s.best == (2, 3.0, 55)  # ties go to the newest checkpoint
+    # After the warm-up: only training episodes that start at or after start_steps count.
+    assert s.after_warmup == s.lifetime  # no warm-up given
+    assert summarize(read_episodes(path), start_steps=30).after_warmup == pytest.approx(2.0)
+    assert summarize(read_episodes(path), start_steps=1).after_warmup == pytest.approx(2.0)
+    assert math.isnan(summarize(read_episodes(path), start_steps=31).after_warmup)
 
 
 def _decision(checkpoint, revert):
