@@ -18,6 +18,19 @@ def state(value: float):
     return {'actor/w': np.full((4, 3), value, np.float32), 'steps': np.array([int(value)])}
 
 
+def test_trainer_link_waits_for_the_supervisor_before_it_publishes(processes, ros_context):
+    # A short run must not be over before discovery pairs it with its supervisor.
+    node = ros_context.node('my_loop', namespace='/early')
+    link = TrainerLink(node, run_id='early-run')
+    assert link.wait_for_supervisor(0.3) is False  # nobody listens yet: False after the timeout
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/early"]', 'threshold:=0.0')
+    assert link.wait_for_supervisor(60.0), sup.output()
+    assert link._checkpoint_pub.get_subscription_count() > 0
+    diag = DiagnosticsListener(node)
+    assert link.publish_evaluation([1.0, 2.0], state(1), env_step=10) == 0
+    until_status(diag, '/early', lambda s: s.evaluations == 1 and s.checkpoints == 1, sup)
+
+
 def test_trainer_link_publishes_and_restores_a_revert_bitwise(processes, ros_context):
     sup = start(processes, ros_context.domain_id, 'trainers:=["/user"]', 'threshold:=0.1')
     node = ros_context.node('my_loop', namespace='/user')
