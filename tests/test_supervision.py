@@ -1,5 +1,6 @@
 """The per-trainer supervision core, without ROS: decisions, weights, retries, persistence."""
 
+from ctrlz_msgs_py.codec import verify_checkpoint
 from ctrlz_msgs_py.records import Evaluation, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN
 import pytest
 
@@ -55,6 +56,14 @@ def test_weights_before_or_after_their_evaluation_and_bad_weights():
     with pytest.raises(Dropped, match='not in the history'):
         s.on_checkpoint(2, tiny_checkpoint(2))  # never evaluated, older than the latest
     assert s.dropped == 3
+    # Verified by the caller already (the node verifies once, to find the run): the same
+    # checks of the id follow; nothing is hashed again.
+    s.on_evaluation(ev(4, 40))
+    four = tiny_checkpoint(4)
+    assert s.on_checkpoint(4, four, verified=verify_checkpoint(four)) == 4
+    assert s.checkpoint_bytes(4) == four
+    with pytest.raises(Dropped, match='label says 6'):
+        s.on_checkpoint(6, tiny_checkpoint(7), verified=verify_checkpoint(tiny_checkpoint(7)))
 
 
 def test_early_weights_are_bounded():

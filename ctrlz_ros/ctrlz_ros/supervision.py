@@ -13,7 +13,7 @@ import logging
 import time
 from typing import Dict, Optional
 
-from ctrlz_msgs_py.codec import CheckpointError, verify_checkpoint
+from ctrlz_msgs_py.codec import CheckpointError, CheckpointMeta, verify_checkpoint
 from ctrlz_msgs_py.records import (
     clip, Evaluation,
 )
@@ -330,19 +330,23 @@ class Supervision(Reverting):
         self._journal(encode_record(record) if self.store is not None else None)
         return record
 
-    def on_checkpoint(self, label_id: int, blob: bytes) -> int:
+    def on_checkpoint(self, label_id: int, blob: bytes,
+                      verified: Optional[CheckpointMeta] = None) -> int:
         """
         Record a checkpoint's weights.
 
         :param label_id: The id in the message label; must match the metadata.
         :param blob: The safetensors bytes; validated and verified (sha256, hashed from the
             bytes themselves: no copy, no arrays), never unpickled.
+        :param verified: What :func:`~ctrlz_msgs_py.codec.verify_checkpoint` returned for
+            ``blob``, when the caller has already verified it (the node does, to find the
+            run): it is not hashed twice.
         :return: The checkpoint id.
         :raises Dropped: For garbage, a mismatched id, an id that is neither in the history
             nor newer than it (within ``max_id_step``), or a second blob for the same id.
         """
         try:
-            meta = verify_checkpoint(blob)
+            meta = verified if verified is not None else verify_checkpoint(blob)
         except CheckpointError as exc:
             raise self.drop(f'checkpoint dropped: {exc}') from None
         cid = meta.checkpoint_id

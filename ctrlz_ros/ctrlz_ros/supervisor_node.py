@@ -21,7 +21,7 @@ import time
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.auth import AuthError, load_key
-from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint_meta
+from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint_meta, verify_checkpoint
 from ctrlz_msgs_py.convert import checkpoint_from_msg, evaluation_from_msg
 from ctrlz_msgs_py.diagnostics import decision_to_msg, decision_values
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, EVALUATION_QOS
@@ -318,11 +318,18 @@ class SupervisorNode(Node):
         try:
             label_id, blob = checkpoint_from_msg(
                 msg, max_bytes=self._param('max_checkpoint_bytes'), key=self._key, namespace=ns)
+            # Verified once, here (the metadata names the run; hashing is most of the cost).
+            # A bad one goes to the run its metadata names, if any, which drops it saying why.
+            meta = None
             try:
-                run_id = decode_checkpoint_meta(blob).run_id
+                meta = verify_checkpoint(blob)
+                run_id = meta.run_id
             except CheckpointError:
-                run_id = runs.current_run or ''  # on_checkpoint says what is wrong with it
-            cid = runs.for_checkpoint(run_id).on_checkpoint(label_id, blob)
+                try:
+                    run_id = decode_checkpoint_meta(blob).run_id
+                except CheckpointError:
+                    run_id = runs.current_run or ''
+            cid = runs.for_checkpoint(run_id).on_checkpoint(label_id, blob, verified=meta)
         except ContractError as exc:
             word = 'unauthenticated ' if isinstance(exc, AuthError) else ''
             self._report(ns, runs.current.drop(f'{word}checkpoint dropped: {exc}'))
