@@ -40,9 +40,9 @@ from .config import problem, SAFETY, SupervisorConfig
 from .decision_log import DecisionLog
 from .diagnostics_rounds import DiagnosticsRounds
 from .heap import freeze_survivors
-from .malloc import tune_malloc
 from .journal import Writer
 from .line_budget import LineBudget
+from .malloc import tune_malloc
 from .parameters import declare_all
 from .revert_client import RevertClient
 from .runs import TrainerRuns
