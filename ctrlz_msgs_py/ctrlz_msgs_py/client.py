@@ -28,6 +28,7 @@ import json
 import math
 import secrets
 import threading
+import time
 from typing import Any, Dict, Mapping, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -360,8 +361,6 @@ class TrainerLink:
         :return: True once both are matched; False when ``timeout_s`` passed or ``stop`` was
             set first.
         """
-        import time
-
         deadline = time.monotonic() + timeout_s
         stop = stop or threading.Event()
         while not (self._evaluation_pub.get_subscription_count() > 0

@@ -105,8 +105,9 @@ class SupervisorConfig:
     tune_malloc: bool = _option(
         True, "At start, raise glibc's mmap threshold (32 MB) and trim threshold (16 MB), so "
         "that a checkpoint's megabyte copies reuse mapped pages instead of faulting fresh "
-        'ones (publish -> held 14 -> 6-7 ms for 2 MB); costs up to 16 MB of freed memory per '
-        "malloc arena kept in RSS. false: glibc's defaults (or the MALLOC_* environment).")
+        'ones (publish -> held 8.7 -> 5.3 ms for 2 MB over shared memory, idle); costs up to '
+        "16 MB of freed memory per malloc arena kept in RSS. false: glibc's defaults (or the "
+        'MALLOC_* environment).')
     max_id_step: int = _option(
         1000, 'Refuse an evaluation (or checkpoint) id more than this past the last one. '
         'Applied from the next message on.', runtime=True, low=1, high=_BIG)

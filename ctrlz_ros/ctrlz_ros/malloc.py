@@ -6,8 +6,9 @@ glibc serves allocations above its mmap threshold with a fresh ``mmap`` and give
 memory above its trim threshold back to the kernel, so each copy touches new pages and takes
 a page fault for every 4 KB of them: three live 2 MB copies made 50 times cost ~72,000 minor
 faults here, and 1,465 with the thresholds below (``tests/test_malloc.py``). End to end,
-publish -> held for a 2.1 MB checkpoint went from a median of 14 ms to 6-7 ms over shared
-memory (README, Benchmarks).
+publish -> held for a 2.1 MB checkpoint over shared memory went from a median of 8.7 to 5.3 ms
+on the idle machine, and from 19.8 to 12.3 ms under load (``benchmarks.bench_transport
+--malloc both``; README, Benchmarks).
 
 :func:`tune_malloc` raises both thresholds (``mallopt``, at run time) so that those buffers
 come from, and go back to, the heap. The cost: up to ``trim_threshold`` bytes of freed memory
@@ -20,8 +21,8 @@ import ctypes.util
 #: ``mallopt`` parameters (glibc's malloc.h).
 M_TRIM_THRESHOLD = -1
 M_MMAP_THRESHOLD = -3
-#: Allocations up to this size come from the heap: above the default ``max_checkpoint_bytes``
-#: shares, and glibc's own ceiling for its dynamic threshold on 64-bit systems.
+#: Allocations up to this size come from the heap: glibc's own ceiling for its dynamic
+#: threshold on 64-bit systems (DEFAULT_MMAP_THRESHOLD_MAX), room for checkpoints of megabytes.
 MMAP_THRESHOLD = 32 << 20
 #: Freed memory kept for reuse before the heap is trimmed: room for a few checkpoints' copies.
 TRIM_THRESHOLD = 16 << 20
