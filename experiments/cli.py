@@ -12,6 +12,7 @@ unless the caller set it (:func:`experiments.pair.thread_env`).
 """
 
 import argparse
+import os
 from pathlib import Path
 import shutil
 import sys
@@ -19,7 +20,7 @@ from typing import Tuple
 
 from experiments import grid as grid_file
 from experiments import ray_backend, runs, snapshot
-from experiments.launch import check_nodes_installed, DOMAIN_RANGE, DomainPool
+from experiments.launch import check_nodes_installed, DOMAIN_RANGE, DomainPool, sigint_ignored
 from experiments.params import trainer_command
 from experiments.report import write_report
 
@@ -64,6 +65,10 @@ def cmd_run(args) -> int:
     shutil.copyfile(args.grid, out / 'grid.json')  # the grid of the latest invocation
     name = grid.get('name', Path(args.grid).stem)
     header = f'{name}: {len(specs)} runs, {len(plan.skipped)} already done, {len(todo)} to run'
+    if sigint_ignored():
+        # The shell's choice for a background job, kept as Unix programs keep it.
+        console.say(f'runner: SIGINT is ignored here (started with & by a script?): stop it '
+                    f'with SIGTERM, kill {os.getpid()}')
     if args.backend == 'ray':
         console.say(f'{header}, on Ray -> {out}')
         return ray_backend.run_all(

@@ -219,6 +219,15 @@ def stop_all(timeout: float = 10.0) -> None:
         proc.stop(timeout=1.0, escalate_s=2.0)
 
 
+def sigint_ignored() -> bool:
+    """
+    :return: Whether this process ignores SIGINT: a non-interactive shell starts ``cmd &``
+        so (POSIX), and Python keeps it, so Ctrl-C and ``kill -INT`` do nothing here; SIGTERM
+        still stops it.
+    """
+    return signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+
+
 def install_signal_handlers() -> None:
     """Turn SIGTERM and SIGHUP into KeyboardInterrupt, so that cleanup runs on them too."""
     def handler(signum, frame):

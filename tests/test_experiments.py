@@ -7,6 +7,7 @@ demo runs with the same tiny settings. Plus the runner's failure and Ctrl-C path
 validation and the report's statistics.
 """
 
+import contextlib
 import csv
 import json
 import math
@@ -237,17 +238,25 @@ def test_failed_run_is_reported_and_the_others_go_on(tmp_path):
     assert (out / 'InvertedPendulum-v5/ddpg/baseline/seed0/done.json').exists()
 
 
-@pytest.mark.xfail(strict=False, reason='open bug: in 2 of 3 fresh-clone CI runs on 2026-12-22 the '
-                   'runner had not stopped 60 s / 120 s after Ctrl-C (it passes alone in 8-13 s); '
-                   'under investigation, see the README')
-def test_ctrl_c_stops_every_process(tmp_path):
+def _sigint_as(disposition):
+    """preexec_fn: SIGINT as a terminal gives it (default) or as ``cmd &`` in a script does."""
+    return lambda: signal.signal(signal.SIGINT, disposition)
+
+
+# Ctrl-C from a terminal; and SIGTERM to a runner that a script started with `nohup ... &`,
+# which the shell starts with SIGINT ignored (POSIX), so that kill -INT does nothing there. The
+# disposition is set for the child whatever pytest's own is (CI may start it in the background).
+@pytest.mark.parametrize('sig, sigint', [(signal.SIGINT, signal.SIG_DFL),
+                                         (signal.SIGTERM, signal.SIG_IGN)],
+                         ids=['ctrl-c', 'sigterm-background'])
+def test_ctrl_c_stops_every_process(tmp_path, sig, sigint):
     grid = write_grid(tmp_path / 'long.json', {
         'envs': ['InvertedPendulum-v5'], 'algos': ['ddpg'], 'seeds': [0],
         'variants': ['ctrlz-mann_whitney'], 'trainer': {**TINY_TRAINER, 'total_steps': 10 ** 6}})
     out = tmp_path / 'runs'
     proc = subprocess.Popen([sys.executable, '-m', RUNNER, 'run', grid, '--out', out], cwd=REPO,
                             env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+                            text=True, preexec_fn=_sigint_as(sigint))
     try:
         csv_path = out / 'InvertedPendulum-v5/ddpg/ctrlz-mann_whitney/seed0/episodes.csv'
         deadline = time.monotonic() + 60
@@ -255,19 +264,22 @@ def test_ctrl_c_stops_every_process(tmp_path):
             assert proc.poll() is None and time.monotonic() < deadline, 'no run started'
             time.sleep(0.2)
         assert len(processes_mentioning(str(out))) >= 2  # trainer and supervisor
-        proc.send_signal(signal.SIGINT)
-        # The runner stops the trainer, then the supervisor, each SIGINT -> 15 s -> SIGTERM ->
-        # 5 s -> SIGKILL (NodeProcess.stop): up to ~50 s by design when a node is slow to
-        # stop (once in a CI run here it took more than 60 s). The guarantee tested is that
-        # everything stops, within that bound.
-        output, _ = proc.communicate(timeout=120)
+        proc.send_signal(sig)
+        # Both nodes stop on their first SIGINT in a few seconds; the bound is the runner's
+        # designed worst case (NodeProcess.stop escalates to SIGKILL) with a margin.
+        output, _ = proc.communicate(timeout=90)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+        left = processes_mentioning(str(out))
+        for pid in left:  # never leave a node behind a failure
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
     assert proc.returncode == 130, output
     assert 'interrupted' in output
-    assert not processes_mentioning(str(out)), 'node processes left running after Ctrl-C'
+    assert ('SIGINT is ignored here' in output) == (sigint == signal.SIG_IGN), output
+    assert not left, 'node processes left running after the stop'
     assert not (csv_path.parent / 'done.json').exists()
 
 
