@@ -11,8 +11,6 @@ import sys
 
 import pytest
 
-from ctrlz_ros.malloc import tune_malloc
-
 COPIES = """
 import os, resource, sys
 from ctrlz_ros.malloc import tune_malloc
@@ -46,6 +44,9 @@ def test_tuned_malloc_reuses_pages_for_megabyte_copies():
 
 
 def test_tune_malloc_reports_whether_it_took_effect():
-    assert tune_malloc() in (True, False)
-    if GLIBC:
-        assert tune_malloc() is True  # both mallopt calls accepted
+    # In a process of its own: the thresholds are process-wide, and the pytest process (and
+    # every test after this one) keeps glibc's defaults.
+    code = 'from ctrlz_ros.malloc import tune_malloc; print(tune_malloc(), tune_malloc())'
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=60, check=True).stdout.split()
+    assert out == (['True', 'True'] if GLIBC else ['False', 'False'])  # both mallopt calls
