@@ -13,7 +13,8 @@ nodes here.
   same domain sees the node's name.
 - **Stop** (:meth:`NodeProcess.stop`): SIGINT (as Ctrl-C), then SIGTERM, then SIGKILL, each
   after a bounded wait, to the node's process group (it runs in a session of its own).
-  :func:`stop_all` stops whatever this process started and is still running.
+  :func:`stop_together` stops several at once (one node's bound, not the sum), and
+  :func:`stop_all` whatever this process started and is still running.
 - **Domains**: a runner takes ids from :class:`DomainPool` (140..229, one machine-wide
   ``flock`` per id in use); the tests take 10..139 (``tests/conftest.py``), so that a test run
   beside a running grid never sees the grid's trainers.
@@ -141,17 +142,19 @@ class NodeProcess:
         return True
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 15.0,
-             escalate_s: float = 5.0) -> Optional[int]:
+             escalate_s: float = 5.0, sent: bool = False) -> Optional[int]:
         """
         Stop it: ``sig`` (SIGINT, as Ctrl-C), after ``timeout`` s SIGTERM, after ``escalate_s``
-        more SIGKILL. :return: The exit code (None only if even SIGKILL did not end it).
+        more SIGKILL. ``sent``: ``sig`` was sent already (:func:`stop_together`), only wait.
+        :return: The exit code (None only if even SIGKILL did not end it).
         """
         steps = [(sig, timeout)] + [(s, escalate_s) for s in (signal.SIGTERM, signal.SIGKILL)
                                     if s != sig]
-        for step_sig, wait_s in steps:
+        for i, (step_sig, wait_s) in enumerate(steps):
             if self.proc.poll() is not None:
                 break
-            self._signal(step_sig)
+            if not (sent and i == 0):  # a second SIGINT would interrupt the node's own cleanup
+                self._signal(step_sig)
             try:
                 self.proc.wait(wait_s)
             except subprocess.TimeoutExpired:
@@ -203,20 +206,30 @@ class _GraphProbe:
         return False
 
 
-def stop_all(timeout: float = 10.0) -> None:
-    """Stop every process started here that is still running (SIGINT to all at once first)."""
-    with _LIVE_LOCK:
-        live = list(_LIVE)
-    for proc in live:
-        if proc.alive():
+def stop_together(procs: Sequence[Optional['NodeProcess']], timeout: float = 15.0,
+                  escalate_s: float = 5.0) -> List[Optional[int]]:
+    """
+    Stop ``procs`` at once (None entries are skipped): SIGINT to every live one, then each
+    escalates as :meth:`NodeProcess.stop` does on one shared deadline, so that the worst case
+    is one node's bound, not the sum of them.
+
+    :return: Their exit codes, None for a None entry.
+    """
+    for proc in procs:
+        if proc is not None and proc.alive():
             proc._signal(signal.SIGINT)
     deadline = time.monotonic() + timeout
-    for proc in live:
-        try:
-            proc.proc.wait(max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            pass
-        proc.stop(timeout=1.0, escalate_s=2.0)
+    return [None if proc is None else
+            proc.stop(timeout=max(0.1, deadline - time.monotonic()), escalate_s=escalate_s,
+                      sent=True)
+            for proc in procs]
+
+
+def stop_all(timeout: float = 10.0) -> None:
+    """Stop every process started here that is still running, all at once."""
+    with _LIVE_LOCK:
+        live = list(_LIVE)
+    stop_together(live, timeout=timeout, escalate_s=2.0)
 
 
 def sigint_ignored() -> bool:

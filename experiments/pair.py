@@ -8,7 +8,7 @@ import threading
 import time
 from typing import Callable, Dict, Mapping, Optional
 
-from experiments.launch import node_env, NodeProcess
+from experiments.launch import node_env, NodeProcess, stop_together
 from experiments.params import supervisor_command, trainer_command
 
 
@@ -62,8 +62,8 @@ def run_pair(run_dir: Path, namespace: str, trainer_params: Mapping,
     ``supervisor_ready_timeout_s`` passed with it alive: evaluations and checkpoints are
     transient-local, so a late subscriber still gets them); the supervisor is stopped after
     the trainer exits. Logs go to ``run_dir/trainer.log`` and ``run_dir/supervisor.log``.
-    Both processes are stopped on any way out (failure, ``stop_event``, ``timeout_s``, an
-    exception in ``on_tick``).
+    Both processes are stopped, at once, on any way out (failure, ``stop_event``,
+    ``timeout_s``, an exception in ``on_tick``).
 
     :param trainer_params: The trainer's parameters (output_dir included).
     :param supervisor_params: The supervisor's parameters; ``trainers`` is set here.
@@ -97,8 +97,9 @@ def run_pair(run_dir: Path, namespace: str, trainer_params: Mapping,
                                   domain, run_dir / 'trainer.log', env, cwd=run_dir)
             error = _watch(trainer, supervisor, stop_event, t0, timeout_s, on_tick, tick_s)
     finally:
-        trainer_rc = trainer.stop() if trainer is not None else None
-        supervisor_rc = supervisor.stop() if supervisor is not None else None
+        # Both at once: after a normal finish the trainer has exited already; after an
+        # interruption or a failure neither has to wait for the other.
+        trainer_rc, supervisor_rc = stop_together([trainer, supervisor])
     if on_tick is not None and error is None:
         on_tick()
     return PairResult(trainer_rc, supervisor_rc, time.monotonic() - t0, error)

@@ -28,7 +28,7 @@ from experiments.episodes import (
     EpisodeTail, evaluations_published, read_episodes, running_mean, StepMeter, summarize,
 )
 from experiments.grid import GridError, load_grid
-from experiments.launch import node_argv, NodeProcess
+from experiments.launch import node_argv, NodeProcess, stop_together
 from experiments.live import decision_line
 from experiments.params import format_value
 from experiments.runs import run_stats
@@ -320,6 +320,17 @@ def test_launcher_stop_escalates_within_its_bounds(tmp_path):
     gone = NodeProcess([sys.executable, '-c', 'pass'], 10, tmp_path / 'gone.log')
     assert not gone.wait_on_graph('anything', timeout=30)  # it exited: no 30 s wait
     assert gone.stop() == 0
+
+
+def test_stop_together_bounds_the_stop_by_one_node_not_the_sum(tmp_path):
+    deaf = [stubborn(tmp_path, f'deaf{i}', 'SIGINT') for i in range(2)]
+    polite = NodeProcess([sys.executable, '-c', 'import time; time.sleep(60)'], 10,
+                         tmp_path / 'polite.log')
+    t0 = time.monotonic()
+    codes = stop_together([deaf[0], None, polite, deaf[1]], timeout=2.0, escalate_s=5.0)
+    took = time.monotonic() - t0
+    assert codes == [-signal.SIGTERM, None, -signal.SIGINT, -signal.SIGTERM]
+    assert 2.0 <= took < 3.9, took  # one shared 2 s deadline, then SIGTERM; one after the other: 4+
 
 
 # --- pure parts: grid validation, statistics, formatting -----------------------------------
