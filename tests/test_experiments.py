@@ -295,12 +295,15 @@ def test_launcher_waits_for_the_node_on_the_graph_and_stops_it(tmp_path, domain_
     assert sup.poll() == 0
 
 
-IGNORES = 'import signal, time\n{}\nprint("ready", flush=True)\ntime.sleep(120)'
+# SIGINT is set to Python's handler first: a child inherits an ignored SIGINT (pytest started
+# with `nohup ... &`), and rclpy nodes install their own handler anyway.
+SIGNALS = ('import signal, time\nsignal.signal(signal.SIGINT, signal.default_int_handler)\n{}\n'
+           'print("ready", flush=True)\ntime.sleep(120)')
 
 
 def stubborn(tmp_path, name, *signals):
-    """A process that ignores ``signals``, once it says so."""
-    code = IGNORES.format('\n'.join(f'signal.signal(signal.{s}, signal.SIG_IGN)'
+    """A process that stops on SIGINT, except for ``signals`` that it ignores, once it says so."""
+    code = SIGNALS.format('\n'.join(f'signal.signal(signal.{s}, signal.SIG_IGN)'
                                     for s in signals))
     proc = NodeProcess([sys.executable, '-c', code], 10, tmp_path / f'{name}.log')
     deadline = time.monotonic() + 30
@@ -324,13 +327,13 @@ def test_launcher_stop_escalates_within_its_bounds(tmp_path):
 
 def test_stop_together_bounds_the_stop_by_one_node_not_the_sum(tmp_path):
     deaf = [stubborn(tmp_path, f'deaf{i}', 'SIGINT') for i in range(2)]
-    polite = NodeProcess([sys.executable, '-c', 'import time; time.sleep(60)'], 10,
-                         tmp_path / 'polite.log')
+    polite = stubborn(tmp_path, 'polite')
     t0 = time.monotonic()
-    codes = stop_together([deaf[0], None, polite, deaf[1]], timeout=2.0, escalate_s=5.0)
+    codes = stop_together([deaf[0], None, polite, deaf[1]], timeout=3.0, escalate_s=5.0)
     took = time.monotonic() - t0
+    # An uncaught KeyboardInterrupt ends Python by SIGINT; the deaf ones go on SIGTERM.
     assert codes == [-signal.SIGTERM, None, -signal.SIGINT, -signal.SIGTERM]
-    assert 2.0 <= took < 3.9, took  # one shared 2 s deadline, then SIGTERM; one after the other: 4+
+    assert 3.0 <= took < 5.9, took  # one shared 3 s deadline; one after the other: 6 s or more
 
 
 # --- pure parts: grid validation, statistics, formatting -----------------------------------
