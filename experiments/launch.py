@@ -98,6 +98,10 @@ class NodeProcess:
     def __init__(self, argv: Sequence[str], domain: int, log_path: Path,
                  env: Optional[Mapping[str, str]] = None, cwd: Optional[Path] = None):
         self.argv = [str(a) for a in argv]
+        # One SIGINT only, whoever stops it (a run's pair and the runner's stop_all may at
+        # once): a second one would interrupt the node's own cleanup.
+        self._interrupted = False
+        self._interrupt_lock = threading.Lock()
         self.log_path = Path(log_path)
         self.domain = int(domain)
         self._log = open(self.log_path, 'wb')
@@ -142,18 +146,20 @@ class NodeProcess:
         return True
 
     def stop(self, sig: int = signal.SIGINT, timeout: float = 15.0,
-             escalate_s: float = 5.0, sent: bool = False) -> Optional[int]:
+             escalate_s: float = 5.0) -> Optional[int]:
         """
         Stop it: ``sig`` (SIGINT, as Ctrl-C), after ``timeout`` s SIGTERM, after ``escalate_s``
-        more SIGKILL. ``sent``: ``sig`` was sent already (:func:`stop_together`), only wait.
+        more SIGKILL; a SIGINT sent before (:func:`stop_together`) is not sent again.
         :return: The exit code (None only if even SIGKILL did not end it).
         """
         steps = [(sig, timeout)] + [(s, escalate_s) for s in (signal.SIGTERM, signal.SIGKILL)
                                     if s != sig]
-        for i, (step_sig, wait_s) in enumerate(steps):
+        for step_sig, wait_s in steps:
             if self.proc.poll() is not None:
                 break
-            if not (sent and i == 0):  # a second SIGINT would interrupt the node's own cleanup
+            if step_sig == signal.SIGINT:
+                self.interrupt()
+            else:
                 self._signal(step_sig)
             try:
                 self.proc.wait(wait_s)
@@ -164,6 +170,13 @@ class NodeProcess:
         with _LIVE_LOCK:
             _LIVE.discard(self)
         return self.proc.poll()
+
+    def interrupt(self) -> None:
+        """Send SIGINT (as Ctrl-C), unless it was sent before."""
+        with self._interrupt_lock:
+            if not self._interrupted:
+                self._interrupted = True
+                self._signal(signal.SIGINT)
 
     def _signal(self, sig: int) -> None:
         try:
@@ -217,11 +230,10 @@ def stop_together(procs: Sequence[Optional['NodeProcess']], timeout: float = 15.
     """
     for proc in procs:
         if proc is not None and proc.alive():
-            proc._signal(signal.SIGINT)
+            proc.interrupt()
     deadline = time.monotonic() + timeout
     return [None if proc is None else
-            proc.stop(timeout=max(0.1, deadline - time.monotonic()), escalate_s=escalate_s,
-                      sent=True)
+            proc.stop(timeout=max(0.1, deadline - time.monotonic()), escalate_s=escalate_s)
             for proc in procs]
 
 

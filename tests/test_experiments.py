@@ -336,6 +336,32 @@ def test_stop_together_bounds_the_stop_by_one_node_not_the_sum(tmp_path):
     assert 3.0 <= took < 5.9, took  # one shared 3 s deadline; one after the other: 6 s or more
 
 
+COUNTS_SIGINTS = """
+import signal, sys, time
+count = 0
+def on_sigint(signum, frame):
+    global count
+    count += 1
+signal.signal(signal.SIGINT, on_sigint)
+print("ready", flush=True)
+while not count:
+    time.sleep(0.01)
+time.sleep(1.0)  # its cleanup, during which a second SIGINT would arrive
+sys.exit(count)
+"""
+
+
+def test_a_node_gets_one_sigint_whoever_stops_it(tmp_path):
+    # A run's pair and the runner's stop_all stop the same node at once on Ctrl-C.
+    node = NodeProcess([sys.executable, '-c', COUNTS_SIGINTS], 10, tmp_path / 'count.log')
+    deadline = time.monotonic() + 30
+    while 'ready' not in node.output():
+        assert node.alive() and time.monotonic() < deadline
+        time.sleep(0.05)
+    node.interrupt()
+    assert stop_together([node]) == [1]  # one SIGINT, not two
+
+
 # --- pure parts: grid validation, statistics, formatting -----------------------------------
 
 def test_grid_validation(tmp_path):
