@@ -295,6 +295,25 @@ def test_rolling_evaluation_uses_the_last_training_returns():
     assert loop.updates == 20
 
 
+@pytest.mark.parametrize('algo', ['td3', 'reinforce'])
+def test_rolling_without_a_revert_trains_exactly_as_the_baseline(algo):
+    # Rolling evaluation takes no step of its own: until a revert, the supervised run is the
+    # baseline, episode for episode and bit for bit (seen at 50k steps too: (c)'s Reacher DDPG
+    # seed 0, rolling and baseline, the same mean lifetime return to the last digit).
+    extra = dict(reinforce_hidden=(8,)) if algo == 'reinforce' else {}
+    runs = {}
+    for name, changes in {'baseline': dict(ctrlz=False), 'rolling': dict(rolling=True)}.items():
+        loop, rec = make(small(algo=algo, total_steps=80, **extra, **changes))
+        loop.run()
+        runs[name] = ([(r.phase, r.return_, r.length, r.env_step) for r in rec.episodes],
+                      agent_state(loop), len(rec.evaluations))
+    (base_eps, base_state, base_evals), (roll_eps, roll_state, roll_evals) = runs.values()
+    assert base_evals == 0 and roll_evals > 0
+    assert roll_eps == base_eps
+    assert base_state.keys() == roll_state.keys()
+    assert all(np.array_equal(base_state[k], roll_state[k]) for k in base_state)
+
+
 def test_rolling_window_restarts_after_a_revert():
     # A revert mid-block: the next rolling sample must hold only the restored policy's returns.
     loop, rec = make(small(rolling=True, train_episodes=3, eval_episodes=2, total_steps=40))
