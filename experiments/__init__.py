@@ -13,6 +13,7 @@ the repository root (it is not installed).
 - :mod:`~experiments.files`: log tails (shown, never parsed), growing files, atomic JSON;
 - :mod:`~experiments.stats`: rliable's statistics; :mod:`~experiments.report`,
   :mod:`~experiments.figures`, :mod:`~experiments.tables`: the report;
+  :mod:`~experiments.revert_effect`: what the reverts did, for the report's last tables;
 - :mod:`~experiments.live`: the demo's live progress line (episodes.csv, decisions.csv);
 - :mod:`~experiments.cli`: the command line.
 """

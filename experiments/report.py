@@ -16,7 +16,7 @@ It writes to REPORT_DIR
 - ``results.md``: the tables and figures.
 
 The figures are in :mod:`experiments.figures`, the tables in :mod:`experiments.tables`, the
-statistics in :mod:`experiments.stats`.
+statistics in :mod:`experiments.stats`, what the reverts did in :mod:`experiments.revert_effect`.
 """
 
 import json

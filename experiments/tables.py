@@ -6,6 +6,7 @@ from typing import List, Sequence, Tuple
 
 import numpy as np
 
+from experiments.revert_effect import around_reverts, below_baseline_by_reverts, REVERT_BINS
 from experiments.stats import bootstrap_difference, rng_for
 from experiments.variants import parse_variant
 
@@ -44,7 +45,8 @@ def write_results_md(res, made: List[Tuple[str, str]], src: Path, unfinished: Li
              + (f'; {len(unfinished)} unfinished, left out: ' + ', '.join(
                  f'`{u}`' for u in unfinished) if unfinished else '') + '.', '',
              *definitions(res.reps), *results_table(res), *poi_aggregate_table(res),
-             *step_weighted_table(res), *after_warmup_table(res), *threshold_table(res), '',
+             *step_weighted_table(res), *after_warmup_table(res), *threshold_table(res),
+             *revert_effect_tables(res), '',
              '## Figures', '']
     for title, name in made:
         lines += [f'### {title}', '', f'![{title}]({name})', '']
@@ -87,7 +89,14 @@ def definitions(reps: int) -> List[str]:
         'force; reinforce has none, so it equals the mean lifetime return). Every method '
         'plays the same warm-up episodes, but a Ctrl-Z run has fewer training episodes after '
         'it (its evaluation episodes are not counted), so the warm-up weighs more in its '
-        'per-episode mean; this one leaves it out. Same CIs and P(improvement).', '']
+        'per-episode mean; this one leaves it out. Same CIs and P(improvement).',
+        '- **around the reverts**: for each revert applied, the mean return of the N = 30 '
+        'training episodes before it (the policy rejected) and of the 30 after it (training '
+        'from the restored checkpoint), and the restored checkpoint\'s evaluation mean; '
+        '**runs below their own seed\'s baseline, by reverts**: supervised runs whose mean '
+        'lifetime return is below the baseline run of the same env, algo and seed, among those '
+        'with no revert, 1-2 and 3 or more (where the runs that never revert lose too, the '
+        'loss is the evaluation phases\' cost, not the reverts\').', '']
 
 
 def results_table(res) -> List[str]:
@@ -206,4 +215,42 @@ def threshold_table(res) -> List[str]:
                                      f'{parse_variant(v).threshold:g} | '
                                      f'{len(res.by_key[(env, algo, v)])} | {point:.2f} '
                                      f'[{lo:.2f}, {hi:.2f}] |')
+    return lines
+
+
+def revert_effect_tables(res) -> List[str]:
+    """What the reverts did: around each revert, and the runs below their seed's baseline by
+    their number of reverts (:mod:`experiments.revert_effect`)."""
+    lines = []
+    rows = []
+    for env in res.envs:
+        for algo in res.algos:
+            for v in res.others:
+                around = [a for r in res.by_key.get((env, algo, v), ())
+                          for a in around_reverts(r.episodes)]
+                if around:
+                    rows.append((env, algo, v, around))
+    if rows:
+        lines += ['', "## Around the reverts (the paper's N training episodes on each side)", '',
+                  '| env | algo | variant | reverts | the N after beat the N before | mean of '
+                  'the N before | mean of the N after | the restored checkpoints\' evaluation '
+                  'mean |', '|---|---|---|---:|---:|---:|---:|---:|']
+        for env, algo, v, around in rows:
+            won = sum(a.after > a.before for a in around)
+            target = [a.target_eval for a in around if not np.isnan(a.target_eval)]
+            lines.append(f'| {env} | {algo} | {v} | {len(around)} | {won} of {len(around)} | '
+                         f'{np.mean([a.before for a in around]):.2f} | '
+                         f'{np.mean([a.after for a in around]):.2f} | '
+                         + (f'{np.mean(target):.2f}' if target else '—') + ' |')
+    below = below_baseline_by_reverts(res.runs)
+    if below:
+        labels = [label for label, _, _ in REVERT_BINS]
+        lines += ['', "## Runs below their own seed's baseline, by reverts", '',
+                  '| variant | ' + ' | '.join(labels) + ' |',
+                  '|---|' + '---:|' * len(labels)]
+        for v in res.others:
+            if v in below:
+                lines.append(f'| {v} | ' + ' | '.join(
+                    f'{b} of {n}' if n else '—' for b, n in (below[v][lb] for lb in labels))
+                    + ' |')
     return lines
