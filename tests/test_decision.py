@@ -216,3 +216,41 @@ def test_decision_from_candidates_equals_the_decision_over_every_row(test):
             assert decision.min_rho == full.min()
             assert decision.argmin_id == ids[low[np.argmax(ids[low])]]
         assert decision.compared == ids.size
+
+
+@pytest.mark.parametrize('test', TESTS)
+def test_retired_checkpoints_decide_as_if_they_were_never_held(test):
+    # The revert cap's oracle: a retired checkpoint is out of the test and never a target, so
+    # the decision is the one over a history that never held it (only the count differs).
+    rng = np.random.default_rng(11)
+    for trial in range(120):
+        evaluations = []
+        for checkpoint_id in range(int(rng.integers(1, 25))):
+            size = int(rng.integers(2, 8))
+            evaluations.append((checkpoint_id, rng.normal(checkpoint_id % 6, 2.0, size)))
+        ids = [cid for cid, _ in evaluations]
+        retired = {int(c) for c in rng.choice(ids, int(rng.integers(0, len(ids) + 1)),
+                                               replace=False)}
+        retired.add(5000)  # not held: ignored
+        current = rng.normal(rng.uniform(-4.0, 8.0), 2.0, 6)
+        decision = decide(1000, current, build(evaluations), test=test, threshold=0.3,
+                          retired=retired)
+        kept = [(cid, r) for cid, r in evaluations if cid not in retired]
+        expected = decide(1000, current, build(kept), test=test, threshold=0.3)
+        assert decision.retired == len(retired) - 1
+        assert (decision.revert, decision.target_id, decision.argmin_id, decision.compared) == (
+            expected.revert, expected.target_id, expected.argmin_id, expected.compared)
+        assert decision.min_rho == expected.min_rho or decision.min_rho == pytest.approx(
+            expected.min_rho, rel=1e-12, abs=1e-15)
+        if decision.retired and kept:
+            assert decision.reason == f'{expected.reason}; {decision.retired} retired'
+        if not kept:
+            assert decision.reason == f'every earlier checkpoint retired ({decision.retired})'
+
+
+def test_retiring_the_best_sends_a_collapse_to_the_next_best():
+    history = build([(0, [10.0, 11.0]), (1, [50.0, 51.0]), (2, [30.0, 31.0])])
+    assert decide(3, [0.0, 1.0], history).target_id == 1
+    decision = decide(3, [0.0, 1.0], history, retired={1})
+    assert decision.revert and decision.target_id == 2 and decision.compared == 2
+    assert not decide(3, [0.0, 1.0], history, retired={0, 1, 2}).revert

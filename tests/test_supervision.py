@@ -207,3 +207,65 @@ def test_a_sent_revert_stays_until_answered_so_the_counts_agree():
     s.plan = None
     s.revert_accepted(old)
     assert s.reverts == 2
+
+
+def revert_to_target(s):
+    """Send and accept the planned revert; :return: its target."""
+    target = s.plan.target_id
+    s.revert_sent(0.0)
+    s.revert_succeeded()
+    return target
+
+
+def test_the_revert_cap_retires_a_checkpoint_and_sends_the_next_collapse_elsewhere():
+    s = Supervision('/r1', max_reverts_per_checkpoint=2)
+    s.on_evaluation(ev(0, 50))
+    s.on_evaluation(ev(1, 100))  # the best
+    targets = []
+    for cid in range(2, 6):
+        s.on_evaluation(ev(cid, -100))  # a collapse after each revert
+        targets.append(revert_to_target(s))
+    assert targets == [1, 1, 0, 0]
+    assert s.reverts_to == {1: 2, 0: 2} and s.retired() == {0, 1}
+    decision = s.on_evaluation(ev(6, -100))
+    assert not decision.revert and s.plan is None
+    assert decision.reason == 'min rho 0.5 >= 0.1 (against checkpoint 5, of 4 compared); 2 retired'
+    assert dict(s.status().extra)['retired_checkpoints'] == '2'
+
+
+def test_without_a_cap_every_collapse_goes_to_the_luckiest_checkpoint():
+    s = Supervision('/r1')  # max_reverts_per_checkpoint=0: the paper's rule
+    s.on_evaluation(ev(0, 50))
+    s.on_evaluation(ev(1, 100))
+    for cid in range(2, 12):
+        s.on_evaluation(ev(cid, -100))
+        assert revert_to_target(s) == 1
+    assert s.reverts_to == {1: 10} and s.retired() == frozenset()
+
+
+def test_a_cap_set_at_run_time_applies_from_the_next_evaluation():
+    s = Supervision('/r1')
+    s.on_evaluation(ev(0, 50))
+    s.on_evaluation(ev(1, 100))
+    for cid in range(2, 5):
+        s.on_evaluation(ev(cid, -100))
+        revert_to_target(s)
+    s.max_reverts_per_checkpoint = 3  # what the node does on `ros2 param set`
+    assert s.on_evaluation(ev(5, -100)).target_id == 0
+
+
+def test_revert_counts_survive_a_restart_and_bad_journal_counts_are_ignored(tmp_path):
+    s = Supervision('/r1', store=HistoryStore(tmp_path), max_reverts_per_checkpoint=1)
+    s.on_evaluation(ev(0, 50))
+    s.on_evaluation(ev(1, 100))
+    s.on_evaluation(ev(2, -100))
+    assert revert_to_target(s) == 1
+    s.writer.flush()
+    again = Supervision('/r1', store=HistoryStore(tmp_path), max_reverts_per_checkpoint=1)
+    assert again.reverts_to == {1: 1} and again.retired() == {1}
+    assert again.on_evaluation(ev(3, -100)).target_id == 0
+    # The journal is ours, but a damaged count must not stop a restart or invent a retirement.
+    from ctrlz_ros.reverting import reverts_to_from_state
+    assert reverts_to_from_state({'1': 2, 'x': 3, '0': -1, '2': True, '99': 4, '3': 'a'},
+                                 again.history) == {1: 2}
+    assert reverts_to_from_state(['1'], again.history) == {}

@@ -229,6 +229,46 @@ def test_revert_attempts_and_backoff_apply_from_the_next_attempt(processes, ros_
     assert len(trainer.reverts()) == 3
 
 
+def test_the_revert_cap_retires_a_target_survives_a_crash_and_applies_when_set(
+        processes, ros_context, tmp_path):
+    store = tmp_path / 'store'
+    params = ('trainers:=["/r1"]', f'store_dir:={store}', 'max_reverts_per_checkpoint:=1')
+    sup = start(processes, ros_context.domain_id, *params)
+    first = ros_context.node('standin_first_life')
+    trainer = StandInTrainer(first, '/r1')
+    diag = DiagnosticsListener(first)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    feed(trainer, diag, sup, 0, IMPROVING[1])
+    feed(trainer, diag, sup, 1, IMPROVING[3])  # the best
+    trainer.evaluate(2, COLLAPSE)
+    until_status(diag, '/r1', lambda s: s.reverts == 1, sup)
+    trainer.evaluate(3, COLLAPSE)  # checkpoint 1 is retired after one revert: the next best
+    status = until_status(diag, '/r1', lambda s: s.reverts == 2, sup)
+    assert [r.checkpoint_id for r in trainer.reverts()] == [1, 0]
+    assert dict(status.extra)['retired_checkpoints'] == '2'
+    until_status(diag, '/r1', lambda s: dict(s.extra)['pending_writes'] == '0', sup)
+    sup.stop(signal.SIGKILL)  # the counts must already be durable
+    ros_context.executor.remove_node(first)
+    ros_context.nodes.remove(first)
+    first.destroy_node()
+
+    sup2 = start(processes, ros_context.domain_id, *params, name='supervisor2')
+    second = ros_context.node('standin_second_life')
+    trainer2 = StandInTrainer(second, '/r1')
+    diag2 = DiagnosticsListener(second)
+    wait_for(trainer2.subscribed, 30, 'supervisor subscriptions', proc=sup2)
+    status = until_status(diag2, '/r1', lambda s: s.checkpoints == 4, sup2)
+    assert dict(status.extra)['retired_checkpoints'] == '2' and status.reverts == 2
+    feed(trainer2, diag2, sup2, 4, COLLAPSE)  # only collapses are left to compare: no revert
+    assert trainer2.reverts() == [] and diag2.get('/r1').reverts == 2
+    (result,) = _set(_client(ros_context, sup2), sup2, max_reverts_per_checkpoint=0)
+    assert result.successful
+    trainer2.evaluate(5, COLLAPSE)  # no cap: the paper's rule, back to the best
+    wait_for(lambda: trainer2.reverts(), 30, 'a revert once the cap is off', proc=sup2)
+    assert trainer2.reverts()[0].checkpoint_id == 1
+    assert 'max_reverts_per_checkpoint set to 0' in sup2.output()
+
+
 # -- clocks -----------------------------------------------------------------------------------
 
 def test_use_sim_time_without_clock_keeps_every_timer_and_deadline(processes, ros_context):

@@ -18,6 +18,7 @@
     diagnostics_period_s: 1.0
     revert_attempts: 5
     revert_backoff_s: 0.5
+    max_reverts_per_checkpoint: 0
     revert_timeout_s: 5.0
     max_checkpoint_bytes: 268435456
     max_returns: 100000

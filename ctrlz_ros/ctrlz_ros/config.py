@@ -8,7 +8,7 @@ and a test checks the README's table against it. Pure: no rclpy, no torch.
 
 A field is either *applied* when set at run time (``runtime=True``: the node re-creates its
 timers or uses the value from the next message or attempt on) or ``read_only``. The safety
-fields (``test``, ``threshold``) become read-only too with ``lock_safety_parameters``.
+fields (``test``, ``threshold``, ``max_reverts_per_checkpoint``) become read-only too with ``lock_safety_parameters``.
 """
 
 from dataclasses import dataclass, field, fields
@@ -77,6 +77,11 @@ class SupervisorConfig:
     revert_backoff_s: float = _option(
         0.5, 'First retry delay of a failed revert, doubled after each failure. Applied from '
         'the next failure on.', runtime=True, low=0.0, high=1e6)
+    max_reverts_per_checkpoint: int = _option(
+        0, 'The revert cap (ours): a checkpoint reverted to this many times is retired, left '
+        'out of every later test and never a target again; 0 (the default): no cap, the '
+        "paper's rule. Applied from the next evaluation on.", runtime=True, low=0,
+        high=1_000_000)
     revert_timeout_s: float = _option(
         5.0, 'Seconds to wait for a revert response. Applied from the next check on.',
         runtime=True, low=0.001, high=1e6)
@@ -97,7 +102,7 @@ class SupervisorConfig:
         '', 'Shared key file: sign revert requests and refuse evaluations and checkpoints '
         'without a valid hmac; empty: no authentication.')
     lock_safety_parameters: bool = _option(
-        False, 'Make test and threshold read-only after start.')
+        False, 'Make test, threshold and max_reverts_per_checkpoint read-only after start.')
     freeze_heap: bool = _option(
         True, 'After start-up and each diagnostics round, move the objects that survived to '
         "the garbage collector's permanent generation, so that no full collection walks the "
@@ -207,7 +212,7 @@ def problem(name: str, value) -> Optional[str]:
 
 _FIELDS = {f.name: f for f in fields(SupervisorConfig)}
 #: Fields that change what gets reverted; read-only with lock_safety_parameters:=true.
-SAFETY = ('test', 'threshold')
+SAFETY = ('test', 'threshold', 'max_reverts_per_checkpoint')
 
 
 def iter_fields() -> Iterator[Tuple[str, Any, str, dict]]:

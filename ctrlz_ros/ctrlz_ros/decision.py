@@ -12,7 +12,7 @@ Pure numpy and the standard library: no rclpy, no torch.
 from dataclasses import dataclass
 import math
 from numbers import Real
-from typing import Optional, Tuple
+from typing import AbstractSet, Optional, Tuple
 
 import numpy as np
 
@@ -41,6 +41,8 @@ class Decision:
     :ivar argmin_id: The checkpoint of ``min_rho`` (after tie-breaks), also when not
         reverting; None if none was compared.
     :ivar current_mean: The mean return of the tested evaluation.
+    :ivar retired: How many held checkpoints were left out of the test because they were
+        reverted to ``max_reverts_per_checkpoint`` times already (0: the paper's rule).
     """
 
     checkpoint_id: int
@@ -53,6 +55,7 @@ class Decision:
     reason: str
     argmin_id: Optional[int] = None
     current_mean: Optional[float] = None
+    retired: int = 0
 
 
 def check_threshold(threshold) -> float:
@@ -102,11 +105,17 @@ def rho_against_history(test: str, returns, history: History, *,
     return ids, result, means
 
 
-def _kept(ids: np.ndarray, history: History, exclude_id: Optional[int]) -> Optional[np.ndarray]:
+def _kept(ids: np.ndarray, history: History, exclude_id: Optional[int],
+          retired: AbstractSet[int] = frozenset()) -> Optional[np.ndarray]:
     """:return: The mask of rows compared, or None for all of them."""
+    keep = None
     if exclude_id is not None and exclude_id in history:
-        return ids != exclude_id
-    return None
+        keep = ids != exclude_id
+    held = [cid for cid in retired if cid in history]
+    if held:
+        out = np.isin(ids, held, invert=True)
+        keep = out if keep is None else keep & out
+    return keep
 
 
 def _rho_from_moments(test: str, current_moments: Tuple[float, float], history: History,
@@ -165,7 +174,8 @@ def _mann_whitney_candidates(current: np.ndarray, history: History,
 
 # Long on purpose: Algorithm 1's test in its steps; each test's kernel is elsewhere.
 def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_whitney',
-           threshold: float = DEFAULT_THRESHOLD) -> Decision:
+           threshold: float = DEFAULT_THRESHOLD,
+           retired: AbstractSet[int] = frozenset()) -> Decision:
     """
     Decide whether the current evaluation rejects the hypothesis of continual improvement.
 
@@ -188,6 +198,8 @@ def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_w
     :param history: The earlier checkpoints.
     :param test: One of :data:`ctrlz_ros.statistics.TESTS`.
     :param threshold: The significance threshold, in ``[0, 1]``.
+    :param retired: Checkpoints left out of the test and never a target (the revert cap,
+        ours: see :class:`~.supervision.Supervision`); empty: the paper's rule.
     :return: The :class:`Decision`.
     :raises ValueError: If ``test`` or ``threshold`` is invalid.
     :raises TypeError: If ``checkpoint_id`` is not an integer.
@@ -203,11 +215,14 @@ def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_w
     current_moments = moments_of_valid(current)
     current_mean = current_moments[0]
     all_ids, _, all_means = history.summary()
-    keep = _kept(all_ids, history, checkpoint_id)
+    keep = _kept(all_ids, history, checkpoint_id, retired)
     compared = int(all_ids.size if keep is None else np.count_nonzero(keep))
+    n_retired = sum(1 for cid in retired if cid in history and cid != checkpoint_id)
     if compared == 0:
         return Decision(checkpoint_id, False, None, None, threshold, test, 0,
-                        'no earlier checkpoint', current_mean=current_mean)
+                        f'every earlier checkpoint retired ({n_retired})' if n_retired
+                        else 'no earlier checkpoint', current_mean=current_mean,
+                        retired=n_retired)
 
     if test == 'mann_whitney':
         rows, rhos = _mann_whitney_candidates(current, history, keep)
@@ -233,8 +248,11 @@ def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_w
     else:
         reason = (f'min rho {rho_text} >= {threshold_text} (against checkpoint {argmin_id}, '
                   f'of {compared} compared)')
+    if n_retired:
+        reason += f'; {n_retired} retired'
     return Decision(checkpoint_id, revert, argmin_id if revert else None, min_rho, threshold,
-                    test, compared, reason, argmin_id=argmin_id, current_mean=current_mean)
+                    test, compared, reason, argmin_id=argmin_id, current_mean=current_mean,
+                    retired=n_retired)
 
 
 def _numbers(rho_value: float, threshold: float) -> Tuple[str, str]:

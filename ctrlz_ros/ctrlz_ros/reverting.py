@@ -6,7 +6,7 @@ it (attempts, backoff, giving up, success) and the diagnostics that show it. Pur
 
 from dataclasses import dataclass
 import math
-from typing import Optional
+from typing import Dict, Optional
 
 from ctrlz_msgs_py.records import clip, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, SupervisorStatus
 
@@ -48,11 +48,33 @@ class RevertPlan:
         return plan if plan.target_id >= 0 and math.isfinite(plan.rho) else None
 
 
+def reverts_to_from_state(value, history) -> Dict[int, int]:
+    """:return: The journaled revert counts by checkpoint, what of them is valid and held."""
+    if not isinstance(value, dict):
+        return {}
+    counts = {}
+    for key, count in value.items():
+        try:
+            cid = int(key)
+        except (TypeError, ValueError):
+            continue
+        if cid in history and isinstance(count, int) and not isinstance(count, bool) \
+                and count > 0:
+            counts[cid] = count
+    return counts
+
 
 class Reverting:
     """The revert and diagnostics methods of :class:`~.supervision.Supervision`."""
 
     # -- the revert -------------------------------------------------------------------------
+
+    def retired(self) -> frozenset:
+        """:return: The checkpoints the revert cap leaves out of the test (none without a cap)."""
+        cap = self.max_reverts_per_checkpoint
+        if not cap:
+            return frozenset()
+        return frozenset(c for c, n in self.reverts_to.items() if n >= cap)
 
     def due_revert(self, now: float, durable: Optional[int] = None) -> Optional[RevertPlan]:
         """
@@ -106,6 +128,7 @@ class Reverting:
         every revert it accepts, so each one counts, superseded or not.
         """
         self.reverts += 1
+        self.reverts_to[plan.target_id] = self.reverts_to.get(plan.target_id, 0) + 1
         self.last_revert_target = plan.target_id
         if self.plan is plan:
             self.plan = None
@@ -164,6 +187,7 @@ class Reverting:
                  ('max_weights_bytes', str(self.max_weights_bytes)),
                  ('weights_evicted', str(self.weights_evicted)),
                  ('reevaluations', str(self.reevaluations)),
+                 ('retired_checkpoints', str(len(self.retired()))),
                  ('missed_evaluations', str(self.missed_evaluations)),
                  ('run_id', self.run_id),
                  ('last_problem', self.last_problem)) + tuple(extra)

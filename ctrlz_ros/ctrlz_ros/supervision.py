@@ -24,7 +24,7 @@ from .documents import encode_document, encode_record
 from .history import History
 from .journal import encode_line, JOURNAL, load_journal, Writer
 from .record import DuplicateCheckpointError, HistoryError, Record
-from .reverting import Reverting, RevertPlan
+from .reverting import reverts_to_from_state, Reverting, RevertPlan
 from .statistics import ReturnsError, validate_returns
 from .store import HistoryStore
 
@@ -69,6 +69,11 @@ class Supervision(Reverting):
         revert target.
     :param keep_best: How many best checkpoints' weights the bound never evicts.
     :param run_id: The trainer run this history belongs to.
+    :param max_reverts_per_checkpoint: The revert cap (ours; 0, the default: none, the paper's
+        rule). A checkpoint reverted to this many times is *retired*: left out of every later
+        test and never a target again. Why: a checkpoint whose restored policy falls back in
+        training every time pins the learner to it; the cap lets it learn on from its own
+        policy instead. The counts are journaled, so a restart keeps them.
     :param logger: Where problems found while loading the store go.
     """
 
@@ -77,7 +82,7 @@ class Supervision(Reverting):
                  store: Optional[HistoryStore] = None, writer: Optional[Writer] = None,
                  max_attempts: int = 5, backoff_s: float = 0.5, max_id_step: int = 1000,
                  max_weights_bytes: int = 1 << 30, keep_best: int = 10, run_id: str = '',
-                 logger=None):
+                 max_reverts_per_checkpoint: int = 0, logger=None):
         self.namespace = namespace
         self.run_id = run_id
         self.test = test
@@ -88,6 +93,9 @@ class Supervision(Reverting):
         self.max_id_step = max_id_step
         self.max_weights_bytes = max_weights_bytes
         self.keep_best = keep_best
+        self.max_reverts_per_checkpoint = max_reverts_per_checkpoint
+        #: Accepted reverts by target checkpoint id (for the revert cap).
+        self.reverts_to: Dict[int, int] = {}
         self._log = logger or logging.getLogger('ctrlz_ros.supervision')
         self.writer = writer if writer is not None or store is None else Writer(
             self._log, threaded=False)
@@ -147,6 +155,7 @@ class Supervision(Reverting):
         for name in _COUNTERS:
             value = state.get(name, 0)
             setattr(self, name, int(value) if isinstance(value, int) and value >= 0 else 0)
+        self.reverts_to = reverts_to_from_state(state.get('reverts_to'), self.history)
         target = state.get('last_revert_target')
         self.last_revert_target = target if isinstance(target, int) else None
         self.gave_up = state.get('gave_up') is True
@@ -168,7 +177,9 @@ class Supervision(Reverting):
     def state(self) -> dict:
         """:return: Everything a journal line holds besides the record: counters, plan."""
         state = {name: getattr(self, name) for name in _COUNTERS}
-        state.update(last_revert_target=self.last_revert_target, last_id=self.history.last_id,
+        state.update(last_revert_target=self.last_revert_target,
+                     reverts_to={str(c): n for c, n in sorted(self.reverts_to.items())},
+                     last_id=self.history.last_id,
                      gave_up=self.gave_up, run_id=self.run_id, updated=time.time(),
                      plan=None if self.plan is None else self.plan.to_state())
         return state
@@ -211,6 +222,7 @@ class Supervision(Reverting):
 
     def _forget(self, checkpoint_id: int):
         self._forget_weights(checkpoint_id)
+        self.reverts_to.pop(checkpoint_id, None)
         if checkpoint_id in self._legacy_files:  # a file of the per-file layout
             self._legacy_files.discard(checkpoint_id)
             self.writer.delete(self.store.evaluation_path(self.namespace, checkpoint_id))
@@ -253,7 +265,7 @@ class Supervision(Reverting):
                 raise HistoryError(f'checkpoint {cid} jumps {cid - last} ids past the last one '
                                    f'({last}); at most {self.max_id_step} allowed')
             decision = decide(cid, returns, self.history, test=self.test,
-                              threshold=self.threshold)
+                              threshold=self.threshold, retired=self.retired())
             # The stored form, encoded before anything changes (it must not fail later);
             # the mean is the decision's, computed once by the same moments().
             record_json = encode_document(cid, returns, decision.current_mean, env_step,
@@ -420,3 +432,4 @@ class Supervision(Reverting):
             except OSError:
                 return None
         return None
+

@@ -158,7 +158,7 @@ class SupervisorNode(Node):
             for supervision in supervisions:
                 setattr(supervision, name, value)
         elif name in ('revert_attempts', 'revert_backoff_s', 'max_id_step',
-                      'max_weights_bytes'):
+                      'max_weights_bytes', 'max_reverts_per_checkpoint'):
             attribute = {'revert_attempts': 'max_attempts',
                          'revert_backoff_s': 'backoff_s'}.get(name, name)
             for supervision in supervisions:
@@ -206,6 +206,7 @@ class SupervisorNode(Node):
             writer=self._writer, max_attempts=self._param('revert_attempts'),
             backoff_s=self._param('revert_backoff_s'), max_id_step=self._param('max_id_step'),
             max_weights_bytes=self._param('max_weights_bytes'), keep_best=self._param('k'),
+            max_reverts_per_checkpoint=self._param('max_reverts_per_checkpoint'),
             run_id=run_id, logger=self.get_logger())
 
     def _watch(self, ns: str):
