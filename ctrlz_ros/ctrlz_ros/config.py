@@ -8,7 +8,8 @@ and a test checks the README's table against it. Pure: no rclpy, no torch.
 
 A field is either *applied* when set at run time (``runtime=True``: the node re-creates its
 timers or uses the value from the next message or attempt on) or ``read_only``. The safety
-fields (``test``, ``threshold``, ``max_reverts_per_checkpoint``) become read-only too with ``lock_safety_parameters``.
+fields (``test``, ``threshold``, ``max_reverts_per_checkpoint``) become read-only too with
+``lock_safety_parameters``.
 """
 
 from dataclasses import dataclass, field, fields
