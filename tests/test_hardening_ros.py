@@ -16,7 +16,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt8MultiArray
 
 from conftest import wait_for
 from standin import DiagnosticsListener, StandInTrainer, tiny_checkpoint
-from test_supervisor_ros import feed, IMPROVING, start, until_status, weights
+from test_supervisor_ros import feed, IMPROVING, start, start_supervised, until_status, weights
 
 pytestmark = pytest.mark.ros
 
@@ -65,11 +65,7 @@ def killers():
 
 def test_the_six_killers_are_dropped_and_survive_restarts(processes, ros_context, tmp_path):
     params = ('trainers:=["/r1"]', f'store_dir:={tmp_path / "store"}', 'test:=mean')
-    sup = start(processes, ros_context.domain_id, *params)
-    node = ros_context.node('attacker')
-    trainer = StandInTrainer(node, '/r1')
-    diag = DiagnosticsListener(node)
-    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    sup, trainer, diag = start_supervised(processes, ros_context, *params, node='attacker')
     feed(trainer, diag, sup, 0, IMPROVING[0])
     for n, (topic, msg) in enumerate(killers(), 1):
         (trainer.evaluation_pub if topic == 'evaluation' else trainer.checkpoint_pub).publish(msg)

@@ -21,7 +21,8 @@ import yaml
 
 from conftest import wait_for
 from standin import DiagnosticsListener, StandInTrainer
-from test_supervisor_ros import feed, IMPROVING, start, supervisor_argv, until_status
+from test_supervisor_ros import (feed, forget_node, IMPROVING, start, start_supervised,
+                                 supervisor_argv, until_status)
 
 pytestmark = pytest.mark.ros
 
@@ -233,11 +234,8 @@ def test_the_revert_cap_retires_a_target_survives_a_crash_and_applies_when_set(
         processes, ros_context, tmp_path):
     store = tmp_path / 'store'
     params = ('trainers:=["/r1"]', f'store_dir:={store}', 'max_reverts_per_checkpoint:=1')
-    sup = start(processes, ros_context.domain_id, *params)
-    first = ros_context.node('standin_first_life')
-    trainer = StandInTrainer(first, '/r1')
-    diag = DiagnosticsListener(first)
-    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    sup, trainer, diag = start_supervised(processes, ros_context, *params,
+                                          node='standin_first_life')
     feed(trainer, diag, sup, 0, IMPROVING[1])
     feed(trainer, diag, sup, 1, IMPROVING[3])  # the best
     trainer.evaluate(2, COLLAPSE)
@@ -248,15 +246,10 @@ def test_the_revert_cap_retires_a_target_survives_a_crash_and_applies_when_set(
     assert dict(status.extra)['retired_checkpoints'] == '2'
     until_status(diag, '/r1', lambda s: dict(s.extra)['pending_writes'] == '0', sup)
     sup.stop(signal.SIGKILL)  # the counts must already be durable
-    ros_context.executor.remove_node(first)
-    ros_context.nodes.remove(first)
-    first.destroy_node()
+    forget_node(ros_context, trainer.node)
 
-    sup2 = start(processes, ros_context.domain_id, *params, name='supervisor2')
-    second = ros_context.node('standin_second_life')
-    trainer2 = StandInTrainer(second, '/r1')
-    diag2 = DiagnosticsListener(second)
-    wait_for(trainer2.subscribed, 30, 'supervisor subscriptions', proc=sup2)
+    sup2, trainer2, diag2 = start_supervised(processes, ros_context, *params,
+                                             node='standin_second_life', name='supervisor2')
     status = until_status(diag2, '/r1', lambda s: s.checkpoints == 4, sup2)
     assert dict(status.extra)['retired_checkpoints'] == '2' and status.reverts == 2
     feed(trainer2, diag2, sup2, 4, COLLAPSE)  # only collapses are left to compare: no revert

@@ -30,6 +30,24 @@ def start(processes, domain, *params, name='supervisor'):
                                      *params), domain, name=name)
 
 
+def start_supervised(processes, ros_context, *params, node='standin', name='supervisor'):
+    """Start the supervisor and a stand-in trainer for ``/r1``; :return: (sup, trainer, diag)
+    once the supervisor has subscribed."""
+    sup = start(processes, ros_context.domain_id, *params, name=name)
+    standin = ros_context.node(node)
+    trainer = StandInTrainer(standin, '/r1')
+    diag = DiagnosticsListener(standin)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    return sup, trainer, diag
+
+
+def forget_node(ros_context, node):
+    """Take a test node off the graph: its publishers go, so nothing is replayed from them."""
+    ros_context.executor.remove_node(node)
+    ros_context.nodes.remove(node)
+    node.destroy_node()
+
+
 def until_status(diag, ns, predicate, proc, timeout=30.0, what=''):
     return wait_for(lambda: (s := diag.get(ns)) is not None and predicate(s) and s,
                     timeout, what or f'status of {ns}', proc=proc)
@@ -148,9 +166,7 @@ def test_restarted_supervisor_resumes_its_history(processes, ros_context, tmp_pa
     until_status(diag, '/r1', lambda s: dict(s.extra)['pending_writes'] == '0', sup)
     sup.stop(signal.SIGKILL)  # a crash, not a clean exit: the writes must already be durable
     # The publishers go away too, so nothing is replayed: what comes back comes from disk.
-    ros_context.executor.remove_node(first)
-    ros_context.nodes.remove(first)
-    first.destroy_node()
+    forget_node(ros_context, first)
     files = sorted(p.name for p in (store / 'r1' / 'runs' / 'standin' / 'checkpoints').iterdir())
     assert files == [f'{i:010d}.safetensors' for i in range(4)]
 
