@@ -53,6 +53,20 @@ def hms(seconds: float) -> str:
     return f'{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}'
 
 
+def eta_s(elapsed: float, finished: int, running: int, left: int) -> float:
+    """
+    :return: Seconds until the runs left (running ones included) are done, from the throughput
+        so far; NaN before the first run ends. Each running run counts as half done: with J runs
+        at a time the first one ends after about one run's time while J are under way, so
+        counting finished runs alone would put the throughput, and the ETA, J times too
+        pessimistic (2:51 where 1:03 was left, at ``--jobs 2``).
+    """
+    if finished <= 0:
+        return float('nan')
+    running = max(0, min(running, left))
+    return elapsed / (finished + 0.5 * running) * (left - 0.5 * running)
+
+
 def read_done(run_dir: Path) -> Optional[Dict]:
     """:return: The run's done.json, or None when absent or unreadable (an unfinished run)."""
     try:
@@ -271,9 +285,9 @@ def collect(futures: Dict, total: int, skipped: int, console: Console, failed: L
             last_status = time.monotonic()
             elapsed = time.monotonic() - t0
             left = len(futures) - finished
-            eta = elapsed / finished * left if finished else float('nan')
             now_running = (running() if running is not None
                            else sum(1 for f in pending if f.running()))
+            eta = eta_s(elapsed, finished, now_running, left)
             console.say(f'progress: {skipped + finished - len(failed)}/{total} runs done '
                         f'({skipped} skipped, {len(failed)} failed, {now_running} running), '
                         f'elapsed {hms(elapsed)}, ETA {hms(eta)}')

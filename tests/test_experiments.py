@@ -31,7 +31,7 @@ from experiments.grid import GridError, load_grid
 from experiments.launch import node_argv, NodeProcess, stop_together
 from experiments.live import decision_line
 from experiments.params import format_value
-from experiments.runs import run_stats
+from experiments.runs import eta_s, run_stats
 from experiments.stats import (
     bootstrap_mean, bootstrap_poi, probability_of_improvement, rng_for,
 )
@@ -555,3 +555,13 @@ def test_step_meter_measures_steps_per_second_from_episodes_csv(tmp_path):
         meter.poll()
     assert meter.rate() == pytest.approx(400.0)
     assert meter.rate(start=2.0) == pytest.approx(600.0)
+
+
+def test_eta_counts_the_runs_under_way_as_half_done():
+    assert math.isnan(eta_s(60.0, 0, 2, 20))  # nothing has ended: no throughput yet
+    # Two at a time, ten-minute runs: the first ends at 10 min with two more under way; 19
+    # are left, so about 9.5 runs' worth of time remains (finished alone would say 190 min).
+    assert eta_s(600.0, 1, 2, 19) == pytest.approx(600.0 / 2 * 18)
+    assert eta_s(600.0, 1, 0, 19) == pytest.approx(600.0 * 19)  # one at a time, between runs
+    assert eta_s(1000.0, 5, 1, 1) == pytest.approx(1000.0 / 5.5 * 0.5)
+    assert eta_s(1000.0, 5, 3, 0) == 0.0  # all done: whatever running says
