@@ -59,7 +59,7 @@ def eta_s(elapsed: float, finished: int, running: int, left: int) -> float:
         so far; NaN before the first run ends. Each running run counts as half done: with J runs
         at a time the first one ends after about one run's time while J are under way, so
         counting finished runs alone would put the throughput, and the ETA, J times too
-        pessimistic (2:51 where 1:03 was left, at ``--jobs 2``).
+        pessimistic (it read 2:51 where 0:54 was left, at ``--jobs 2``).
     """
     if finished <= 0:
         return float('nan')
