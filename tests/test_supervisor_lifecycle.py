@@ -11,6 +11,7 @@ import time
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.diagnostics import decision_from_msg
+from ctrlz_msgs_py.polling import poll
 from ctrlz_msgs_py.qos import DECISION_QOS, DIAGNOSTICS_QOS
 from ctrlz_ros.decision_log import DECISIONS, read_decisions
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -105,10 +106,22 @@ def test_ctrl_c_with_a_revert_pending_exits_zero(processes, ros_context, pending
 
 # -- parameters -------------------------------------------------------------------------------
 
+def _query(send, what, proc, attempts: int = 3, timeout: float = 15.0):
+    """An idempotent service call, sent again when its answer is lost: a response sent before
+    the service has matched the client's response reader is dropped by the middleware ("failed
+    to send response (timeout)" in the node's log), a discovery race, not the node's fault."""
+    for attempt in range(1, attempts + 1):
+        future = send()
+        if poll(future.done, timeout, 0.05, give_up=lambda: not proc.alive()):
+            return future.result()
+        if not proc.alive() or attempt == attempts:
+            return _call(future, what, proc)  # fails with the log (or the exit code)
+
+
 def _dump(client, proc) -> dict:
     """What `ros2 param dump` does: list every name, then GetParameters for all of them."""
-    listed = _call(client.list_parameters(), 'list_parameters', proc).result.names
-    values = _call(client.get_parameters(list(listed)), 'get_parameters', proc).values
+    listed = _query(client.list_parameters, 'list_parameters', proc).result.names
+    values = _query(lambda: client.get_parameters(list(listed)), 'get_parameters', proc).values
     return {n: parameter_value_to_python(v) for n, v in zip(listed, values)}
 
 
