@@ -165,7 +165,10 @@ def test_trainer_waits_for_a_supervisor_before_its_first_step(processes, ros_con
     recorder = Recorder(ros_context.node('listener'), '/w')
     wait_for(lambda: re.search(r'a supervisor subscribed after [\d.]+ s: training',
                                trainer.output()), 60, 'the wait ended', proc=trainer)
-    # Subscribed before the first step: the very first evaluation and checkpoint arrive.
-    wait_for(lambda: recorder.evaluations and 0 in recorder.checkpoints, 120,
-             'the first evaluation and checkpoint', proc=trainer)
+    # Subscribed before the first step: the very first evaluation arrives (its history holds
+    # 4,096). Checkpoint 0 is not asserted: the trainer sees the match on its side, and under
+    # load this reader can match the writer seconds later, by when the checkpoints' 4-deep
+    # history has moved on (seen in 1 of 3 runs here).
+    wait_for(lambda: recorder.evaluations and recorder.checkpoints, 120,
+             'the first evaluation and a checkpoint', proc=trainer)
     assert recorder.evaluations[0].checkpoint_id == 0
