@@ -52,14 +52,22 @@ def test_a_killed_trainer_resumes_from_the_supervisor_and_fetches_an_evicted_tar
         shas = {cid: c.meta.sha256 for cid, c in recorder.checkpoints.items()}
     run_id = evaluations[0].run_id
     assert run_id and all(e.run_id == run_id for e in evaluations)
-    # The best as the supervisor ranks it: highest mean, the newest among equals.
-    best = max(evaluations, key=lambda e: (np.mean(e.returns), e.checkpoint_id)).checkpoint_id
 
     second = processes(node_argv('agent_node', 'trainer', '-r', '__ns:=/r', *params(
         *trainer_args, 'resume:=true', 'max_local_checkpoints:=2')), domain, name='resumed')
     match = wait_for(lambda: RESUMED.search(second.output()), 120, 'the resume', proc=second)
     resumed_run, cid, step, restored_sha, next_id = match.groups()
     cid, next_id = int(cid), int(next_id)
+    # The best as the supervisor ranks it: highest mean, the newest among equals, of the
+    # checkpoints whose weights it holds. Under load the first checkpoints can leave their
+    # transient-local window (depth 4) before the supervisor matches (the trainer's wait ends
+    # at the first matched subscriber, which may be this observer), so it holds only their
+    # evaluations. Its store is complete by now: the resume was served from it.
+    store = HistoryStore(store_dir).for_run(run_id)
+    stored_ids = {e.checkpoint_id for e in evaluations
+                  if store.checkpoint_path('/r', e.checkpoint_id).exists()}
+    best = max((e for e in evaluations if e.checkpoint_id in stored_ids),
+               key=lambda e: (np.mean(e.returns), e.checkpoint_id)).checkpoint_id
     assert (resumed_run, cid) == (run_id, best)
     # The restored state hashes to the stored checkpoint's sha256, which is the one the killed
     # trainer published (where the observer saw it: it may have matched late).
@@ -88,9 +96,8 @@ def test_a_killed_trainer_resumes_from_the_supervisor_and_fetches_an_evicted_tar
     # One whose weights the supervisor stored: on a fast machine it may have matched the
     # trainer after the first checkpoints left their transient-local window (depth 4), and
     # holds their evaluations only. Its sha256 from the store, for the same reason.
-    store = HistoryStore(store_dir).for_run(run_id)
     target = min(e.checkpoint_id for e in evaluations if e.checkpoint_id != cid
-                 and store.checkpoint_path('/r', e.checkpoint_id).exists())
+                 and e.checkpoint_id in stored_ids)
     target_sha = decode_checkpoint(store.checkpoint_path('/r', target).read_bytes()).meta.sha256
     assert shas.get(target, target_sha) == target_sha
     client = node.create_client(SetParametersAtomically, names.revert_service('/r'))
