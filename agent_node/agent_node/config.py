@@ -171,6 +171,14 @@ class TrainerConfig:
         'paired with this trainer), then train. 0 = start at once: the learning never waits for '
         'the supervisor. The grid runner sets it for supervised runs, so that a short run on a '
         'fast machine is not over before discovery.')
+    await_decision_s: float = _option(
+        2.0, "After publishing an evaluation, wait up to this many seconds for the supervisor's "
+        'decision on it (and, for a revert, its request) before the next episode: the test and '
+        'the revert happen in the loop, as in Algorithm 1 (lines 12-14), so a revert is applied '
+        'at the boundary right after its evaluation whatever the timing, and a supervised run '
+        'is reproducible on one machine. Skipped while no supervisor is matched, and after 3 '
+        'waits in a row that timed out, until a decision arrives. 0 = never wait (asynchronous: '
+        'a revert is applied at the first episode boundary after it arrives).')
     progress_period_s: float = _option(
         5.0, 'Period of progress reports and the window of the steps-per-second measurement, '
         'in seconds.')
@@ -269,6 +277,8 @@ class TrainerConfig:
              f'max_local_checkpoints must be >= 1, got {self.max_local_checkpoints}')
         need(math.isfinite(self.wait_for_supervisor_s) and self.wait_for_supervisor_s >= 0,
              f'wait_for_supervisor_s must be >= 0, got {self.wait_for_supervisor_s}')
+        need(math.isfinite(self.await_decision_s) and self.await_decision_s >= 0,
+             f'await_decision_s must be >= 0, got {self.await_decision_s}')
         need(self.progress_period_s > 0,
              f'progress_period_s must be > 0, got {self.progress_period_s}')
         need(self.resume_from in RESUME_FROM,

@@ -55,6 +55,7 @@ RANGES = {
     'tau': (0.0, 1.0), 'expl_noise': (0.0, 1e9), 'policy_noise': (0.0, 1e9),
     'noise_clip': (0.0, 1e9), 'progress_period_s': (0.001, 1e9),
     'resume_timeout_s': (0.001, 1e9), 'wait_for_supervisor_s': (0.0, 1e9),
+    'await_decision_s': (0.0, 1e9),
 }
 CHOICES = {'algo': ALGORITHMS, 'optimizer': OPTIMIZERS, 'eval_actions': EVAL_ACTIONS,
            'noise_scale': NOISE_SCALES, 'resume_from': RESUME_FROM}
@@ -193,7 +194,8 @@ class TrainerNode(Node):
         timeout = self.config.wait_for_supervisor_s
         self.get_logger().info(f'waiting up to {timeout:g} s for a supervisor to subscribe')
         began = time.monotonic()
-        if self.link.wait_for_supervisor(timeout, self._stop):
+        if self.link.wait_for_supervisor(timeout, self._stop,
+                                         decisions=self.config.await_decision_s > 0):
             self.get_logger().info(
                 f'a supervisor subscribed after {time.monotonic() - began:.2f} s: training')
         elif not self._interrupted():
@@ -246,6 +248,9 @@ class TrainerNode(Node):
         self.get_logger().info(
             f'checkpoint {checkpoint_id} at step {env_step}: evaluation mean {mean:.2f} over '
             f'{len(returns)} episodes ({len(blob) / 1e6:.2f} MB published)')
+        # The learning thread (the loop emits synchronously): the next episode, where a
+        # scheduled revert is applied, waits for the decision.
+        self.link.await_decision(checkpoint_id, self.config.await_decision_s, self._stop)
 
     def _on_reevaluation(self, checkpoint_id, returns, n, env_step):
         self.link.publish_reevaluation(checkpoint_id, returns, n)

@@ -41,6 +41,7 @@
     resume_from: best
     resume_timeout_s: 60.0
     wait_for_supervisor_s: 0.0
+    await_decision_s: 2.0
     progress_period_s: 5.0
     torch_threads: 1
     fused_update: true

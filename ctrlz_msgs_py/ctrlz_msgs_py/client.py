@@ -35,6 +35,7 @@ import numpy as np
 
 from . import names
 from .auth import load_key
+from .awaiting import DecisionWaiter
 from .codec import (
     CheckpointMeta, content_sha256, decode_checkpoint, decode_checkpoint_meta, encode_checkpoint,
 )
@@ -140,6 +141,9 @@ class TrainerLink:
             qos_profile=REVERT_SERVICE_QOS)
         self.fetcher = CheckpointFetcher(self.node, key=self.key, max_bytes=max_fetch_bytes) \
             if fetch_missing else None
+        #: The supervisor's decisions, for :meth:`await_decision`.
+        self.decisions = DecisionWaiter(self.node, self.namespace,
+                                        lambda: self.targets.pending is not None)
         if self._thread is not None:
             self._thread.start()
 
@@ -213,6 +217,18 @@ class TrainerLink:
         self._reevaluations[checkpoint_id] = n
         return n
 
+    def await_decision(self, checkpoint_id: int, timeout_s: float,
+                       stop: Optional[threading.Event] = None) -> str:
+        """
+        Wait, at most ``timeout_s``, for the supervisor's decision on the evaluation of
+        ``checkpoint_id`` just published, and for its revert request when it reverts: the
+        paper's synchronous test (:mod:`ctrlz_msgs_py.awaiting`). Call it from the learning
+        loop's thread; then take the revert, if any, at the next episode boundary.
+
+        :return: ``'kept'``, ``'revert'``, ``'timeout'`` or ``'skipped'`` (no supervisor).
+        """
+        return self.decisions.wait(self.run_id, checkpoint_id, timeout_s, stop)
+
     # -- reverts --------------------------------------------------------------------------------
 
     @property
@@ -277,6 +293,8 @@ class TrainerLink:
                 return revert_result_to_srv(RevertResult(False, clip(exc)), response)
             ok, reason = self.request_revert(revert.checkpoint_id, revert.sha256,
                                              clip(revert.reason), revert.trigger_id)
+            if ok:
+                self.decisions.notify()  # a learning loop waiting for this revert goes on
             if not ok and revert.checkpoint_id >= 0 and self._fetch_target(revert):
                 reason = (f'checkpoint {revert.checkpoint_id} is not held here: fetching it '
                           f'from the supervisor (ask again)')
@@ -352,19 +370,23 @@ class TrainerLink:
         return fetched
 
     def wait_for_supervisor(self, timeout_s: float,
-                            stop: Optional[threading.Event] = None) -> bool:
+                            stop: Optional[threading.Event] = None, *,
+                            decisions: bool = False) -> bool:
         """
         Wait until the evaluation and checkpoint publishers each have a matched subscriber
         (a supervisor, as far as the graph can tell), at most ``timeout_s`` seconds. Call it
         from the learning loop's thread before training; the executor goes on meanwhile.
 
-        :return: True once both are matched; False when ``timeout_s`` passed or ``stop`` was
+        :param decisions: Also wait for a matched decision publisher (a trainer that awaits
+            decisions: its first evaluation is then awaited too).
+        :return: True once all are matched; False when ``timeout_s`` passed or ``stop`` was
             set first.
         """
         deadline = time.monotonic() + timeout_s
         stop = stop or threading.Event()
         while not (self._evaluation_pub.get_subscription_count() > 0
-                   and self._checkpoint_pub.get_subscription_count() > 0):
+                   and self._checkpoint_pub.get_subscription_count() > 0
+                   and (not decisions or self.decisions.supervised)):
             if time.monotonic() >= deadline or stop.wait(0.05):
                 return False
         return True

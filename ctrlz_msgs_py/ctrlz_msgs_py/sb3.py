@@ -96,13 +96,17 @@ class CtrlZCallback(BaseCallback):
     :param reevaluate_reverts: After a revert, evaluate the restored checkpoint again (M
         episodes) and publish it as its re-evaluation (the winner's-curse guard of our trainer;
         the supervisor pools the returns into that checkpoint's record).
+    :param await_decision_s: After publishing an evaluation, wait up to this long for the
+        supervisor's decision (and a revert's request), as our trainer's ``await_decision_s``
+        (:meth:`TrainerLink.await_decision`); 0 = go straight on.
     :param seed: Seeds the evaluation env's first reset.
     """
 
     def __init__(self, link: TrainerLink, eval_env, *, train_episodes: int = 30,
                  eval_episodes: int = 20, store_eval_transitions: bool = True,
                  warmup_checkpoints: bool = False, reevaluate_reverts: bool = False,
-                 seed: Optional[int] = None, verbose: int = 0):
+                 await_decision_s: float = 2.0, seed: Optional[int] = None,
+                 verbose: int = 0):
         super().__init__(verbose)
         if train_episodes < 1 or eval_episodes < 1:
             raise ValueError('train_episodes and eval_episodes must be >= 1')
@@ -113,6 +117,7 @@ class CtrlZCallback(BaseCallback):
         self.store_eval_transitions = store_eval_transitions
         self.warmup_checkpoints = warmup_checkpoints
         self.reevaluate_reverts = reevaluate_reverts
+        self.await_decision_s = float(await_decision_s)
         self._seed = seed
         self._in_block = 0
         self._episode_ended = False
@@ -173,6 +178,7 @@ class CtrlZCallback(BaseCallback):
             returns, model_state_tensors(self.model), env_step=int(self.num_timesteps),
             extra={'sb3_algorithm': type(self.model).__name__})
         self.evaluations.append((checkpoint_id, returns))
+        self.link.await_decision(checkpoint_id, self.await_decision_s)
         if self.verbose:
             print(f'ctrlz: checkpoint {checkpoint_id} at step {self.num_timesteps}: evaluation '
                   f'mean {np.mean(returns):.2f} over {len(returns)} episodes')

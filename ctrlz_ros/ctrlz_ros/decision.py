@@ -95,7 +95,7 @@ def rho_against_history(test: str, returns, history: History, *,
     check_test(test)
     current = validate_returns(returns, min_size=2 if test == 'gaussian' else 1)
     ids, counts, means = history.summary()
-    keep = _kept(ids, history, exclude_id)
+    keep, _ = _kept(ids, history, exclude_id)
     if test == 'mann_whitney':
         result = rho_mann_whitney_rows(current, history.values(), counts)
     else:
@@ -106,16 +106,17 @@ def rho_against_history(test: str, returns, history: History, *,
 
 
 def _kept(ids: np.ndarray, history: History, exclude_id: Optional[int],
-          retired: AbstractSet[int] = frozenset()) -> Optional[np.ndarray]:
-    """:return: The mask of rows compared, or None for all of them."""
+          retired: AbstractSet[int] = frozenset()) -> Tuple[Optional[np.ndarray], int]:
+    """:return: The mask of rows compared (None for all of them), and how many held
+        checkpoints other than ``exclude_id`` it leaves out as retired."""
     keep = None
     if exclude_id is not None and exclude_id in history:
         keep = ids != exclude_id
-    held = [cid for cid in retired if cid in history]
+    held = [cid for cid in retired if cid in history and cid != exclude_id]
     if held:
         out = np.isin(ids, held, invert=True)
         keep = out if keep is None else keep & out
-    return keep
+    return keep, len(held)
 
 
 def _rho_from_moments(test: str, current_moments: Tuple[float, float], history: History,
@@ -215,9 +216,8 @@ def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_w
     current_moments = moments_of_valid(current)
     current_mean = current_moments[0]
     all_ids, _, all_means = history.summary()
-    keep = _kept(all_ids, history, checkpoint_id, retired)
+    keep, n_retired = _kept(all_ids, history, checkpoint_id, retired)
     compared = int(all_ids.size if keep is None else np.count_nonzero(keep))
-    n_retired = sum(1 for cid in retired if cid in history and cid != checkpoint_id)
     if compared == 0:
         return Decision(checkpoint_id, False, None, None, threshold, test, 0,
                         f'every earlier checkpoint retired ({n_retired})' if n_retired
