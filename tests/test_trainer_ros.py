@@ -11,10 +11,11 @@ from ctrlz_msgs_py.codec import decode_checkpoint
 from ctrlz_msgs_py.convert import (
     checkpoint_from_msg, evaluation_from_msg, revert_request_to_srv, revert_result_from_srv,
 )
-from ctrlz_msgs_py.qos import CHECKPOINT_QOS, EVALUATION_QOS
+from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import RevertRequest
 from experiments.launch import node_argv
 import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
@@ -152,7 +153,8 @@ def test_trainer_refuses_a_bad_parameter(processes, domain_id):
 
 
 def test_trainer_waits_for_a_supervisor_before_its_first_step(processes, ros_context, tmp_path):
-    # wait_for_supervisor_s: no step until the evaluation and checkpoint topics are matched.
+    # wait_for_supervisor_s: no step until the evaluation and checkpoint topics are matched and
+    # (await_decision_s > 0 by default) a decision publisher is: a listener alone is not enough.
     out = tmp_path / 'run'
     trainer = processes(node_argv('agent_node', 'trainer', '-r', '__ns:=/w', *params(
         *SMALL, 'total_steps:=1000000', 'wait_for_supervisor_s:=120', f'output_dir:={out}')),
@@ -162,7 +164,11 @@ def test_trainer_waits_for_a_supervisor_before_its_first_step(processes, ros_con
     time.sleep(2.0)  # ~1,000 steps' worth: none is taken while nobody listens
     assert not (out / 'episodes.csv').exists() or len(
         list(csv.DictReader(open(out / 'episodes.csv')))) == 0, trainer.output()
-    recorder = Recorder(ros_context.node('listener'), '/w')
+    listener = ros_context.node('listener')
+    recorder = Recorder(listener, '/w')
+    time.sleep(2.0)  # matched within ~0.1 s here: still waiting, for a decision publisher
+    assert 'a supervisor subscribed' not in trainer.output(), trainer.output()
+    listener.create_publisher(DiagnosticStatus, names.decision_topic('/w'), DECISION_QOS)
     wait_for(lambda: re.search(r'a supervisor subscribed after [\d.]+ s: training',
                                trainer.output()), 60, 'the wait ended', proc=trainer)
     # Subscribed before the first step: the very first evaluation arrives (its history holds

@@ -168,9 +168,11 @@ class TrainerConfig:
     wait_for_supervisor_s: float = _option(
         0.0, 'Before the first step, wait up to this many seconds until the evaluation and '
         'checkpoint topics each have a matched subscriber (a supervisor that DDS discovery has '
-        'paired with this trainer), then train. 0 = start at once: the learning never waits for '
-        'the supervisor. The grid runner sets it for supervised runs, so that a short run on a '
-        'fast machine is not over before discovery.')
+        'paired with this trainer) and, when await_decision_s > 0, the decision topic a matched '
+        'publisher (so that the first evaluation is awaited too), then train. 0 = start at '
+        'once: the learning never waits for the supervisor to appear. The grid runner sets it '
+        'for supervised runs, so that a short run on a fast machine is not over before '
+        'discovery.')
     await_decision_s: float = _option(
         2.0, "After publishing an evaluation, wait up to this many seconds for the supervisor's "
         'decision on it (and, for a revert, its request) before the next episode: the test and '
