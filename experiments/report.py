@@ -16,7 +16,8 @@ It writes to REPORT_DIR
 - ``results.md``: the tables and figures.
 
 The figures are in :mod:`experiments.figures`, the tables in :mod:`experiments.tables`, the
-statistics in :mod:`experiments.stats`, what the reverts did in :mod:`experiments.revert_effect`.
+statistics in :mod:`experiments.stats`, what the reverts did in :mod:`experiments.revert_effect`,
+labelled cells against their unlabelled ones seed by seed in :mod:`experiments.paired`.
 """
 
 import json

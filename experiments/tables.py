@@ -6,6 +6,7 @@ from typing import List, Sequence, Tuple
 
 import numpy as np
 
+from experiments.paired import paired_table
 from experiments.revert_effect import around_reverts, below_baseline_by_reverts, REVERT_BINS
 from experiments.stats import bootstrap_difference, rng_for
 from experiments.variants import parse_variant
@@ -46,7 +47,7 @@ def write_results_md(res, made: List[Tuple[str, str]], src: Path, unfinished: Li
                  f'`{u}`' for u in unfinished) if unfinished else '') + '.', '',
              *definitions(res.reps), *results_table(res), *poi_aggregate_table(res),
              *step_weighted_table(res), *after_warmup_table(res), *threshold_table(res),
-             *revert_effect_tables(res), '',
+             *revert_effect_tables(res), *paired_table(res), '',
              '## Figures', '']
     for title, name in made:
         lines += [f'### {title}', '', f'![{title}]({name})', '']

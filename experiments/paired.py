@@ -1,0 +1,106 @@
+"""Paired cells: a labelled variant (``ctrlz-<test>:<label>@t``) against the same grid's unlabelled
+one (``ctrlz-<test>@t``), seed by seed (a table of the report).
+
+A trainer that awaits each decision (``await_decision_s``, the default) runs the same run each
+time on one machine, supervisor included. Two cells that differ in one setting (the revert cap,
+say) then agree episode for episode until that setting first changes something, and every
+difference between them comes from it. The table says in how many seeds the two runs never part,
+at which episode they part where they do, and the mean paired difference of the mean lifetime
+return over seeds, with a bootstrap CI that resamples the seeds (pairs stay together).
+"""
+
+from dataclasses import dataclass
+from typing import List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from experiments.episodes import Episodes
+from experiments.stats import percentile_ci, rng_for
+
+#: The columns of episodes.csv that two runs must share, episode by episode, to be the same run.
+FIELDS = ('env_step', 'phase', 'return_', 'length', 'checkpoint', 'reverted')
+
+
+@dataclass(frozen=True)
+class Pair:
+    """One seed's two runs."""
+
+    seed: int
+    #: The index of the first episode where they differ (None: the same run throughout).
+    parted_at: Optional[int]
+    episodes: int  #: the unlabelled run's episodes
+    difference: float  #: the labelled run's mean lifetime return minus the unlabelled run's
+
+
+def unlabelled(variant: str) -> Optional[str]:
+    """:return: ``variant`` without its ``:<label>`` (None when it has none)."""
+    head, colon, rest = variant.partition(':')
+    if not colon:
+        return None
+    _, at, threshold = rest.partition('@')
+    return head + at + threshold
+
+
+def first_difference(a: Episodes, b: Episodes) -> Optional[int]:
+    """:return: The index of the first episode where ``a`` and ``b`` differ in any of
+    :data:`FIELDS` (the shorter one's length when one is a prefix of the other), or None."""
+    n = min(len(a), len(b))
+    differs = np.zeros(n, dtype=bool)
+    for name in FIELDS:
+        differs |= getattr(a, name)[:n] != getattr(b, name)[:n]
+    where = np.flatnonzero(differs)
+    if len(where):
+        return int(where[0])
+    return None if len(a) == len(b) else n
+
+
+def pairs(res) -> List[Tuple[str, str, str, str, List[Pair]]]:
+    """:return: ``(env, algo, labelled, unlabelled, pairs by seed)`` for every labelled variant
+    of ``res`` whose unlabelled variant ran too, over the seeds both have."""
+    found = []
+    for env in res.envs:
+        for algo in res.algos:
+            for v in res.others:
+                base = unlabelled(v)
+                if base is None or (env, algo, base) not in res.by_key:
+                    continue
+                theirs = {r.seed: r for r in res.by_key[(env, algo, base)]}
+                seeds = [(r, theirs[r.seed]) for r in res.by_key.get((env, algo, v), ())
+                         if r.seed in theirs]
+                if seeds:
+                    found.append((env, algo, v, base, [
+                        Pair(r.seed, first_difference(r.episodes, u.episodes), len(u.episodes),
+                             float(r.lifetime - u.lifetime)) for r, u in seeds]))
+    return found
+
+
+def paired_difference(differences: Sequence[float], reps: int,
+                      rng: np.random.Generator) -> Tuple[float, float, float]:
+    """:return: The mean of the per-seed differences with a percentile bootstrap CI over
+    seeds."""
+    d = np.asarray(differences, float)
+    means = d[rng.integers(0, len(d), size=(reps, len(d)))].mean(axis=1)
+    lo, hi = percentile_ci(means)
+    return float(d.mean()), lo, hi
+
+
+def paired_table(res) -> List[str]:
+    """The report's section on paired cells (empty when the grid has none)."""
+    found = pairs(res)
+    if not found:
+        return []
+    lines = ['', '## Paired cells: a labelled variant against its unlabelled one, seed by seed',
+             '', 'With decisions awaited, the two runs of a seed are the same run until the '
+             "label's setting first changes something; the difference is theirs alone.", '',
+             '| env | algo | variant | against | seeds | the same run | parted at episode '
+             '(of the unlabelled run\'s) | paired difference [95% CI] |',
+             '|---|---|---|---|---:|---:|---|---:|']
+    for env, algo, v, base, ps in found:
+        parted = [f'{p.parted_at} of {p.episodes} (seed {p.seed})' for p in ps
+                  if p.parted_at is not None]
+        point, lo, hi = paired_difference([p.difference for p in ps], res.reps,
+                                          rng_for(res.seed, 'paired', env, algo, v))
+        lines.append(f'| {env} | {algo} | {v} | {base} | {len(ps)} | '
+                     f'{sum(p.parted_at is None for p in ps)} | {"; ".join(parted) or "—"} | '
+                     f'{point:+.2f} [{lo:+.2f}, {hi:+.2f}] |')
+    return lines

@@ -1,0 +1,84 @@
+"""experiments.paired: labelled cells against their unlabelled ones, seed by seed (pure, oracle
+by hand, and properties)."""
+
+from types import SimpleNamespace
+
+from hypothesis import given, strategies as st
+import numpy as np
+
+from experiments.episodes import Episodes
+from experiments.paired import first_difference, paired_difference, paired_table, pairs, unlabelled
+
+
+def episodes(returns, reverted=None):
+    n = len(returns)
+    return Episodes(np.cumsum(np.ones(n, dtype=np.int64)), np.arange(n),
+                    np.asarray(['train'] * n, dtype='<U5'), np.asarray(returns, dtype=float),
+                    np.ones(n, dtype=np.int64), np.full(n, -1, dtype=np.int64),
+                    np.asarray(reverted or [0] * n, dtype=np.int64))
+
+
+def test_the_unlabelled_name_keeps_the_test_and_the_threshold():
+    assert unlabelled('ctrlz-mann_whitney:cap@0.05') == 'ctrlz-mann_whitney@0.05'
+    assert unlabelled('ctrlz-mann_whitney:cap') == 'ctrlz-mann_whitney'
+    assert unlabelled('ctrlz-rolling:cap@0.2') == 'ctrlz-rolling@0.2'
+    assert unlabelled('ctrlz-mann_whitney@0.05') is None and unlabelled('baseline') is None
+
+
+def test_the_first_difference_is_the_first_episode_that_differs_in_any_column():
+    a = episodes([1, 2, 3, 4])
+    assert first_difference(a, episodes([1, 2, 3, 4])) is None
+    assert first_difference(a, episodes([1, 2, 9, 4])) == 2
+    assert first_difference(a, episodes([1, 2, 3, 4], reverted=[0, 1, 0, 0])) == 1
+    assert first_difference(a, episodes([1, 2, 3])) == 3  # a prefix: parts where it ends
+    assert first_difference(episodes([]), episodes([])) is None
+
+
+@given(st.lists(st.integers(0, 5), max_size=30), st.lists(st.integers(0, 5), max_size=30))
+def test_the_first_difference_is_symmetric_and_the_runs_agree_before_it(x, y):
+    a, b = episodes(x), episodes(y)
+    k = first_difference(a, b)
+    assert k == first_difference(b, a)
+    if k is None:
+        assert x == y
+    else:
+        assert x[:k] == y[:k] and (k == min(len(x), len(y)) or x[k] != y[k])
+
+
+def run(variant, seed, returns, env='E'):
+    ep = episodes(returns)
+    return SimpleNamespace(env=env, algo='reinforce', variant=variant, seed=seed, episodes=ep,
+                           lifetime=float(np.mean(returns)))
+
+
+def results(runs):
+    by_key = {}
+    for r in runs:
+        by_key.setdefault((r.env, r.algo, r.variant), []).append(r)
+    return SimpleNamespace(envs=['E'], algos=['reinforce'], by_key=by_key, reps=2000, seed=0,
+                           others=sorted({r.variant for r in runs} - {'baseline'}))
+
+
+def test_pairs_match_seeds_of_a_labelled_cell_and_its_unlabelled_one():
+    res = results([run('baseline', 0, [1, 1]),
+                   run('ctrlz-mann_whitney@0.05', 0, [1, 2, 3]),
+                   run('ctrlz-mann_whitney@0.05', 1, [5, 5]),
+                   run('ctrlz-mann_whitney:cap@0.05', 0, [1, 2, 6]),   # parts at episode 2
+                   run('ctrlz-mann_whitney:cap@0.05', 1, [5, 5]),      # never parts
+                   run('ctrlz-mann_whitney:cap@0.05', 2, [9]),         # no pair: left out
+                   run('ctrlz-mann_whitney:cap@0.2', 0, [1])])         # no unlabelled cell
+    [(env, algo, v, base, ps)] = pairs(res)
+    assert (v, base) == ('ctrlz-mann_whitney:cap@0.05', 'ctrlz-mann_whitney@0.05')
+    assert [(p.seed, p.parted_at, p.episodes, p.difference) for p in ps] == [
+        (0, 2, 3, 1.0), (1, None, 2, 0.0)]
+    table = paired_table(res)
+    assert table[-1] == ('| E | reinforce | ctrlz-mann_whitney:cap@0.05 | ctrlz-mann_whitney@0.05 '
+                         '| 2 | 1 | 2 of 3 (seed 0) | +0.50 [+0.00, +1.00] |')
+    assert paired_table(results([run('baseline', 0, [1])])) == []
+
+
+def test_the_paired_difference_resamples_seeds_and_a_constant_has_no_width():
+    rng = np.random.default_rng(1)
+    assert paired_difference([2.0, 2.0, 2.0], 500, rng) == (2.0, 2.0, 2.0)
+    point, lo, hi = paired_difference([-1.0, 0.0, 4.0], 500, rng)
+    assert point == 1.0 and -1.0 <= lo < point < hi <= 4.0
