@@ -403,10 +403,11 @@ def test_grid_validation(tmp_path):
                 {'variants': ['ctrlz-mean:bad label']}):
         with pytest.raises(GridError):
             load(**bad)
-    for name in ('threshold', 'high_lr', 'randomized', 'ablation', 'before/threshold',
-                 'before/high_lr', 'before/randomized'):  # the shipped grids are valid
-        _, runs = load_grid(REPO / 'experiments' / 'grids' / f'{name}.json')
-        assert runs
+    shipped = sorted((REPO / 'experiments' / 'grids').rglob('*.json'))
+    assert len(shipped) >= 10
+    for path in shipped:  # every shipped grid is valid
+        _, runs = load_grid(path)
+        assert runs, path
 
 
 def test_variants_and_parameter_formatting():
