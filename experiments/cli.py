@@ -82,10 +82,21 @@ def cmd_run(args) -> int:
                         args.timeout, args.keep_checkpoints, args.status_period)
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'not an integer: {text!r}') from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f'must be positive, got {value}')
+    return value
+
+
 def cmd_report(args) -> int:
     """The ``report`` command. :return: 0, or 1 if there is no finished run."""
     dst = Path(args.out) if args.out else Path(args.dir) / 'report'
-    return write_report(Path(args.dir), dst, args.window, args.reps, args.bootstrap_seed)
+    return write_report(Path(args.dir), dst, args.window, args.reps, args.bootstrap_seed,
+                        args.until_step)
 
 
 def cmd_snapshot(args) -> int:
@@ -151,6 +162,9 @@ def parser() -> argparse.ArgumentParser:
                      help='running-mean window of the learning curves, in episodes')
     rep.add_argument('--reps', type=int, default=10000, help='bootstrap resamples')
     rep.add_argument('--bootstrap-seed', type=int, default=0)
+    rep.add_argument('--until-step', type=_positive_int, default=None, metavar='STEPS',
+                     help='cut every run at this env step (the episodes that ended by then), '
+                          'as a shorter budget would have run it')
     snap = sub.add_parser('snapshot', help='copy finished runs (no supervisor store) to a '
                           'directory git keeps, or --restore them into a grid\'s --out')
     snap.add_argument('src', help='a grid\'s --out (with --restore: the snapshot)')

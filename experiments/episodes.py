@@ -17,6 +17,10 @@ import numpy as np
 from experiments.files import Tail
 
 
+#: The fields of :class:`Episodes`, in the CSV's column order.
+EPISODE_COLUMNS_FIELDS = EpisodeRecord._fields
+
+
 @dataclass
 class Episodes:
     """A run's episodes.csv as arrays, one entry each, named as the fields of
@@ -40,6 +44,13 @@ class Episodes:
     @property
     def eval(self) -> np.ndarray:
         return self.phase == 'eval'
+
+    def until(self, env_step: int) -> 'Episodes':
+        """:return: The episodes that ended at or before ``env_step``: the run as a budget of
+        ``env_step`` would have recorded it (the trainer's schedule does not depend on the
+        budget, and the episode a budget cuts is not reported)."""
+        keep = self.env_step <= env_step
+        return Episodes(*(getattr(self, name)[keep] for name in EPISODE_COLUMNS_FIELDS))
 
 
 def read_episodes(path: Path) -> Episodes:

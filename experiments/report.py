@@ -24,7 +24,7 @@ import json
 import math
 from pathlib import Path
 import sys
-from typing import Dict, List, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -45,7 +45,7 @@ METRICS = ('lifetime', 'step_weighted', 'after_warmup')
 class Run:
     """A finished run as the report sees it."""
 
-    def __init__(self, run_dir: Path, done: Dict):
+    def __init__(self, run_dir: Path, done: Dict, until_step: Optional[int] = None):
         spec = done['spec']
         self.dir = run_dir
         self.env, self.algo, self.variant = spec['env'], spec['algo'], spec['variant']
@@ -53,6 +53,8 @@ class Run:
         self.threshold = spec.get('threshold')
         self.done = done
         self.episodes = ep = read_episodes(run_dir / 'episodes.csv')
+        if until_step is not None:
+            self.episodes = ep = ep.until(until_step)
         config = _config_in_force(run_dir)
         summary = summarize(ep, max(0, int(config.get('start_steps') or 0)))
         self.train_steps = ep.env_step[ep.train]
@@ -65,6 +67,8 @@ class Run:
         self.lr = config.get('lr', spec['trainer'].get('lr'))
         self.total_steps = int(config.get('total_steps') or spec['trainer'].get('total_steps')
                                or summary.env_steps)
+        if until_step is not None:
+            self.total_steps = min(self.total_steps, until_step)
         self.wall_s = float(done.get('wall_s', math.nan))
 
     @property
@@ -83,8 +87,9 @@ def _config_in_force(run_dir: Path) -> Dict:
     return config
 
 
-def load_runs(out: Path) -> Tuple[List[Run], List[str]]:
-    """:return: The finished runs under ``out`` and the directories of unfinished ones."""
+def load_runs(out: Path, until_step: Optional[int] = None) -> Tuple[List[Run], List[str]]:
+    """:return: The finished runs under ``out`` and the directories of unfinished ones; with
+    ``until_step``, each run cut at that env step (:meth:`Episodes.until`)."""
     runs, unfinished = [], []
     for seed_dir in sorted(p for p in Path(out).rglob('seed*') if p.is_dir()):
         if not (seed_dir / 'run.json').exists() and not (seed_dir / 'done.json').exists():
@@ -93,7 +98,7 @@ def load_runs(out: Path) -> Tuple[List[Run], List[str]]:
         if done is None:
             unfinished.append(str(seed_dir.relative_to(out)))
             continue
-        run = Run(seed_dir, done)
+        run = Run(seed_dir, done, until_step)
         if math.isnan(run.lifetime):
             unfinished.append(str(seed_dir.relative_to(out)) + ' (no training episodes)')
             continue
@@ -165,11 +170,13 @@ class Results:
                 if len({parse_variant(v).threshold for v in vs}) >= 2}
 
 
-def write_report(src: Path, dst: Path, window: int, reps: int, seed: int) -> int:
-    """Write the report on the finished runs under ``src`` to ``dst``. :return: 0, or 1 if
-    there is no finished run."""
+def write_report(src: Path, dst: Path, window: int, reps: int, seed: int,
+                 until_step: Optional[int] = None) -> int:
+    """Write the report on the finished runs under ``src`` to ``dst``; with ``until_step``,
+    on the runs cut at that env step, as a shorter budget would have run them. :return: 0, or
+    1 if there is no finished run."""
     src = Path(src)
-    runs, unfinished = load_runs(src)
+    runs, unfinished = load_runs(src, until_step)
     if not runs:
         print(f'report: no finished run under {src}', file=sys.stderr)
         return 1
@@ -182,7 +189,7 @@ def write_report(src: Path, dst: Path, window: int, reps: int, seed: int) -> int
     made += [f for f in (figures.lifetime_return(res, dst),
                          figures.probability_of_improvement(res, dst),
                          figures.threshold_sensitivity(res, dst)) if f is not None]
-    tables.write_results_md(res, made, src, unfinished, dst / 'results.md')
+    tables.write_results_md(res, made, src, unfinished, dst / 'results.md', until_step)
     print(f'report: {len(runs)} runs -> {dst}/results.md'
           + (f' ({len(unfinished)} unfinished left out)' if unfinished else ''))
     return 0

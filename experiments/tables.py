@@ -2,7 +2,7 @@
 
 import csv
 from pathlib import Path
-from typing import List, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -39,12 +39,15 @@ def write_runs_csv(runs: Sequence, path: Path) -> None:
 
 
 def write_results_md(res, made: List[Tuple[str, str]], src: Path, unfinished: List[str],
-                     path: Path) -> None:
+                     path: Path, until_step: Optional[int] = None) -> None:
     """``results.md``: definitions, the tables below, and the figures ``made``."""
+    cut = ([f'**Cut at env step {until_step:,}**: every run counts only the episodes that ended '
+            'by then, as a budget of that many steps would have run it.', '']
+           if until_step is not None else [])
     lines = ['# ctrlz experiment report', '',
              f'Runs: {len(res.runs)} finished under `{src}`'
              + (f'; {len(unfinished)} unfinished, left out: ' + ', '.join(
-                 f'`{u}`' for u in unfinished) if unfinished else '') + '.', '',
+                 f'`{u}`' for u in unfinished) if unfinished else '') + '.', '', *cut,
              *definitions(res.reps), *results_table(res), *poi_aggregate_table(res),
              *step_weighted_table(res), *after_warmup_table(res), *threshold_table(res),
              *revert_effect_tables(res), *paired_table(res), '',

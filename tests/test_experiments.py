@@ -205,6 +205,21 @@ def test_report_renders_every_variant(grid_run, tmp_path):
         assert next(csv.reader(f)) == ['env', 'algo', 'variant', 'seed', 'env_step', 'phase',
                                        'return']
 
+    # --until-step: every run as a budget of half the steps would have recorded it
+    cut, short = STEPS // 2, tmp_path / 'short'
+    proc = cli(RUNNER, 'report', out, '--out', short, '--reps', '200', '--until-step', cut)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert f'Cut at env step {cut:,}' in (short / 'results.md').read_text()
+    with open(short / 'runs.csv') as f:
+        for row in csv.DictReader(f):
+            ep = read_episodes(out / row['env'] / row['algo'] / row['variant']
+                               / f'seed{row["seed"]}' / 'episodes.csv')
+            kept = ep.train & (ep.env_step <= cut)
+            assert 0 < kept.sum() < ep.train.sum()
+            assert float(row['mean_lifetime_return']) == pytest.approx(ep.return_[kept].mean())
+    refused = cli(RUNNER, 'report', out, '--out', short, '--until-step', '0')
+    assert refused.returncode == 2 and 'must be positive' in refused.stderr
+
 
 def test_demo_smoke(tmp_path):
     out = tmp_path / 'demo'

@@ -82,3 +82,15 @@ def test_the_paired_difference_resamples_seeds_and_a_constant_has_no_width():
     assert paired_difference([2.0, 2.0, 2.0], 500, rng) == (2.0, 2.0, 2.0)
     point, lo, hi = paired_difference([-1.0, 0.0, 4.0], 500, rng)
     assert point == 1.0 and -1.0 <= lo < point < hi <= 4.0
+
+
+@given(st.lists(st.integers(1, 50), max_size=40), st.integers(0, 2000))
+def test_a_run_cut_at_a_step_is_the_prefix_that_ended_by_then(lengths, cut):
+    ep = episodes(list(range(len(lengths))))
+    ep.env_step = np.cumsum(np.asarray(lengths, dtype=np.int64))
+    ep.length = np.asarray(lengths, dtype=np.int64)
+    short = ep.until(cut)
+    k = len(short)
+    assert first_difference(short, ep) == (None if k == len(ep) else k)  # a prefix of ep
+    assert np.all(short.env_step <= cut)
+    assert k == len(ep) or ep.env_step[k] > cut
