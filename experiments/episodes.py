@@ -2,7 +2,7 @@
 it grows, and what a run's episodes say: its evaluations, its reverts, its summary."""
 
 import csv
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 import math
 from pathlib import Path
 import time
@@ -15,10 +15,6 @@ from agent_node.recording import parse_row
 import numpy as np
 
 from experiments.files import Tail
-
-
-#: The fields of :class:`Episodes`, in the CSV's column order.
-EPISODE_COLUMNS_FIELDS = EpisodeRecord._fields
 
 
 @dataclass
@@ -50,7 +46,7 @@ class Episodes:
         ``env_step`` would have recorded it (the trainer's schedule does not depend on the
         budget, and the episode a budget cuts is not reported)."""
         keep = self.env_step <= env_step
-        return Episodes(*(getattr(self, name)[keep] for name in EPISODE_COLUMNS_FIELDS))
+        return Episodes(**{f.name: getattr(self, f.name)[keep] for f in fields(self)})
 
 
 def read_episodes(path: Path) -> Episodes:
