@@ -1,0 +1,73 @@
+"""The two entry points exit 0 on a Ctrl-C during their heavy imports, and only then.
+
+A finder placed first on ``sys.meta_path`` raises what a Ctrl-C raises inside that import: a bare
+KeyboardInterrupt (a Python import) or, as ``rpyutils.import_c_library`` does around rclpy's C
+extension, ``ImportError`` raised from it. The integration tests send a real SIGINT at start-up
+(tests/test_trainer_lifecycle.py, tests/test_supervisor_lifecycle.py); which import it lands in
+depends on the machine's speed, so this tier pins each case.
+"""
+
+import importlib.abc
+import sys
+
+from agent_node import trainer_main
+from ctrlz_ros import supervisor_main
+import pytest
+
+ENTRY_POINTS = [(trainer_main, 'agent_node.trainer_node'),
+                (supervisor_main, 'ctrlz_ros.supervisor_node')]
+
+
+def _c_extension_interrupt() -> ImportError:
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as interrupt:
+            raise ImportError('initialization failed') from interrupt
+    except ImportError as exc:
+        return exc
+
+
+class _Failing(importlib.abc.MetaPathFinder):
+    def __init__(self, name: str, exc: BaseException):
+        self.name, self.exc = name, exc
+
+    def find_spec(self, fullname, path=None, target=None):
+        if fullname == self.name:
+            raise self.exc
+        return None
+
+
+@pytest.fixture
+def failing_import(monkeypatch):
+    def install(name: str, exc: BaseException):
+        monkeypatch.delitem(sys.modules, name, raising=False)
+        monkeypatch.setattr(sys, 'meta_path', [_Failing(name, exc), *sys.meta_path])
+    return install
+
+
+@pytest.mark.parametrize('entry, heavy', ENTRY_POINTS)
+@pytest.mark.parametrize('make', [KeyboardInterrupt, _c_extension_interrupt],
+                         ids=['interrupt', 'import-error-from-interrupt'])
+def test_ctrl_c_during_the_heavy_import_exits_zero(failing_import, entry, heavy, make):
+    failing_import(heavy, make())
+    assert entry.main([]) == 0
+
+
+@pytest.mark.parametrize('entry, heavy', ENTRY_POINTS)
+def test_a_real_import_error_still_raises(failing_import, entry, heavy):
+    failing_import(heavy, ImportError('libfoo.so: cannot open shared object file'))
+    with pytest.raises(ImportError, match='libfoo'):
+        entry.main([])
+
+
+@pytest.mark.parametrize('entry', [trainer_main, supervisor_main])
+def test_interrupted_walks_the_chain(entry):
+    assert entry.interrupted(KeyboardInterrupt())
+    assert entry.interrupted(_c_extension_interrupt())
+    assert not entry.interrupted(ImportError('x'))
+    assert not entry.interrupted(None)
+    looped = ImportError('a')
+    looped.__cause__ = ImportError('b')
+    looped.__cause__.__cause__ = looped
+    assert not entry.interrupted(looped)
