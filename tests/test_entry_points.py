@@ -1,10 +1,11 @@
 """The two entry points exit 0 on a Ctrl-C during their heavy imports, and only then.
 
 A finder placed first on ``sys.meta_path`` raises what a Ctrl-C raises inside that import: a bare
-KeyboardInterrupt (a Python import) or, as ``rpyutils.import_c_library`` does around rclpy's C
-extension, ``ImportError`` raised from it. The integration tests send a real SIGINT at start-up
-(tests/test_trainer_lifecycle.py, tests/test_supervisor_lifecycle.py); which import it lands in
-depends on the machine's speed, so this tier pins each case.
+KeyboardInterrupt (a Python import) or, as a pybind11 extension's import does (rclpy's
+``_rclpy_pybind11``: CI met it), ``ImportError('initialization failed')`` raised from it. The
+integration tests send a real SIGINT at start-up (tests/test_trainer_lifecycle.py,
+tests/test_supervisor_lifecycle.py); which import it lands in depends on the machine's speed, so
+this tier pins each case.
 """
 
 import importlib.abc
@@ -59,15 +60,3 @@ def test_a_real_import_error_still_raises(failing_import, entry, heavy):
     failing_import(heavy, ImportError('libfoo.so: cannot open shared object file'))
     with pytest.raises(ImportError, match='libfoo'):
         entry.main([])
-
-
-@pytest.mark.parametrize('entry', [trainer_main, supervisor_main])
-def test_interrupted_walks_the_chain(entry):
-    assert entry.interrupted(KeyboardInterrupt())
-    assert entry.interrupted(_c_extension_interrupt())
-    assert not entry.interrupted(ImportError('x'))
-    assert not entry.interrupted(None)
-    looped = ImportError('a')
-    looped.__cause__ = ImportError('b')
-    looped.__cause__.__cause__ = looped
-    assert not entry.interrupted(looped)

@@ -9,29 +9,14 @@ Ctrl-C (agent_node.trainer_main does the same for the trainer).
 import sys
 
 
-def interrupted(exc: BaseException | None) -> bool:
-    """Whether ``exc`` is a Ctrl-C or was raised because of one.
-
-    rclpy loads its C extension through ``rpyutils.import_c_library``, which turns a
-    KeyboardInterrupt inside that import into ``ImportError`` raised from it; that is still a
-    Ctrl-C, not a broken install. (The same test as agent_node.trainer_main's: the two packages
-    never import each other, and this module must not import anything heavy.)
-    """
-    for _ in range(32):  # a bound, in case a chain loops
-        if exc is None:
-            return False
-        if isinstance(exc, KeyboardInterrupt):
-            return True
-        exc = exc.__cause__ or exc.__context__
-    return False
-
-
 def main(args=None) -> int:
     """Run :func:`ctrlz_ros.supervisor_node.main`; Ctrl-C while importing it exits 0."""
     try:
         from ctrlz_ros.supervisor_node import main as supervisor_main
     except (KeyboardInterrupt, ImportError) as exc:
-        if interrupted(exc):
+        # A Ctrl-C inside a pybind11 extension's import (rclpy's, torch's) comes out as
+        # ImportError('initialization failed') raised from the KeyboardInterrupt.
+        if isinstance(exc, KeyboardInterrupt) or isinstance(exc.__cause__, KeyboardInterrupt):
             return 0
         raise
     return supervisor_main(args)
