@@ -1,12 +1,17 @@
-"""Paired cells: a labelled variant (``ctrlz-<test>:<label>@t``) against the same grid's unlabelled
-one (``ctrlz-<test>@t``), seed by seed (a table of the report).
+"""Paired cells, seed by seed (a table of the report): every supervised variant against the
+baseline, and a labelled variant (``ctrlz-<test>:<label>@t``) against the same grid's unlabelled
+one (``ctrlz-<test>@t``).
 
 A trainer that awaits each decision (``await_decision_s``, the default) runs the same run each
 time on one machine, supervisor included. Two cells that differ in one setting (the revert cap,
 say) then agree episode for episode until that setting first changes something, and every
-difference between them comes from it. The table says in how many seeds the two runs never part,
-at which episode they part where they do, and the mean paired difference of the mean lifetime
-return over seeds, with a bootstrap CI that resamples the seeds (pairs stay together).
+difference between them comes from it; a supervised run and its seed's baseline agree until the
+first evaluation phase (rolling: until the first revert). The table says in how many seeds the
+two runs never part, at which episode they part where they do, and the mean paired difference of
+the mean lifetime return over seeds, with a bootstrap CI that resamples the seeds (pairs stay
+together). The pairing is valid whatever the runs share (seeds are the units); it narrows the CI
+only as far as the two runs of a seed are alike, so where they part at once (a baseline run on
+another CPU) it gains little over the unpaired comparison.
 """
 
 from dataclasses import dataclass
@@ -19,6 +24,9 @@ from experiments.stats import percentile_ci, rng_for
 
 #: The columns of episodes.csv that two runs must share, episode by episode, to be the same run.
 FIELDS = ('env_step', 'phase', 'return_', 'length', 'checkpoint', 'reverted')
+#: Against the baseline, which freezes no checkpoint (its column is -1 throughout), the same run
+#: is the same episodes without it.
+BASELINE_FIELDS = tuple(f for f in FIELDS if f != 'checkpoint')
 
 
 @dataclass(frozen=True)
@@ -28,8 +36,8 @@ class Pair:
     seed: int
     #: The index of the first episode where they differ (None: the same run throughout).
     parted_at: Optional[int]
-    episodes: int  #: the unlabelled run's episodes
-    difference: float  #: the labelled run's mean lifetime return minus the unlabelled run's
+    episodes: int  #: the episodes of the run it is paired with
+    difference: float  #: its mean lifetime return minus that of the run it is paired with
 
 
 def unlabelled(variant: str) -> Optional[str]:
@@ -41,12 +49,13 @@ def unlabelled(variant: str) -> Optional[str]:
     return head + at + threshold
 
 
-def first_difference(a: Episodes, b: Episodes) -> Optional[int]:
-    """:return: The index of the first episode where ``a`` and ``b`` differ in any of
-    :data:`FIELDS` (the shorter one's length when one is a prefix of the other), or None."""
+def first_difference(a: Episodes, b: Episodes,
+                     fields: Sequence[str] = FIELDS) -> Optional[int]:
+    """:return: The index of the first episode where ``a`` and ``b`` differ in any of ``fields``
+    (the shorter one's length when one is a prefix of the other), or None."""
     n = min(len(a), len(b))
     differs = np.zeros(n, dtype=bool)
-    for name in FIELDS:
+    for name in fields:
         differs |= getattr(a, name)[:n] != getattr(b, name)[:n]
     where = np.flatnonzero(differs)
     if len(where):
@@ -55,22 +64,25 @@ def first_difference(a: Episodes, b: Episodes) -> Optional[int]:
 
 
 def pairs(res) -> List[Tuple[str, str, str, str, List[Pair]]]:
-    """:return: ``(env, algo, labelled, unlabelled, pairs by seed)`` for every labelled variant
-    of ``res`` whose unlabelled variant ran too, over the seeds both have."""
+    """:return: ``(env, algo, variant, against, pairs by seed)`` for every supervised variant of
+    ``res`` against the baseline, and for every labelled one against its unlabelled one, where
+    that ran too, over the seeds both have."""
     found = []
     for env in res.envs:
         for algo in res.algos:
             for v in res.others:
-                base = unlabelled(v)
-                if base is None or (env, algo, base) not in res.by_key:
-                    continue
-                theirs = {r.seed: r for r in res.by_key[(env, algo, base)]}
-                seeds = [(r, theirs[r.seed]) for r in res.by_key.get((env, algo, v), ())
-                         if r.seed in theirs]
-                if seeds:
-                    found.append((env, algo, v, base, [
-                        Pair(r.seed, first_difference(r.episodes, u.episodes), len(u.episodes),
-                             float(r.lifetime - u.lifetime)) for r, u in seeds]))
+                for base in ('baseline', unlabelled(v)):
+                    if base is None or (env, algo, base) not in res.by_key:
+                        continue
+                    theirs = {r.seed: r for r in res.by_key[(env, algo, base)]}
+                    seeds = [(r, theirs[r.seed]) for r in res.by_key.get((env, algo, v), ())
+                             if r.seed in theirs]
+                    fields = BASELINE_FIELDS if base == 'baseline' else FIELDS
+                    if seeds:
+                        found.append((env, algo, v, base, [
+                            Pair(r.seed, first_difference(r.episodes, u.episodes, fields),
+                                 len(u.episodes), float(r.lifetime - u.lifetime))
+                            for r, u in seeds]))
     return found
 
 
@@ -89,15 +101,23 @@ def paired_table(res) -> List[str]:
     found = pairs(res)
     if not found:
         return []
-    lines = ['', '## Paired cells: a labelled variant against its unlabelled one, seed by seed',
-             '', 'With decisions awaited, the two runs of a seed are the same run until the '
-             "label's setting first changes something; the difference is theirs alone.", '',
+    lines = ['', '## Paired cells, seed by seed: each variant against the baseline, and a '
+             'labelled variant against its unlabelled one', '',
+             'With decisions awaited, the two runs of a seed on one machine are the same run '
+             "until the label's setting first changes something, or, against the baseline, "
+             'until the first evaluation phase (rolling: the first revert); the difference is '
+             "then theirs alone. A baseline from another CPU parts at once: the pairing (by "
+             'seed) is still valid, but gains little over the unpaired comparison.', '',
              '| env | algo | variant | against | seeds | the same run | parted at episode '
-             '(of the unlabelled run\'s) | paired difference [95% CI] |',
+             '(of the run it is paired with) | paired difference [95% CI] |',
              '|---|---|---|---|---:|---:|---|---:|']
     for env, algo, v, base, ps in found:
-        parted = [f'{p.parted_at} of {p.episodes} (seed {p.seed})' for p in ps
-                  if p.parted_at is not None]
+        at = {p.parted_at for p in ps}
+        if len(ps) > 1 and len(at) == 1 and None not in at:  # e.g. all at the first evaluation
+            parted = [f'{at.pop()} in every seed']
+        else:
+            parted = [f'{p.parted_at} of {p.episodes} (seed {p.seed})' for p in ps
+                      if p.parted_at is not None]
         point, lo, hi = paired_difference([p.difference for p in ps], res.reps,
                                           rng_for(res.seed, 'paired', env, algo, v))
         lines.append(f'| {env} | {algo} | {v} | {base} | {len(ps)} | '

@@ -1,5 +1,5 @@
-"""experiments.paired: labelled cells against their unlabelled ones, seed by seed (pure, oracle
-by hand, and properties)."""
+"""experiments.paired: supervised cells against the baseline and labelled cells against their
+unlabelled ones, seed by seed (pure, oracle by hand, and properties)."""
 
 from types import SimpleNamespace
 
@@ -10,11 +10,12 @@ from experiments.episodes import Episodes
 from experiments.paired import first_difference, paired_difference, paired_table, pairs, unlabelled
 
 
-def episodes(returns, reverted=None):
+def episodes(returns, reverted=None, checkpoint=None):
     n = len(returns)
     return Episodes(np.cumsum(np.ones(n, dtype=np.int64)), np.arange(n),
                     np.asarray(['train'] * n, dtype='<U5'), np.asarray(returns, dtype=float),
-                    np.ones(n, dtype=np.int64), np.full(n, -1, dtype=np.int64),
+                    np.ones(n, dtype=np.int64),
+                    np.asarray(checkpoint or [-1] * n, dtype=np.int64),
                     np.asarray(reverted or [0] * n, dtype=np.int64))
 
 
@@ -67,14 +68,40 @@ def test_pairs_match_seeds_of_a_labelled_cell_and_its_unlabelled_one():
                    run('ctrlz-mann_whitney:cap@0.05', 1, [5, 5]),      # never parts
                    run('ctrlz-mann_whitney:cap@0.05', 2, [9]),         # no pair: left out
                    run('ctrlz-mann_whitney:cap@0.2', 0, [1])])         # no unlabelled cell
-    [(env, algo, v, base, ps)] = pairs(res)
-    assert (v, base) == ('ctrlz-mann_whitney:cap@0.05', 'ctrlz-mann_whitney@0.05')
-    assert [(p.seed, p.parted_at, p.episodes, p.difference) for p in ps] == [
+    found = {(v, base): ps for _, _, v, base, ps in pairs(res)}
+    # Every supervised cell against the baseline (seed 0 only: the baseline ran no other), the
+    # labelled cell also against its unlabelled one; a label with no unlabelled cell has none.
+    assert list(found) == [('ctrlz-mann_whitney:cap@0.05', 'baseline'),
+                           ('ctrlz-mann_whitney:cap@0.05', 'ctrlz-mann_whitney@0.05'),
+                           ('ctrlz-mann_whitney:cap@0.2', 'baseline'),
+                           ('ctrlz-mann_whitney@0.05', 'baseline')]
+    assert [(p.seed, p.parted_at, p.episodes, p.difference)
+            for p in found[('ctrlz-mann_whitney:cap@0.05', 'ctrlz-mann_whitney@0.05')]] == [
         (0, 2, 3, 1.0), (1, None, 2, 0.0)]
+    assert [(p.seed, p.parted_at, p.episodes, p.difference)
+            for p in found[('ctrlz-mann_whitney:cap@0.2', 'baseline')]] == [(0, 1, 2, 0.0)]
     table = paired_table(res)
-    assert table[-1] == ('| E | reinforce | ctrlz-mann_whitney:cap@0.05 | ctrlz-mann_whitney@0.05 '
-                         '| 2 | 1 | 2 of 3 (seed 0) | +0.50 [+0.00, +1.00] |')
+    assert ('| E | reinforce | ctrlz-mann_whitney:cap@0.05 | ctrlz-mann_whitney@0.05 '
+            '| 2 | 1 | 2 of 3 (seed 0) | +0.50 [+0.00, +1.00] |') in table
+    assert ('| E | reinforce | ctrlz-mann_whitney@0.05 | baseline '
+            '| 1 | 0 | 1 of 2 (seed 0) | +1.00 [+1.00, +1.00] |') in table
     assert paired_table(results([run('baseline', 0, [1])])) == []
+
+
+def test_against_the_baseline_the_checkpoint_column_does_not_part_the_runs():
+    # A rolling run that never reverts labels its episodes with checkpoint ids, the baseline
+    # with -1: the same episodes, so the same run; between two supervised cells it does count.
+    res = results([run('baseline', 0, [3, 4, 5]), run('ctrlz-rolling', 0, [3, 4, 5]),
+                   run('ctrlz-rolling:cap', 0, [3, 4, 5])])
+    res.by_key[('E', 'reinforce', 'ctrlz-rolling')][0].episodes = episodes(
+        [3, 4, 5], checkpoint=[-1, 0, 0])
+    found = {(v, base): ps[0].parted_at for _, _, v, base, ps in pairs(res)}
+    assert found == {('ctrlz-rolling', 'baseline'): None, ('ctrlz-rolling:cap', 'baseline'): None,
+                     ('ctrlz-rolling:cap', 'ctrlz-rolling'): 1}
+    every = results([run('baseline', 0, [1, 1]), run('baseline', 1, [2, 2]),
+                     run('ctrlz-mean', 0, [1, 5]), run('ctrlz-mean', 1, [2, 6])])
+    assert paired_table(every)[-1] == ('| E | reinforce | ctrlz-mean | baseline | 2 | 0 | '
+                                       '1 in every seed | +2.00 [+2.00, +2.00] |')
 
 
 def test_the_paired_difference_resamples_seeds_and_a_constant_has_no_width():
