@@ -6,9 +6,11 @@
    held", same machine clock), and until it is durable in the store (the file appears under
    its final name, which happens only after fsync and rename, in the writer thread).
    ``--transport both`` (the default) measures it with Fast DDS's default transports and with
-   the shipped shared-memory-only profile (``share/ctrlz_msgs_py/config/fastdds_shm.xml``,
+   the shipped shared-memory profile (``share/ctrlz_msgs_py/config/fastdds_shm.xml``,
    via ``FASTRTPS_DEFAULT_PROFILES_FILE``), in alternating rounds, each in a process of its
    own (Fast DDS reads the profile once per process), and prints both side by side.
+   ``--segment-size BYTES`` runs the shm transport with a smaller (or larger) segment than the
+   profile's 32 MB, from a temporary copy: what a checkpoint needs in flight.
    ``--malloc both`` (the default) does so with the supervisor's ``tune_malloc`` on and off
    (:mod:`ctrlz_ros.malloc`), so every round runs four configurations in turn.
 2. revert: a ``<ns>/ctrlz/revert`` call from this process to a real trainer node process that
@@ -20,6 +22,7 @@ launcher (:mod:`experiments.launch`).
 """
 
 import argparse
+import atexit
 import json
 import os
 from pathlib import Path
@@ -30,6 +33,7 @@ import sys
 import tempfile
 import threading
 import time
+from typing import Optional
 
 from ament_index_python.packages import get_package_share_directory
 from ctrlz_msgs_py import names
@@ -49,23 +53,48 @@ from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 from experiments.launch import node_argv, NodeProcess
 
 
-#: Fast DDS's default transports, and the shipped shared-memory-only profile.
+#: Fast DDS's default transports, and the shipped shared-memory profile.
 TRANSPORTS = ('default', 'shm')
+#: Issue 9's target for publish -> held of a 2 MB checkpoint; each report counts the runs under it.
+TARGET_S = 0.005
 #: The supervisor's allocator: tune_malloc:=true (its default) and false (glibc's thresholds).
 MALLOC = ('tuned', 'glibc')
 
 
-def shm_profile() -> str:
-    """:return: The path of the installed shared-memory-only Fast DDS profile."""
-    return str(Path(get_package_share_directory('ctrlz_msgs_py')) / 'config' / 'fastdds_shm.xml')
+def shm_profile(segment_size: Optional[int] = None) -> str:
+    """
+    :param segment_size: A shared-memory segment of this many bytes instead of the shipped
+        profile's (its message limit cut to match): a copy in a temporary file.
+    :return: The path of the installed shared-memory Fast DDS profile, or of that copy.
+    """
+    path = Path(get_package_share_directory('ctrlz_msgs_py')) / 'config' / 'fastdds_shm.xml'
+    if segment_size is None:
+        return str(path)
+    text, count = re.subn(r'<segment_size>\d+</segment_size>',
+                          f'<segment_size>{segment_size}</segment_size>', path.read_text())
+    text, limits = re.subn(r'<maxMessageSize>(\d+)</maxMessageSize>', lambda m: (
+        f'<maxMessageSize>{min(int(m.group(1)), segment_size)}</maxMessageSize>'), text)
+    if (count, limits) != (1, 1):
+        raise SystemExit(f'{path}: expected one segment_size and one maxMessageSize')
+    with tempfile.NamedTemporaryFile('w', suffix='.xml', prefix='ctrlz_shm_', delete=False) as f:
+        f.write(text)
+    atexit.register(os.unlink, f.name)  # the children that read it have ended by then
+    return f.name
 
 
-def transport_env(transport: str) -> dict:
+def transport_env(transport: str, segment_size: Optional[int] = None) -> dict:
     """:return: This process's environment with ``transport``'s Fast DDS profile (or none)."""
     env = {k: v for k, v in os.environ.items() if k != 'FASTRTPS_DEFAULT_PROFILES_FILE'}
     if transport == 'shm':
-        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = shm_profile()
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = shm_profile(segment_size)
     return env
+
+
+def spread(held) -> str:
+    """:return: The p90 of ``held`` (s) and how many runs were under :data:`TARGET_S`, as text."""
+    p90 = statistics.quantiles(held, n=10)[-1] if len(held) > 1 else held[0]
+    under = sum(1 for h in held if h < TARGET_S)
+    return f'p90 {p90 * 1e3:.1f} ms, {under}/{len(held)} under {TARGET_S * 1e3:g} ms'
 
 
 def start(pkg, exe, params, domain, log_path, *extra):
@@ -173,7 +202,8 @@ def compare(args) -> None:
             child = subprocess.run(
                 [sys.executable, '-m', 'benchmarks.bench_transport', '--transport', transport,
                  '--malloc', malloc, '--repeats', str(args.repeats), '--size-mb',
-                 str(args.size_mb), '--domain', str(args.domain), '--skip-revert', '--json'],
+                 str(args.size_mb), '--domain', str(args.domain), '--skip-revert', '--json',
+                 *(['--segment-size', str(args.segment_size)] if args.segment_size else [])],
                 env=transport_env(transport), capture_output=True, text=True, timeout=600)
             if child.returncode != 0:
                 raise SystemExit(f'{transport}/{malloc} round {round_ + 1} failed:\n'
@@ -190,7 +220,7 @@ def compare(args) -> None:
         medians[transport, malloc] = statistics.median(held)
         print(f'{transport:7s} {malloc:5s} checkpoint ({args.size_mb} MB) publish -> held: '
               f'median {statistics.median(held) * 1e3:.1f} ms (min {min(held) * 1e3:.1f}, '
-              f'max {max(held) * 1e3:.1f}) over {len(held)}; the callback median '
+              f'max {max(held) * 1e3:.1f}; {spread(held)}) over {len(held)}; the callback median '
               f'{statistics.median(callback) * 1e3:.2f} ms; durable median '
               f'{statistics.median(durable) * 1e3:.1f} ms')
     for malloc in mallocs:
@@ -217,6 +247,10 @@ def main():
                         'side by side (the default)')
     parser.add_argument('--rounds', type=int, default=2,
                         help='with both of either: alternating rounds per configuration')
+    parser.add_argument('--segment-size', type=int, default=None, metavar='BYTES',
+                        help="the shm transport with a segment of BYTES instead of the shipped "
+                        "profile's 32 MB (a temporary copy of the profile; what a checkpoint "
+                        'needs in flight)')
     parser.add_argument('--json', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args()
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -227,7 +261,7 @@ def main():
     else:
         # Before rclpy.init: Fast DDS reads the profile when this process's participant starts,
         # and the supervisor inherits it.
-        env = transport_env(args.transport)
+        env = transport_env(args.transport, args.segment_size)
         os.environ.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
         os.environ.update(env)
 
@@ -269,10 +303,11 @@ def report_checkpoint(node, args, workdir) -> None:
         return
     print(f'load average {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
     print(f'checkpoint publish -> decoded, verified, held by the supervisor '
-          f'({size / 1e6:.2f} MB, {len(held)} runs, {args.transport} transport, {args.malloc} '
+          f'({size / 1e6:.2f} MB, {len(held)} runs, {args.transport} transport'
+          f'{f" ({args.segment_size} B segment)" if args.segment_size else ""}, {args.malloc} '
           f'malloc): median '
           f'{statistics.median(held) * 1e3:.1f} ms, min {min(held) * 1e3:.1f} ms, '
-          f'max {max(held) * 1e3:.1f} ms')
+          f'max {max(held) * 1e3:.1f} ms; {spread(held)}')
     print(f'  of which in the supervisor\'s callback (unwrap, verify, hold, queue): median '
           f'{statistics.median(callback) * 1e3:.2f} ms, max {max(callback) * 1e3:.2f} ms'
           '; the rest is the DDS transfer of the message')
