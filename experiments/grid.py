@@ -16,8 +16,17 @@ A grid file (JSON)::
       "per_algo": {"reinforce": {"lr": 0.002}},            # optional overrides
       "per_variant": {"ctrlz-mann_whitney:paper": {         # optional overrides by variant
           "trainer": {"eval_actions": "deterministic"}, "supervisor": {}}},
-      "supervisor": {"history": "all"}              # optional extra supervisor parameters
+      "supervisor": {"history": "all"},             # optional extra supervisor parameters
+      "extends": "high_lr.json"                     # optional: a grid this one changes
     }
+
+``extends`` names another grid file (relative to this one) whose keys this grid inherits,
+except its ``name``, ``description`` and ``notes``. A key given here replaces the inherited
+one, except the parameter objects (``trainer``, ``supervisor``, ``per_env``, ``per_algo``,
+``per_variant``), which are merged key by key, this grid's keys winning. Inherited ``per_env``
+and ``per_variant`` entries for an env or variant this grid does not keep are dropped (its own
+must name one it keeps). A grid may extend one that extends another, up to
+:data:`MAX_EXTENDS` deep, and never itself.
 
 Variants: ``baseline`` (trainer ``ctrlz:=false``, no supervisor); ``ctrlz-mann_whitney``,
 ``ctrlz-gaussian``, ``ctrlz-mean`` (trainer + supervisor with that test); ``ctrlz-rolling``
@@ -38,7 +47,13 @@ RUNNER_TRAINER_KEYS = ('env', 'algo', 'seed', 'ctrlz', 'rolling', 'perturb_seed'
 #: Supervisor parameters the runner sets itself (from the variant and the run directory).
 RUNNER_SUPERVISOR_KEYS = ('trainers', 'test', 'threshold', 'store_dir')
 GRID_KEYS = ('name', 'description', 'envs', 'algos', 'seeds', 'variants', 'perturb', 'trainer',
-             'per_env', 'per_algo', 'per_variant', 'supervisor', 'notes')
+             'per_env', 'per_algo', 'per_variant', 'supervisor', 'notes', 'extends')
+#: Keys a grid does not inherit from the one it extends: they describe that grid only.
+OWN_KEYS = ('name', 'description', 'notes', 'extends')
+#: Parameter objects merged key by key when a grid extends another.
+MERGED_KEYS = ('trainer', 'supervisor', 'per_env', 'per_algo', 'per_variant')
+#: How many grids deep ``extends`` may go.
+MAX_EXTENDS = 8
 
 
 class GridError(ValueError):
@@ -96,18 +111,53 @@ def load_grid(path: Path, steps: Optional[int] = None) -> Tuple[Dict, List[RunSp
     return grid, runs
 
 
-def _read(path: Path) -> Dict:
+def _read(path: Path, chain: Tuple[Path, ...] = ()) -> Dict:
+    """:return: The grid in ``path``, with what it extends merged in (``chain``: the files
+    that extend it, to refuse a cycle)."""
+    path = Path(path)
     try:
-        grid = json.loads(Path(path).read_text())
+        grid = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise GridError(f'cannot read grid {path}: {exc}') from None
     if not isinstance(grid, dict):
-        raise GridError('a grid file is a JSON object')
+        raise GridError(f'a grid file is a JSON object: {path}')
     unknown = sorted(set(grid) - set(GRID_KEYS))
     if unknown:
-        raise GridError(f'unknown grid key(s): {", ".join(unknown)} '
+        raise GridError(f'unknown grid key(s) in {path}: {", ".join(unknown)} '
                         f'(known: {", ".join(GRID_KEYS)})')
-    return grid
+    if 'extends' not in grid:
+        return grid
+    base_name = grid['extends']
+    if not isinstance(base_name, str) or not base_name:
+        raise GridError(f'"extends" in {path} must be the path of a grid file')
+    base_path = (path.parent / base_name).resolve()
+    chain = (*chain, path.resolve())
+    if base_path in chain:
+        raise GridError(f'{path} extends {base_name}, which extends it: a cycle')
+    if len(chain) > MAX_EXTENDS:
+        raise GridError(f'{path}: grids extend each other more than {MAX_EXTENDS} deep')
+    return _extend(_read(base_path, chain), grid)
+
+
+def _extend(base: Dict, grid: Dict) -> Dict:
+    """:return: ``grid`` over ``base`` (the rules in the module's docstring)."""
+    merged = {k: v for k, v in base.items() if k not in OWN_KEYS}
+    for key, value in grid.items():
+        if key in MERGED_KEYS and isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = value
+    # Inherited entries for an env or variant this grid dropped go with it.
+    for key, axis in (('per_env', 'envs'), ('per_variant', 'variants')):
+        kept = merged.get(axis)
+        inherited = base.get(key)
+        if isinstance(merged.get(key), dict) and isinstance(inherited, dict) and isinstance(
+                kept, (list, str)):
+            kept = {name.strip() for name in ([kept] if isinstance(kept, str) else kept)
+                    if isinstance(name, str)}  # the rest is refused when the axis is read
+            own = grid.get(key) if isinstance(grid.get(key), dict) else {}
+            merged[key] = {k: v for k, v in merged[key].items() if k in kept or k in own}
+    return merged
 
 
 def _as_list(grid: Dict, key: str) -> List:

@@ -425,6 +425,50 @@ def test_grid_validation(tmp_path):
         assert runs, path
 
 
+
+def test_a_grid_extends_another(tmp_path):
+    base = {**TINY_GRID, 'name': 'base', 'description': 'the base', 'envs': [
+        'InvertedPendulum-v5', 'Reacher-v5'], 'variants': ['baseline', 'ctrlz-mean:x'],
+        'per_env': {'Reacher-v5': {'total_steps': 900}},
+        'per_variant': {'ctrlz-mean:x': {'supervisor': {'history': 'all'}}}}
+    write_grid(tmp_path / 'base.json', base)
+    (tmp_path / 'sub').mkdir()
+    child = write_grid(tmp_path / 'sub' / 'child.json', {
+        'extends': '../base.json', 'name': 'child', 'seeds': [1],
+        'trainer': {'total_steps': 700}})
+    grid, runs = load_grid(child)
+    assert grid['name'] == 'child' and 'description' not in grid  # its own words only
+    # merged key by key: the child's total_steps, the base's other trainer parameters
+    assert {r.trainer['total_steps'] for r in runs if r.env == 'InvertedPendulum-v5'} == {700}
+    assert {r.trainer['total_steps'] for r in runs if r.env == 'Reacher-v5'} == {900}
+    assert all(r.trainer['train_episodes'] == TINY_GRID['trainer']['train_episodes']
+               for r in runs)
+    assert [r.supervisor['history'] for r in runs if r.variant.supervised] == ['all', 'all']
+    assert {r.seed for r in runs} == {1}
+    # the same runs as the grid written out in full
+    full = write_grid(tmp_path / 'full.json', {**base, 'seeds': [1], 'trainer': {
+        **TINY_GRID['trainer'], 'total_steps': 700}})
+    assert [r.to_dict() for r in runs] == [r.to_dict() for r in load_grid(full)[1]]
+    # an env or variant the child drops takes its inherited entries with it ...
+    narrow = write_grid(tmp_path / 'narrow.json', {
+        'extends': 'base.json', 'envs': ['InvertedPendulum-v5'], 'variants': ['baseline']})
+    assert [r.variant.name for r in load_grid(narrow)[1]] == ['baseline', 'baseline']
+    # ... but its own entries must still name one it keeps
+    for bad in ({'extends': 'base.json', 'variants': ['baseline'],
+                 'per_variant': {'ctrlz-mean:x': {}}},
+                {'extends': 'missing.json'}, {'extends': 3}, {'extends': 'base.json', 'typo': 1}):
+        with pytest.raises(GridError):
+            load_grid(write_grid(tmp_path / 'bad.json', bad))
+    write_grid(tmp_path / 'a.json', {'extends': 'b.json'})
+    write_grid(tmp_path / 'b.json', {'extends': 'a.json'})
+    with pytest.raises(GridError, match='cycle'):
+        load_grid(tmp_path / 'a.json')
+    for i in range(12):  # a chain deeper than MAX_EXTENDS
+        write_grid(tmp_path / f'c{i}.json', {'extends': f'c{i + 1}.json'} if i < 11 else base)
+    with pytest.raises(GridError, match='deep'):
+        load_grid(tmp_path / 'c0.json')
+    assert load_grid(tmp_path / 'c4.json')[1]  # 7 deep is fine
+
 def test_variants_and_parameter_formatting():
     assert parse_variant('baseline').supervised is False
     v = parse_variant('ctrlz-mann_whitney@0.05')
