@@ -425,7 +425,6 @@ def test_grid_validation(tmp_path):
         assert runs, path
 
 
-
 def test_a_grid_extends_another(tmp_path):
     base = {**TINY_GRID, 'name': 'base', 'description': 'the base', 'envs': [
         'InvertedPendulum-v5', 'Reacher-v5'], 'variants': ['baseline', 'ctrlz-mean:x'],
@@ -468,6 +467,7 @@ def test_a_grid_extends_another(tmp_path):
     with pytest.raises(GridError, match='deep'):
         load_grid(tmp_path / 'c0.json')
     assert load_grid(tmp_path / 'c4.json')[1]  # 7 deep is fine
+
 
 def test_variants_and_parameter_formatting():
     assert parse_variant('baseline').supervised is False

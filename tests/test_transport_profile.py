@@ -38,7 +38,6 @@ def test_the_profile_is_installed_and_declares_one_large_shared_memory_transport
         transports[0].findtext(f'{NS}transport_id')
 
 
-
 def test_the_benchmark_runs_the_profile_with_a_smaller_segment():
     # bench_transport --segment-size: the shipped profile with only its segment (and the
     # message limit, which may not exceed it) changed, in a temporary copy.
@@ -55,6 +54,7 @@ def test_the_benchmark_runs_the_profile_with_a_smaller_segment():
         ElementTree.tostring(shipped.find(f'{NS}participant'))
     assert int(ElementTree.parse(shm_profile(64 << 20)).getroot().findtext(
         path + f'{NS}maxMessageSize')) == 16 * 2 ** 20  # a larger segment keeps the limit
+
 
 @pytest.mark.ros
 def test_a_supervisor_on_the_profile_works_with_a_trainer_on_the_default_transports(
