@@ -77,13 +77,18 @@ def test_a_killed_trainer_resumes_from_the_supervisor_and_fetches_an_evicted_tar
     assert int(step) == stored.meta.env_step
     # Ids continue past every id the supervisor saw, in the same run and history.
     assert next_id > max(e.checkpoint_id for e in evaluations)
-    # The checkpoint and its evaluation are two topics: either may reach the observer first.
+    # The checkpoint and its evaluation are two topics: either may arrive first. The observer
+    # may match the resumed trainer after its first checkpoints left their transient-local
+    # window (depth 4; CI saw it), so the checkpoint is read from the supervisor's store: the
+    # supervisor served the resume, so it had matched before the trainer's first checkpoint.
+    # (The evaluations' window is 4096 deep: the observer gets those however late it matches.)
+    first_after = store.checkpoint_path('/r', next_id)
     wait_for(lambda: any(e.checkpoint_id == next_id for e in recorder.evaluations)
-             and next_id in recorder.checkpoints, 180,
+             and first_after.exists(), 180,
              'the first evaluation (and its checkpoint) after the resume', proc=second)
     after = [e for e in recorder.evaluations if e.checkpoint_id >= next_id]
     assert after[0].checkpoint_id == next_id and after[0].run_id == run_id
-    assert recorder.checkpoints[next_id].meta.env_step > int(step)
+    assert decode_checkpoint(first_after.read_bytes()).meta.env_step > int(step)
     status = until_status(diag, '/r', lambda s: s.evaluations > before.evaluations, sup)
     # One history, not a new run: every evaluation since joined the checkpoints before.
     assert status.checkpoints - before.checkpoints == status.evaluations - before.evaluations
