@@ -12,7 +12,7 @@ from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
 
-from ctrlz_ros.statistics import check_test, ReturnsError, validate_returns
+from ctrlz_ros.statistics import check_test, check_ties, ReturnsError, validate_returns
 
 _EPS = float(np.finfo(np.float64).eps)
 
@@ -91,14 +91,17 @@ def _valid_mask(previous: np.ndarray, counts: np.ndarray) -> np.ndarray:
     return np.arange(previous.shape[1]) < counts[:, None]
 
 
-def rho_mann_whitney(current, previous, counts, *, check: bool = True) -> np.ndarray:
+def rho_mann_whitney(current, previous, counts, *, check: bool = True,
+                     ties: str = 'half') -> np.ndarray:
     """
-    The Mann-Whitney rho (the definition, ties counting one half, is in
-    :func:`ctrlz_ros.statistics.rho_mann_whitney_rows`) of ``current`` against each row of
-    the ``(K, Mmax)`` NaN-padded ``previous`` (``counts[k]`` valid returns per row), by one
-    ``np.searchsorted`` of the whole matrix per side: a form independent of the production
-    kernel's pooled rows. :raises ReturnsError: If the inputs are invalid.
+    The Mann-Whitney rho (the definition, ties counting one half or, with ``ties='zero'``,
+    nothing as in the paper's eq. 1, is in :func:`ctrlz_ros.statistics.rho_mann_whitney_rows`)
+    of ``current`` against each row of the ``(K, Mmax)`` NaN-padded ``previous``
+    (``counts[k]`` valid returns per row), by one ``np.searchsorted`` of the whole matrix per
+    side: a form independent of the production kernel's pooled rows.
+    :raises ReturnsError: If the inputs are invalid.
     """
+    check_ties(ties)
     current = validate_returns(current, name='current')
     previous, counts = _check_previous(previous, counts, check)
     n = current.size
@@ -108,6 +111,8 @@ def rho_mann_whitney(current, previous, counts, *, check: bool = True) -> np.nda
     # 2U is 2n - (left + right). NaN padding sorts after everything: left = right = n, share 0.
     left = np.searchsorted(current, previous, side='left')
     right = np.searchsorted(current, previous, side='right')
+    if ties == 'zero':  # #(c > p) alone, doubled to keep one denominator
+        left = right
     twice_u = 2 * n * width - (left.sum(axis=1) + right.sum(axis=1))
     # Integer numerator and denominator: equal rationals give bit-equal rho, so ties in the
     # minimum are exact.
@@ -223,7 +228,8 @@ _DISPATCH: Dict[str, Callable[..., np.ndarray]] = {
 }
 
 
-def rho(test: str, current, previous, counts, *, check: bool = True) -> np.ndarray:
+def rho(test: str, current, previous, counts, *, check: bool = True,
+        ties: str = 'half') -> np.ndarray:
     """
     Compute rho of the current evaluation against ``K`` earlier ones with the named test.
 
@@ -234,14 +240,18 @@ def rho(test: str, current, previous, counts, *, check: bool = True) -> np.ndarr
         ``counts[k]`` valid returns (unequal sample sizes allowed).
     :param counts: ``(K,)`` integer number of valid returns per row.
     :param check: False skips checking ``previous`` and ``counts``.
+    :param ties: How Mann-Whitney counts ties (``half`` or ``zero``); the others ignore it.
     :return: ``(K,)`` float64 rho values in ``[0, 1]``; empty if ``K == 0``.
     :raises ValueError: If ``test`` is unknown.
     :raises ReturnsError: If the returns are invalid for the test.
     """
-    return _DISPATCH[check_test(test)](current, previous, counts, check=check)
+    check_ties(ties)
+    if check_test(test) == 'mann_whitney':
+        return rho_mann_whitney(current, previous, counts, check=check, ties=ties)
+    return _DISPATCH[test](current, previous, counts, check=check)
 
 
-def rho_pair(test: str, current, previous) -> float:
+def rho_pair(test: str, current, previous, *, ties: str = 'half') -> float:
     """
     Compute rho of one current evaluation against one earlier evaluation.
 
@@ -254,4 +264,5 @@ def rho_pair(test: str, current, previous) -> float:
     """
     check_test(test)
     previous = validate_returns(previous, name='previous')
-    return float(rho(test, current, previous[None, :], np.array([previous.size]))[0])
+    return float(rho(test, current, previous[None, :], np.array([previous.size]),
+                     ties=ties)[0])

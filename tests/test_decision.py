@@ -5,7 +5,7 @@ import pytest
 
 from ctrlz_ros.decision import Decision, decide, rho_against_history
 from ctrlz_ros.history import History
-from ctrlz_ros.statistics import ReturnsError, TESTS
+from ctrlz_ros.statistics import ReturnsError, TESTS, TIES
 from oracles import history_matrix, rho
 
 
@@ -103,6 +103,22 @@ def test_identical_evaluations_give_half_and_no_revert(test):
     assert decision.min_rho == 0.5 and not decision.revert
 
 
+def test_ties_zero_is_the_papers_rule_identical_evaluations_revert():
+    # The paper's eq. (1): identical evaluations give rho 0, so they revert (to the newest of
+    # the tied, all of equal mean); the other tests ignore the setting.
+    solved = [1000.0] * 20
+    history = build([(0, solved), (1, solved)])
+    decision = decide(2, solved, history, threshold=0.1, ties='zero')
+    assert decision.min_rho == 0.0 and decision.revert and decision.target_id == 1
+    # Touching from below: the lowest earlier return equals the highest current one.
+    touching = decide(2, [5.0, 7.0], build([(0, [7.0, 9.0]), (1, [1.0, 2.0])]), ties='zero')
+    assert touching.min_rho == 0.0 and touching.target_id == 0
+    for test in ('gaussian', 'mean'):
+        assert decide(2, solved, history, test=test, ties='zero').min_rho == 0.5
+    with pytest.raises(ValueError, match='unknown ties'):
+        decide(2, solved, history, ties='none')
+
+
 def test_current_id_in_history_is_ignored():
     history = build([(0, [100.0, 101.0]), (1, [10.0, 11.0])])
     decision = decide(1, [10.0, 11.0], history)
@@ -184,8 +200,9 @@ def test_reason_mentions_numbers():
     assert decision.reason.startswith('rho 0.09999 < 0.1 against checkpoint 0')
 
 
+@pytest.mark.parametrize('ties', TIES)
 @pytest.mark.parametrize('test', TESTS)
-def test_decision_from_candidates_equals_the_decision_over_every_row(test):
+def test_decision_from_candidates_equals_the_decision_over_every_row(test, ties):
     # decide() computes Mann-Whitney only against the evaluations that overlap the current
     # one; the minimum, its tie-breaks and the target must be those of every row's rho.
     rng = np.random.default_rng(7)
@@ -203,11 +220,12 @@ def test_decision_from_candidates_equals_the_decision_over_every_row(test):
                 history.pool(target, rng.normal(2.0, 2.0, int(rng.integers(1, 5))))
         current = (rng.integers(0, 6, 5).astype(float) if tied
                    else rng.normal(rng.uniform(-6.0, 12.0), 2.0, 6))
-        decision = decide(1000, current, history, test=test, threshold=0.3)
+        decision = decide(1000, current, history, test=test, threshold=0.3, ties=ties)
         ids, previous, counts, means = history_matrix(history)
-        full = rho(test, current, previous, counts)
+        full = rho(test, current, previous, counts, ties=ties)
         if test != 'gaussian':
-            np.testing.assert_array_equal(rho_against_history(test, current, history)[1], full)
+            np.testing.assert_array_equal(
+                rho_against_history(test, current, history, ties=ties)[1], full)
         low = np.flatnonzero(full == full.min())
         low = low[means[low] == means[low].max()]
         if test == 'gaussian':

@@ -1,5 +1,6 @@
 """Tests of the continual-improvement statistics (pure: no ROS)."""
 
+from fractions import Fraction
 import math
 
 import numpy as np
@@ -8,7 +9,7 @@ from scipy import stats
 
 from ctrlz_ros.statistics import (
     moments, ReturnsError, rho_gaussian_from_moments, rho_mann_whitney_rows,
-    rho_mean_from_means, TESTS, validate_returns)
+    rho_mean_from_means, TESTS, TIES, validate_returns)
 # The reference (NaN-padded) forms: the oracles of the production kernels above.
 from oracles import padded, rho, rho_gaussian, rho_mann_whitney, rho_mean, rho_pair
 
@@ -63,6 +64,62 @@ def test_mann_whitney_ties_count_half_not_zero():
     assert rho_pair('mann_whitney', [0.0, 1.0], [0.0, 1.0]) == 0.5
     assert rho_pair('mann_whitney', [1.0, 1.0], [0.0, 1.0]) == 0.75
     assert rho_pair('mann_whitney', [5.0], [1.0, 2.0, 9.0]) == pytest.approx(2 / 3)
+
+
+def paper_rho(current, rows, ties):
+    """The paper's eq. (1) as written, (1/nm) sum_i sum_j 1(c_i > p_j), in exact fractions;
+    ``ties='half'`` adds one half per tie (ours)."""
+    result = []
+    for row in rows:
+        greater = sum(1 for c in current for p in row if c > p)
+        equal = sum(1 for c in current for p in row if c == p)
+        count = Fraction(greater) + (Fraction(equal, 2) if ties == 'half' else 0)
+        result.append(float(count / (len(current) * len(row))))
+    return np.array(result)
+
+
+@pytest.mark.parametrize('ties', TIES)
+def test_mann_whitney_ties_setting_is_the_double_sum_exactly(ties):
+    # Integer returns from a few levels: most pairs tie. The kernel, the oracle and the
+    # literal double sum agree bit for bit (integer counts over n m, correctly rounded once).
+    rng = np.random.default_rng(12)
+    for trial in range(60):
+        levels = int(rng.integers(1, 5))
+        rows = [rng.integers(0, levels, size=int(rng.integers(1, 12))).astype(float)
+                for _ in range(int(rng.integers(1, 20)))]
+        current = rng.integers(0, levels, size=int(rng.integers(1, 15))).astype(float)
+        expected = paper_rho(current, rows, ties)
+        matrix, counts = padded(rows)
+        np.testing.assert_array_equal(
+            rho_mann_whitney_rows(current, np.concatenate(rows), counts, ties), expected)
+        np.testing.assert_array_equal(rho_mann_whitney(current, matrix, counts, ties=ties),
+                                      expected)
+        np.testing.assert_array_equal(rho('mann_whitney', current, matrix, counts, ties=ties),
+                                      expected)
+        if ties == 'half':  # unchanged: the default is the U statistic over n m
+            np.testing.assert_array_equal(
+                rho_mann_whitney_rows(current, np.concatenate(rows), counts), expected)
+            np.testing.assert_allclose(expected, scipy_rho(current, rows), rtol=0,
+                                       atol=1e-15)
+
+
+def test_mann_whitney_ties_zero_is_the_papers_eq_1():
+    assert rho_pair('mann_whitney', [1000.0] * 20, [1000.0] * 20, ties='zero') == 0.0
+    assert rho_pair('mann_whitney', [0.0, 1.0], [0.0, 1.0], ties='zero') == 0.25
+    assert rho_pair('mann_whitney', [1.0, 1.0], [0.0, 1.0], ties='zero') == 0.5
+    assert rho_pair('mann_whitney', [2.0], [1.0], ties='zero') == 1.0
+    with pytest.raises(ValueError, match='unknown ties'):
+        rho_mann_whitney_rows([1.0], np.array([1.0]), [1], 'third')
+
+
+@pytest.mark.parametrize('test', ['gaussian', 'mean'])
+def test_ties_setting_leaves_the_gaussian_and_mean_tests_alone(test):
+    rng = np.random.default_rng(13)
+    current, rows = samples(rng, 'tied')
+    rows = [row for row in rows if len(row) >= 2]
+    matrix, counts = padded(rows)
+    np.testing.assert_array_equal(rho(test, current, matrix, counts, ties='zero'),
+                                  rho(test, current, matrix, counts))
 
 
 def test_mann_whitney_saturates_and_is_order_invariant():

@@ -24,6 +24,15 @@ def test_improvement_then_collapse_plans_one_revert_to_the_best():
     assert s.status().level == LEVEL_WARN
 
 
+def test_ties_zero_reverts_on_an_identical_evaluation():
+    # The paper's eq. (1): a plateau (identical evaluations) gives rho 0; ours gives 0.5.
+    solved = Evaluation(0, (1000.0,) * 5)
+    for ties, revert in (('half', False), ('zero', True)):
+        s = Supervision('/r1', ties=ties)
+        s.on_evaluation(solved)
+        assert s.on_evaluation(Evaluation(1, solved.returns)).revert is revert, ties
+
+
 def test_replayed_evaluation_is_a_quiet_drop_and_a_changed_one_is_counted():
     s = Supervision('/r1')
     s.on_evaluation(ev(0, 0))

@@ -23,7 +23,7 @@ def test_every_field_has_help_a_valid_default_and_is_applied_or_read_only():
         assert facts['read_only'] != facts['runtime'], name
         assert problem(name, default) is None, name
     read_only = {n for n, _, _, f in iter_fields() if f['read_only']}
-    assert read_only == {'trainers', 'history', 'k', 'store_dir', 'auth_key_file',
+    assert read_only == {'trainers', 'ties', 'history', 'k', 'store_dir', 'auth_key_file',
                          'lock_safety_parameters', 'max_runs', 'freeze_heap', 'tune_malloc'}
 
 
@@ -32,6 +32,7 @@ def test_every_field_has_help_a_valid_default_and_is_applied_or_read_only():
     ('threshold', float('nan'), 'finite number'),
     ('threshold', True, 'finite number'),
     ('test', 'median', 'test must be one of mann_whitney, gaussian, mean'),
+    ('ties', 'one', 'ties must be one of half, zero'),
     ('history', 'best', 'history must be one of all, best_k'),
     ('k', 0, 'k must be in [1,'),
     ('k', 2.0, 'k must be an integer'),

@@ -11,6 +11,7 @@
     trainers: ["*"]
     test: mann_whitney
     threshold: 0.1
+    ties: half
     history: all
     k: 10
     store_dir: ''

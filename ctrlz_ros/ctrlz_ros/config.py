@@ -19,7 +19,7 @@ from typing import Any, Dict, Iterator, Mapping, Optional, Tuple
 from ctrlz_msgs_py import names
 
 from .history import POLICIES
-from .statistics import TESTS
+from .statistics import TESTS, TIES
 
 #: The paper's and the design's significance threshold.
 DEFAULT_THRESHOLD = 0.1
@@ -55,6 +55,11 @@ class SupervisorConfig:
     threshold: float = _option(
         DEFAULT_THRESHOLD, 'Revert when min rho over the history is below this; 0 never '
         'reverts. Applied from the next evaluation on.', runtime=True, low=0.0, high=1.0)
+    ties: str = _option(
+        'half', "How Mann-Whitney rho counts a tie between a current and an earlier return: "
+        "half (the default, ours: identical evaluations give rho 0.5) or zero (the paper's "
+        'eq. 1, rho = P(C > P): identical evaluations give rho 0 and a revert). The gaussian '
+        'and mean tests ignore it.', choices=TIES)
     history: str = _option(
         'all', 'Checkpoints kept: all, or best_k (the k best by mean return).', choices=POLICIES)
     k: int = _option(10, 'Checkpoints kept when history is best_k; also the best checkpoints '

@@ -19,7 +19,7 @@ import numpy as np
 from ctrlz_ros.config import DEFAULT_THRESHOLD
 from ctrlz_ros.history import History
 from ctrlz_ros.statistics import (
-    check_test, moments, moments_of_valid, ReturnsError, rho_gaussian_from_moments,
+    check_test, check_ties, moments, moments_of_valid, ReturnsError, rho_gaussian_from_moments,
     rho_mann_whitney_rows, rho_mann_whitney_sorted, rho_mean_from_means, validate_returns)
 
 __all__ = ['Decision', 'decide', 'check_threshold', 'rho_against_history']
@@ -75,7 +75,7 @@ def check_threshold(threshold) -> float:
 
 
 def rho_against_history(test: str, returns, history: History, *,
-                        exclude_id: Optional[int] = None
+                        exclude_id: Optional[int] = None, ties: str = 'half'
                         ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     Compute rho of an evaluation against every checkpoint in a history.
@@ -87,17 +87,20 @@ def rho_against_history(test: str, returns, history: History, *,
     :param returns: The current evaluation's returns, 1-D.
     :param history: The earlier checkpoints.
     :param exclude_id: A checkpoint to leave out (the current one, if already added).
+    :param ties: How Mann-Whitney counts ties, one of :data:`~ctrlz_ros.statistics.TIES`
+        (the other tests ignore it).
     :return: ``(ids, rho, means)``: the ids compared, ascending, their rho, and their mean
         returns.
-    :raises ValueError: If ``test`` is unknown.
+    :raises ValueError: If ``test`` or ``ties`` is unknown.
     :raises ReturnsError: If the returns are invalid for the test.
     """
     check_test(test)
+    check_ties(ties)
     current = validate_returns(returns, min_size=2 if test == 'gaussian' else 1)
     ids, counts, means = history.summary()
     keep, _ = _kept(ids, history, exclude_id)
     if test == 'mann_whitney':
-        result = rho_mann_whitney_rows(current, history.values(), counts)
+        result = rho_mann_whitney_rows(current, history.values(), counts, ties)
     else:
         result = _rho_from_moments(test, moments(current), history, keep)
     if keep is not None:
@@ -137,15 +140,16 @@ def _rho_from_moments(test: str, current_moments: Tuple[float, float], history: 
 
 
 def _mann_whitney_candidates(current: np.ndarray, history: History,
-                             keep: Optional[np.ndarray]) -> Tuple[np.ndarray, np.ndarray]:
+                             keep: Optional[np.ndarray],
+                             ties: str = 'half') -> Tuple[np.ndarray, np.ndarray]:
     """
     Return the rows that can hold the minimum Mann-Whitney rho, and their exact rho.
 
-    rho = 0 exactly against an evaluation whose lowest return is above every current one, and
-    rho = 1 exactly against one whose highest is below every current one; against any other
-    (the evaluations that overlap the current one) 0 < rho < 1. So the minimum is 0 with every
-    row of the first kind tied there, or else among the overlapping rows (computed exactly,
-    ``O(m log n)`` each), or else 1 everywhere. Every other row's rho is strictly above the
+    rho = 0 exactly against an evaluation whose lowest return is above every current one (with
+    ``ties='zero'``: at or above), and rho = 1 exactly against one whose highest is below every
+    current one; against any other (the evaluations that overlap the current one)
+    0 < rho < 1. So the minimum is 0 with every row of the first kind tied there, or else among
+    the overlapping rows (computed exactly, ``O(m log n)`` each), or else 1 everywhere. Every other row's rho is strictly above the
     minimum, so the decision is the one all rows give, at ``O(K)`` vector comparisons plus the
     overlapping rows' returns.
     """
@@ -153,7 +157,8 @@ def _mann_whitney_candidates(current: np.ndarray, history: History,
     # current is validated (decide): sorted once here, for its ends and the exact rho.
     ordered = np.sort(current)
     # Comparisons with NaN-free bounds; the current returns are finite.
-    below = lows > ordered[-1]
+    # With ties counting zero, rho = 0 already when no current return exceeds the lowest.
+    below = lows >= ordered[-1] if ties == 'zero' else lows > ordered[-1]
     if keep is not None:
         below &= keep
     rows = np.flatnonzero(below)
@@ -170,13 +175,13 @@ def _mann_whitney_candidates(current: np.ndarray, history: History,
     # rows ascend (flatnonzero); a run of them reads the history's buffer as one slice.
     first, last = int(rows[0]), int(rows[-1])
     run = slice(first, last + 1) if last - first + 1 == rows.size else rows
-    return rows, rho_mann_whitney_sorted(ordered, history.values(run), counts[rows])
+    return rows, rho_mann_whitney_sorted(ordered, history.values(run), counts[rows], ties)
 
 
 # Long on purpose: Algorithm 1's test in its steps; each test's kernel is elsewhere.
 def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_whitney',
            threshold: float = DEFAULT_THRESHOLD,
-           retired: AbstractSet[int] = frozenset()) -> Decision:
+           retired: AbstractSet[int] = frozenset(), ties: str = 'half') -> Decision:
     """
     Decide whether the current evaluation rejects the hypothesis of continual improvement.
 
@@ -201,12 +206,15 @@ def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_w
     :param threshold: The significance threshold, in ``[0, 1]``.
     :param retired: Checkpoints left out of the test and never a target (the revert cap,
         ours: see :class:`~.supervision.Supervision`); empty: the paper's rule.
+    :param ties: How Mann-Whitney counts ties: ``half`` (ours) or ``zero`` (the paper's
+        eq. 1); the Gaussian and mean tests ignore it.
     :return: The :class:`Decision`.
-    :raises ValueError: If ``test`` or ``threshold`` is invalid.
+    :raises ValueError: If ``test``, ``threshold`` or ``ties`` is invalid.
     :raises TypeError: If ``checkpoint_id`` is not an integer.
     :raises ReturnsError: If the returns are invalid for the test.
     """
     check_test(test)
+    check_ties(ties)
     threshold = check_threshold(threshold)
     if isinstance(checkpoint_id, (bool, np.bool_)) or not isinstance(
             checkpoint_id, (int, np.integer)):
@@ -225,7 +233,7 @@ def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_w
                         retired=n_retired)
 
     if test == 'mann_whitney':
-        rows, rhos = _mann_whitney_candidates(current, history, keep)
+        rows, rhos = _mann_whitney_candidates(current, history, keep, ties)
     else:
         rows = np.arange(all_ids.size) if keep is None else np.flatnonzero(keep)
         rhos = _rho_from_moments(test, current_moments, history, keep)[rows]

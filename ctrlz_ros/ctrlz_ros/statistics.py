@@ -12,6 +12,10 @@ sorted returns of each evaluation, concatenated (:func:`rho_mann_whitney_rows`),
 (:func:`rho_gaussian_from_moments`, :func:`rho_mean_from_means`). The straightforward
 definitions they are tested against (NaN-padded matrices, scipy) live in the tests.
 
+How Mann-Whitney counts ties is a choice (:data:`TIES`: one half, ours, or zero, the paper's
+eq. 1); the Gaussian and mean tests have no such choice and ignore it (the mean test's equal
+means give 0.5 either way, as its definition says).
+
 Pure numpy and the standard library: no rclpy, no torch, no scipy.
 """
 
@@ -24,7 +28,9 @@ from ctrlz_msgs_py.records import MAX_ABS_RETURN
 
 __all__ = [
     'TESTS',
+    'TIES',
     'check_test',
+    'check_ties',
     'ReturnsError',
     'validate_returns',
     'moments',
@@ -36,6 +42,9 @@ __all__ = [
 
 #: Names of the available tests.
 TESTS = ('mann_whitney', 'gaussian', 'mean')
+#: How Mann-Whitney rho counts a tie ``C = P``: ``half`` (ours, the U statistic's) or ``zero``
+#: (the paper's eq. 1, ``P(C > P)`` alone).
+TIES = ('half', 'zero')
 
 _SQRT2 = math.sqrt(2.0)
 
@@ -128,17 +137,18 @@ def moments_of_valid(values: np.ndarray) -> Tuple[float, float]:
     return mean, variance
 
 
-def rho_mann_whitney_rows(current, values, counts) -> np.ndarray:
+def rho_mann_whitney_rows(current, values, counts, ties: str = 'half') -> np.ndarray:
     """
     Compute the Mann-Whitney rho of the current evaluation against each earlier one.
 
     ``rho = P(C > P) + 0.5 P(C = P) = U / (n m)``, with ``U`` the Mann-Whitney U statistic of the
     current returns ``C`` (``n`` of them) against an earlier evaluation ``P`` (``m`` returns).
 
-    Deviation from the paper: its eq. (1) counts only ``C > P`` and so gives rho = 0 for two
-    identical evaluations (e.g. a solved InvertedPendulum returning 1000 in every episode),
-    which would trigger a pointless revert. Here ties count one half, as in the U statistic
-    (and rliable's probability of improvement): identical evaluations give rho = 0.5.
+    Deviation from the paper (``ties='half'``, the default): its eq. (1) counts only ``C > P``
+    and so gives rho = 0 for two identical evaluations (e.g. a solved InvertedPendulum
+    returning 1000 in every episode), which would trigger a pointless revert. Here ties count
+    one half, as in the U statistic (and rliable's probability of improvement): identical
+    evaluations give rho = 0.5. ``ties='zero'`` is the paper's eq. (1): ``rho = P(C > P)``.
 
     ``O(N log n)`` for ``N`` earlier returns: each is searched among the sorted current ones
     (twice, for ties), and the per-evaluation sums are one ``reduceat``. Sorted rows search
@@ -148,24 +158,31 @@ def rho_mann_whitney_rows(current, values, counts) -> np.ndarray:
     :param values: ``(N,)`` float64 earlier returns, evaluation after evaluation, finite
         (trusted: the history validated them).
     :param counts: ``(K,)`` number of returns of each evaluation, each >= 1, summing to ``N``.
+    :param ties: One of :data:`TIES`.
     :return: ``(K,)`` float64 rho values in ``[0, 1]``.
     :raises ReturnsError: If the current returns are invalid.
+    :raises ValueError: If ``ties`` is unknown.
     """
+    check_ties(ties)
     current = validate_returns(current, name='current')
     current.sort()
-    return rho_mann_whitney_sorted(current, values, counts)
+    return rho_mann_whitney_sorted(current, values, counts, ties)
 
 
-def rho_mann_whitney_sorted(current: np.ndarray, values, counts) -> np.ndarray:
+def rho_mann_whitney_sorted(current: np.ndarray, values, counts,
+                            ties: str = 'half') -> np.ndarray:
     """:func:`rho_mann_whitney_rows` of current returns already validated and sorted."""
     counts = np.asarray(counts, dtype=np.int64)
     if counts.size == 0:
         return np.zeros(0)
     n = current.size
     # For an earlier return p: #(c > p) = n - right, #(c == p) = right - left, so its share of
-    # 2U is 2n - (left + right).
-    levels = current.searchsorted(values, side='left')
-    levels += current.searchsorted(values, side='right')
+    # 2U is 2n - (left + right); with ties counting zero it is 2 #(c > p) = 2n - 2 right.
+    levels = current.searchsorted(values, side='right')
+    if ties == 'zero':
+        levels *= 2
+    else:
+        levels += current.searchsorted(values, side='left')
     starts = np.zeros(counts.size, dtype=np.int64)
     np.cumsum(counts[:-1], out=starts[1:])
     twice_u = 2 * n * counts - np.add.reduceat(levels, starts)
@@ -230,6 +247,13 @@ def rho_mean_from_means(mean: float, means) -> np.ndarray:
     """
     means = np.asarray(means, dtype=np.float64)
     return 0.5 + 0.5 * np.sign(mean - means)
+
+
+def check_ties(ties: str) -> str:
+    """:return: ``ties`` unchanged. :raises ValueError: If it is not one of :data:`TIES`."""
+    if not isinstance(ties, str) or ties not in TIES:
+        raise ValueError(f'unknown ties {ties!r}: expected one of {", ".join(TIES)}')
+    return ties
 
 
 def check_test(test: str) -> str:

@@ -54,6 +54,7 @@ class Supervision(Reverting):
     :param namespace: The trainer's namespace (normalized, e.g. ``'/robot1'``).
     :param test: ``mann_whitney``, ``gaussian`` or ``mean``.
     :param threshold: Revert when the minimum rho is below it.
+    :param ties: How Mann-Whitney counts ties: ``half`` (ours) or ``zero`` (the paper's eq. 1).
     :param retention: The history's retention rule, ``all`` or ``best_k`` (the node's
         ``history`` parameter).
     :param k: The bound for ``best_k``.
@@ -82,11 +83,12 @@ class Supervision(Reverting):
                  store: Optional[HistoryStore] = None, writer: Optional[Writer] = None,
                  max_attempts: int = 5, backoff_s: float = 0.5, max_id_step: int = 1000,
                  max_weights_bytes: int = 1 << 30, keep_best: int = 10, run_id: str = '',
-                 max_reverts_per_checkpoint: int = 0, logger=None):
+                 max_reverts_per_checkpoint: int = 0, ties: str = 'half', logger=None):
         self.namespace = namespace
         self.run_id = run_id
         self.test = test
         self.threshold = threshold
+        self.ties = ties
         self.store = store
         self.max_attempts = max_attempts
         self.backoff_s = backoff_s
@@ -265,7 +267,8 @@ class Supervision(Reverting):
                 raise HistoryError(f'checkpoint {cid} jumps {cid - last} ids past the last one '
                                    f'({last}); at most {self.max_id_step} allowed')
             decision = decide(cid, returns, self.history, test=self.test,
-                              threshold=self.threshold, retired=self.retired())
+                              threshold=self.threshold, retired=self.retired(),
+                              ties=self.ties)
             # The stored form, encoded before anything changes (it must not fail later);
             # the mean is the decision's, computed once by the same moments().
             record_json = encode_document(cid, returns, decision.current_mean, env_step,

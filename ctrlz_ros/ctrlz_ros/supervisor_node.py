@@ -110,7 +110,8 @@ class SupervisorNode(Node):
             freeze_survivors()
         self.get_logger().info(
             f'supervising {", ".join(self._explicit) if self._explicit else "every trainer found"}'
-            f' with test={self._test} threshold={self._threshold} history={p["history"]}'
+            f' with test={self._test} threshold={self._threshold} ties={p["ties"]}'
+            f' history={p["history"]}'
             + (f' k={p["k"]}' if p['history'] == 'best_k' else '')
             + (f' store_dir={p["store_dir"]}' if p['store_dir'] else ' (history in memory)')
             + (' authenticated (hmac)' if self._key is not None else '')
@@ -207,7 +208,7 @@ class SupervisorNode(Node):
             backoff_s=self._param('revert_backoff_s'), max_id_step=self._param('max_id_step'),
             max_weights_bytes=self._param('max_weights_bytes'), keep_best=self._param('k'),
             max_reverts_per_checkpoint=self._param('max_reverts_per_checkpoint'),
-            run_id=run_id, logger=self.get_logger())
+            ties=self._param('ties'), run_id=run_id, logger=self.get_logger())
 
     def _watch(self, ns: str):
         if ns in self._trainers:
