@@ -149,9 +149,9 @@ def _mann_whitney_candidates(current: np.ndarray, history: History,
     ``ties='zero'``: at or above), and rho = 1 exactly against one whose highest is below every
     current one; against any other (the evaluations that overlap the current one)
     0 < rho < 1. So the minimum is 0 with every row of the first kind tied there, or else among
-    the overlapping rows (computed exactly, ``O(m log n)`` each), or else 1 everywhere. Every other row's rho is strictly above the
-    minimum, so the decision is the one all rows give, at ``O(K)`` vector comparisons plus the
-    overlapping rows' returns.
+    the overlapping rows (computed exactly, ``O(m log n)`` each), or else 1 everywhere. Every
+    other row's rho is strictly above the minimum, so the decision is the one all rows give, at
+    ``O(K)`` vector comparisons plus the overlapping rows' returns.
     """
     lows, highs = history.bounds()
     # current is validated (decide): sorted once here, for its ends and the exact rho.
