@@ -161,7 +161,14 @@ def running_mean(values: np.ndarray, window: int) -> np.ndarray:
 
 @dataclass
 class Summary:
-    """What a run's episodes say, in one place for the runner, the report and the demo."""
+    """What a run's episodes say, in one place for the runner, the report and the demo.
+
+    The headline is the paper's metric: "training performance ... over 1 million timesteps,
+    including evaluation steps", reported as mean lifetime reward. Evaluation episodes repeat
+    Algorithm 1's steps 6-7 (exploration noise, transitions stored), so they are episodes the
+    agent lived: :attr:`lifetime` and :attr:`step_weighted` count every episode, training and
+    evaluation. The training episodes alone are the secondary ``train_*`` figures.
+    """
 
     episodes: int
     train_episodes: int
@@ -169,12 +176,17 @@ class Summary:
     env_steps: int             #: the last episode's env_step (0 without episodes)
     eval_steps: int            #: env steps spent in evaluation episodes
     reverts: List[Tuple[int, int]]  #: :func:`revert_points`
-    lifetime: float            #: mean return of the training episodes (NaN without any)
-    #: the training episodes' returns weighted by their lengths: the mean over env steps of
-    #: the training curve (each step scored with its episode's return; NaN without any)
+    #: mean return of every episode the agent lived, training and evaluation (NaN without any)
+    lifetime: float
+    #: every episode's return weighted by its length: the mean over env steps of everything the
+    #: agent lived (each step scored with its episode's return; NaN without any)
     step_weighted: float = math.nan
-    #: mean return of the training episodes that start after the random warm-up (the
-    #: ``start_steps`` of td3/ddpg; every episode for reinforce); NaN without any
+    #: mean return of the training episodes only (NaN without any)
+    train_lifetime: float = math.nan
+    #: the training episodes' returns weighted by their lengths (NaN without any)
+    train_step_weighted: float = math.nan
+    #: mean return of the episodes (training and evaluation) that start after the random
+    #: warm-up (the ``start_steps`` of td3/ddpg; every episode for reinforce); NaN without any
     after_warmup: float = math.nan
     evaluations: int = 0       #: evaluation phases (re-evaluations included)
     eval_means: Dict[int, float] = field(default_factory=dict)  #: checkpoint -> latest mean
@@ -188,6 +200,10 @@ def _length_weighted(returns: np.ndarray, lengths: np.ndarray) -> float:
     return float((returns * lengths).sum() / total) if total > 0 else math.nan
 
 
+def _mean(returns: np.ndarray) -> float:
+    return float(returns.mean()) if returns.size else math.nan
+
+
 def summarize(ep: Episodes, start_steps: int = 0) -> Summary:
     """
     :param start_steps: The run's random warm-up in env steps (its config in force), for
@@ -195,7 +211,7 @@ def summarize(ep: Episodes, start_steps: int = 0) -> Summary:
     :return: The :class:`Summary` of a run's episodes.
     """
     train = ep.train
-    learned = train & (ep.env_step - ep.length >= start_steps)
+    learned = ep.env_step - ep.length >= start_steps
     steps, means, ids = evaluation_points(ep)
     best = None
     if len(means):
@@ -206,8 +222,10 @@ def summarize(ep: Episodes, start_steps: int = 0) -> Summary:
         eval_episodes=int((~train).sum()),
         env_steps=int(ep.env_step[-1]) if len(ep) else 0,
         eval_steps=int(ep.length[~train].sum()), reverts=revert_points(ep),
-        lifetime=float(ep.return_[train].mean()) if train.any() else math.nan,
-        step_weighted=_length_weighted(ep.return_[train], ep.length[train]),
-        after_warmup=float(ep.return_[learned].mean()) if learned.any() else math.nan,
+        lifetime=_mean(ep.return_),
+        step_weighted=_length_weighted(ep.return_, ep.length),
+        train_lifetime=_mean(ep.return_[train]),
+        train_step_weighted=_length_weighted(ep.return_[train], ep.length[train]),
+        after_warmup=_mean(ep.return_[learned]),
         evaluations=len(means),
         eval_means=dict(zip(ids.tolist(), means.tolist())), best=best)

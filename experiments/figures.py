@@ -120,7 +120,7 @@ def lifetime_return(res, dst: Path) -> Figure:
             ax.set_title(f'{env} — {algo}', fontsize=9)
             ax.grid(axis='y', alpha=0.3)
             if j == 0:
-                ax.set_ylabel('mean lifetime return\n(training episodes, 95% CI)')
+                ax.set_ylabel('mean lifetime return\n(every episode, 95% CI)')
     return _save(fig, dst, 'lifetime_return.png',
                  'Mean lifetime return (95% bootstrap CIs over seeds)')
 
@@ -198,7 +198,7 @@ def demo_plot(path: Path, title: str, ctrlz: Episodes, baseline: Optional[Episod
     steps, means, _ = evaluation_points(ctrlz)
     if len(steps):
         ax.plot(steps, means, 'o', color='tab:orange', ms=5, mec='k', mew=0.5,
-                label='Ctrl-Z: evaluation mean (no noise)')
+                label='Ctrl-Z: evaluation mean (as Algorithm 1: exploration noise)')
     for k, (step, _) in enumerate(revert_points(ctrlz)):
         ax.axvline(step, color='tab:red', ls='--', lw=1, alpha=0.8,
                    label='revert' if k == 0 else None)

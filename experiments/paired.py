@@ -9,7 +9,8 @@ difference between them comes from it; a supervised run and its seed's baseline 
 first evaluation phase (rolling: until the first revert). The table says in how many seeds the
 two runs never part, at which episode they part where they do, and the mean paired difference of
 the mean lifetime return over seeds, with a bootstrap CI that resamples the seeds (pairs stay
-together). The pairing is valid whatever the runs share (seeds are the units); it narrows the CI
+together), the exact sign-flip test that decides and the Wilcoxon signed-rank test beside it.
+The pairing is valid whatever the runs share (seeds are the units); it narrows the CI
 only as far as the two runs of a seed are alike, so where they part at once (a baseline run on
 another CPU) it gains little over the unpaired comparison.
 """
@@ -20,7 +21,7 @@ from typing import List, Optional, Sequence, Tuple
 import numpy as np
 
 from experiments.episodes import Episodes
-from experiments.stats import percentile_ci, rng_for
+from experiments.stats import format_p, paired_comparison, rng_for
 
 #: The columns of episodes.csv that two runs must share, episode by episode, to be the same run.
 FIELDS = ('env_step', 'phase', 'return_', 'length', 'checkpoint', 'reverted')
@@ -86,16 +87,6 @@ def pairs(res) -> List[Tuple[str, str, str, str, List[Pair]]]:
     return found
 
 
-def paired_difference(differences: Sequence[float], reps: int,
-                      rng: np.random.Generator) -> Tuple[float, float, float]:
-    """:return: The mean of the per-seed differences with a percentile bootstrap CI over
-    seeds."""
-    d = np.asarray(differences, float)
-    means = d[rng.integers(0, len(d), size=(reps, len(d)))].mean(axis=1)
-    lo, hi = percentile_ci(means)
-    return float(d.mean()), lo, hi
-
-
 def paired_table(res) -> List[str]:
     """The report's section on paired cells (empty when the grid has none)."""
     found = pairs(res)
@@ -108,9 +99,13 @@ def paired_table(res) -> List[str]:
              'until the first evaluation phase (rolling: the first revert); the difference is '
              "then theirs alone. A baseline from another CPU parts at once: the pairing (by "
              'seed) is still valid, but gains little over the unpaired comparison.', '',
+             'The mean lifetime return counts every episode, training and evaluation. '
+             'sign-flip p: the exact two-sided paired permutation test over seeds (it decides '
+             'the verdict at 0.05); Wilcoxon p: the signed-rank test, beside it.', '',
              '| env | algo | variant | against | seeds | the same run | parted at episode '
-             '(of the run it is paired with) | paired difference [95% CI] |',
-             '|---|---|---|---|---:|---:|---|---:|']
+             '(of the run it is paired with) | paired difference [95% CI] | sign-flip p | '
+             'Wilcoxon p | verdict |',
+             '|---|---|---|---|---:|---:|---|---:|---:|---:|---|']
     for env, algo, v, base, ps in found:
         at = {p.parted_at for p in ps}
         if len(ps) > 1 and len(at) == 1 and None not in at:  # e.g. all at the first evaluation
@@ -118,9 +113,11 @@ def paired_table(res) -> List[str]:
         else:
             parted = [f'{p.parted_at} of {p.episodes} (seed {p.seed})' for p in ps
                       if p.parted_at is not None]
-        point, lo, hi = paired_difference([p.difference for p in ps], res.reps,
-                                          rng_for(res.seed, 'paired', env, algo, v))
+        cmp = paired_comparison([p.difference for p in ps], res.reps,
+                                rng_for(res.seed, 'paired', env, algo, v))
         lines.append(f'| {env} | {algo} | {v} | {base} | {len(ps)} | '
                      f'{sum(p.parted_at is None for p in ps)} | {"; ".join(parted) or "—"} | '
-                     f'{point:+.2f} [{lo:+.2f}, {hi:+.2f}] |')
+                     f'{cmp.mean:+.2f} [{cmp.low:+.2f}, {cmp.high:+.2f}] | '
+                     f'{format_p(cmp.p_sign_flip)} | {format_p(cmp.p_wilcoxon)} | '
+                     f'{cmp.verdict} |')
     return lines

@@ -8,8 +8,8 @@ It writes to REPORT_DIR
 - ``curves_<env>_<algo>.png``: training-episode returns against total env steps
   (evaluation steps included), the running mean over ``window`` episodes of each seed
   interpolated on a common grid, mean over seeds with a band of +-0.5 std;
-- ``lifetime_return.png``: mean lifetime return (mean over a run's training episodes,
-  never evaluation episodes) per env and variant with 95% bootstrap CIs over seeds;
+- ``lifetime_return.png``: mean lifetime return (mean over every episode of a run, training
+  and evaluation, as the paper counts it) per env and variant with 95% bootstrap CIs over seeds;
 - ``probability_of_improvement.png``: P(variant > baseline) per env and aggregated over
   envs, with 95% stratified-bootstrap CIs;
 - ``threshold_sensitivity.png`` when variants differ only in threshold;
@@ -29,17 +29,21 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from experiments import figures, tables
+from experiments.collapses import final_return
 from experiments.episodes import read_episodes, summarize
 from experiments.runs import read_done
-from experiments.stats import bootstrap_mean, bootstrap_poi, rng_for
+from experiments.stats import (bootstrap_mean, bootstrap_poi, paired_comparison,
+                               PairedComparison, rng_for)
 from experiments.variants import parse_variant, variant_order
 
 Key = Tuple[str, str, str]  # (env, algo, variant)
 CI = Tuple[float, float, float]  # (point, low, high)
-#: The per-run scores the report compares: the mean lifetime return (per training episode, the
-#: headline), the step-weighted one (per env step: the mean of the training curve) and the
-#: mean over the training episodes after the random warm-up.
-METRICS = ('lifetime', 'step_weighted', 'after_warmup')
+#: The per-run scores the report compares: the mean lifetime return over every episode lived
+#: (the paper's metric, the headline) and the step-weighted one (per env step), the same two
+#: over the training episodes only, the mean over the episodes after the random warm-up, and
+#: the final return (training episodes of the last 30k steps).
+METRICS = ('lifetime', 'step_weighted', 'train_lifetime', 'train_step_weighted',
+           'after_warmup', 'final')
 
 
 class Run:
@@ -61,7 +65,10 @@ class Run:
         self.train_returns = ep.return_[ep.train]
         self.lifetime = summary.lifetime
         self.step_weighted = summary.step_weighted
+        self.train_lifetime = summary.train_lifetime
+        self.train_step_weighted = summary.train_step_weighted
         self.after_warmup = summary.after_warmup
+        self.final = final_return(ep)
         self.eval_steps = summary.eval_steps
         self.reverts = len(summary.reverts)
         self.lr = config.get('lr', spec['trainer'].get('lr'))
@@ -138,6 +145,19 @@ class Results:
     def scores(self, env: str, algo: str, variant: str, metric: str = 'lifetime') -> np.ndarray:
         """:return: The seeds' values of ``metric`` (default: mean lifetime return)."""
         return np.array([getattr(r, metric) for r in self.by_key.get((env, algo, variant), [])])
+
+    def paired(self, env: str, algo: str, variant: str, metric: str = 'lifetime',
+               against: str = 'baseline') -> Optional[PairedComparison]:
+        """:return: ``variant`` against ``against`` seed by seed in ``metric`` over the seeds
+        both have (None when they share none)."""
+        theirs = {r.seed: getattr(r, metric) for r in self.by_key.get((env, algo, against), [])}
+        diffs = [getattr(r, metric) - theirs[r.seed]
+                 for r in self.by_key.get((env, algo, variant), []) if r.seed in theirs]
+        diffs = [d for d in diffs if not math.isnan(d)]
+        if not diffs:
+            return None
+        return paired_comparison(diffs, self.reps, rng_for(self.seed, 'paired', metric, env,
+                                                           algo, variant, against))
 
     def _probability_of_improvement(self, metric: str):
         """:return: P(variant > baseline) in ``metric`` per (env, algo, variant), and per

@@ -83,3 +83,29 @@ def below_baseline_by_reverts(runs: Sequence) -> Dict[str, Dict[str, Tuple[int, 
         tally[0] += r.lifetime < ref
         tally[1] += 1
     return {v: {label: (b, n) for label, (b, n) in bins.items()} for v, bins in counts.items()}
+
+
+@dataclass(frozen=True)
+class RevertTiming:
+    """When a run's reverts were applied, against Algorithm 1's "revert before the next step"."""
+
+    on_time: int       #: applied at the boundary right after an evaluation phase
+    late: int          #: applied after one or more training episodes had followed it
+    undetermined: int  #: rolling evaluation (no evaluation episodes to place it by)
+
+
+def revert_timing(ep: Episodes) -> RevertTiming:
+    """
+    :return: How many reverts were on time, late or undetermined. The episode that carries
+        ``reverted`` is the first after the restore; a revert is on time when the episode before
+        it ended an evaluation phase (awaited decisions always are), late when a training
+        episode came between (an asynchronous trainer applies it at the first boundary after the
+        request arrives). A request that arrived only during the next evaluation phase reads as
+        on time here, so ``late`` is a lower bound.
+    """
+    idx = np.flatnonzero(ep.reverted == 1)
+    if not ep.eval.any():
+        return RevertTiming(0, 0, int(idx.size))
+    before = idx[idx > 0] - 1
+    late = int((ep.phase[before] == 'train').sum())
+    return RevertTiming(int(idx.size) - late, late, 0)

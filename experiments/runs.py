@@ -97,7 +97,9 @@ def run_stats(run_dir: Path) -> Dict:
         'evaluations_published': evaluations_published(ep, eval_episodes),
         'evaluations_judged': len(decisions),
         'revert_requests': sum(1 for d in decisions if d.revert),
+        # every episode lived, training and evaluation (the paper's metric), then training only
         'mean_lifetime_return': None if math.isnan(s.lifetime) else s.lifetime,
+        'train_lifetime_return': None if math.isnan(s.train_lifetime) else s.train_lifetime,
     }
 
 

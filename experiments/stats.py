@@ -6,8 +6,9 @@ statsmodels, arch and seaborn. Checked against rliable (with pandas 2.3) on rand
 identical point estimates, CIs within Monte Carlo error.
 """
 
+from dataclasses import dataclass
 import json
-from typing import Sequence, Tuple
+from typing import List, Sequence, Tuple
 import zlib
 
 import numpy as np
@@ -85,3 +86,110 @@ def bootstrap_poi(pairs: Sequence[Tuple[np.ndarray, np.ndarray]], reps: int,
                                        + 0.5 * (xs == ys).mean(axis=(1, 2)))
     lo, hi = percentile_ci(total / len(pairs), alpha)
     return point, lo, hi
+
+
+#: Below this many seeds no cell is called significant on a bootstrap CI: the percentile
+#: bootstrap under-covers at small n (at n = 5 it is about as wide as a +-1.3 sd interval).
+MIN_SEEDS_FOR_BOOTSTRAP = 10
+#: Exact sign-flip tests enumerate all 2^n sign assignments up to this n, then sample.
+EXACT_SIGN_FLIP_MAX_N = 20
+
+
+def sign_flip_test(differences: Sequence[float], rng: np.random.Generator = None,
+                   samples: int = 200_000) -> float:
+    """
+    The paired permutation test on the mean of per-seed differences: under the null hypothesis
+    (no effect) each seed's difference is as likely to have either sign, so the p-value is the
+    share of the 2^n sign assignments whose |mean| is at least the observed |mean| (two-sided).
+    Exact (all 2^n assignments) up to :data:`EXACT_SIGN_FLIP_MAX_N` seeds, else a seeded Monte
+    Carlo estimate with the observed assignment counted. Valid at any n; its smallest p-value
+    is 2 / 2^n (0.0625 at n = 5: five seeds can never give p < 0.05).
+
+    :return: The two-sided p-value (1.0 without any non-zero difference).
+    """
+    d = np.asarray(differences, float)
+    d = d[d != 0.0]  # a zero difference has no sign: it adds nothing to any assignment
+    n = d.size
+    if n == 0:
+        return 1.0
+    observed = abs(d.sum())
+    # Compare sums with a relative tolerance: the observed assignment must count as "at least
+    # as extreme" whatever the rounding of a sum taken in another order.
+    tol = 1e-9 * max(1.0, float(np.abs(d).sum()))
+    if n <= EXACT_SIGN_FLIP_MAX_N:
+        signs = 1 - 2 * ((np.arange(2 ** n)[:, None] >> np.arange(n)[None, :]) & 1)
+        sums = np.abs(signs @ d)
+        return float((sums >= observed - tol).mean())
+    rng = rng if rng is not None else np.random.default_rng(0)
+    signs = rng.choice((-1.0, 1.0), size=(samples, n))
+    hits = int((np.abs(signs @ d) >= observed - tol).sum())
+    return float((hits + 1) / (samples + 1))
+
+
+def wilcoxon_signed_rank(differences: Sequence[float]) -> float:
+    """:return: The two-sided p-value of the Wilcoxon signed-rank test on the per-seed
+    differences (scipy; exact where scipy can be, zero differences dropped), NaN when every
+    difference is zero."""
+    from scipy.stats import wilcoxon
+    d = np.asarray(differences, float)
+    d = d[d != 0.0]
+    if d.size == 0:
+        return float('nan')
+    return float(wilcoxon(d, zero_method='wilcox', alternative='two-sided').pvalue)
+
+
+def holm(pvalues: Sequence[float]) -> List[float]:
+    """:return: Holm's step-down adjusted p-values, in the order given (family-wise error
+    rate controlled over the family; NaN stays NaN and is left out of the family)."""
+    p = np.asarray(pvalues, float)
+    out = np.full(p.shape, np.nan)
+    valid = np.flatnonzero(~np.isnan(p))
+    m = valid.size
+    order = valid[np.argsort(p[valid], kind='stable')]
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        out[i] = running
+    return out.tolist()
+
+
+def verdict(difference: float, p: float, alpha: float = 0.05) -> str:
+    """:return: ``higher`` or ``lower`` where the paired test's p-value is below ``alpha`` (by
+    the sign of the mean difference), else ``level``. A bootstrap CI alone never decides."""
+    if np.isnan(p) or p >= alpha or difference == 0:
+        return 'level'
+    return 'higher' if difference > 0 else 'lower'
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """Per-seed differences (one cell minus the other, same seed) and what they say."""
+
+    n: int            #: seeds in both cells
+    mean: float       #: mean difference
+    low: float        #: 95% percentile-bootstrap CI over seeds (pairs resampled together)
+    high: float
+    p_sign_flip: float  #: :func:`sign_flip_test`, two-sided: the test that decides
+    p_wilcoxon: float   #: :func:`wilcoxon_signed_rank`, two-sided, beside it
+
+    @property
+    def verdict(self) -> str:
+        """``higher``/``lower`` by the sign-flip test at 0.05, else ``level``."""
+        return verdict(self.mean, self.p_sign_flip)
+
+
+def paired_comparison(differences: Sequence[float], reps: int,
+                      rng: np.random.Generator) -> PairedComparison:
+    """:return: The :class:`PairedComparison` of per-seed ``differences``."""
+    d = np.asarray(differences, float)
+    means = d[rng.integers(0, len(d), size=(reps, len(d)))].mean(axis=1)
+    lo, hi = percentile_ci(means)
+    return PairedComparison(int(d.size), float(d.mean()), lo, hi, sign_flip_test(d, rng),
+                            wilcoxon_signed_rank(d))
+
+
+def format_p(p: float) -> str:
+    """:return: A p-value for a table: three decimals, ``<0.001`` below, ``—`` for NaN."""
+    if np.isnan(p):
+        return '—'
+    return '<0.001' if p < 0.001 else f'{p:.3f}'

@@ -6,9 +6,11 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from experiments import collapses as collapse_rules
 from experiments.paired import paired_table
-from experiments.revert_effect import around_reverts, below_baseline_by_reverts, REVERT_BINS
-from experiments.stats import bootstrap_difference, rng_for
+from experiments.revert_effect import (around_reverts, below_baseline_by_reverts, REVERT_BINS,
+                                       revert_timing)
+from experiments.stats import format_p, holm, MIN_SEEDS_FOR_BOOTSTRAP
 from experiments.variants import parse_variant
 
 
@@ -29,13 +31,17 @@ def write_runs_csv(runs: Sequence, path: Path) -> None:
         w = csv.writer(f)
         w.writerow(('env', 'algo', 'variant', 'seed', 'threshold', 'mean_lifetime_return',
                     'step_weighted_return', 'train_episodes', 'reverts', 'revert_requests',
-                    'total_steps', 'eval_steps', 'wall_s', 'lr', 'after_warmup_return'))
+                    'total_steps', 'eval_steps', 'wall_s', 'lr', 'after_warmup_return',
+                    'train_lifetime_return', 'train_step_weighted_return', 'reverts_late',
+                    'final_return'))
         for r in sorted(runs, key=lambda r: (r.env, r.algo, r.variant, r.seed)):
             w.writerow((r.env, r.algo, r.variant, r.seed,
                         '' if r.threshold is None else r.threshold, repr(r.lifetime),
                         repr(r.step_weighted), len(r.train_returns), r.reverts,
                         r.done.get('revert_requests', ''), r.total_steps, r.eval_steps,
-                        r.wall_s, '' if r.lr is None else r.lr, repr(r.after_warmup)))
+                        r.wall_s, '' if r.lr is None else r.lr, repr(r.after_warmup),
+                        repr(r.train_lifetime), repr(r.train_step_weighted),
+                        revert_timing(r.episodes).late, repr(r.final)))
 
 
 def write_results_md(res, made: List[Tuple[str, str]], src: Path, unfinished: List[str],
@@ -48,9 +54,10 @@ def write_results_md(res, made: List[Tuple[str, str]], src: Path, unfinished: Li
              f'Runs: {len(res.runs)} finished under `{src}`'
              + (f'; {len(unfinished)} unfinished, left out: ' + ', '.join(
                  f'`{u}`' for u in unfinished) if unfinished else '') + '.', '', *cut,
-             *definitions(res.reps), *results_table(res), *poi_aggregate_table(res),
-             *step_weighted_table(res), *after_warmup_table(res), *threshold_table(res),
-             *revert_effect_tables(res), *paired_table(res), '',
+             *definitions(res.reps), *results_table(res), *late_reverts_note(res),
+             *poi_aggregate_table(res), *step_weighted_table(res), *train_only_tables(res),
+             *after_warmup_table(res), *final_return_table(res), *threshold_table(res),
+             *collapse_table(res), *revert_effect_tables(res), *paired_table(res), '',
              '## Figures', '']
     for title, name in made:
         lines += [f'### {title}', '', f'![{title}]({name})', '']
@@ -62,54 +69,78 @@ def definitions(reps: int) -> List[str]:
     """The definitions of the quantities in the tables."""
     return [
         'Definitions:', '',
-        '- **mean lifetime return**: the mean return over all of a run\'s *training* '
-        'episodes (with exploration noise; evaluation episodes, of frozen and often '
-        'reverted-to policies, are left out, as in the paper); mean over seeds with a 95% '
-        f'percentile-bootstrap CI over seeds ({reps} resamples, seeded).',
+        '- **mean lifetime return** (the headline): the mean return over *every* episode the '
+        'agent lived, training and evaluation. This is the paper\'s metric: it reports '
+        '"training performance ... over 1 million timesteps, including evaluation steps" as '
+        'mean lifetime reward, and its evaluation episodes repeat Algorithm 1\'s steps 6-7 '
+        '(the current policy with exploration noise, transitions stored), so they are lived '
+        'like any other. Mean over seeds with a 95% percentile-bootstrap CI over seeds '
+        f'({reps} resamples, seeded). **Training episodes only** is a secondary table.',
+        '- **paired difference**: each seed\'s value minus the same seed\'s baseline (or the '
+        'run it is paired with), mean over the seeds both have, with a percentile-bootstrap CI '
+        'that resamples seeds (pairs together). **sign-flip p**: the exact two-sided paired '
+        'permutation test on that mean (all 2^n sign assignments; its smallest possible p is '
+        '2/2^n, 0.0625 at n = 5); **Wilcoxon p**: the signed-rank test, beside it. '
+        '**verdict**: higher or lower where the sign-flip p < 0.05, else level. Nothing is '
+        f'called significant on a bootstrap CI alone: below {MIN_SEEDS_FOR_BOOTSTRAP} seeds '
+        'the percentile bootstrap is too narrow.',
         '- **P(improvement)**: rliable\'s probability of improvement of the variant over '
         'the baseline, P(X > Y) + 0.5 P(X = Y) with X, Y the seeds\' mean lifetime '
         'returns; 95% CI from the stratified independent bootstrap (both sides resampled '
-        'within each env); the aggregate averages it over envs.',
+        'within each env); the aggregate averages it over envs. It is **unpaired**: it '
+        'compares every run of one cell with every run of the other, not seed with seed.',
         '- **reverts / run**: reverts the trainer applied (episodes.csv `reverted`), mean '
-        'over seeds.',
+        'over seeds; **late**: of all of them, those applied after one or more training '
+        'episodes had followed the evaluation (an asynchronous trainer, `await_decision_s:=0` '
+        'or a study run before decisions were awaited; Algorithm 1 reverts before the next '
+        'step).',
         '- **extra eval steps / run**: env steps spent in evaluation episodes (the baseline '
-        'spends none). The budget (total_steps) includes them, so they are steps taken away '
-        'from training; the share of the budget is in parentheses. Rolling evaluation uses '
-        'the training episodes themselves: 0 extra steps.',
-        '- **gain**: mean lifetime return of the variant minus the baseline\'s (95% '
-        'bootstrap CI); **gain / extra 1k steps**: gain divided by the extra eval steps in '
-        'thousands; not defined for 0 extra steps (rolling), so gain and extra steps are '
-        'reported separately.',
-        '- **step-weighted lifetime return**: the training episodes\' returns weighted by '
-        'their lengths, i.e. the mean over env steps of the training curve (each step scored '
-        'with its episode\'s return), closer to the paper\'s curves against timesteps. Where '
-        'episode lengths vary (InvertedPendulum: a few steps while failing, 1,000 once '
-        'balanced), the per-episode mean is dominated by the many short early episodes, and '
-        'a run that spends its later steps evaluating has fewer long training episodes to '
-        'offset them; the step-weighted mean is not. Same CIs and P(improvement), computed '
-        'on it.',
-        '- **lifetime return after the warm-up**: the mean lifetime return over the training '
-        'episodes that start after the random warm-up (td3/ddpg `start_steps` of the config in '
-        'force; reinforce has none, so it equals the mean lifetime return). Every method '
-        'plays the same warm-up episodes, but a Ctrl-Z run has fewer training episodes after '
-        'it (its evaluation episodes are not counted), so the warm-up weighs more in its '
-        'per-episode mean; this one leaves it out. Same CIs and P(improvement).',
+        'spends none). The budget (total_steps) includes them; the share of the budget is in '
+        'parentheses. Rolling evaluation uses the training episodes themselves: 0 extra steps.',
+        '- **gain / extra 1k steps**: the paired difference divided by the extra eval steps '
+        'in thousands; not defined for 0 extra steps (rolling).',
+        '- **step-weighted lifetime return**: every episode\'s return weighted by its length, '
+        'i.e. the mean over env steps of everything the agent lived (each step scored with its '
+        'episode\'s return), closer to the paper\'s curves against timesteps. Where episode '
+        'lengths vary (InvertedPendulum: a few steps while failing, 1,000 once balanced), the '
+        'per-episode mean is dominated by the many short early episodes; the step-weighted '
+        'mean is not.',
+        '- **lifetime return after the warm-up**: the mean over the episodes that start after '
+        'the random warm-up (td3/ddpg `start_steps` of the config in force; reinforce has '
+        'none).',
+        '- **final return**: the mean training-episode return over the last 30,000 env steps '
+        'of the run.',
+        '- **collapses**: the moving average over 30 training episodes falls below half of its '
+        'running maximum after that maximum reached the environment\'s floor '
+        '(InvertedPendulum 100, Hopper 500; no rule for other environments); **recovered**: '
+        'back within 10% of the running maximum at the collapse, after that many env steps.',
         '- **around the reverts**: for each revert applied, the mean return of the N = 30 '
         'training episodes before it (the policy rejected) and of the 30 after it (training '
         'from the restored checkpoint), and the restored checkpoint\'s evaluation mean; '
         '**runs below their own seed\'s baseline, by reverts**: supervised runs whose mean '
         'lifetime return is below the baseline run of the same env, algo and seed, among those '
-        'with no revert, 1-2 and 3 or more (where the runs that never revert lose too, the '
-        'loss is the evaluation phases\' cost, not the reverts\').', '']
+        'with no revert, 1-2 and 3 or more.', '']
+
+
+def _paired_cells(cmp) -> str:
+    """The paired columns of a row: difference [CI] | sign-flip p | Wilcoxon p | verdict."""
+    if cmp is None:
+        return '— | — | — | —'
+    return (f'{cmp.mean:+.2f} [{cmp.low:+.2f}, {cmp.high:+.2f}] (n={cmp.n}) | '
+            f'{format_p(cmp.p_sign_flip)} | {format_p(cmp.p_wilcoxon)} | {cmp.verdict}')
+
+
+PAIRED_HEAD = ('paired difference over baseline [95% CI] | sign-flip p | Wilcoxon p | verdict')
 
 
 def results_table(res) -> List[str]:
-    """One row per (env, algo, variant): return, P(improvement), reverts, eval steps, gain."""
-    lines = ['## Results', '',
-             '| env | algo | variant | n seeds | mean lifetime return [95% CI] | P(improvement '
-             'over baseline) [95% CI] | reverts / run | extra eval steps / run (share) | gain '
-             'over baseline [95% CI] | gain / extra 1k steps |',
-             '|---|---|---|---:|---|---|---:|---:|---|---:|']
+    """One row per (env, algo, variant): return, P(improvement), reverts, eval steps, the
+    paired comparison with the baseline."""
+    lines = ['## Results: mean lifetime return (every episode, training and evaluation)', '',
+             '| env | algo | variant | n seeds | mean lifetime return [95% CI] | P(improvement, '
+             'unpaired) [95% CI] | reverts / run (late, all runs) | extra eval steps / run '
+             f'(share) | {PAIRED_HEAD} | gain / extra 1k steps |',
+             '|---|---|---|---:|---|---|---:|---:|---|---:|---:|---|---:|']
     for env in res.envs:
         for algo in res.algos:
             base = res.by_key.get((env, algo, 'baseline'), [])
@@ -117,73 +148,94 @@ def results_table(res) -> List[str]:
             for v in res.variants:
                 lst = res.by_key.get((env, algo, v))
                 if lst:
-                    lines.append(_results_row(res, env, algo, v, lst, bool(base), base_eval))
+                    lines.append(_results_row(res, env, algo, v, lst, base_eval))
     return lines
 
 
-def _results_row(res, env, algo, v, lst, has_base: bool, base_eval: float) -> str:
+def _results_row(res, env, algo, v, lst, base_eval: float) -> str:
     point, lo, hi = res.lifetime[(env, algo, v)]
     p = res.poi.get((env, algo, v))
     poi_text = '—' if p is None else f'{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]'
     reverts = np.mean([r.reverts for r in lst])
+    late = sum(revert_timing(r.episodes).late for r in lst)
     extra = float(np.mean([r.eval_steps for r in lst])) - base_eval
     share = extra / np.mean([r.total_steps for r in lst])
-    if v == 'baseline' or not has_base:
-        gain_text, per_k = '—', '—'
-    else:
-        g = bootstrap_difference(res.scores(env, algo, v), res.scores(env, algo, 'baseline'),
-                                 res.reps, rng_for(res.seed, 'gain', env, algo, v))
-        gain_text = f'{g[0]:+.2f} [{g[1]:+.2f}, {g[2]:+.2f}]'
-        per_k = f'{g[0] / (extra / 1000):+.3f}' if extra > 0 else 'n/a (0 extra steps)'
+    cmp = None if v == 'baseline' else res.paired(env, algo, v)
+    per_k = '—'
+    if cmp is not None:
+        per_k = f'{cmp.mean / (extra / 1000):+.3f}' if extra > 0 else 'n/a (0 extra steps)'
     return (f'| {env} | {algo} | {v} | {len(lst)} | {point:.2f} [{lo:.2f}, {hi:.2f}] | '
-            f'{poi_text} | {reverts:.2f} | {extra:.0f} ({100 * share:.1f}%) | {gain_text} | '
-            f'{per_k} |')
+            f'{poi_text} | {reverts:.2f} ({late}) | {extra:.0f} ({100 * share:.1f}%) | '
+            f'{_paired_cells(cmp)} | {per_k} |')
+
+
+def late_reverts_note(res) -> List[str]:
+    """A warning when reverts landed late (an asynchronous trainer), with the count."""
+    timing = [revert_timing(r.episodes) for r in res.runs if r.variant != 'baseline']
+    late, total = sum(t.late for t in timing), sum(t.on_time + t.late for t in timing)
+    if not late:
+        return []
+    return ['', f'**Late reverts: {late} of the {total} reverts placed by their evaluation '
+            'phase were applied one or more training episodes after it** (the trainer did not '
+            'await the decision), not at the boundary right after the evaluation as in '
+            'Algorithm 1. These runs measure that asynchronous protocol; compare them with '
+            'runs that awaited decisions over seeds only, never as the same protocol.']
 
 
 def step_weighted_table(res) -> List[str]:
-    """The step-weighted lifetime return per (env, algo, variant), with P(improvement) and the
-    gain over the baseline, and P(improvement) aggregated over envs."""
-    return metric_table(res, 'step_weighted', 'Step-weighted lifetime return (the training '
-                        "curve's mean over env steps)", 'step-weighted', 'gain-step-weighted')
+    """The step-weighted lifetime return per (env, algo, variant)."""
+    return metric_table(res, 'step_weighted', 'Step-weighted lifetime return (every episode, '
+                        'weighted by its length: the mean over env steps)', 'step-weighted')
+
+
+def train_only_tables(res) -> List[str]:
+    """The same two metrics over the training episodes only (secondary)."""
+    if not any(r.eval_steps for r in res.runs):
+        return ['', '## Training episodes only', '', 'No run has evaluation episodes: the '
+                'training-only figures equal the ones above.']
+    return (metric_table(res, 'train_lifetime', 'Training episodes only: mean return '
+                         '(secondary; leaves out the evaluation episodes)', 'training-only')
+            + metric_table(res, 'train_step_weighted', 'Training episodes only: '
+                           'step-weighted return (secondary)', 'training-only step-weighted'))
 
 
 def after_warmup_table(res) -> List[str]:
     """The same for the lifetime return after the random warm-up."""
-    return metric_table(res, 'after_warmup', 'Lifetime return after the warm-up (training '
-                        'episodes that start after start_steps)', 'after warm-up',
-                        'gain-after-warmup')
+    return metric_table(res, 'after_warmup', 'Lifetime return after the warm-up (episodes '
+                        'that start after start_steps)', 'after warm-up')
 
 
-def metric_table(res, metric: str, heading: str, name: str, gain_tag: str) -> List[str]:
+def final_return_table(res) -> List[str]:
+    """The mean training return over the last 30k steps."""
+    return metric_table(res, 'final', 'Final return (training episodes of the last 30,000 '
+                        'env steps)', 'final')
+
+
+def metric_table(res, metric: str, heading: str, name: str) -> List[str]:
     """A metric of :data:`experiments.report.METRICS` per (env, algo, variant), with
-    P(improvement) and the gain over the baseline, and P(improvement) aggregated over envs."""
+    P(improvement) (unpaired) and the paired comparison with the baseline, and P(improvement)
+    aggregated over envs."""
     lines = ['', f'## {heading}',
              '', f'| env | algo | variant | n seeds | {name} return [95% CI] | '
-             'P(improvement over baseline) [95% CI] | gain over baseline [95% CI] |',
-             '|---|---|---|---:|---|---|---|']
+             f'P(improvement, unpaired) [95% CI] | {PAIRED_HEAD} |',
+             '|---|---|---|---:|---|---|---|---:|---:|---|']
     for env in res.envs:
         for algo in res.algos:
-            has_base = (env, algo, 'baseline') in res.by_key
             for v in res.variants:
                 if (env, algo, v) not in res.by_key:
                     continue
                 point, lo, hi = res.mean[metric][(env, algo, v)]
                 p = res.poi_by[metric].get((env, algo, v))
                 poi_text = '—' if p is None else f'{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]'
-                gain_text = '—'
-                if v != 'baseline' and has_base:
-                    g = bootstrap_difference(
-                        res.scores(env, algo, v, metric),
-                        res.scores(env, algo, 'baseline', metric), res.reps,
-                        rng_for(res.seed, gain_tag, env, algo, v))
-                    gain_text = f'{g[0]:+.2f} [{g[1]:+.2f}, {g[2]:+.2f}]'
+                cmp = None if v == 'baseline' else res.paired(env, algo, v, metric)
                 lines.append(f'| {env} | {algo} | {v} | {len(res.by_key[(env, algo, v)])} | '
-                             f'{point:.2f} [{lo:.2f}, {hi:.2f}] | {poi_text} | {gain_text} |')
+                             f'{point:.2f} [{lo:.2f}, {hi:.2f}] | {poi_text} | '
+                             f'{_paired_cells(cmp)} |')
     aggregate = sorted(res.poi_aggregate_by[metric].items(),
                        key=lambda kv: (kv[0][0], res.variants.index(kv[0][1])))
     if aggregate:
-        lines += ['', f'| algo | variant | n envs | P(improvement), {name} [95% CI] |',
-                  '|---|---|---:|---|']
+        lines += ['', f'| algo | variant | n envs | P(improvement, unpaired), {name} '
+                  '[95% CI] |', '|---|---|---:|---|']
         lines += [f'| {algo} | {v} | {n} | {p:.2f} [{lo:.2f}, {hi:.2f}] |'
                   for (algo, v), (p, lo, hi, n) in aggregate]
     return lines
@@ -193,8 +245,8 @@ def poi_aggregate_table(res) -> List[str]:
     """P(improvement) per algo and variant, aggregated over envs."""
     if not res.poi_aggregate:
         return []
-    lines = ['', '## Probability of improvement over baseline, aggregated over envs', '',
-             '| algo | variant | n envs | P(improvement) [95% CI] |', '|---|---|---:|---|']
+    lines = ['', '## Probability of improvement over baseline (unpaired), aggregated over envs',
+             '', '| algo | variant | n envs | P(improvement) [95% CI] |', '|---|---|---:|---|']
     rows = sorted(res.poi_aggregate.items(),
                   key=lambda kv: (kv[0][0], res.variants.index(kv[0][1])))
     for (algo, v), (p, lo, hi, n) in rows:
@@ -203,23 +255,63 @@ def poi_aggregate_table(res) -> List[str]:
 
 
 def threshold_table(res) -> List[str]:
-    """Mean lifetime return per threshold of each variant family that sweeps it."""
+    """Mean lifetime return per threshold of each variant family that sweeps it, each paired
+    with the baseline, Holm's correction over the family's thresholds."""
     if not res.sweeps:
         return []
-    lines = ['', '## Threshold sensitivity', '',
+    lines = ['', '## Threshold sensitivity (paired with the baseline; Holm over each family\'s '
+             'thresholds)', '',
              '| env | algo | variant family | threshold | n seeds | mean lifetime return '
-             '[95% CI] |', '|---|---|---|---:|---:|---|']
+             '[95% CI] | paired difference [95% CI] | sign-flip p | Holm-adjusted p | verdict '
+             '(Holm) |', '|---|---|---|---:|---:|---|---|---:|---:|---|']
     for env in res.envs:
         for algo in res.algos:
             for fam, vs in res.sweeps.items():
-                for v in sorted(vs, key=lambda v: parse_variant(v).threshold):
-                    if (env, algo, v) in res.lifetime:
-                        point, lo, hi = res.lifetime[(env, algo, v)]
-                        lines.append(f'| {env} | {algo} | {fam} | '
-                                     f'{parse_variant(v).threshold:g} | '
-                                     f'{len(res.by_key[(env, algo, v)])} | {point:.2f} '
-                                     f'[{lo:.2f}, {hi:.2f}] |')
+                present = [v for v in sorted(vs, key=lambda v: parse_variant(v).threshold)
+                           if (env, algo, v) in res.lifetime]
+                cmps = [res.paired(env, algo, v) for v in present]
+                adjusted = holm([np.nan if c is None else c.p_sign_flip for c in cmps])
+                for v, cmp, p_holm in zip(present, cmps, adjusted):
+                    point, lo, hi = res.lifetime[(env, algo, v)]
+                    diff, p_text, holm_text, verdict = '—', '—', '—', '—'
+                    if cmp is not None:
+                        diff = f'{cmp.mean:+.2f} [{cmp.low:+.2f}, {cmp.high:+.2f}]'
+                        p_text, holm_text = format_p(cmp.p_sign_flip), format_p(p_holm)
+                        verdict = ('level' if p_holm >= 0.05 else
+                                   'higher' if cmp.mean > 0 else 'lower')
+                    lines.append(f'| {env} | {algo} | {fam} | '
+                                 f'{parse_variant(v).threshold:g} | '
+                                 f'{len(res.by_key[(env, algo, v)])} | {point:.2f} '
+                                 f'[{lo:.2f}, {hi:.2f}] | {diff} | {p_text} | {holm_text} | '
+                                 f'{verdict} |')
     return lines
+
+
+def collapse_table(res) -> List[str]:
+    """Per (env, algo, variant): runs with a collapse, collapses, recovered, steps to recover
+    (:mod:`experiments.collapses`); environments without a floor are left out."""
+    rows = []
+    for env in res.envs:
+        floor = collapse_rules.floor_for(env)
+        if floor is None:
+            continue
+        for algo in res.algos:
+            for v in res.variants:
+                lst = res.by_key.get((env, algo, v), [])
+                found = [collapse_rules.collapses(r.episodes, floor) for r in lst]
+                if not lst:
+                    continue
+                events = [c for cs in found for c in cs]
+                steps = [c.recovered_after for c in events if c.recovered_after is not None]
+                median = f'{np.median(steps):,.0f}' if steps else '—'
+                rows.append(f'| {env} | {algo} | {v} | {sum(bool(cs) for cs in found)} of '
+                            f'{len(lst)} | {len(events)} | {len(steps)} | {median} |')
+    if not rows:
+        return []
+    return ['', '## Collapses (moving average of 30 training episodes below half its running '
+            'maximum, once that reached the floor)', '',
+            '| env | algo | variant | runs with a collapse | collapses | recovered | median '
+            'env steps to recover |', '|---|---|---|---:|---:|---:|---:|', *rows]
 
 
 def revert_effect_tables(res) -> List[str]:

@@ -186,20 +186,25 @@ def test_report_renders_every_variant(grid_run, tmp_path):
     for variant in TINY_GRID['variants']:
         assert f'| {variant} |' in md
     assert 'mean lifetime return' in md and 'P(improvement' in md
-    assert "## Step-weighted lifetime return (the training curve's mean over env steps)" in md
+    assert '## Step-weighted lifetime return (every episode, weighted by its length' in md
+    assert '## Training episodes only: mean return' in md
     assert '## Lifetime return after the warm-up' in md
+    assert 'sign-flip p' in md and 'P(improvement, unpaired)' in md
     with open(report / 'runs.csv') as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 4
-    for row in rows:  # mean lifetime return: training episodes only
+    for row in rows:  # mean lifetime return: every episode lived (the paper's), then training
         ep = read_episodes(out / row['env'] / row['algo'] / row['variant'] / f'seed{row["seed"]}'
                            / 'episodes.csv')
-        assert float(row['mean_lifetime_return']) == pytest.approx(ep.return_[ep.train].mean())
-        train_lengths = ep.length[ep.train]
+        assert float(row['mean_lifetime_return']) == pytest.approx(ep.return_.mean())
         assert float(row['step_weighted_return']) == pytest.approx(
+            (ep.return_ * ep.length).sum() / ep.length.sum())
+        assert float(row['train_lifetime_return']) == pytest.approx(ep.return_[ep.train].mean())
+        train_lengths = ep.length[ep.train]
+        assert float(row['train_step_weighted_return']) == pytest.approx(
             (ep.return_[ep.train] * train_lengths).sum() / train_lengths.sum())
         assert int(row['eval_steps']) == int(ep.length[ep.eval].sum())
-        learned = ep.train & (ep.env_step - ep.length >= TINY_TRAINER['start_steps'])
+        learned = ep.env_step - ep.length >= TINY_TRAINER['start_steps']
         assert float(row['after_warmup_return']) == pytest.approx(ep.return_[learned].mean())
     with open(report / 'episodes_tidy.csv') as f:
         assert next(csv.reader(f)) == ['env', 'algo', 'variant', 'seed', 'env_step', 'phase',
@@ -214,8 +219,8 @@ def test_report_renders_every_variant(grid_run, tmp_path):
         for row in csv.DictReader(f):
             ep = read_episodes(out / row['env'] / row['algo'] / row['variant']
                                / f'seed{row["seed"]}' / 'episodes.csv')
-            kept = ep.train & (ep.env_step <= cut)
-            assert 0 < kept.sum() < ep.train.sum()
+            kept = ep.env_step <= cut
+            assert 0 < kept.sum() < len(ep)
             assert float(row['mean_lifetime_return']) == pytest.approx(ep.return_[kept].mean())
     refused = cli(RUNNER, 'report', out, '--out', short, '--until-step', '0')
     assert refused.returncode == 2 and 'must be positive' in refused.stderr
@@ -514,15 +519,19 @@ def test_episodes_as_they_grow_and_their_summary(tmp_path):
     assert [r.env_step for r in rows] == [30, 45, 55] and rows[1].reverted == 1
     s = summarize(read_episodes(path))
     assert (s.episodes, s.train_episodes, s.eval_steps, s.env_steps) == (5, 2, 30, 55)
-    assert s.reverts == [(30, 0)] and s.lifetime == pytest.approx(1.75)
-    # Per env step: 10 steps at 1.5 and 15 at 2.0, not one episode each.
-    assert s.step_weighted == pytest.approx((10 * 1.5 + 15 * 2.0) / 25)
+    # The headline counts every episode lived, evaluation included (the paper's metric).
+    assert s.reverts == [(30, 0)] and s.lifetime == pytest.approx((1.5 + 3 + 1 + 2 + 3) / 5)
+    assert s.train_lifetime == pytest.approx(1.75)
+    # Per env step: each episode weighs its length (the 15-step one 1.5 times a 10-step one).
+    assert s.step_weighted == pytest.approx((15 + 30 + 10 + 30 + 30) / 55)
+    assert s.train_step_weighted == pytest.approx((10 * 1.5 + 15 * 2.0) / 25)
     assert s.evaluations == 3 and s.best == (2, 3.0, 55)  # ties go to the newest checkpoint
-    # After the warm-up: only training episodes that start at or after start_steps count.
+    # After the warm-up: only episodes that start at or after start_steps count.
     assert s.after_warmup == s.lifetime  # no warm-up given
-    assert summarize(read_episodes(path), start_steps=30).after_warmup == pytest.approx(2.0)
-    assert summarize(read_episodes(path), start_steps=1).after_warmup == pytest.approx(2.0)
-    assert math.isnan(summarize(read_episodes(path), start_steps=31).after_warmup)
+    assert summarize(read_episodes(path), start_steps=30).after_warmup == pytest.approx(2.5)
+    assert summarize(read_episodes(path), start_steps=1).after_warmup == pytest.approx(2.25)
+    assert summarize(read_episodes(path), start_steps=31).after_warmup == pytest.approx(3.0)
+    assert math.isnan(summarize(read_episodes(path), start_steps=46).after_warmup)
 
 
 def _decision(checkpoint, revert):
@@ -547,7 +556,8 @@ def test_run_stats_come_from_the_files_not_the_logs(tmp_path):
     stats = run_stats(tmp_path)
     assert (stats['evaluations_published'], stats['evaluations_judged'],
             stats['revert_requests'], stats['reverts']) == (2, 2, 1, 1)
-    assert stats['mean_lifetime_return'] == pytest.approx(7.0 / 3)
+    assert stats['mean_lifetime_return'] == pytest.approx(17.0 / 8)  # every episode
+    assert stats['train_lifetime_return'] == pytest.approx(7.0 / 3)
     assert not list(tmp_path.glob('*.log'))
 
 

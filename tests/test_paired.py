@@ -7,7 +7,8 @@ from hypothesis import given, strategies as st
 import numpy as np
 
 from experiments.episodes import Episodes
-from experiments.paired import first_difference, paired_difference, paired_table, pairs, unlabelled
+from experiments.paired import first_difference, paired_table, pairs, unlabelled
+from experiments.stats import paired_comparison
 
 
 def episodes(returns, reverted=None, checkpoint=None):
@@ -81,10 +82,11 @@ def test_pairs_match_seeds_of_a_labelled_cell_and_its_unlabelled_one():
     assert [(p.seed, p.parted_at, p.episodes, p.difference)
             for p in found[('ctrlz-mann_whitney:cap@0.2', 'baseline')]] == [(0, 1, 2, 0.0)]
     table = paired_table(res)
-    assert ('| E | reinforce | ctrlz-mann_whitney:cap@0.05 | ctrlz-mann_whitney@0.05 '
-            '| 2 | 1 | 2 of 3 (seed 0) | +0.50 [+0.00, +1.00] |') in table
+    assert any(row.startswith('| E | reinforce | ctrlz-mann_whitney:cap@0.05 | '
+                              'ctrlz-mann_whitney@0.05 | 2 | 1 | 2 of 3 (seed 0) | '
+                              '+0.50 [+0.00, +1.00] | 1.000 | ') for row in table)
     assert ('| E | reinforce | ctrlz-mann_whitney@0.05 | baseline '
-            '| 1 | 0 | 1 of 2 (seed 0) | +1.00 [+1.00, +1.00] |') in table
+            '| 1 | 0 | 1 of 2 (seed 0) | +1.00 [+1.00, +1.00] | 1.000 | 1.000 | level |') in table
     assert paired_table(results([run('baseline', 0, [1])])) == []
 
 
@@ -101,14 +103,18 @@ def test_against_the_baseline_the_checkpoint_column_does_not_part_the_runs():
     every = results([run('baseline', 0, [1, 1]), run('baseline', 1, [2, 2]),
                      run('ctrlz-mean', 0, [1, 5]), run('ctrlz-mean', 1, [2, 6])])
     assert paired_table(every)[-1] == ('| E | reinforce | ctrlz-mean | baseline | 2 | 0 | '
-                                       '1 in every seed | +2.00 [+2.00, +2.00] |')
+                                       '1 in every seed | +2.00 [+2.00, +2.00] | 0.500 | 0.500 '
+                                       '| level |')
 
 
 def test_the_paired_difference_resamples_seeds_and_a_constant_has_no_width():
     rng = np.random.default_rng(1)
-    assert paired_difference([2.0, 2.0, 2.0], 500, rng) == (2.0, 2.0, 2.0)
-    point, lo, hi = paired_difference([-1.0, 0.0, 4.0], 500, rng)
-    assert point == 1.0 and -1.0 <= lo < point < hi <= 4.0
+    cmp = paired_comparison([2.0, 2.0, 2.0], 500, rng)
+    assert (cmp.mean, cmp.low, cmp.high) == (2.0, 2.0, 2.0)
+    # three seeds all one way: the exact sign-flip p is 2/2^3, never below 0.05
+    assert cmp.p_sign_flip == 0.25 and cmp.verdict == 'level'
+    cmp = paired_comparison([-1.0, 0.0, 4.0], 500, rng)
+    assert cmp.mean == 1.0 and -1.0 <= cmp.low < cmp.mean < cmp.high <= 4.0
 
 
 @given(st.lists(st.integers(1, 50), max_size=40), st.integers(0, 2000))
