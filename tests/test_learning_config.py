@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from agent_node.config import TrainerConfig, field_help, iter_fields
+from agent_node.config import field_help, iter_fields, PRESETS, TrainerConfig
 
 
 def test_defaults_are_the_papers():
@@ -77,3 +77,38 @@ def test_json_round_trip_keeps_types():
     assert isinstance(TrainerConfig.from_dict({'tau': 1}).tau, float)
     with pytest.raises(ValueError, match='unknown'):
         TrainerConfig.from_dict({'learning_rate': 1e-3})
+
+
+#: The paper's protocol where we offer a deviation: N = 30, M = 20, evaluation with the
+#: training action selection (Algorithm 1, line 11), dedicated evaluation episodes, one
+#: evaluation per checkpoint, noise in action units (sfujim/TD3, 2018), RMSProp, and the
+#: decision awaited before the next step (lines 12-14).
+PAPER = {'train_episodes': 30, 'eval_episodes': 20, 'eval_actions': 'explore',
+         'rolling': False, 'reevaluate_reverts': False, 'noise_scale': 'absolute',
+         'optimizer': 'rmsprop', 'await_decision_s': 2.0}
+
+
+def test_preset_paper_sets_the_papers_values_and_an_explicit_value_wins():
+    config = TrainerConfig.from_dict({'preset': 'paper'}).validate()
+    assert {name: getattr(config, name) for name in PAPER} == PAPER
+    assert dict(PRESETS['paper']) == PAPER and config.preset == 'paper'
+    given = TrainerConfig.from_dict({'preset': 'paper', 'eval_episodes': 10,
+                                     'eval_actions': 'deterministic'}).validate()
+    assert (given.eval_episodes, given.eval_actions, given.train_episodes) == (
+        10, 'deterministic', 30)
+    assert TrainerConfig.from_json(config.to_json()) == config
+    with pytest.raises(ValueError, match='preset must be one of none, paper'):
+        TrainerConfig.from_dict({'preset': 'recommended'})
+    with pytest.raises(ValueError, match='preset'):
+        TrainerConfig(preset='recommended').validate()
+
+
+def test_every_field_a_preset_does_not_set_keeps_its_default():
+    for preset, sets in PRESETS.items():
+        config = TrainerConfig.from_dict({'preset': preset}).validate()
+        for name, value, _ in iter_fields():
+            if name not in sets and name != 'preset':
+                assert getattr(config, name) == value, (preset, name)
+        TrainerConfig.from_dict(dict(sets)).validate()  # every row is valid on its own
+    assert TrainerConfig.from_dict({'preset': 'none'}) == TrainerConfig()
+    assert next(iter_fields())[0] == 'preset'  # declared first: the rest take its defaults

@@ -8,7 +8,7 @@ import re
 
 from ctrlz_msgs_py.launch_support import load_parameters
 from ctrlz_ros.config import (
-    DEFAULT_THRESHOLD, defaults, DISCOVER, iter_fields, problem, SupervisorConfig,
+    DEFAULT_THRESHOLD, defaults, DISCOVER, iter_fields, PRESETS, problem, SupervisorConfig,
 )
 import pytest
 
@@ -23,7 +23,7 @@ def test_every_field_has_help_a_valid_default_and_is_applied_or_read_only():
         assert facts['read_only'] != facts['runtime'], name
         assert problem(name, default) is None, name
     read_only = {n for n, _, _, f in iter_fields() if f['read_only']}
-    assert read_only == {'trainers', 'ties', 'history', 'k', 'store_dir', 'auth_key_file',
+    assert read_only == {'preset', 'trainers', 'ties', 'history', 'k', 'store_dir', 'auth_key_file',
                          'lock_safety_parameters', 'max_runs', 'freeze_heap', 'tune_malloc'}
 
 
@@ -33,6 +33,7 @@ def test_every_field_has_help_a_valid_default_and_is_applied_or_read_only():
     ('threshold', True, 'finite number'),
     ('test', 'median', 'test must be one of mann_whitney, gaussian, mean'),
     ('ties', 'one', 'ties must be one of half, zero'),
+    ('preset', 'recommended', 'preset must be one of none, paper'),
     ('history', 'best', 'history must be one of all, best_k'),
     ('k', 0, 'k must be in [1,'),
     ('k', 2.0, 'k must be an integer'),
@@ -57,6 +58,38 @@ def test_integers_for_doubles_lists_for_trainers_and_discovery_spellings():
         assert SupervisorConfig.from_dict({'trainers': trainers}).validate().discovery
     with pytest.raises(ValueError, match='unknown supervisor parameter'):
         SupervisorConfig.from_dict({'treshold': 0.1})
+
+
+#: The paper's protocol, as the paper states it: Mann-Whitney (its main variant) at rho 0.1,
+#: eq. (1) counting only R_curr > R_prev, every checkpoint kept, and Algorithm 1 reverting to
+#: the argmin however often it was reverted to before.
+PAPER = {'test': 'mann_whitney', 'threshold': 0.1, 'ties': 'zero', 'history': 'all',
+         'max_reverts_per_checkpoint': 0}
+
+
+def test_preset_paper_sets_the_papers_values_and_an_explicit_value_wins():
+    config = SupervisorConfig.from_dict({'preset': 'paper'}).validate()
+    assert {name: getattr(config, name) for name in PAPER} == PAPER
+    assert dict(PRESETS['paper']) == PAPER
+    assert config.preset == 'paper'
+    given = SupervisorConfig.from_dict({'preset': 'paper', 'ties': 'half', 'threshold': 0})
+    assert (given.ties, given.threshold, given.test) == ('half', 0.0, 'mann_whitney')
+    assert SupervisorConfig.from_dict({'preset': 'none'}) == SupervisorConfig()
+    with pytest.raises(ValueError, match='preset must be one of none, paper'):
+        SupervisorConfig.from_dict({'preset': 'recommended'})
+
+
+def test_every_field_a_preset_does_not_set_keeps_its_default():
+    default = SupervisorConfig()
+    for preset, sets in PRESETS.items():
+        config = SupervisorConfig.from_dict({'preset': preset}).validate()
+        for name, value, _, _ in iter_fields():
+            if name not in sets and name != 'preset':
+                assert getattr(config, name) == value, (preset, name)
+        for name, value in sets.items():  # every row names real fields with valid values
+            assert problem(name, value) is None, (preset, name)
+    assert PRESETS['none'] == {} and default.preset == 'none'
+    assert next(iter_fields())[0] == 'preset'  # declared first: the rest take its defaults
 
 
 def test_shipped_yaml_is_the_config_defaults():

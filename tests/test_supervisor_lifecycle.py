@@ -148,6 +148,21 @@ def test_param_dump_round_trips_through_a_params_file(processes, ros_context, tm
     assert_clean_interrupt(again, 'after the reload')
 
 
+@pytest.mark.parametrize('given, ties', [((), 'zero'), (('ties:=half',), 'half')])
+def test_preset_paper_sets_the_defaults_and_an_explicit_value_wins(processes, ros_context,
+                                                                   given, ties):
+    sup = start(processes, ros_context.domain_id, 'preset:=paper', *given)
+    names = ['preset', 'ties', 'test', 'threshold', 'history', 'max_reverts_per_checkpoint']
+    client = _client(ros_context, sup)
+    values = _query(lambda: client.get_parameters(names), 'get_parameters', sup).values
+    assert dict(zip(names, map(parameter_value_to_python, values))) == {
+        'preset': 'paper', 'ties': ties, 'test': 'mann_whitney', 'threshold': 0.1,
+        'history': 'all', 'max_reverts_per_checkpoint': 0}
+    assert 'preset paper in force: set test=mann_whitney' in sup.output()
+    assert ('kept: ties=half' in sup.output()) == bool(given)
+    assert_clean_interrupt(sup, 'after reading the preset back')
+
+
 def test_read_only_parameters_are_described_and_refused(processes, ros_context):
     sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]')
     client = _client(ros_context, sup)

@@ -144,6 +144,21 @@ def test_trainer_stops_at_its_budget_and_exits_zero(processes, domain_id, tmp_pa
     assert re.search(r'step \d+/400 .* steps/s .* last return .* reverts 0', trainer.output())
 
 
+def test_trainer_preset_paper_sets_defaults_and_explicit_values_win(processes, domain_id,
+                                                                    tmp_path):
+    out = tmp_path / 'run'
+    trainer = processes(node_argv('agent_node', 'trainer', *params(
+        'preset:=paper', 'eval_episodes:=2', 'hidden:=[32, 32]', 'total_steps:=200',
+        'ctrlz:=false', f'output_dir:={out}')), domain_id, name='trainer')
+    trainer.proc.wait(120)
+    assert trainer.proc.returncode == 0, trainer.output()
+    config = json.loads((out / 'config.json').read_text())['config']
+    assert (config['preset'], config['train_episodes'], config['eval_episodes'],
+            config['eval_actions']) == ('paper', 30, 2, 'explore')
+    assert 'preset paper in force: set train_episodes=30' in trainer.output()
+    assert 'kept: eval_episodes=2' in trainer.output()
+
+
 def test_trainer_refuses_a_bad_parameter(processes, domain_id):
     trainer = processes(node_argv('agent_node', 'trainer', *params('algo:=ppo')), domain_id,
                         name='trainer')

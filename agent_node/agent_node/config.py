@@ -17,12 +17,17 @@ REINFORCE's learning rate is not given in the paper (its threshold study "uses t
 rate perturbations" as the high-learning-rate experiment, i.e. twice the default, set explicitly
 with ``lr=0.002``). 1e-3 with RMSProp is a sensible default: RMSProp normalizes the gradient's
 scale, so a step moves each parameter by about ``lr`` whatever the size of the returns.
+
+``preset`` names a row of :data:`PRESETS`: the defaults it gives the fields it names (``paper``:
+the paper's protocol). A value given explicitly still wins; :meth:`TrainerConfig.from_dict` and
+the node apply it that way (a plain ``TrainerConfig(preset=...)`` does not).
 """
 
 from dataclasses import asdict, dataclass, field, fields, replace
 import json
 import math
 import re
+from types import MappingProxyType
 from typing import Any, Dict, Iterator, Mapping, Tuple
 
 from ctrlz_msgs_py.records import RUN_ID_PATTERN
@@ -39,6 +44,21 @@ RESUME_FROM = ('best', 'latest')
 #: Environments where Fujimoto et al. (2018) take 10,000 random steps before learning.
 LONG_WARMUP_ENVS = ('HalfCheetah', 'Ant')
 
+#: The ``preset`` parameter's rows, as data: each sets the defaults of the fields it names
+#: (explicit values win). ``none``: the defaults as they are. ``paper``: the paper's protocol,
+#: every setting where we offer a deviation at the paper's value (N = 30, M = 20, sampled
+#: evaluation, dedicated evaluation episodes, one evaluation per checkpoint, action-unit noise,
+#: RMSProp, the decision awaited as in Algorithm 1). learn_from_eval and warmup_checkpoints
+#: stay ours: the paper says nothing of either. A later row is one more entry here.
+PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
+    'none': MappingProxyType({}),
+    'paper': MappingProxyType({
+        'train_episodes': 30, 'eval_episodes': 20, 'eval_actions': 'explore',
+        'rolling': False, 'reevaluate_reverts': False, 'noise_scale': 'absolute',
+        'optimizer': 'rmsprop', 'await_decision_s': 2.0,
+    }),
+})
+
 
 def _option(default, help: str):
     """A dataclass field with its help text, which becomes the ROS parameter's description."""
@@ -48,6 +68,13 @@ def _option(default, help: str):
 @dataclass(frozen=True)
 class TrainerConfig:
     """All settings of one training run. Build with keywords, check with :meth:`validate`."""
+
+    preset: str = _option(
+        'none', "Named defaults, set before every other parameter: 'none' (the defaults as "
+        "they are) or 'paper' (the paper's protocol: train_episodes 30, eval_episodes 20, "
+        "eval_actions explore, rolling false, reevaluate_reverts false, noise_scale absolute, "
+        'optimizer rmsprop, await_decision_s 2). A parameter given explicitly (-p, params file) '
+        'still wins; the node logs what the preset set.')
 
     # --- the run -------------------------------------------------------------------------
     env: str = _option(
@@ -237,6 +264,8 @@ class TrainerConfig:
                      f'{f.name} must be a number, got {value!r}')
             elif f.type is str:
                 need(isinstance(value, str), f'{f.name} must be a string, got {value!r}')
+        need(self.preset in PRESETS,
+             f'preset must be one of {", ".join(PRESETS)}, got {self.preset!r}')
         need(bool(self.env), 'env must name a Gymnasium environment')
         need(self.algo in ALGORITHMS, f'algo must be one of {ALGORITHMS}, got {self.algo!r}')
         need(self.eval_actions in EVAL_ACTIONS,
@@ -306,15 +335,16 @@ class TrainerConfig:
         """
         Build a config from field values (e.g. ROS parameters or parsed JSON).
 
-        :param values: Field values by name; absent fields keep their defaults.
-        :raises ValueError: On an unknown field name.
+        :param values: Field values by name; absent fields keep their defaults, or
+            ``values['preset']``'s.
+        :raises ValueError: On an unknown field name or preset.
         """
         known = {f.name: f for f in fields(cls)}
         unknown = sorted(set(values) - set(known))
         if unknown:
             raise ValueError(f'unknown trainer config field(s): {", ".join(unknown)}')
         converted = {}
-        for name, value in values.items():
+        for name, value in with_preset(values.get('preset', 'none'), values).items():
             kind = known[name].type
             if kind == Tuple[int, ...]:
                 try:
@@ -345,6 +375,19 @@ def field_help(name: str) -> str:
         if f.name == name:
             return f.metadata['help']
     raise KeyError(f'no trainer config field {name!r}')
+
+
+def preset_values(preset: str) -> Mapping[str, Any]:
+    """:return: What ``preset`` sets, by field. :raises ValueError: On an unknown preset."""
+    if not isinstance(preset, str) or preset not in PRESETS:
+        raise ValueError(f'invalid trainer config: preset must be one of {", ".join(PRESETS)}, '
+                         f'got {preset!r}')
+    return PRESETS[preset]
+
+
+def with_preset(preset: str, explicit: Mapping[str, Any]) -> Dict[str, Any]:
+    """:return: ``preset``'s values overridden by ``explicit`` (the preset itself included)."""
+    return {**preset_values(preset), 'preset': preset, **explicit}
 
 
 def iter_fields() -> Iterator[Tuple[str, Any, str]]:

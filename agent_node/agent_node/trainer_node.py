@@ -35,7 +35,8 @@ from rclpy.task import Future
 import torch
 
 from .config import (
-    ALGORITHMS, EVAL_ACTIONS, iter_fields, NOISE_SCALES, OPTIMIZERS, RESUME_FROM, TrainerConfig,
+    ALGORITHMS, EVAL_ACTIONS, iter_fields, NOISE_SCALES, OPTIMIZERS, preset_values, PRESETS,
+    RESUME_FROM, TrainerConfig,
 )
 from .events import EpisodeRecord, EvaluationDone, ReevaluationDone, RevertApplied
 from .loop import TrainingLoop
@@ -58,7 +59,7 @@ RANGES = {
     'await_decision_s': (0.0, 1e9),
 }
 CHOICES = {'algo': ALGORITHMS, 'optimizer': OPTIMIZERS, 'eval_actions': EVAL_ACTIONS,
-           'noise_scale': NOISE_SCALES, 'resume_from': RESUME_FROM}
+           'noise_scale': NOISE_SCALES, 'resume_from': RESUME_FROM, 'preset': tuple(PRESETS)}
 
 
 def describe(name: str, default, help_text: str) -> ParameterDescriptor:
@@ -85,11 +86,22 @@ class TrainerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         doubles_accept_integers(self, [n for n, d, _ in iter_fields() if isinstance(d, float)])
         # Fixed parameters are read_only: rclpy still applies their overrides at declaration
-        # (it skips the read-only check there) and refuses every later set.
+        # (it skips the read-only check there) and refuses every later set. preset comes
+        # first; its values are the defaults of the rest, so an override still wins.
+        preset = {}
         for name, default, help_text in iter_fields():
-            self.declare_parameter(name, list(default) if isinstance(default, tuple) else default,
+            value = preset.get(name, default)
+            self.declare_parameter(name, list(value) if isinstance(value, tuple) else value,
                                    describe(name, default, help_text))
+            if name == 'preset':
+                preset = preset_values(self.get_parameter(name).value)
         values = {name: self.get_parameter(name).value for name, _, _ in iter_fields()}
+        if preset:
+            kept = [f'{n}={values[n]}' for n in preset if values[n] != preset[n]]
+            self.get_logger().info(
+                f'preset {values["preset"]} in force: set '
+                + ', '.join(f'{n}={v}' for n, v in preset.items())
+                + (f'; given explicitly, kept: {", ".join(kept)}' if kept else ''))
         config = TrainerConfig.from_dict(values).validate()
         key = load_key(config.auth_key_file) if config.auth_key_file else None
 

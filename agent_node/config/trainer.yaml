@@ -4,6 +4,7 @@
 # Every parameter but progress_period_s is read-only once the trainer runs.
 /**:
   ros__parameters:
+    preset: none
     env: InvertedPendulum-v5
     algo: td3
     seed: 0

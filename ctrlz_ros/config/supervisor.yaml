@@ -8,6 +8,7 @@
 # parameter-file parser refuses).
 /**:
   ros__parameters:
+    preset: none
     trainers: ["*"]
     test: mann_whitney
     threshold: 0.1

@@ -10,10 +10,15 @@ A field is either *applied* when set at run time (``runtime=True``: the node re-
 timers or uses the value from the next message or attempt on) or ``read_only``. The safety
 fields (``test``, ``threshold``, ``max_reverts_per_checkpoint``) become read-only too with
 ``lock_safety_parameters``.
+
+``preset`` names a row of :data:`PRESETS`: the defaults it gives the fields it names (``paper``:
+the paper's protocol). A value given explicitly still wins; :meth:`SupervisorConfig.from_dict`
+and the node apply it that way (a plain ``SupervisorConfig(preset=...)`` does not).
 """
 
 from dataclasses import dataclass, field, fields
 import math
+from types import MappingProxyType
 from typing import Any, Dict, Iterator, Mapping, Optional, Tuple
 
 from ctrlz_msgs_py import names
@@ -32,6 +37,18 @@ DISCOVER = '*'
 
 _BIG = 2 ** 62  # int64-safe bound for sizes and counts with no natural maximum
 
+#: The ``preset`` parameter's rows, as data: each sets the defaults of the fields it names
+#: (explicit values win). ``none``: the defaults as they are. ``paper``: every setting that
+#: changes a decision at the paper's value (Mann-Whitney at 0.1, eq. 1 counting ties as 0,
+#: every checkpoint kept and always a target). A later row is one more entry here.
+PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
+    'none': MappingProxyType({}),
+    'paper': MappingProxyType({
+        'test': 'mann_whitney', 'threshold': 0.1, 'ties': 'zero', 'history': 'all',
+        'max_reverts_per_checkpoint': 0,
+    }),
+})
+
 
 def _option(default, help: str, *, runtime: bool = False, low=None, high=None,
             choices: Tuple[str, ...] = ()):
@@ -43,6 +60,12 @@ def _option(default, help: str, *, runtime: bool = False, low=None, high=None,
 @dataclass(frozen=True)
 class SupervisorConfig:
     """All settings of one supervisor. Build with keywords, check with :meth:`validate`."""
+
+    preset: str = _option(
+        'none', "Named defaults, set before every other parameter: none (the defaults as they "
+        "are) or paper (the paper's protocol: test mann_whitney, threshold 0.1, ties zero, "
+        'history all, max_reverts_per_checkpoint 0). A parameter given explicitly (-p, params '
+        'file) still wins; the node logs what the preset set.', choices=tuple(PRESETS))
 
     # --- what is supervised, and how it is judged -----------------------------------------
     trainers: Tuple[str, ...] = _option(
@@ -164,15 +187,15 @@ class SupervisorConfig:
     def from_dict(cls, values: Mapping[str, Any]) -> 'SupervisorConfig':
         """
         :param values: Field values by name (ROS parameters, a parsed YAML file); absent ones
-            keep their defaults; integers for doubles become doubles.
-        :raises ValueError: On an unknown name.
+            keep their defaults, or ``values['preset']``'s; integers for doubles become doubles.
+        :raises ValueError: On an unknown name or preset.
         """
         known = {f.name: f for f in fields(cls)}
         unknown = sorted(set(values) - set(known))
         if unknown:
             raise ValueError(f'unknown supervisor parameter(s): {", ".join(unknown)}')
         converted = {}
-        for name, value in values.items():
+        for name, value in with_preset(values.get('preset', 'none'), values).items():
             kind = known[name].type
             if kind is float and isinstance(value, int) and not isinstance(value, bool):
                 value = float(value)
@@ -233,3 +256,15 @@ def iter_fields() -> Iterator[Tuple[str, Any, str, dict]]:
 def defaults() -> Dict[str, Any]:
     """:return: Every parameter's default, as a parameter file holds it."""
     return SupervisorConfig().to_dict()
+
+
+def preset_values(preset: str) -> Mapping[str, Any]:
+    """:return: What ``preset`` sets, by field. :raises ValueError: On an unknown preset."""
+    if not isinstance(preset, str) or preset not in PRESETS:
+        raise ValueError(f'preset must be one of {", ".join(PRESETS)}, got {preset!r}')
+    return PRESETS[preset]
+
+
+def with_preset(preset: str, explicit: Mapping[str, Any]) -> Dict[str, Any]:
+    """:return: ``preset``'s values overridden by ``explicit`` (the preset itself included)."""
+    return {**preset_values(preset), 'preset': preset, **explicit}

@@ -7,7 +7,7 @@ from typing import Dict
 from ctrlz_msgs_py.node_parameters import doubles_accept_integers
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-from .config import iter_fields
+from .config import iter_fields, preset_values
 
 
 def describe(name: str, default, help_text: str, facts: dict) -> ParameterDescriptor:
@@ -26,17 +26,33 @@ def describe(name: str, default, help_text: str, facts: dict) -> ParameterDescri
 
 def declare_all(node) -> Dict:
     """
-    Declare every supervisor parameter on ``node``.
+    Declare every supervisor parameter on ``node``: ``preset`` first, then the others with the
+    preset's values as their defaults, so that an override (``-p``, ``--params-file``) still
+    wins over the preset.
 
-    Read-only parameters still take their overrides (``-p``, ``--params-file``) here: rclpy
-    skips the read-only check at declaration and refuses every later set.
+    Read-only parameters still take their overrides here: rclpy skips the read-only check at
+    declaration and refuses every later set.
 
     :return: The values in force, by name.
+    :raises ValueError: On an unknown preset.
     """
     doubles_accept_integers(node, [n for n, d, _, _ in iter_fields() if isinstance(d, float)])
     values = {}
+    preset = {}
     for name, default, help_text, facts in iter_fields():
-        value = list(default) if isinstance(default, tuple) else default
+        value = preset.get(name, default)
+        value = list(value) if isinstance(value, tuple) else value
         values[name] = node.declare_parameter(
             name, value, describe(name, default, help_text, facts)).value
+        if name == 'preset':  # the first field
+            preset = preset_values(values[name])
+    if preset:
+        node.get_logger().info(preset_line(values['preset'], preset, values))
     return values
+
+
+def preset_line(preset: str, sets: Dict, values: Dict) -> str:
+    """:return: The log line saying what ``preset`` set and which explicit values won."""
+    kept = [f'{n}={values[n]}' for n in sets if values[n] != sets[n]]
+    return (f'preset {preset} in force: set ' + ', '.join(f'{n}={v}' for n, v in sets.items())
+            + (f'; given explicitly, kept: {", ".join(kept)}' if kept else ''))

@@ -110,7 +110,8 @@ class SupervisorNode(Node):
             freeze_survivors()
         self.get_logger().info(
             f'supervising {", ".join(self._explicit) if self._explicit else "every trainer found"}'
-            f' with test={self._test} threshold={self._threshold} ties={p["ties"]}'
+            f' with preset={p["preset"]} test={self._test} threshold={self._threshold}'
+            f' ties={p["ties"]}'
             f' history={p["history"]}'
             + (f' k={p["k"]}' if p['history'] == 'best_k' else '')
             + (f' store_dir={p["store_dir"]}' if p['store_dir'] else ' (history in memory)')
