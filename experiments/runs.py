@@ -18,6 +18,7 @@ import math
 import os
 from pathlib import Path
 import shutil
+import subprocess
 import threading
 import time
 import traceback
@@ -151,7 +152,23 @@ def _write_run_json(run_dir: Path, spec: RunSpec, trainer: Dict, supervisor: Opt
         commands['supervisor'] = supervisor_command({'trainers': [spec.namespace], **supervisor})
     atomic_write_json(run_dir / 'run.json', {
         'spec': spec.to_dict(), 'namespace': spec.namespace, 'domain': domain,
-        'commands': commands, 'env': extra_env or {}, 'started_at': _now()})
+        'commands': commands, 'env': extra_env or {}, 'started_at': _now(),
+        'source': source_commit()})
+
+
+def source_commit() -> Optional[Dict]:
+    """:return: The commit of the tree the runner runs from and whether it has changes not
+    committed (a pre-registered run names the code it ran), None outside a git checkout."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(['git', '-C', str(root), 'rev-parse', 'HEAD'], check=True,
+                              capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(['git', '-C', str(root), 'status', '--porcelain',
+                                '--untracked-files=no'], check=True, capture_output=True,
+                               text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {'commit': head, 'uncommitted_changes': bool(dirty)}
 
 
 def _finished_wrong(spec: RunSpec, run_dir: Path, stats: Dict) -> Optional[str]:
