@@ -47,9 +47,11 @@ STAGES = (
     ('ctrlz_ros.supervision', 'encode_document', 'encode the record (json)', 1),
     ('ctrlz_ros.history', 'History.add', 'History.add', 1),
     ('ctrlz_ros.supervision', 'Supervision._journal', 'journal line (state json, queue)', 1),
-    ('ctrlz_ros.supervisor_node', 'SupervisorNode._publish_decision', 'decision record', 0),
-    ('ctrlz_ros.decision_log', 'DecisionLog.append', 'decisions.csv row (queue)', 1),
-    ('ctrlz_ros.supervisor_node', 'decision_to_msg', 'decision message', 1),
+    # The row is queued inside on_evaluation, before the journal line (a plan's barrier).
+    ('ctrlz_ros.supervisor_node', 'SupervisorNode._record_decision', 'decision record', 1),
+    ('ctrlz_ros.decision_log', 'DecisionLog.append', 'decisions.csv row (queue)', 2),
+    ('ctrlz_ros.supervisor_node', 'SupervisorNode._publish_decision', 'decision message', 0),
+    ('ctrlz_ros.supervisor_node', 'decision_to_msg', 'decision_to_msg', 1),
 )
 
 

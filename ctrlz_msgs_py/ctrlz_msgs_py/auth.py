@@ -1,15 +1,18 @@
 """Optional message authentication: HMAC-SHA256 under a key shared by trainer and supervisor.
 
-With a key file given to both nodes (``auth_key_file``), every evaluation, checkpoint and revert
-request carries an HMAC-SHA256 tag (evaluations and checkpoints as a layout dim labelled
-``hmac/<64 hex>``, revert requests as a string parameter ``hmac``), and input without a valid
-tag is refused. The tag covers the namespace it was sent to, so a message signed for
-``/robot1`` does not verify on ``/robot2``. Each field is length-prefixed before it is hashed,
-so no two different messages hash the same bytes.
+With a key file given to both nodes (``auth_key_file``), every evaluation, checkpoint, revert
+request, fetch request and fetch reply carries an HMAC-SHA256 tag (evaluations and checkpoints
+as a layout dim labelled ``hmac/<64 hex>``, requests as a string parameter ``hmac``, a fetch
+reply as an ``hmac`` field of its JSON), and input without a valid tag is refused. The tag
+covers the namespace it was sent to, so a message signed for ``/robot1`` does not verify on
+``/robot2``. Each field is length-prefixed before it is hashed, so no two different messages
+hash the same bytes.
 
-This authenticates; it does not encrypt, and it does not stop replay by itself: the
-supervisor drops ids it holds and the trainer treats a repeated revert (same target and
-trigger) as done. DDS Security (SROS2) is the transport-level answer (see the README).
+This authenticates; it does not encrypt. Replays are bounded by what the tags bind: the
+supervisor drops ids it holds; a revert request names the trainer run, its target's sha256 and
+its trigger, so a restarted trainer (a new run) refuses it and the same process treats a
+repeat as done; a fetch reply covers the request's nonce. DDS Security (SROS2) is the
+transport-level answer (see the README).
 """
 
 import hashlib
@@ -81,11 +84,15 @@ def checkpoint_tag(key: bytes, namespace: str, checkpoint_id: int, blob) -> str:
 
 
 def revert_tag(key: bytes, namespace: str, request: RevertRequest) -> str:
-    """:return: The hex HMAC of a revert request to ``<namespace>/ctrlz/revert``."""
+    """
+    :return: The hex HMAC of a revert request to ``<namespace>/ctrlz/revert``: it binds the
+        trainer run (a captured request does not verify for a restarted trainer's new run),
+        the target and its sha256, and the triggering evaluation.
+    """
     rho = '' if math.isnan(request.rho) else repr(float(request.rho))
-    return _mac(key, b'ctrlz/revert/1', (
-        _text(namespace), _text(request.checkpoint_id), _text(request.trigger_id),
-        _text(request.sha256), _text(rho), _text(request.reason)))
+    return _mac(key, b'ctrlz/revert/2', (
+        _text(namespace), _text(request.run_id), _text(request.checkpoint_id),
+        _text(request.trigger_id), _text(request.sha256), _text(rho), _text(request.reason)))
 
 
 def check_tag(expected: str, given: str, what: str) -> None:
@@ -96,10 +103,21 @@ def check_tag(expected: str, given: str, what: str) -> None:
         raise AuthError(f'{what} has a bad hmac')
 
 
-def fetch_tag(key: bytes, namespace: str, select: str, checkpoint_id: int, run_id: str) -> str:
+def fetch_tag(key: bytes, namespace: str, select: str, checkpoint_id: int, run_id: str,
+              nonce: str = '') -> str:
     """:return: The hex HMAC of a fetch request to ``<namespace>/ctrlz/fetch``."""
-    return _mac(key, b'ctrlz/fetch/1', (_text(namespace), _text(select), _text(checkpoint_id),
-                                        _text(run_id)))
+    return _mac(key, b'ctrlz/fetch/2', (_text(namespace), _text(select), _text(checkpoint_id),
+                                        _text(run_id), _text(nonce)))
+
+
+def fetch_reply_tag(key: bytes, namespace: str, request: Iterable, reply: Iterable) -> str:
+    """
+    :return: The hex HMAC of the supervisor's answer to a fetch: it covers the request's
+        fields (its nonce among them, so an answer captured earlier does not verify for a new
+        request) and every field of the reply.
+    """
+    return _mac(key, b'ctrlz/fetch-reply/1', (
+        _text(namespace), *map(_text, request), b'', *map(_text, reply)))
 
 
 def restore_tag(key: bytes, namespace: str, checkpoint_id: int, blob) -> str:

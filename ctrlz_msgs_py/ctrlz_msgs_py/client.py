@@ -291,6 +291,13 @@ class TrainerLink:
             except ContractError as exc:
                 self._log.warning(f'revert refused: {clip(exc)}', throttle_duration_sec=1.0)
                 return revert_result_to_srv(RevertResult(False, clip(exc)), response)
+            if revert.run_id and revert.run_id != self.run_id:
+                # A request decided for another run (one before a restart, replayed, or a
+                # forged run's): its target is not this run's policy.
+                why = (f'the request is for run {clip(revert.run_id, 64)}; this trainer runs '
+                       f'{self.run_id}')
+                self._log.warning(f'revert refused: {why}', throttle_duration_sec=1.0)
+                return revert_result_to_srv(RevertResult(False, why), response)
             ok, reason = self.request_revert(revert.checkpoint_id, revert.sha256,
                                              clip(revert.reason), revert.trigger_id)
             if ok:
@@ -362,6 +369,8 @@ class TrainerLink:
         self.targets.add(entry)
         self.run_id = fetched.reply.run_id or self.run_id
         self.next_checkpoint_id = fetched.reply.next_checkpoint_id
+        # Same run, new process: requests decided on the evaluations before are not replayed.
+        self.targets.handled_through(self.next_checkpoint_id - 1)
         self.checkpoint_id = entry.checkpoint_id
         self._log.warning(
             f'resuming run {self.run_id} from checkpoint {entry.checkpoint_id} ({select}, '

@@ -264,6 +264,8 @@ def revert_request_to_srv(record: RevertRequest, *, key: Optional[bytes] = None,
         params.append(_param('sha256', record.sha256))
     if record.trigger_id >= 0:
         params.append(_param('trigger_id', int(record.trigger_id)))
+    if record.run_id:
+        params.append(_param('run_id', record.run_id))
     if key is not None:
         params.append(_param('hmac', revert_tag(key, namespace, record)))
     return SetParametersAtomically.Request(parameters=params)
@@ -275,6 +277,7 @@ _REVERT_TYPES = {
     'rho': (ParameterType.PARAMETER_DOUBLE, 'double_value', 'double'),
     'sha256': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
     'trigger_id': (ParameterType.PARAMETER_INTEGER, 'integer_value', 'integer'),
+    'run_id': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
     'hmac': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
 }
 #: A longer reason is refused (ours are one sentence); logs show at most 200 characters.

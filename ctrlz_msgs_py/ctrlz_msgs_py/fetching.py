@@ -25,9 +25,10 @@ This module's wire functions are pure; :class:`CheckpointFetcher` (the trainer s
 rclpy when it is created.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import json
 import re
+import secrets
 import threading
 from typing import Callable, Dict, Optional, Tuple
 
@@ -36,7 +37,7 @@ from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import UInt8MultiArray
 
 from . import names
-from .auth import check_tag, fetch_tag, restore_tag
+from .auth import AuthError, check_tag, fetch_reply_tag, fetch_tag, restore_tag
 from .codec import CheckpointError, decode_checkpoint, decode_checkpoint_meta
 from .convert import _param, blob_from_msg, blob_to_msg
 from .records import _check_id, clip, ContractError, RUN_ID_PATTERN
@@ -47,10 +48,13 @@ MAX_REPLY_CHARS = 4096
 #: Default bound on a checkpoint sent back (the supervisor's default max_checkpoint_bytes).
 DEFAULT_MAX_BYTES = 256 * 1024 * 1024
 _SHA256 = re.compile(r'[0-9a-f]{64}')
+_NONCE = re.compile(r'[0-9a-f]{1,64}')
+_REPLY_FIELDS = ('checkpoint_id', 'sha256', 'run_id', 'bytes', 'next_checkpoint_id')
 _TYPES = {
     'select': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
     'checkpoint_id': (ParameterType.PARAMETER_INTEGER, 'integer_value', 'integer'),
     'run_id': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
+    'nonce': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
     'hmac': (ParameterType.PARAMETER_STRING, 'string_value', 'string'),
 }
 
@@ -62,6 +66,9 @@ class FetchRequest:
     select: str = 'best'
     checkpoint_id: int = -1   #: for ``select='id'``
     run_id: str = ''          #: '' = the supervisor's current run of the namespace
+    #: Fresh per request (hex): the signed reply covers it, so no earlier reply verifies.
+    #: Not part of what is asked (equality), only of one asking.
+    nonce: str = field(default='', compare=False)
 
     def __post_init__(self):
         if self.select not in SELECTS:
@@ -71,6 +78,12 @@ class FetchRequest:
             _check_id(self.checkpoint_id)
         if self.run_id and not re.fullmatch(RUN_ID_PATTERN, self.run_id):
             raise ContractError(f'bad run id {clip(self.run_id, 64)!r}')
+        if self.nonce and not _NONCE.fullmatch(self.nonce):
+            raise ContractError(f'fetch nonce {clip(self.nonce, 80)!r} is not 1-64 hex digits')
+
+    def signed_fields(self) -> tuple:
+        """:return: What a tag over this request covers."""
+        return self.select, self.checkpoint_id, self.run_id, self.nonce
 
 
 @dataclass(frozen=True)
@@ -95,6 +108,10 @@ class FetchReply:
         if isinstance(self.bytes, bool) or not isinstance(self.bytes, int) or self.bytes < 1:
             raise ContractError(f'fetch reply bytes {clip(self.bytes, 32)!r} is not a size')
 
+    def signed_fields(self) -> tuple:
+        """:return: What a tag over this reply covers (every field)."""
+        return tuple(getattr(self, name) for name in _REPLY_FIELDS)
+
 
 # -- the service --------------------------------------------------------------------------------
 
@@ -104,9 +121,10 @@ def fetch_request_to_srv(record: FetchRequest, *, key: Optional[bytes] = None,
     params = [_param('select', record.select), _param('checkpoint_id', int(record.checkpoint_id))]
     if record.run_id:
         params.append(_param('run_id', record.run_id))
+    if record.nonce:
+        params.append(_param('nonce', record.nonce))
     if key is not None:
-        params.append(_param('hmac', fetch_tag(key, namespace, record.select,
-                                               record.checkpoint_id, record.run_id)))
+        params.append(_param('hmac', fetch_tag(key, namespace, *record.signed_fields())))
     return SetParametersAtomically.Request(parameters=params)
 
 
@@ -135,47 +153,67 @@ def fetch_request_from_srv(request, *, key: Optional[bytes] = None,
     tag = values.pop('hmac', '')
     record = FetchRequest(**values)
     if key is not None:
-        check_tag(fetch_tag(key, namespace, record.select, record.checkpoint_id, record.run_id),
-                  tag, 'fetch request')
+        check_tag(fetch_tag(key, namespace, *record.signed_fields()), tag, 'fetch request')
     return record
 
 
-def fetch_reply_to_srv(reply: Optional[FetchReply], why: str = '', response=None):
-    """:return: ``response`` with the reply as JSON (success) or ``why`` (refusal)."""
+def fetch_reply_to_srv(reply: Optional[FetchReply], why: str = '', response=None, *,
+                       key: Optional[bytes] = None, namespace: str = '',
+                       request: Optional[FetchRequest] = None):
+    """
+    :return: ``response`` with the reply as JSON (success; with ``key``, an ``hmac`` field
+        over ``request`` and the reply) or ``why`` (refusal).
+    """
     from rcl_interfaces.msg import SetParametersResult
 
     response = response if response is not None else SetParametersAtomically.Response()
     if reply is None:
         response.result = SetParametersResult(successful=False, reason=clip(why))
     else:
-        response.result = SetParametersResult(successful=True, reason=json.dumps(
-            {'checkpoint_id': reply.checkpoint_id, 'sha256': reply.sha256,
-             'run_id': reply.run_id, 'bytes': reply.bytes,
-             'next_checkpoint_id': reply.next_checkpoint_id}, sort_keys=True))
+        document = {name: getattr(reply, name) for name in _REPLY_FIELDS}
+        if key is not None:
+            document['hmac'] = fetch_reply_tag(key, namespace, request.signed_fields(),
+                                               reply.signed_fields())
+        response.result = SetParametersResult(successful=True,
+                                              reason=json.dumps(document, sort_keys=True))
     return response
 
 
-def fetch_reply_from_srv(response) -> FetchReply:
+def fetch_reply_from_srv(response, *, key: Optional[bytes] = None, namespace: str = '',
+                         request: Optional[FetchRequest] = None) -> FetchReply:
     """
+    :param key: When given, the reply must carry a valid ``hmac`` over ``request`` (the one
+        sent, with its nonce) and itself: another process that answers first, or an answer
+        captured earlier, is refused.
     :return: The supervisor's reply.
-    :raises ContractError: On a refusal (with its reason) or a malformed reply.
+    :raises ContractError: On a refusal (with its reason) or a malformed reply;
+        :class:`~.auth.AuthError` on a missing or bad hmac when ``key`` is given (a refusal
+        is never signed: with a key it is an unauthenticated answer too).
     """
     reason = response.result.reason
     if len(reason) > MAX_REPLY_CHARS:
         raise ContractError(f'fetch reply of {len(reason)} chars: at most {MAX_REPLY_CHARS}')
     if not response.result.successful:
-        raise ContractError(f'the supervisor refused: {clip(reason)}')
+        error = AuthError if key is not None else ContractError
+        raise error(f'the supervisor refused: {clip(reason)}')
     try:
         document = json.loads(reason, parse_constant=_no_constant)
     except ValueError as exc:
         raise ContractError(f'fetch reply is not JSON: {clip(exc)}') from None
-    fields = ('checkpoint_id', 'sha256', 'run_id', 'bytes', 'next_checkpoint_id')
-    if not isinstance(document, dict) or set(document) != set(fields):
-        raise ContractError(f'fetch reply must hold exactly {", ".join(fields)}')
+    if not isinstance(document, dict) or set(document) - {'hmac'} != set(_REPLY_FIELDS):
+        raise ContractError(f'fetch reply must hold exactly {", ".join(_REPLY_FIELDS)} '
+                            '(and hmac, when signed)')
     for name in ('checkpoint_id', 'bytes', 'next_checkpoint_id'):
         if isinstance(document[name], bool) or not isinstance(document[name], int):
             raise ContractError(f'fetch reply {name} is not an integer')
-    return FetchReply(**document)
+    tag = document.pop('hmac', '')
+    if not isinstance(tag, str):
+        raise ContractError('fetch reply hmac is not a string')
+    reply = FetchReply(**document)
+    if key is not None:
+        check_tag(fetch_reply_tag(key, namespace, request.signed_fields(),
+                                  reply.signed_fields()), tag, 'fetch reply')
+    return reply
 
 
 def _no_constant(text):
@@ -238,6 +276,8 @@ class CheckpointFetcher:
         self._in_flight = set()
         #: Sent-back checkpoints refused (bad hmac, size, encoding or hash), for diagnostics.
         self.refused = 0
+        #: Fetch answers not believed (with a key: unsigned, badly signed, or a refusal).
+        self.unverified = 0
         self._client = node.create_client(SetParametersAtomically,
                                           names.fetch_service(self.namespace))
         self._subscription = node.create_subscription(
@@ -267,9 +307,11 @@ class CheckpointFetcher:
         if not self._client.service_is_ready():
             finish(None, f'no supervisor serves {names.fetch_service(self.namespace)}')
             return True
+        sent = FetchRequest(request.select, request.checkpoint_id, request.run_id,
+                            nonce=secrets.token_hex(16))
         future = self._client.call_async(
-            fetch_request_to_srv(request, key=self._key, namespace=self.namespace))
-        future.add_done_callback(lambda f: self._on_reply(f, finish))
+            fetch_request_to_srv(sent, key=self._key, namespace=self.namespace))
+        future.add_done_callback(lambda f: self._on_reply(f, sent, finish))
         return True
 
     def fetch_wait(self, request: FetchRequest, timeout_s: float,
@@ -278,35 +320,50 @@ class CheckpointFetcher:
         Fetch from a thread that is not the executor's (the trainer's start-up), waiting up to
         ``timeout_s`` for the service and the checkpoint, or until ``stop`` is set (Ctrl-C).
 
+        With a key, an answer that does not verify (unsigned, badly signed, or any refusal:
+        those are never signed) is not believed: the request is sent again until
+        ``timeout_s``, so that another process answering first cannot decide the resume.
+
         :raises ContractError: If nothing verified arrives in time, or the supervisor refuses.
         """
         import time
 
         deadline = time.monotonic() + timeout_s
         stop = stop if stop is not None else threading.Event()
-        while not self._client.service_is_ready():
-            if time.monotonic() > deadline or stop.is_set():
-                raise ContractError(f'no supervisor serves {names.fetch_service(self.namespace)}'
-                                    f' (waited {timeout_s:g} s)')
-            stop.wait(0.05)
-        box, event = [], threading.Event()
+        while True:
+            while not self._client.service_is_ready():
+                if time.monotonic() > deadline or stop.is_set():
+                    raise ContractError(f'no supervisor serves '
+                                        f'{names.fetch_service(self.namespace)} (waited '
+                                        f'{timeout_s:g} s)')
+                stop.wait(0.05)
+            box, event = [], threading.Event()
 
-        def done(fetched, why):
-            box.append((fetched, why))
-            event.set()
+            def done(fetched, why, box=box, event=event):
+                box.append((fetched, why))
+                event.set()
 
-        self.fetch(request, done)
-        while not event.wait(0.05):
-            if time.monotonic() > deadline or stop.is_set():
-                raise ContractError(f'no checkpoint from the supervisor within {timeout_s:g} s')
-        fetched, why = box[0]
-        if fetched is None:
-            raise ContractError(why)
-        return fetched
+            self.fetch(request, done)
+            while not event.wait(0.05):
+                if time.monotonic() > deadline or stop.is_set():
+                    raise ContractError(f'no checkpoint from the supervisor within '
+                                        f'{timeout_s:g} s')
+            fetched, why = box[0]
+            if fetched is not None:
+                return fetched
+            if self._key is None or time.monotonic() > deadline or stop.wait(0.2):
+                raise ContractError(why)
 
-    def _on_reply(self, future, finish):
+    def _on_reply(self, future, sent: FetchRequest, finish):
         try:
-            reply = fetch_reply_from_srv(future.result())
+            reply = fetch_reply_from_srv(future.result(), key=self._key,
+                                         namespace=self.namespace, request=sent)
+        except AuthError as exc:  # with a key: not (provably) the supervisor's answer
+            self.unverified += 1
+            self._node.get_logger().error(f'fetch answer not believed: {clip(exc)}',
+                                          throttle_duration_sec=1.0)
+            finish(None, clip(exc))
+            return
         except Exception as exc:  # a refusal, a malformed reply, a failed call: all answers
             finish(None, clip(exc))
             return

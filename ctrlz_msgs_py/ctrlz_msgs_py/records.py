@@ -107,8 +107,10 @@ class RevertRequest:
     Ask a trainer to restore a checkpoint (``<ns>/ctrlz/revert``).
 
     Carried as named parameters of rcl_interfaces/srv/SetParametersAtomically:
-    ``checkpoint_id`` (integer, required), ``reason`` (string), ``rho`` (double) and
-    ``sha256`` (string, the checkpoint content hash, checked by the trainer when given).
+    ``checkpoint_id`` (integer, required), ``reason`` (string), ``rho`` (double),
+    ``sha256`` (string, the checkpoint content hash, checked by the trainer when given; a
+    trainer that does not hold the target fetches it by this hash) and ``run_id`` (string,
+    the trainer run the request is for: a trainer refuses a request for another run).
     """
 
     checkpoint_id: int
@@ -118,9 +120,15 @@ class RevertRequest:
     #: The checkpoint whose evaluation led to the revert; -1 for a manual one. The trainer
     #: treats a repeat of a (target, trigger) it already accepted as done (idempotent).
     trigger_id: int = -1
+    #: The trainer run the request is for ('' = whichever: a manual request).
+    run_id: str = ''
 
     def __post_init__(self):
         _check_id(self.checkpoint_id)
+        if not isinstance(self.run_id, str) or (
+                self.run_id and not re.fullmatch(RUN_ID_PATTERN, self.run_id)):
+            raise ContractError(f'bad run id {clip(self.run_id, 64)!r}: expected '
+                                f'{RUN_ID_PATTERN}')
         if isinstance(self.trigger_id, bool) or not isinstance(self.trigger_id, int) \
                 or self.trigger_id < -1:
             raise ContractError(f'trigger_id must be an integer >= -1, got {self.trigger_id!r}')

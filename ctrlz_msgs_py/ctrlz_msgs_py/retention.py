@@ -143,6 +143,15 @@ class RevertTargets:
         with self._lock:
             return self.checkpoints.get(checkpoint_id)
 
+    def handled_through(self, trigger_id: int) -> None:
+        """
+        Answer every request triggered by an evaluation up to ``trigger_id`` as done: a resumed
+        run's process did not see them (the one before the restart did), so a captured one
+        replayed now must not revert the resumed policy.
+        """
+        with self._lock:
+            self._last_trigger = max(self._last_trigger, trigger_id)
+
     def __len__(self) -> int:
         return len(self.checkpoints)
 

@@ -126,17 +126,19 @@ class Writer:
         Queue a line appended to ``path``; :return: its ticket.
 
         :param urgent: Someone waits for it (a revert plan): write the batch at once, without
-            lingering to gather more.
+            lingering to gather more; and it is a barrier: every job queued before it is
+            written and fsynced before it is written (the plan's decision row before the
+            plan), so no kill or power loss leaves it without what came first.
         """
-        return self._submit(('append', path, line), urgent)
+        return self._submit(('append', path, line, urgent), urgent)
 
     def put(self, path: Path, data, urgent: bool = False) -> int:
         """Queue an atomic replace of ``path`` with ``data``; :return: its ticket."""
-        return self._submit(('put', Path(path), data), urgent)
+        return self._submit(('put', Path(path), data, False), urgent)
 
     def delete(self, path: Path) -> int:
         """Queue the removal of ``path`` (missing is fine); :return: its ticket."""
-        return self._submit(('delete', Path(path), None))
+        return self._submit(('delete', Path(path), None, False))
 
     def _submit(self, job, urgent: bool = False) -> int:
         with self._cond:
@@ -210,8 +212,11 @@ class Writer:
             finally:
                 stream.close()
 
-        for _, (kind, path, data) in batch:
+        for _, (kind, path, data, barrier) in batch:
             try:
+                if barrier:
+                    for other in list(handles):
+                        close(other)
                 if kind == 'append':
                     stream = handles.get(path)
                     if stream is None:

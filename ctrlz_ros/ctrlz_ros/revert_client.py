@@ -113,9 +113,14 @@ class RevertClient:
                              f'service {names.revert_service(ns)} is not available')
                 return
             self._ready.add(ns)
+        # The target's sha256 (a trainer that no longer holds it fetches it by that) and the
+        # run: a request replayed to a restarted trainer, a new run, is refused there.
+        if not plan.sha256:
+            plan.sha256 = supervision.checkpoint_sha256(plan.target_id)
         request = revert_request_to_srv(RevertRequest(
             checkpoint_id=plan.target_id, reason=plan.reason, rho=float(plan.rho),
-            trigger_id=plan.trigger_id), key=self._key, namespace=ns)
+            sha256=plan.sha256, trigger_id=plan.trigger_id, run_id=supervision.run_id),
+            key=self._key, namespace=ns)
         supervision.revert_sent(now)
         future = client.call_async(request)
         self._in_flight[ns] = future

@@ -6,9 +6,12 @@ it (attempts, backoff, giving up, success) and the diagnostics that show it. Pur
 
 from dataclasses import dataclass
 import math
+import re
 from typing import Dict, Optional
 
 from ctrlz_msgs_py.records import clip, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, SupervisorStatus
+
+_SHA256 = re.compile(r'[0-9a-f]{64}')
 
 
 @dataclass
@@ -33,10 +36,14 @@ class RevertPlan:
     #: Loaded from the journal after a restart: possibly applied already (see
     #: :meth:`~.supervision.Supervision.on_evaluation`).
     resumed: bool = False
+    #: The target's content sha256 ('' when its weights were never received): sent with
+    #: every attempt, so a trainer that no longer holds the target fetches and verifies it.
+    sha256: str = ''
 
     def to_state(self) -> dict:
         return {'target_id': self.target_id, 'rho': self.rho, 'reason': self.reason,
-                'trigger_id': self.trigger_id, 'attempts': self.attempts}
+                'trigger_id': self.trigger_id, 'attempts': self.attempts,
+                'sha256': self.sha256}
 
     @classmethod
     def from_state(cls, state) -> Optional['RevertPlan']:
@@ -45,6 +52,8 @@ class RevertPlan:
                        int(state['trigger_id']), int(state.get('attempts', 0)))
         except (TypeError, KeyError, ValueError):
             return None
+        sha256 = state.get('sha256', '')
+        plan.sha256 = sha256 if isinstance(sha256, str) and _SHA256.fullmatch(sha256) else ''
         return plan if plan.target_id >= 0 and math.isfinite(plan.rho) else None
 
 

@@ -83,22 +83,24 @@ class CheckpointServer:
 
     def _on_fetch(self, ns: str, request, response):
         # Total: every request gets an answer and the executor goes on.
+        fetch = None
         try:
-            reply, why = self._serve(ns, request)
+            fetch = fetch_request_from_srv(request, key=self._key, namespace=ns)
+            reply, why = self._serve(ns, fetch)
+        except ContractError as exc:
+            word = 'unauthenticated ' if isinstance(exc, AuthError) else ''
+            reply, why = None, f'{word}request: {clip(exc)}'
         except Exception as exc:
             reply, why = None, f'internal error: {type(exc).__name__}: {clip(exc)}'
         if reply is None:
             self.refused[ns] += 1
             self._node.get_logger().warning(f'{ns or "/"}: fetch refused: {why}',
                                             throttle_duration_sec=1.0)
-        return fetch_reply_to_srv(reply, why, response)
+        # Signed over the request (its nonce) and the reply: the trainer believes no other.
+        return fetch_reply_to_srv(reply, why, response, key=self._key, namespace=ns,
+                                  request=fetch)
 
-    def _serve(self, ns: str, request) -> Tuple[Optional[FetchReply], str]:
-        try:
-            fetch = fetch_request_from_srv(request, key=self._key, namespace=ns)
-        except ContractError as exc:
-            word = 'unauthenticated ' if isinstance(exc, AuthError) else ''
-            return None, f'{word}request: {clip(exc)}'
+    def _serve(self, ns: str, fetch: FetchRequest) -> Tuple[Optional[FetchReply], str]:
         runs = self._runs[ns]
         run_id = fetch.run_id or runs.current_run or ''
         supervision = runs.get(run_id, create=False)

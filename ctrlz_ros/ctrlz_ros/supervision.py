@@ -11,9 +11,11 @@ is tested without ROS.
 import collections
 import logging
 import time
-from typing import Dict, Optional
+from typing import Callable, Dict, Optional
 
-from ctrlz_msgs_py.codec import CheckpointError, CheckpointMeta, verify_checkpoint
+from ctrlz_msgs_py.codec import (
+    CheckpointError, CheckpointMeta, decode_checkpoint_meta, verify_checkpoint,
+)
 from ctrlz_msgs_py.records import (
     clip, Evaluation,
 )
@@ -106,6 +108,9 @@ class Supervision(Reverting):
         self._blobs: Dict[int, bytes] = {}
         #: Size of the weights held (memory or disk) by id.
         self._weights: Dict[int, int] = {}
+        #: Content sha256 of the weights received, by id: every revert request names its
+        #: target's, so that a trainer that no longer holds it can fetch and verify it.
+        self._sha256: Dict[int, str] = {}
         for name in _COUNTERS:
             setattr(self, name, 0)
         self.last_decision: Optional[Decision] = None
@@ -224,6 +229,7 @@ class Supervision(Reverting):
 
     def _forget(self, checkpoint_id: int):
         self._forget_weights(checkpoint_id)
+        self._sha256.pop(checkpoint_id, None)
         self.reverts_to.pop(checkpoint_id, None)
         if checkpoint_id in self._legacy_files:  # a file of the per-file layout
             self._legacy_files.discard(checkpoint_id)
@@ -240,7 +246,8 @@ class Supervision(Reverting):
 
     # Long on purpose: validate, decide, then change memory: one order, read in one place.
     def on_evaluation(self, evaluation: Evaluation, stamp: float = 0.0,
-                      env_step: Optional[int] = None) -> Decision:
+                      env_step: Optional[int] = None,
+                      record_decision: Optional[Callable[[Decision], None]] = None) -> Decision:
         """
         Record one evaluation and run the continual-improvement test on it.
 
@@ -250,6 +257,10 @@ class Supervision(Reverting):
         stored form encoded) before anything changes; then memory changes and the journal
         line is queued.
 
+        :param record_decision: Called with the final decision before its journal line is
+            queued (the node queues the decision row there, on the same writer): the row is
+            durable before the plan it causes (the plan's line is a barrier, see
+            :meth:`~.journal.Writer.append`).
         :raises Dropped: For a duplicate, out-of-order, too far ahead or invalid evaluation;
             nothing is changed but the drop counter.
         """
@@ -278,7 +289,13 @@ class Supervision(Reverting):
         except (HistoryError, ReturnsError, ValueError, TypeError) as exc:
             raise self.drop(f'evaluation dropped: {exc}') from None
         # Validated: from here on only memory changes, then the journal line is queued.
+        retired = self.retired()
         evicted = self.history.add(cid, returns, env_step=env_step, stamp=stamp)
+        if decision.revert and decision.target_id in evicted:
+            # best_k evicted the target in this very step: judge against what is kept, so the
+            # decision (its row, its message) never names a target that cannot be planned.
+            decision = decide(cid, returns, self.history, test=self.test,
+                              threshold=self.threshold, retired=retired | set(evicted))
         self.evaluations += 1
         # Ids of a run start at 0: a gap was lost on the way (DDS depth, a burst), or came
         # before this supervisor joined and beyond the replay depth.
@@ -301,7 +318,14 @@ class Supervision(Reverting):
         if decision.revert and decision.target_id is not None and not busy \
                 and decision.target_id not in evicted:  # best_k: never a target just evicted
             self.plan = RevertPlan(target_id=decision.target_id, rho=decision.min_rho,
-                                   reason=decision.reason, trigger_id=cid)
+                                   reason=decision.reason, trigger_id=cid,
+                                   sha256=self.checkpoint_sha256(decision.target_id))
+        if record_decision is not None:
+            try:
+                record_decision(decision)
+            except Exception as exc:  # the record is the node's; the history must go on
+                self._log.error(f'{self.namespace or "/"}: recording the decision on '
+                                f'{cid}: {type(exc).__name__}: {clip(exc)}')
         # With best_k, a checkpoint worse than all k kept ones is evicted at once.
         planned = self.plan is not None and self.plan.trigger_id == cid
         ticket = self._journal(record_json if cid in self.history else None, evicted,
@@ -383,6 +407,7 @@ class Supervision(Reverting):
             # No store, or weights ahead of their evaluation: hold the bytes in memory.
             self._blobs[cid] = bytes(blob)
         self._weights[cid] = len(blob)
+        self._sha256[cid] = meta.sha256
         self._trim_early_blobs()
         self._bound_weights()
         return cid
@@ -392,6 +417,7 @@ class Supervision(Reverting):
         early = sorted(c for c in self._blobs if c not in self.history)
         for cid in early[:-keep] if len(early) > keep else []:
             self._forget_weights(cid)
+            self._sha256.pop(cid, None)
 
     @property
     def weights_bytes(self) -> int:
@@ -423,6 +449,20 @@ class Supervision(Reverting):
     def has_weights(self, checkpoint_id: int) -> bool:
         """:return: Whether the supervisor holds this checkpoint's weights."""
         return checkpoint_id in self._weights
+
+    def checkpoint_sha256(self, checkpoint_id: int) -> str:
+        """:return: The content sha256 of a checkpoint's weights held or received ('' if none)."""
+        sha256 = self._sha256.get(checkpoint_id)
+        if sha256 is None and self.store is not None and checkpoint_id in self._weights:
+            # Loaded from the store (durable before the restart): read once, when a revert
+            # needs it, rather than every stored file at start-up.
+            try:
+                path = self.store.checkpoint_path(self.namespace, checkpoint_id)
+                sha256 = decode_checkpoint_meta(path.read_bytes()).sha256
+            except (OSError, CheckpointError):
+                return ''
+            self._sha256[checkpoint_id] = sha256
+        return sha256 or ''
 
     def checkpoint_bytes(self, checkpoint_id: int) -> Optional[bytes]:
         """:return: The stored weights of a checkpoint, or None."""

@@ -265,7 +265,12 @@ class SupervisorNode(Node):
                     f'{record.checkpoint_id} pooled: mean {record.mean:.2f} over '
                     f'{record.returns.size} returns')
                 return
-            decision = supervision.on_evaluation(evaluation, stamp=time.monotonic())
+            # The decision row is queued before the journal line of the plan it may cause.
+            recorded = []
+            decision = supervision.on_evaluation(
+                evaluation, stamp=time.monotonic(),
+                record_decision=lambda d: recorded.append(self._record_decision(ns, evaluation,
+                                                                                d)))
         except ContractError as exc:
             word = 'unauthenticated ' if isinstance(exc, AuthError) else ''
             self._report(ns, runs.current.drop(f'{word}evaluation dropped: {exc}'))
@@ -295,11 +300,13 @@ class SupervisorNode(Node):
                 self.get_logger().info(text + (f' ({skipped} evaluation lines left out before '
                                                f'this one: see {names.decision_topic(ns)})'
                                                if skipped else ''))
-        self._publish_decision(ns, evaluation, decision)
+        self._publish_decision(ns, *(recorded[0] if recorded else
+                                     self._record_decision(ns, evaluation, decision)))
         if not decision.revert:
             self._reverts.prepare(ns)
 
-    def _publish_decision(self, ns: str, evaluation, decision):
+    def _record_decision(self, ns: str, evaluation, decision):
+        """:return: The decision's record and values, its row queued (with a store)."""
         record = DecisionRecord(
             namespace=ns, checkpoint=decision.checkpoint_id, revert=decision.revert,
             target=decision.target_id, argmin=decision.argmin_id, min_rho=decision.min_rho,
@@ -310,6 +317,9 @@ class SupervisorNode(Node):
         values = decision_values(record)  # once, for the row and the message
         if self._decision_log is not None:
             self._decision_log.append(record, values)
+        return record, values
+
+    def _publish_decision(self, ns: str, record, values):
         # One message per trainer, refilled: publish serializes it before it returns.
         msg = self._decision_msgs[ns] = decision_to_msg(record, values,
                                                         into=self._decision_msgs.get(ns))

@@ -1,0 +1,226 @@
+"""Hardening, round 2 (issue 24), pure tier and in-process nodes: revert requests name their
+target's sha256 and run, signed messages bind their context, the decision row is durable
+before its plan, a keyless forger stays bounded, and each message's cost is bounded."""
+
+import json
+import os
+
+from ctrlz_msgs_py.auth import AuthError
+from ctrlz_msgs_py.codec import decode_checkpoint_meta
+from ctrlz_msgs_py.convert import (
+    checkpoint_to_msg, evaluation_to_msg, revert_request_from_srv, revert_request_to_srv,
+)
+from ctrlz_msgs_py.fetching import (
+    fetch_reply_from_srv, fetch_reply_to_srv, fetch_request_from_srv, fetch_request_to_srv,
+    FetchReply, FetchRequest,
+)
+from ctrlz_msgs_py.records import ContractError, Evaluation, RevertRequest
+from ctrlz_msgs_py.retention import LocalCheckpoint, RevertTargets
+from ctrlz_ros.decision_log import DECISIONS, DecisionLog, read_decisions
+from ctrlz_ros.journal import JOURNAL, Writer
+from ctrlz_ros.store import HistoryStore
+from ctrlz_ros.supervision import Supervision
+from rclpy.task import Future
+import pytest
+
+from standin import tiny_checkpoint
+
+KEY = b'k' * 32
+
+
+def ev(cid, base, n=20, run_id=''):
+    return Evaluation(cid, tuple(float(base + j) for j in range(n)), run_id=run_id)
+
+
+def feed(supervision, cid, base, run_id='standin'):
+    blob = tiny_checkpoint(cid, run_id=run_id)
+    supervision.on_checkpoint(cid, blob)
+    return supervision.on_evaluation(ev(cid, base, run_id=run_id)), blob
+
+
+# -- 1. every revert request names its target's sha256 ------------------------------------------
+
+def test_a_planned_revert_names_the_targets_sha256_from_memory_and_from_the_store(tmp_path):
+    memory = Supervision('/r', run_id='standin')
+    blobs = [feed(memory, i, 10 * i)[1] for i in range(3)]
+    decision, _ = feed(memory, 3, -1000)
+    assert decision.revert and memory.plan.target_id == 2
+    assert memory.plan.sha256 == decode_checkpoint_meta(blobs[2]).sha256
+
+    store = HistoryStore(tmp_path).for_run('standin')
+    first = Supervision('/r', store=store, run_id='standin')
+    blobs = [feed(first, i, 10 * i)[1] for i in range(3)]
+    # A restarted supervisor holds the weights on disk only: the sha256 is read from there.
+    again = Supervision('/r', store=HistoryStore(tmp_path).for_run('standin'), run_id='standin')
+    assert again.on_evaluation(ev(3, -1000, run_id='standin')).revert
+    assert again.plan.sha256 == decode_checkpoint_meta(blobs[2]).sha256
+    # And the plan, with its sha256, survives a restart of its own.
+    third = Supervision('/r', store=HistoryStore(tmp_path).for_run('standin'), run_id='standin')
+    assert third.plan.sha256 == again.plan.sha256
+
+
+def test_the_supervisor_node_sends_the_sha256_and_the_run_with_every_attempt(
+        inprocess_supervisor):
+    node = inprocess_supervisor('/sha', test='mean')
+    sent = []
+    client = node._reverts._clients['/sha']
+
+    def call_async(request):
+        sent.append(revert_request_from_srv(request))
+        return Future()  # never answered: the attempt times out, which is fine here
+
+    client.call_async = call_async
+    node._reverts._ready.add('/sha')  # no service in this test: skip the readiness check
+    blobs = {}
+    for i, base in enumerate((0, 10, 20, -1000)):
+        blobs[i] = tiny_checkpoint(i, run_id='run-a')
+        node._on_checkpoint('/sha', checkpoint_to_msg(i, blobs[i]))
+        node._evaluation_callback('/sha')(evaluation_to_msg(ev(i, base, run_id='run-a')))
+    assert len(sent) == 1
+    assert sent[0].checkpoint_id == 2 and sent[0].trigger_id == 3
+    assert sent[0].sha256 == decode_checkpoint_meta(blobs[2]).sha256
+    assert sent[0].run_id == 'run-a'
+
+
+# -- 2. signed messages bind their context ------------------------------------------------------
+
+def test_a_signed_revert_request_binds_the_run_the_sha256_and_the_trigger():
+    request = RevertRequest(2, reason='rho 0', rho=0.0, sha256='ab' * 32, trigger_id=3,
+                            run_id='run-a')
+    srv = revert_request_to_srv(request, key=KEY, namespace='/r')
+    assert revert_request_from_srv(srv, key=KEY, namespace='/r') == request
+    for name, value in (('run_id', 'run-b'), ('sha256', 'cd' * 32), ('trigger_id', 4)):
+        forged = revert_request_to_srv(RevertRequest(**{**request.__dict__, name: value}))
+        forged.parameters.append(srv.parameters[-1])  # the genuine tag on another context
+        with pytest.raises(AuthError, match='bad hmac'):
+            revert_request_from_srv(forged, key=KEY, namespace='/r')
+    with pytest.raises(ContractError, match='bad run id'):
+        RevertRequest(1, run_id='../x')
+
+
+def test_a_resumed_run_answers_requests_triggered_before_its_resume_as_done():
+    targets = RevertTargets(4)
+    targets.add(LocalCheckpoint(5, b'', 'ab' * 32, 1.0, 0))
+    targets.handled_through(9)  # the fetch said: next id 10
+    ok, reason = targets.request(5, trigger_id=7)
+    assert ok and 'already handled' in reason and targets.pending is None
+    assert targets.request(5, trigger_id=10)[0] and targets.pending == 5
+
+
+def test_a_signed_fetch_reply_binds_the_request_and_its_nonce():
+    request = FetchRequest('best', nonce='0123abcd')
+    reply = FetchReply(3, 'ab' * 32, 'run-a', 1234, 9)
+    signed = fetch_reply_to_srv(reply, key=KEY, namespace='/r', request=request)
+    assert fetch_reply_from_srv(signed, key=KEY, namespace='/r', request=request) == reply
+    # A keyless process answering first: unsigned, refused.
+    with pytest.raises(AuthError, match='not signed'):
+        fetch_reply_from_srv(fetch_reply_to_srv(FetchReply(3, 'ab' * 32, 'run-a', 1234, 10 ** 15)),
+                             key=KEY, namespace='/r', request=request)
+    # A genuine answer captured earlier, for another request (nonce), or edited: refused.
+    for other, edited in ((FetchRequest('best', nonce='ffff'), None),
+                          (request, {'next_checkpoint_id': 10 ** 15})):
+        response = fetch_reply_to_srv(reply, key=KEY, namespace='/r', request=request)
+        if edited:
+            document = json.loads(response.result.reason)
+            document.update(edited)
+            response.result.reason = json.dumps(document)
+        with pytest.raises(AuthError, match='bad hmac'):
+            fetch_reply_from_srv(response, key=KEY, namespace='/r', request=other)
+    # With a key, a refusal is not signed either: not believed (the trainer asks again).
+    with pytest.raises(AuthError, match='refused'):
+        fetch_reply_from_srv(fetch_reply_to_srv(None, 'no weights'), key=KEY, namespace='/r',
+                             request=request)
+    # The nonce travels in the signed request; it is not part of what is asked.
+    srv = fetch_request_to_srv(request, key=KEY, namespace='/r')
+    read = fetch_request_from_srv(srv, key=KEY, namespace='/r')
+    assert read == FetchRequest('best') and read.nonce == '0123abcd'
+
+
+# -- 3. the decision row is durable before its plan ---------------------------------------------
+
+def test_the_decision_row_is_queued_before_the_journal_line_of_its_plan(inprocess_supervisor,
+                                                                        tmp_path):
+    node = inprocess_supervisor('/order', test='mean', store_dir=str(tmp_path / 'store'))
+    node._reverts._ready.add('/order')
+    node._reverts._clients['/order'].call_async = lambda request: Future()
+    queued = []
+    submit = node._writer._submit
+
+    def recording(job, urgent=False):
+        queued.append((job[1].name, job[2]))
+        return submit(job, urgent)
+
+    node._writer._submit = recording
+    for i, base in enumerate((0, 10, 20, -1000)):
+        node._evaluation_callback('/order')(evaluation_to_msg(ev(i, base, run_id='run-a')))
+    node._writer.flush()
+    rows = [n for n, (name, _) in enumerate(queued)
+            if name == DECISIONS and b',true,' in bytes(_)]
+    plans = [n for n, (name, data) in enumerate(queued)
+             if name == JOURNAL and json.loads(data)['state']['plan'] is not None]
+    assert rows and plans and rows[0] < plans[0], queued
+    decisions = read_decisions(tmp_path / 'store' / DECISIONS)
+    assert [d.revert for d in decisions] == [False, False, False, True]
+
+
+def test_a_plan_line_is_written_only_after_what_was_queued_before_it_is_fsynced(tmp_path,
+                                                                                monkeypatch):
+    journal, csv = tmp_path / JOURNAL, tmp_path / DECISIONS
+    synced = []
+    real_fsync = os.fsync
+
+    def fsync(fd):
+        path = os.readlink(f'/proc/self/fd/{fd}')
+        real_fsync(fd)
+        # What the journal holds at the moment the decision row is made durable.
+        synced.append((os.path.basename(path),
+                       journal.read_bytes() if journal.exists() else b''))
+
+    monkeypatch.setattr(os, 'fsync', fsync)
+    writer = Writer(threaded=False)
+    writer._thread = object()  # queue without running, to write one batch below
+    writer._idle = False
+    writer.append(journal, b'{"earlier line"}\n')
+    writer.append(csv, b'the decision row\n')
+    writer.append(journal, b'{"the plan"}\n', urgent=True)
+    writer._thread = None
+    writer._run_batch()
+    row_synced = [held for name, held in synced if name == DECISIONS]
+    assert row_synced and b'the plan' not in row_synced[0], synced
+    assert journal.read_bytes().endswith(b'{"the plan"}\n')
+
+
+def test_decision_log_and_supervision_share_the_order_on_one_writer(tmp_path):
+    # The pure path: the callback queues the row; the plan's line comes after it.
+    writer = Writer(threaded=False)
+    log = DecisionLog(tmp_path, writer)
+    store = HistoryStore(tmp_path / 'store')
+    supervision = Supervision('/r', store=store, writer=writer)
+    seen = []
+
+    def durable():
+        # After every batch: a plan on disk has its decision row on disk.
+        state = None
+        path = store.namespace_dir('/r') / JOURNAL
+        for line in path.read_bytes().splitlines() if path.exists() else ():
+            state = json.loads(line)['state']
+        if state and state['plan']:
+            rows = read_decisions(tmp_path / DECISIONS)
+            seen.append(any(r.revert and r.checkpoint == state['plan']['trigger_id']
+                            for r in rows))
+
+    writer.on_durable = durable
+
+    def record(decision):
+        from ctrlz_msgs_py.records import DecisionRecord
+        log.append(DecisionRecord(namespace='/r', checkpoint=decision.checkpoint_id,
+                                  revert=decision.revert, target=decision.target_id,
+                                  argmin=decision.argmin_id, min_rho=decision.min_rho,
+                                  compared=decision.compared, test=decision.test,
+                                  threshold=decision.threshold,
+                                  mean=float(decision.current_mean), returns=20,
+                                  reason=decision.reason[:400], run_id='', stamp=0.0))
+
+    for i, base in enumerate((0, 10, 20, -1000)):
+        supervision.on_evaluation(ev(i, base), record_decision=record)
+    assert seen and all(seen), seen
