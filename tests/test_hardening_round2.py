@@ -224,3 +224,17 @@ def test_decision_log_and_supervision_share_the_order_on_one_writer(tmp_path):
     for i, base in enumerate((0, 10, 20, -1000)):
         supervision.on_evaluation(ev(i, base), record_decision=record)
     assert seen and all(seen), seen
+
+
+# -- 6. the smaller findings --------------------------------------------------------------------
+
+def test_best_k_never_decides_a_revert_to_a_checkpoint_it_evicts_in_the_same_step():
+    s = Supervision('/r', retention='best_k', k=2)
+    s.on_evaluation(Evaluation(0, (0.0,) * 20))
+    # Mostly 10 with one disaster: the lowest mean, yet the current evaluation (all 5) beats
+    # it in only 1 of 20 pairs, so it is the argmin of rho, and best_k evicts it right away.
+    s.on_evaluation(Evaluation(1, (10.0,) * 19 + (-1000.0,)))
+    decision = s.on_evaluation(Evaluation(2, (5.0,) * 20))
+    assert s.history.ids() == [0, 2]
+    assert not decision.revert and decision.target_id is None and s.plan is None
+    assert decision.compared == 1 and decision.argmin_id == 0

@@ -295,7 +295,8 @@ class Supervision(Reverting):
             # best_k evicted the target in this very step: judge against what is kept, so the
             # decision (its row, its message) never names a target that cannot be planned.
             decision = decide(cid, returns, self.history, test=self.test,
-                              threshold=self.threshold, retired=retired | set(evicted))
+                              threshold=self.threshold, retired=retired | set(evicted),
+                              ties=self.ties)
         self.evaluations += 1
         # Ids of a run start at 0: a gap was lost on the way (DDS depth, a burst), or came
         # before this supervisor joined and beyond the replay depth.
