@@ -181,14 +181,14 @@ def threshold_sensitivity(res, dst: Path) -> Optional[Figure]:
 
 
 def demo_plot(path: Path, title: str, ctrlz: Episodes, baseline: Optional[Episodes],
-              window: int) -> None:
+              window: int, baseline_label: str = 'baseline') -> None:
     """The demo's figure: training returns (and their running mean) of the Ctrl-Z run and the
     baseline against env steps, the Ctrl-Z evaluation means, a dashed line at each revert."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(9, 4.8))
     series = [('Ctrl-Z', ctrlz, 'tab:blue')]
     if baseline is not None:
-        series.append(('baseline', baseline, 'black'))
+        series.append((baseline_label, baseline, 'black'))
     for name, ep, color in series:
         t = ep.train
         if t.any():

@@ -1,5 +1,11 @@
 """The ctrlz demo (``make demo``): one supervised training run, live, then a plot and a summary.
 
+By default it runs the setting where the committed evidence says Ctrl-Z helps: study (a)
+(REINFORCE at lr 0.002 on InvertedPendulum-v5, 1M steps, N = 30, M = 20, Mann-Whitney at
+threshold 0.05, decisions awaited), on the study's median seed, and compares it with the
+committed baseline run of that seed; beside the one seed it prints the study's paired result over
+all its seeds (computed from the committed runs in ``docs/results/threshold_sync/runs``).
+
 It starts the trainer and the supervisor as two ROS 2 processes, exactly as ``ros2 run`` would
 (the experiment tooling's launcher, :mod:`experiments.launch`), in a ROS domain of its own with
 localhost-only discovery, and shows one updating progress line (steps, steps/s, last return,
@@ -7,8 +13,9 @@ checkpoint, reverts) with the supervisor's decisions printed as they happen
 (:mod:`experiments.live`). At the end it writes ``<out>/demo.png`` (training-episode returns
 against total env steps, the mean of each evaluation at its step, a vertical line at each
 revert) and prints a summary (reverts and their targets, best checkpoint, mean lifetime return
-over training episodes, wall time). With ``--baseline`` (the default) it then runs the same seed
-unaugmented and adds it to both.
+over every episode lived and over training episodes, wall time). The baseline: the committed run
+of the same seed where the settings are the study's (``--baseline committed``, the default), or
+the same seed run here unaugmented (``--baseline run``; the default elsewhere), or none.
 
     make demo
     make demo DEMO_ARGS='--env Reacher-v5 --steps 20000 --no-baseline'
@@ -19,7 +26,7 @@ import argparse
 from pathlib import Path
 import shutil
 import sys
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 from experiments.episodes import read_episodes, summarize, Summary
 from experiments.figures import demo_plot
@@ -33,8 +40,15 @@ from experiments.params import check_trainer_params
 from ctrlz_ros.config import problem, SupervisorConfig
 from ctrlz_ros.statistics import TESTS
 
-#: The supervisor's defaults (its test and threshold) are its config's.
+#: The supervisor's test is its config's default; the threshold is the study's (below).
 SUPERVISOR = SupervisorConfig()
+REPO = Path(__file__).resolve().parent.parent
+#: Study (a) with decisions awaited: its committed runs (baselines included) and its setting.
+STUDY_RUNS = REPO / 'docs' / 'results' / 'threshold_sync' / 'runs'
+STUDY = {'env': 'InvertedPendulum-v5', 'algo': 'reinforce', 'lr': 0.002, 'steps': 1_000_000,
+         'train_episodes': 30, 'eval_episodes': 20, 'test': 'mann_whitney'}
+#: The study's threshold where Ctrl-Z is significantly better per episode (the demo's default).
+STUDY_THRESHOLD = 0.05
 
 
 def run_one(label: str, run_dir: Path, namespace: str, trainer: Dict,
@@ -85,20 +99,88 @@ def summary_lines(title: str, c: Summary, wall_s: float) -> List[str]:
     if c.best is not None:
         cp, mean, step = c.best
         lines.append(f'  best checkpoint: {cp} (evaluation mean {mean:.1f}, at step {step})')
-    lines.append(f'  mean lifetime return (training episodes): {c.lifetime:.2f}; '
-                 f'step-weighted: {c.step_weighted:.2f}')
+    lines.append(_returns_line(c))
     return lines
 
 
-def baseline_lines(c: Summary, b: Summary, wall_s: float) -> List[str]:
+def _returns_line(s: Summary) -> str:
+    return (f'  mean lifetime return (every episode, evaluation included): {s.lifetime:.2f}; '
+            f'training episodes only: {s.train_lifetime:.2f}; step-weighted: '
+            f'{s.step_weighted:.2f}')
+
+
+def baseline_lines(c: Summary, b: Summary, origin: str) -> List[str]:
     """The baseline's part of the summary, and the difference."""
     return [f'baseline : {b.env_steps} env steps, {b.train_episodes} training episodes, '
-            f'wall {_dur(wall_s)}',
-            f'  mean lifetime return (training episodes): {b.lifetime:.2f}; '
-            f'step-weighted: {b.step_weighted:.2f}',
+            f'{origin}', _returns_line(b),
             f'Ctrl-Z - baseline: {c.lifetime - b.lifetime:+.2f} mean lifetime return, '
             f'{c.step_weighted - b.step_weighted:+.2f} step-weighted '
-            '(one seed: an anecdote, not a result; see `python -m experiments`)']
+            '(one seed: an anecdote, not a result)']
+
+
+def in_study(args) -> bool:
+    """:return: Whether the demo's settings are study (a)'s, so that its committed runs apply."""
+    return (all(getattr(args, k) == v for k, v in STUDY.items()) and args.hidden is None
+            and args.start_steps is None)
+
+
+def study_results() -> Optional[Dict]:
+    """:return: The study's committed runs by (env, algo, variant), None when they are absent."""
+    from experiments.report import load_runs
+    if not STUDY_RUNS.is_dir():
+        return None
+    runs, _ = load_runs(STUDY_RUNS)
+    by_key: Dict = {}
+    for r in runs:
+        by_key.setdefault(r.key, []).append(r)
+    return by_key or None
+
+
+def median_seed(res, threshold: float) -> Optional[int]:
+    """:return: The seed whose committed paired difference (mean lifetime return, Ctrl-Z at
+    ``threshold`` minus the baseline) is the median of the study's, the lower of the middle two
+    for an even count: a typical seed, neither its best nor its worst."""
+    diffs = _seed_differences(res, threshold)
+    if not diffs:
+        return None
+    ranked = sorted(diffs, key=lambda kv: (kv[1], kv[0]))
+    return ranked[(len(ranked) - 1) // 2][0]
+
+
+def _seed_differences(res, threshold: float,
+                      metric: str = 'lifetime') -> List[Tuple[int, float]]:
+    key = (STUDY['env'], STUDY['algo'])
+    base = {r.seed: getattr(r, metric) for r in res.get((*key, 'baseline'), [])}
+    cell = res.get((*key, f'ctrlz-mann_whitney@{threshold:g}'), [])
+    return [(r.seed, getattr(r, metric) - base[r.seed]) for r in cell if r.seed in base]
+
+
+def study_lines(res, threshold: float, seed: int) -> List[str]:
+    """The committed study's paired result over all its seeds, and where this seed stands."""
+    from experiments.stats import paired_comparison, rng_for
+    variant = f'ctrlz-mann_whitney@{threshold:g}'
+    # seed order and the report's generator key: the same CI as the committed results.md
+    by_seed = sorted(_seed_differences(res, threshold))
+    if not by_seed:
+        return [f'study (a): no committed runs at threshold {threshold:g}']
+    cmp, per_step = (
+        paired_comparison([d for _, d in sorted(_seed_differences(res, threshold, metric))],
+                          10000, rng_for(0, 'paired', metric, STUDY['env'], STUDY['algo'],
+                                         variant, 'baseline'))
+        for metric in ('lifetime', 'step_weighted'))
+    diffs = sorted(d for _, d in by_seed)
+    mine = dict(_seed_differences(res, threshold)).get(seed)
+    lines = [f'study (a), committed ({STUDY_RUNS.relative_to(REPO)}): Ctrl-Z at threshold '
+             f'{threshold:g} minus the baseline, paired over {cmp.n} seeds: '
+             f'{cmp.mean:+.1f} [{cmp.low:+.1f}, {cmp.high:+.1f}] mean lifetime return '
+             f'(sign-flip p = {cmp.p_sign_flip:.3f}: {cmp.verdict}); per env step '
+             f'{per_step.mean:+.1f} [{per_step.low:+.1f}, {per_step.high:+.1f}] '
+             f'(p = {per_step.p_sign_flip:.3f}: {per_step.verdict}); '
+             f'{sum(d > 0 for d in diffs)} of {len(diffs)} seeds ahead']
+    if mine is not None:
+        lines.append(f'  seed {seed} in the study: {mine:+.1f} (rank {diffs.index(mine) + 1} '
+                     f'of {len(diffs)}, lowest first)')
+    return lines
 
 
 def parse_args(argv) -> argparse.Namespace:
@@ -110,15 +192,18 @@ def parse_args(argv) -> argparse.Namespace:
                         help='learning algorithm')
     parser.add_argument('--lr', type=float, default=0.002,
                         help='learning rate (0.002: the paper\'s high-learning-rate study)')
-    parser.add_argument('--steps', type=int, default=200000,
+    parser.add_argument('--steps', type=int, default=STUDY['steps'],
                         help='budget of env steps, evaluation steps included')
-    parser.add_argument('--seed', type=int, default=0, help='seed of the run (and baseline)')
+    parser.add_argument('--seed', type=int, default=None,
+                        help='seed of the run (and baseline); default: in study (a)\'s setting '
+                             'its median seed, else 0')
     parser.add_argument('--out', default='runs/demo',
                         help='output directory (its ctrlz/ and baseline/ are replaced)')
     parser.add_argument('--test', default=SUPERVISOR.test, choices=TESTS,
                         help="the supervisor's continual-improvement test")
-    parser.add_argument('--threshold', type=float, default=SUPERVISOR.threshold,
-                        help='revert when min rho < threshold (0: never)')
+    parser.add_argument('--threshold', type=float, default=STUDY_THRESHOLD,
+                        help='revert when min rho < threshold (0: never); the default is study '
+                             f"(a)'s best, not the supervisor's {SUPERVISOR.threshold:g}")
     parser.add_argument('--train-episodes', type=int, default=30, help='N (the paper: 30)')
     parser.add_argument('--eval-episodes', type=int, default=20, help='M (the paper: 20)')
     parser.add_argument('--hidden', type=int, nargs='+', default=None,
@@ -126,13 +211,22 @@ def parse_args(argv) -> argparse.Namespace:
                              '32 32 for reinforce)')
     parser.add_argument('--start-steps', type=int, default=None,
                         help="random-action warm-up steps; None: the trainer's (1000 here)")
-    parser.add_argument('--baseline', action=argparse.BooleanOptionalAction, default=True,
-                        help='also run the unaugmented baseline of the same seed')
+    parser.add_argument('--baseline', choices=('committed', 'run', 'none'), default='committed',
+                        help="the baseline of the same seed: study (a)'s committed run where "
+                             'the settings are its own (else run here), run here, or none')
+    parser.add_argument('--no-baseline', dest='baseline', action='store_const', const='none',
+                        help='the same as --baseline none')
     parser.add_argument('--keep-checkpoints', action='store_true',
                         help="keep the supervisor store's checkpoint blobs (megabytes each)")
     parser.add_argument('--window', type=int, default=10,
                         help='running-mean window of the plot, in episodes')
     args = parser.parse_args(argv)
+    args.study = in_study(args)
+    if args.seed is None:
+        res = study_results() if args.study else None
+        args.seed = (median_seed(res, args.threshold) if res is not None else None) or 0
+    if args.baseline == 'committed' and not (args.study and _committed_baseline(args.seed)):
+        args.baseline = 'run'  # the committed runs are another setting's: run it here
     args.trainer = {'env': args.env, 'algo': args.algo, 'seed': args.seed,
                     'total_steps': args.steps, 'lr': args.lr,
                     'train_episodes': args.train_episodes, 'eval_episodes': args.eval_episodes,
@@ -152,6 +246,13 @@ def parse_args(argv) -> argparse.Namespace:
     return args
 
 
+def _committed_baseline(seed: int) -> Optional[Path]:
+    """:return: The committed baseline run of ``seed`` in study (a), None without one."""
+    path = (STUDY_RUNS / STUDY['env'] / STUDY['algo'] / 'baseline' / f'seed{seed}'
+            / 'episodes.csv')
+    return path if path.is_file() else None
+
+
 def run_both(args, out: Path, domain: int):
     """:return: The Ctrl-Z run's and the baseline's results (None without a baseline), or
     None if a run failed."""
@@ -161,7 +262,7 @@ def run_both(args, out: Path, domain: int):
                     args.steps)
     if not ctrlz.ok:
         return None
-    if not args.baseline:
+    if args.baseline != 'run':
         if (out / 'baseline').exists():
             shutil.rmtree(out / 'baseline')  # not this demo's: do not leave it next to it
         return ctrlz, None
@@ -185,6 +286,11 @@ def main(argv=None) -> int:
           f'{args.steps} steps, N={args.train_episodes} train / M={args.eval_episodes} eval '
           f'episodes, {args.test} test at threshold {args.threshold:g} (ROS domain {domain}, '
           f'localhost only) -> {out}/', flush=True)
+    if args.study:
+        print("  study (a)'s setting, where the committed evidence says Ctrl-Z helps per episode;"
+              f' seed {args.seed}: the study\'s median seed unless --seed was given; baseline: '
+              + ('the committed run of that seed' if args.baseline == 'committed'
+                 else args.baseline), flush=True)
     try:
         results = run_both(args, out, domain)
     except KeyboardInterrupt:
@@ -199,18 +305,31 @@ def main(argv=None) -> int:
         for blobs in (out / 'ctrlz' / 'supervisor').glob('*/checkpoints'):
             shutil.rmtree(blobs, ignore_errors=True)
     c_ep = read_episodes(out / 'ctrlz' / 'episodes.csv')
-    b_ep = read_episodes(out / 'baseline' / 'episodes.csv') if baseline is not None else None
+    b_ep, origin, b_dir = None, '', None
+    if baseline is not None:
+        b_dir = out / 'baseline'
+        b_ep = read_episodes(b_dir / 'episodes.csv')
+        origin = f'run here, wall {_dur(baseline.wall_s)}'
+    elif args.baseline == 'committed':
+        b_dir = _committed_baseline(args.seed).parent
+        b_ep, origin = read_episodes(b_dir / 'episodes.csv'), \
+            f"study (a)'s committed run ({b_dir.relative_to(REPO)})"
     png = out / 'demo.png'
     title = (f'{args.algo.upper()} on {args.env}, lr {args.lr:g}, seed {args.seed}: Ctrl-Z '
              f'({args.test}, threshold {args.threshold:g})'
              + (' vs baseline' if b_ep is not None else ''))
-    demo_plot(png, title, c_ep, b_ep, args.window)
+    demo_plot(png, title, c_ep, b_ep, args.window,
+              'baseline (committed run)' if args.baseline == 'committed' else 'baseline')
     c = summarize(c_ep)
     lines = summary_lines(title, c, ctrlz.wall_s)
     if b_ep is not None:
-        lines += baseline_lines(c, summarize(b_ep), baseline.wall_s)
+        lines += baseline_lines(c, summarize(b_ep), origin)
+    if args.study:
+        res = study_results()
+        if res is not None:
+            lines += study_lines(res, args.threshold, args.seed)
     lines += [f'plot     : {png}', f'runs     : {out / "ctrlz"}'
-              + (f', {out / "baseline"}' if b_ep is not None else '')]
+              + (f', {b_dir}' if b_dir is not None else '')]
     text = '\n'.join(lines)
     print(text)
     (out / 'summary.txt').write_text(text.lstrip('\n') + '\n')

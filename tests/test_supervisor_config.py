@@ -102,12 +102,13 @@ def test_shipped_yaml_is_the_config_defaults():
 def test_runner_and_demo_take_their_defaults_from_the_config():
     from experiments.params import SUPERVISOR_FLOATS
     from experiments.variants import parse_variant
-    from scripts.demo import parse_args
+    from scripts.demo import parse_args, STUDY_THRESHOLD
     assert set(SUPERVISOR_FLOATS) == {f.name for f in fields(SupervisorConfig)
                                       if f.type is float}
     assert parse_variant('ctrlz-mann_whitney').threshold == DEFAULT_THRESHOLD
     args = parse_args([])
-    assert (args.test, args.threshold) == (SupervisorConfig().test, SupervisorConfig().threshold)
+    # the demo's test is the supervisor's default; its threshold is study (a)'s best, on purpose
+    assert (args.test, args.threshold) == (SupervisorConfig().test, STUDY_THRESHOLD)
     with pytest.raises(SystemExit):
         parse_args(['--threshold', '2'])
 
