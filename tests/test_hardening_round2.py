@@ -238,3 +238,167 @@ def test_best_k_never_decides_a_revert_to_a_checkpoint_it_evicts_in_the_same_ste
     assert s.history.ids() == [0, 2]
     assert not decision.revert and decision.target_id is None and s.plan is None
     assert decision.compared == 1 and decision.argmin_id == 0
+
+
+def test_a_restart_logs_no_blob_without_evaluation_for_journaled_checkpoints(tmp_path):
+    import logging
+    first = Supervision('/r', store=HistoryStore(tmp_path))
+    for i in range(3):
+        first.on_checkpoint(i, tiny_checkpoint(i))
+        first.on_evaluation(ev(i, 10 * i))
+    first.writer.flush()
+    warnings = []
+
+    class Capture(logging.Handler):
+        def emit(self, record):
+            warnings.append(record.getMessage())
+
+    logger = logging.getLogger('test.round2.load')
+    logger.addHandler(Capture())
+    again = Supervision('/r', store=HistoryStore(tmp_path), logger=logger)
+    assert again.history.ids() == [0, 1, 2] and all(again.has_weights(i) for i in range(3))
+    assert not [w for w in warnings if 'blob but no evaluation' in w], warnings
+    # A blob that really has no evaluation is still reported.
+    path = HistoryStore(tmp_path).checkpoint_path('/r', 7)
+    path.write_bytes(tiny_checkpoint(7))
+    warnings.clear()
+    Supervision('/r', store=HistoryStore(tmp_path), logger=logger)
+    assert [w for w in warnings if 'checkpoint 7 has a blob but no evaluation' in w]
+
+
+def test_a_forged_first_id_of_1e18_shows_a_bounded_missed_count():
+    s = Supervision('/r', max_id_step=1000)
+    s.on_evaluation(ev(10 ** 18, 0))
+    assert s.missed_evaluations <= 1000
+
+
+def test_layout_sizes_and_strides_are_checked():
+    from ctrlz_msgs_py.convert import checkpoint_from_msg, evaluation_from_msg
+    msg = evaluation_to_msg(ev(1, 0, n=3))
+    assert evaluation_from_msg(msg).checkpoint_id == 1
+    for dim, field, value in ((0, 'size', 4), (0, 'stride', 0), (None, 'size', 2)):
+        bad = evaluation_to_msg(ev(1, 0, n=3, run_id='r'))
+        bad.layout.dim[dim if dim is not None else 1].__setattr__(field, value)
+        with pytest.raises(ContractError, match='size'):
+            evaluation_from_msg(bad)
+    blob = tiny_checkpoint(1)
+    bad = checkpoint_to_msg(1, blob)
+    bad.layout.dim[0].size = 1
+    with pytest.raises(ContractError, match='size'):
+        checkpoint_from_msg(bad)
+
+
+def test_a_lone_surrogate_tensor_name_is_refused_with_a_clear_reason():
+    import struct
+    from ctrlz_msgs_py.codec import CheckpointError, verify_checkpoint
+    blob = tiny_checkpoint(1)
+    (length,) = struct.unpack('<Q', blob[:8])
+    header = blob[8:8 + length].replace(b'"actor.weight"', b'"\\ud800"')
+    forged = struct.pack('<Q', len(header)) + header + blob[8 + length:]
+    with pytest.raises(CheckpointError, match='lone surrogate'):
+        verify_checkpoint(forged)
+
+
+# -- 5. bounded cost per message ----------------------------------------------------------------
+
+def test_the_node_parses_a_checkpoint_header_once_even_when_it_drops_it(inprocess_supervisor,
+                                                                        monkeypatch):
+    import ctrlz_msgs_py.codec as codec
+    node = inprocess_supervisor('/parse')
+    calls = []
+    real = codec._read_header
+    monkeypatch.setattr(codec, '_read_header', lambda data: calls.append(1) or real(data))
+    good = tiny_checkpoint(0, run_id='run-a')
+    node._on_checkpoint('/parse', checkpoint_to_msg(0, good))
+    assert len(calls) == 1
+    # A bad content hash: dropped by the run its metadata names, the header parsed once.
+    runs = node._trainers['/parse']
+    held = len(runs)
+    bad = bytearray(tiny_checkpoint(1, run_id='run-a'))
+    bad[-1] ^= 0xFF
+    calls.clear()
+    node._on_checkpoint('/parse', checkpoint_to_msg(1, bytes(bad)))
+    assert len(calls) == 1
+    assert runs.get('run-a', create=False).dropped == 1 and len(runs) == held
+    # Garbage of a run not held opens no run (it is dropped by the current one).
+    bad = bytearray(tiny_checkpoint(2, run_id='run-b'))
+    bad[-1] ^= 0xFF
+    node._on_checkpoint('/parse', checkpoint_to_msg(2, bytes(bad)))
+    assert len(runs) == held and runs.get('run-b', create=False) is None
+
+
+def test_header_size_and_tensor_count_are_bounded_before_the_header_is_parsed(monkeypatch):
+    import struct
+    import ctrlz_msgs_py.codec as codec
+    from ctrlz_msgs_py.codec import CheckpointError, MAX_HEADER_BYTES, MAX_TENSORS
+    assert MAX_HEADER_BYTES <= 1024 * 1024 and MAX_TENSORS <= 4096
+    parsed = []
+    monkeypatch.setattr(codec.json, 'loads', lambda *a, **k: parsed.append(1) or {})
+    entry = '"t{}":{{"dtype":"F32","shape":[0],"data_offsets":[0,0]}}'
+    header = ('{' + ','.join(entry.format(i) for i in range(MAX_TENSORS + 1)) + '}').encode()
+    with pytest.raises(CheckpointError, match=f'at most {MAX_TENSORS}'):
+        codec.verify_checkpoint(struct.pack('<Q', len(header)) + header)
+    big = b'{"__metadata__":{"x":"' + b'a' * MAX_HEADER_BYTES + b'"}}'
+    with pytest.raises(CheckpointError, match='at most'):
+        codec.verify_checkpoint(struct.pack('<Q', len(big)) + big)
+    assert parsed == []
+
+
+# -- 4. without a key, one process's forgery stays bounded --------------------------------------
+
+def test_new_run_ids_cannot_evict_a_run_that_is_still_active(inprocess_supervisor):
+    node = inprocess_supervisor('/runs', max_runs=4)
+    callback = node._evaluation_callback('/runs')
+    for i in range(3):
+        callback(evaluation_to_msg(ev(i, 10 * i, run_id='real')))
+    for n in range(1, 5):  # four forged runs, one evaluation each
+        callback(evaluation_to_msg(ev(0, -1000, run_id=f'forged-{n}')))
+    runs = node._trainers['/runs']
+    real = runs.get('real', create=False)
+    assert real is not None and real.history.ids() == [0, 1, 2]
+    assert len(runs) == 4 and runs.get('forged-4', create=False) is None
+    assert 'forged-4 refused' in runs.current.last_problem
+    # The real trainer goes on, and is current again.
+    callback(evaluation_to_msg(ev(3, 30, run_id='real')))
+    assert runs.current is real and real.history.ids() == [0, 1, 2, 3]
+
+
+def test_an_idle_run_still_gives_way_to_a_new_one():
+    from ctrlz_ros.runs import TrainerRuns
+    runs = TrainerRuns('/r', lambda run, st: Supervision('/r', run_id=run), max_runs=2)
+    for i in range(3):  # stamps long past: idle
+        runs.get('old', now=0.0).on_evaluation(ev(i, i, run_id='old'), stamp=0.0)
+    runs.activate('old')
+    runs.get('newer', now=5000.0).on_evaluation(ev(0, 0, run_id='newer'), stamp=5000.0)
+    runs.activate('newer')
+    runs.get('newest', now=5001.0)  # 'old' is idle (stale): it goes
+    assert runs.get('old', create=False) is None and len(runs) == 2
+
+
+def test_one_forged_id_ahead_blocks_the_genuine_stream_for_at_most_two_evaluations(tmp_path):
+    from ctrlz_ros.supervision import Dropped, RETRACT_AFTER
+    s = Supervision('/r', store=HistoryStore(tmp_path), max_id_step=1000)
+    for i in range(11):
+        s.on_evaluation(ev(i, i))
+    s.on_evaluation(ev(1010, -1000))  # the largest step allowed
+    dropped = 0
+    for cid in range(11, 11 + RETRACT_AFTER + 2):
+        try:
+            s.on_evaluation(ev(cid, cid))
+        except Dropped:
+            dropped += 1
+    assert dropped == RETRACT_AFTER - 1 == 2
+    assert 1010 not in s.history and s.history.last_id == 10 + RETRACT_AFTER + 2
+    assert s.missed_evaluations == RETRACT_AFTER - 1
+    s.writer.flush()
+    again = Supervision('/r', store=HistoryStore(tmp_path))
+    assert again.history.ids() == s.history.ids() and again.evaluations == s.evaluations
+    # Out-of-order ids below the jump that do not continue the stream retract nothing.
+    t = Supervision('/r', max_id_step=1000)
+    for i in range(5):
+        t.on_evaluation(ev(i, i))
+    t.on_evaluation(ev(6, 6))  # one lost on the way: a real gap
+    for cid in (5, 5, 4):
+        with pytest.raises(Dropped):
+            t.on_evaluation(ev(cid, -cid))
+    assert 6 in t.history

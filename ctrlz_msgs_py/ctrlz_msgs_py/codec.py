@@ -31,14 +31,18 @@ import numpy as np
 from .records import ContractError, RUN_ID_PATTERN
 
 FORMAT_VERSION = 1
-#: Refuse headers larger than this: a real one is a few kilobytes per hundred tensors.
-MAX_HEADER_BYTES = 16 * 1024 * 1024
+#: Refuse headers larger than this. Real ones are small: our TD3 and DDPG checkpoints (31
+#: tensors, the config JSON) have a 3.9 KB header, REINFORCE 2.1 KB; 1 MiB is 250 times that,
+#: and parsing it costs milliseconds (16 MiB of header cost seconds and ~800 MB, issue 24).
+MAX_HEADER_BYTES = 1024 * 1024
 #: A safetensors header nests 3 deep (header, tensor, shape list): refuse deeper JSON before
 #: parsing it, so a 2 KB header nested 1000 deep cannot exhaust the parser's stack.
 MAX_HEADER_DEPTH = 8
 #: Integers in the header and ``ctrlz.*`` ids have at most this many digits.
 MAX_INT_DIGITS = 18
-MAX_TENSORS = 100_000
+#: Refuse a checkpoint of more tensors (ours: 31; a large model with its optimizer's moments a
+#: few thousand). Counted in the raw header before it is parsed.
+MAX_TENSORS = 4096
 _INT_TEXT = re.compile(r'(0|[1-9][0-9]{0,17})')
 _SHA256 = re.compile(r'[0-9a-f]{64}')
 _ALGORITHM = re.compile(r'[A-Za-z0-9_.:-]{1,64}')
@@ -49,6 +53,10 @@ _PREFIX = 'ctrlz.'
 
 class CheckpointError(ContractError):
     """Bytes that are not a valid ctrlz checkpoint (garbage, truncated, wrong version...)."""
+
+    #: The metadata, when it could be read and what failed came after (a bad hash, a bad
+    #: layout): the receiver then knows the run without parsing the header again.
+    meta = None
 
 
 @dataclass(frozen=True)
@@ -185,6 +193,16 @@ def _is_int(value) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
+def _check_text(text: str, what: str) -> None:
+    # JSON's \ud800 escapes parse to lone surrogates, which no UTF-8 encoder (the hash, a
+    # file name, a log) takes: refused here with a reason rather than deep in the hashing.
+    try:
+        text.encode('utf-8')
+    except UnicodeEncodeError:
+        raise CheckpointError(f'checkpoint {what} {text[:64]!r} is not valid Unicode (a lone '
+                              'surrogate)') from None
+
+
 def _read_header(data) -> dict:
     view = memoryview(data).cast('B')
     if len(view) < 8:
@@ -195,6 +213,12 @@ def _read_header(data) -> dict:
             f'checkpoint header claims {header_len} bytes but {len(view) - 8} follow (at most '
             f'{MAX_HEADER_BYTES}): truncated or not safetensors')
     raw = bytes(view[8:8 + header_len])
+    # Every tensor entry has this key, which cannot occur unescaped inside a string: the count
+    # bounds the parse before it is paid.
+    tensors = raw.count(b'"data_offsets"')
+    if tensors > MAX_TENSORS:
+        raise CheckpointError(f'checkpoint header lists {tensors} tensors, at most '
+                              f'{MAX_TENSORS}')
     depth = json_depth(raw)
     if depth > MAX_HEADER_DEPTH:
         raise CheckpointError(f'checkpoint header nests {depth} deep, at most '
@@ -217,6 +241,7 @@ def _read_header(data) -> dict:
     for name, info in header.items():
         if name == '__metadata__':
             continue
+        _check_text(name, 'tensor name')
         offsets = info.get('data_offsets') if isinstance(info, dict) else None
         if not (isinstance(offsets, list) and len(offsets) == 2 and all(map(_is_int, offsets))
                 and 0 <= offsets[0] <= offsets[1]):
@@ -253,6 +278,8 @@ def _meta_from_header(header: dict) -> CheckpointMeta:
         if not isinstance(value, str):
             raise CheckpointError(f'checkpoint metadata {key[:64]!r} is a '
                                   f'{type(value).__name__}, not a string')
+        _check_text(key, 'metadata key')
+        _check_text(value, f'metadata {key[:64]!r}')
     version = metadata[_PREFIX + 'format_version']
     if version != str(FORMAT_VERSION):
         raise CheckpointError(
@@ -303,6 +330,15 @@ def verify_checkpoint(data) -> CheckpointMeta:
     """
     header = _read_header(data)
     meta = _meta_from_header(header)
+    try:
+        _verify_tensors(data, header, meta)
+    except CheckpointError as exc:
+        exc.meta = meta
+        raise
+    return meta
+
+
+def _verify_tensors(data, header: dict, meta: CheckpointMeta) -> None:
     view = memoryview(data).cast('B')
     base = 8 + struct.unpack('<Q', view[:8])[0]
     spans, described = [], {}
@@ -339,7 +375,6 @@ def verify_checkpoint(data) -> CheckpointMeta:
         raise CheckpointError(
             f'checkpoint {meta.checkpoint_id} content sha256 {actual[:12]}... does not match '
             f'its metadata {meta.sha256[:12]}...')
-    return meta
 
 
 def decode_checkpoint(data, *, verify: bool = True) -> Checkpoint:

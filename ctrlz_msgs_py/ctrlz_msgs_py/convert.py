@@ -89,6 +89,21 @@ def parse_tags(layout, allowed=tuple(TAGS)) -> Dict[str, str]:
     return tags
 
 
+def check_layout_sizes(layout, length: int, what: str) -> None:
+    """
+    :raises ContractError: Unless ``dim[0]`` has ``size = stride = length`` (the data's) and
+        every tag dim ``size = stride = 1``, as the contract says.
+    """
+    dims = layout.dim
+    if (dims[0].size, dims[0].stride) != (length, length):
+        raise ContractError(f'{what}: layout dim 0 says size {dims[0].size}, stride '
+                            f'{dims[0].stride}; the data holds {length}')
+    for dim in dims[1:]:
+        if (dim.size, dim.stride) != (1, 1):
+            raise ContractError(f'{what}: layout tag {dim.label[:64]!r} must have size 1, '
+                                f'stride 1')
+
+
 def parse_reevaluation_label(layout) -> int:
     """
     :return: n of a ``reevaluation/<n>`` label in dims 1.., or 0 when there is none.
@@ -160,6 +175,7 @@ def evaluation_from_msg(msg: Float64MultiArray, *, max_returns: int = 100_000,
         raise ContractError(
             f'evaluation of checkpoint {checkpoint_id} has {len(msg.data)} returns, more than '
             f'the limit {max_returns}')
+    check_layout_sizes(msg.layout, len(msg.data), f'evaluation of checkpoint {checkpoint_id}')
     evaluation = Evaluation(checkpoint_id=checkpoint_id, returns=tuple(msg.data),
                             reevaluation=int(tags.get('reevaluation', 0)),
                             run_id=tags.get('run', ''))
@@ -231,6 +247,7 @@ def blob_from_msg(msg: UInt8MultiArray, what: str, max_bytes: Optional[int],
     if max_bytes is not None and size > max_bytes:
         raise ContractError(
             f'{what} {checkpoint_id} is {size} bytes, more than the limit {max_bytes}')
+    check_layout_sizes(msg.layout, size, f'{what} {checkpoint_id}')
     data = msg.data.tobytes() if hasattr(msg.data, 'tobytes') else bytes(msg.data)
     if tag is not None:
         check_tag(tag(checkpoint_id, data), tags.get('hmac', ''), f'{what} {checkpoint_id}')

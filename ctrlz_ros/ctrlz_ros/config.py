@@ -150,8 +150,10 @@ class SupervisorConfig:
         'one); the oldest outside the best k go first, never a pending revert target. Applied '
         'from the next checkpoint on.', runtime=True, low=1, high=_BIG)
     max_runs: int = _option(
-        4, 'Trainer runs held per namespace (one history each); the least recently active one '
-        'without a pending revert goes first.', low=1, high=1_000_000)
+        4, 'Trainer runs held per namespace (one history each); a new run evicts the least '
+        'recently active one that is no longer active (not current, no pending revert, no '
+        'evaluation for its stale time), and is refused while every held run is active.',
+        low=1, high=1_000_000)
 
     # --- checks ------------------------------------------------------------------------------
 

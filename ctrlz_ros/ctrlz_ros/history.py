@@ -313,6 +313,25 @@ class History:
         self._records[old.checkpoint_id] = record
         return record
 
+    def retract_last(self, checkpoint_id: int, last_id: Optional[int]) -> None:
+        """
+        Take back the newest checkpoint as if it had never been added (a forged id far ahead of
+        the stream, see :class:`~ctrlz_ros.supervision.Supervision`): its row goes, and ids
+        continue above ``last_id``.
+        """
+        if checkpoint_id in self._records:
+            row = self._size - 1  # ids ascend: the newest is the last row
+            if int(self._ids[row]) != checkpoint_id:
+                raise ValueError(f'checkpoint {checkpoint_id} is not the newest')
+            count = int(self._counts[row])
+            if int(self._starts[row]) + count == self._end:
+                self._end -= count
+            self._live -= count
+            self._size -= 1
+            del self._records[checkpoint_id]
+        self._seen.discard(checkpoint_id)
+        self._last_id = last_id
+
     def _set_row(self, row: int, record: Record, variance: float, replaced: int = 0) -> None:
         # A pooled row's old returns stay where they were, as a hole.
         count = record.returns.size

@@ -264,9 +264,9 @@ def load_scope(store, namespace: str):
     :param store: A :class:`~.store.HistoryStore`, scoped to the run (``for_run``).
     :return: ``(records, ids_with_weights, problems, state)``: records in id order.
     """
-    records, with_weights, problems = store.load(namespace)
-    state = store.load_state(namespace)
     journaled, journal_state, _, more, _ = load_journal(store.namespace_dir(namespace))
+    records, with_weights, problems = store.load(namespace, journaled)
+    state = store.load_state(namespace)
     merged = {r.checkpoint_id: r for r in records}
     merged.update(journaled)
     if journal_state is not None:

@@ -5,15 +5,19 @@ Evaluations carry the trainer's run id (``run/<id>``), so a restarted trainer, w
 start at 0 again, starts a new history instead of being dropped as out of order; and a
 forged evaluation under another run id cannot touch the real run's history. The current
 run (the one diagnostics show and reverts go to) is the one that last had an evaluation
-accepted. At most ``max_runs`` are held; the least recently active one without a pending
-revert goes first, and its weight files with it (a trainer can only revert within its
-current run, to its own local checkpoints).
+accepted. At most ``max_runs`` are held; a new run may evict only a run that is no longer
+active (not current, no pending revert, and no evaluation for its stale time: 3 times its
+median evaluation interval, at least 30 s; 10 minutes before its second one), the least
+recently active first, and its weight files with it. When every held run is active the new
+run is refused (its message dropped and counted): new run ids, forged or not, cannot push out
+a run that is still evaluating.
 
 Pure: no rclpy, no torch.
 """
 
 import collections
-from typing import Callable, Optional
+import time
+from typing import Callable, Dict, Optional
 
 from .store import HistoryStore
 from .supervision import Supervision
@@ -35,6 +39,8 @@ class TrainerRuns:
         self.max_runs = max_runs
         self._runs: 'collections.OrderedDict[str, Supervision]' = collections.OrderedDict()
         self.current_run: Optional[str] = None
+        #: Monotonic time each run was opened: its activity before its first evaluation.
+        self._opened: Dict[str, float] = {}
         if store is not None:
             self._load()
 
@@ -51,7 +57,7 @@ class TrainerRuns:
             self._runs[run_id] = supervision
             self.current_run = run_id
         while len(self._runs) > self.max_runs:
-            self._evict()
+            self._evict(idle_only=False)
 
     def _open(self, run_id: str) -> Supervision:
         store = None if self._store is None else self._store.for_run(run_id)
@@ -63,14 +69,22 @@ class TrainerRuns:
     def __len__(self):
         return len(self._runs)
 
-    def get(self, run_id: str, create: bool = True) -> Optional[Supervision]:
-        """:return: The run's supervision (created when new and ``create``)."""
+    def get(self, run_id: str, create: bool = True,
+            now: Optional[float] = None) -> Optional[Supervision]:
+        """
+        :return: The run's supervision (created when new and ``create``).
+        :raises ~.supervision.Dropped: When a new run would exceed ``max_runs`` and every
+            held run is still active (counted in the current run).
+        """
         supervision = self._runs.get(run_id)
         if supervision is None and create:
+            now = time.monotonic() if now is None else now
+            if len(self._runs) >= self.max_runs and not self._evict(now=now):
+                raise self.current.drop(
+                    f'new run {run_id[:64] or "(untagged)"} refused: {len(self._runs)} runs '
+                    f'held (max_runs), each still active')
             supervision = self._runs[run_id] = self._open(run_id)
-            while len(self._runs) > self.max_runs:
-                if not self._evict():
-                    break
+            self._opened[run_id] = now
         return supervision
 
     def activate(self, run_id: str) -> None:
@@ -82,10 +96,13 @@ class TrainerRuns:
     @property
     def current(self) -> Supervision:
         """The current run's supervision (the legacy run '' if none yet)."""
-        if self.current_run is None or self.current_run not in self._runs:
-            self.current_run = ''
-            return self.get('')
-        return self._runs[self.current_run]
+        if self.current_run in self._runs:
+            return self._runs[self.current_run]
+        if '' not in self._runs and len(self._runs) >= self.max_runs:
+            # Full of runs none of which has evaluated yet: the newest (never a new run here).
+            return next(reversed(self._runs.values()))
+        self.current_run = ''
+        return self.get('')
 
     def for_checkpoint(self, run_id: str) -> Supervision:
         """
@@ -99,10 +116,18 @@ class TrainerRuns:
             return legacy
         return self.get(run_id)
 
-    def _evict(self) -> bool:
+    def _active(self, run_id: str, supervision: Supervision, now: float) -> bool:
+        stamp = supervision.last_evaluation_stamp
+        last = max(self._opened.get(run_id, -1e18), -1e18 if stamp is None else stamp)
+        return now - last <= supervision.auto_stale_after_s()
+
+    def _evict(self, now: float = 0.0, idle_only: bool = True) -> bool:
+        # Least recently active first (activate() moves a run to the end).
         for run_id, supervision in self._runs.items():
-            if run_id != self.current_run and supervision.plan is None:
+            if run_id != self.current_run and supervision.plan is None and not (
+                    idle_only and self._active(run_id, supervision, now)):
                 del self._runs[run_id]
+                self._opened.pop(run_id, None)
                 supervision.release_weights()
                 return True
         return False

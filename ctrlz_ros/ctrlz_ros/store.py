@@ -20,7 +20,7 @@ Pure standard library and numpy: no rclpy, no torch.
 import json
 from pathlib import Path
 import re
-from typing import Any, Dict, List, Optional, Set, Tuple
+from typing import Any, Dict, Iterable, List, Optional, Set, Tuple
 
 import numpy as np
 
@@ -215,9 +215,13 @@ class HistoryStore:
             return {}, f'{path}: state is a {type(state).__name__}, not an object; ignored'
         return state, None
 
-    def load(self, namespace: str) -> Tuple[List[Record], Set[int], List[str]]:
+    def load(self, namespace: str, evaluated: Iterable[int] = ()
+             ) -> Tuple[List[Record], Set[int], List[str]]:
         """
         Load a namespace's evaluations and the ids of its stored checkpoints.
+
+        :param evaluated: Ids whose evaluation is held elsewhere (the journal's records): a
+            blob of one of them is no problem to report.
 
         Files that are corrupt, truncated, inconsistent or unexpected are skipped and described
         in the returned problems; temporary files of interrupted writes are ignored. A missing
@@ -248,7 +252,7 @@ class HistoryStore:
                 problems.append(f'{path}: skipped, empty checkpoint file')
                 continue
             with_checkpoint.add(checkpoint_id)
-        evaluated = {record.checkpoint_id for record in records}
+        evaluated = {record.checkpoint_id for record in records} | set(evaluated)
         for checkpoint_id in sorted(with_checkpoint - evaluated):
             problems.append(f'checkpoint {checkpoint_id} has a blob but no evaluation')
 

@@ -44,6 +44,11 @@ class Dropped(Exception):
         self.replay = replay
 
 
+#: After this many evaluations in a row below an id that jumped ahead (and above the one
+#: before the jump, each above the last), the jump is taken back: a forged id far ahead blocks
+#: the genuine stream for at most ``RETRACT_AFTER - 1`` evaluations.
+RETRACT_AFTER = 3
+
 #: Counters kept in every journal line (see :mod:`.journal`).
 _COUNTERS = ('evaluations', 'reevaluations', 'reverts', 'failed_reverts', 'dropped',
              'missed_evaluations', 'weights_evicted')
@@ -121,6 +126,10 @@ class Supervision(Reverting):
         self._stamps = collections.deque(maxlen=8)
         self.gave_up = False
         self.plan: Optional[RevertPlan] = None
+        #: The newest evaluation when it jumped past the one before: ``(id, id before or -1,
+        #: ids counted missed)``, and the evaluations seen since below it (see RETRACT_AFTER).
+        self._jump: Optional[tuple] = None
+        self._behind, self._behind_last = 0, -1
         self._seq = 0
         self._journal_lines = 0
         self._journal_path = None
@@ -138,10 +147,11 @@ class Supervision(Reverting):
     # -- persistence ------------------------------------------------------------------------
 
     def _load(self):
-        records, with_checkpoint, problems = self.store.load(self.namespace)
-        state = self.store.load_state(self.namespace)
         directory = self.store.namespace_dir(self.namespace)
         journaled, journal_state, self._seq, more, self._journal_lines = load_journal(directory)
+        # The journal's records are evaluations too: their blobs are no "blob without one".
+        records, with_checkpoint, problems = self.store.load(self.namespace, journaled)
+        state = self.store.load_state(self.namespace)
         for problem in problems + more:
             self._log.warning(f'{self.namespace or "/"}: store: {problem}')
         merged = {r.checkpoint_id: r for r in records}
@@ -166,6 +176,12 @@ class Supervision(Reverting):
         target = state.get('last_revert_target')
         self.last_revert_target = target if isinstance(target, int) else None
         self.gave_up = state.get('gave_up') is True
+        jump = state.get('jump')
+        if isinstance(jump, list) and len(jump) == 3 and all(
+                isinstance(v, int) and not isinstance(v, bool) for v in jump) \
+                and jump[0] == self.history.last_id:
+            self._jump = tuple(jump)
+            self._behind_last = jump[1]
         updated = state.get('updated', 0.0)
         self.state_updated = float(updated) if isinstance(updated, (int, float)) else 0.0
         if isinstance(state.get('plan'), dict):
@@ -188,6 +204,7 @@ class Supervision(Reverting):
                      reverts_to={str(c): n for c, n in sorted(self.reverts_to.items())},
                      last_id=self.history.last_id,
                      gave_up=self.gave_up, run_id=self.run_id, updated=time.time(),
+                     jump=None if self._jump is None else list(self._jump),
                      plan=None if self.plan is None else self.plan.to_state())
         return state
 
@@ -272,6 +289,10 @@ class Supervision(Reverting):
         if cid in self.history and np.array_equal(self.history.get(cid).returns, returns):
             raise Dropped(f'evaluation of checkpoint {cid} already recorded', replay=True)
         last = self.history.last_id
+        if self._jump is not None and last is not None and cid < last \
+                and self._behind_jump(cid):
+            self._retract_jump()
+            last = self.history.last_id
         try:
             self.history.check_new(cid)
             if last is not None and cid - last > self.max_id_step:
@@ -299,8 +320,12 @@ class Supervision(Reverting):
                               ties=self.ties)
         self.evaluations += 1
         # Ids of a run start at 0: a gap was lost on the way (DDS depth, a burst), or came
-        # before this supervisor joined and beyond the replay depth.
-        self.missed_evaluations += cid - (last + 1 if last is not None else 0)
+        # before this supervisor joined and beyond the replay depth. At most max_id_step per
+        # gap: a forged first id of 10^18 is no 10^18 evaluations missed.
+        gap = min(cid - (last + 1 if last is not None else 0), self.max_id_step)
+        self.missed_evaluations += gap
+        self._jump = (cid, -1 if last is None else last, gap) if gap > 0 else None
+        self._behind, self._behind_last = 0, -1 if last is None else last
         self.last_evaluation_stamp = stamp
         self._stamps.append(stamp)
         self.last_decision = decision
@@ -337,6 +362,33 @@ class Supervision(Reverting):
             self.writer.put(self.store.checkpoint_path(self.namespace, cid), self._blobs.pop(cid))
         self._bound_weights()
         return decision
+
+    def _behind_jump(self, cid: int) -> bool:
+        """:return: Whether ``cid``, below the last id, is the evaluation that retracts the jump
+            to it (counting it when it continues from before the jump)."""
+        jump_id, before, _ = self._jump
+        if before < cid < jump_id and cid > self._behind_last:
+            self._behind += 1
+            self._behind_last = cid
+        return self._behind >= RETRACT_AFTER
+
+    def _retract_jump(self) -> None:
+        # The stream went on from before the jump: the jumped-to id was not its (forged, or a
+        # trainer that restarted its ids without a new run id). Taken back, and journaled.
+        jump_id, before, gap = self._jump
+        self._jump = None
+        if self.plan is not None and self.plan.trigger_id == jump_id \
+                and not (self.plan.attempts or self.plan.resumed):
+            self.plan = None
+        held = jump_id in self.history
+        self.history.retract_last(jump_id, None if before < 0 else before)
+        self._forget(jump_id)
+        self.evaluations -= 1
+        self.missed_evaluations = max(0, self.missed_evaluations - gap)
+        self._log.warning(
+            f'{self.namespace or "/"}: checkpoint {jump_id} taken back: {RETRACT_AFTER} '
+            f'evaluations since came below it, in order, after {before} (a forged id ahead?)')
+        self._journal(delete=[jump_id] if held else None)
 
     def on_reevaluation(self, evaluation: Evaluation) -> Record:
         """

@@ -21,7 +21,7 @@ import time
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.auth import AuthError, load_key
-from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint_meta, verify_checkpoint
+from ctrlz_msgs_py.codec import CheckpointError, verify_checkpoint
 from ctrlz_msgs_py.convert import checkpoint_from_msg, evaluation_from_msg
 from ctrlz_msgs_py.diagnostics import decision_to_msg, decision_values
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, EVALUATION_QOS
@@ -331,18 +331,16 @@ class SupervisorNode(Node):
         try:
             label_id, blob = checkpoint_from_msg(
                 msg, max_bytes=self._param('max_checkpoint_bytes'), key=self._key, namespace=ns)
-            # Verified once, here (the metadata names the run; hashing is most of the cost).
-            # A bad one goes to the run its metadata names, if any, which drops it saying why.
-            meta = None
+            # Verified once, here: the header is parsed once (the metadata names the run;
+            # hashing is most of the cost). A bad one is dropped by the run its metadata names,
+            # if it could be read (the error carries it), else by the current run.
             try:
                 meta = verify_checkpoint(blob)
-                run_id = meta.run_id
-            except CheckpointError:
-                try:
-                    run_id = decode_checkpoint_meta(blob).run_id
-                except CheckpointError:
-                    run_id = runs.current_run or ''
-            cid = runs.for_checkpoint(run_id).on_checkpoint(label_id, blob, verified=meta)
+            except CheckpointError as exc:
+                run_id = exc.meta.run_id if exc.meta is not None else runs.current_run or ''
+                supervision = runs.get(run_id, create=False) or runs.current
+                raise Dropped(str(supervision.drop(f'checkpoint dropped: {exc}'))) from None
+            cid = runs.for_checkpoint(meta.run_id).on_checkpoint(label_id, blob, verified=meta)
         except ContractError as exc:
             word = 'unauthenticated ' if isinstance(exc, AuthError) else ''
             self._report(ns, runs.current.drop(f'{word}checkpoint dropped: {exc}'))
