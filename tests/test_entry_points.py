@@ -9,6 +9,7 @@ this tier pins each case.
 """
 
 import importlib.abc
+import signal
 import sys
 
 from agent_node import trainer_main
@@ -39,6 +40,14 @@ class _Failing(importlib.abc.MetaPathFinder):
         return None
 
 
+@pytest.fixture(autouse=True)
+def _sigint_restored():
+    # main() installs the entry point's SIGINT handler in this (pytest's) process.
+    before = signal.getsignal(signal.SIGINT)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
 @pytest.fixture
 def failing_import(monkeypatch):
     def install(name: str, exc: BaseException):
@@ -60,3 +69,22 @@ def test_a_real_import_error_still_raises(failing_import, entry, heavy):
     failing_import(heavy, ImportError('libfoo.so: cannot open shared object file'))
     with pytest.raises(ImportError, match='libfoo'):
         entry.main([])
+
+
+@pytest.mark.parametrize('entry', [trainer_main, supervisor_main])
+def test_only_the_first_sigint_interrupts(entry):
+    # The terminal's and ros2 launch's SIGINTs, milliseconds apart: the second must not raise
+    # into the first one's cleanup (tests/test_*_lifecycle.py send both to the real nodes).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    entry.interrupt_once()
+    with pytest.raises(KeyboardInterrupt):
+        signal.raise_signal(signal.SIGINT)
+    signal.raise_signal(signal.SIGINT)  # ignored: no exception
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # kept through Python's exit
+
+
+@pytest.mark.parametrize('entry', [trainer_main, supervisor_main])
+def test_a_sigint_ignored_from_the_start_stays_ignored(entry):
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # as `cmd &` in a script starts it
+    entry.interrupt_once()
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN

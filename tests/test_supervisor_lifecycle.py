@@ -5,6 +5,7 @@ Every test starts the real supervisor (as ``ros2 run`` would) in a domain of its
 it through the real parameter services and topics, and stops it with a real SIGINT.
 """
 
+import os
 import signal
 import threading
 import time
@@ -34,7 +35,8 @@ def assert_clean_interrupt(sup, when: str):
     code = sup.stop(signal.SIGINT, timeout=30)
     out = sup.output()
     assert code == 0, f'Ctrl-C {when}: exit {code}\n{out[-3000:]}'
-    for bad in ('FATAL', 'Traceback', 'RCLError', 'KeyboardInterrupt'):
+    for bad in ('FATAL', 'Traceback', 'RCLError', 'KeyboardInterrupt', 'terminate called',
+                'Fatal Python error'):
         assert bad not in out, f'Ctrl-C {when}: {bad} in the output\n{out[-3000:]}'
 
 
@@ -65,6 +67,19 @@ def test_ctrl_c_during_start_up_exits_zero(processes, domain_id, tmp_path, delay
     assert_clean_interrupt(sup, f'{delay} s into start-up')
     if started:
         pytest.skip(f'the supervisor had finished starting within {delay} s on this machine')
+
+
+@pytest.mark.parametrize('gap_ms', [1, 10, 50])
+def test_two_ctrl_c_in_quick_succession_exit_zero(processes, domain_id, tmp_path, gap_ms):
+    # A terminal's Ctrl-C and ros2 launch's forwarded SIGINT reach the node this far apart:
+    # the second KeyboardInterrupt used to land in rclpy's C++ during destroy_node (pybind11:
+    # terminate called, exit -6) or, later, kill the exiting process.
+    sup = start(processes, domain_id, 'trainers:=["/r1"]', f'store_dir:={tmp_path / "store"}')
+    wait_for(lambda: 'supervising' in sup.output(), 60, 'the supervisor to start', proc=sup)
+    sup.interrupt()
+    time.sleep(gap_ms / 1000)  # the gap under test, not a wait for a condition
+    os.killpg(sup.proc.pid, signal.SIGINT)
+    assert_clean_interrupt(sup, f'twice, {gap_ms} ms apart')
 
 
 def test_ctrl_c_while_supervising_exits_zero_and_keeps_the_decisions(processes, ros_context,

@@ -4,6 +4,7 @@ Every test starts the real trainer (as ``ros2 run`` would) in a domain of its ow
 real SIGINT, as Ctrl-C in a terminal does.
 """
 
+import os
 import re
 import signal
 import time
@@ -41,7 +42,8 @@ def assert_clean_interrupt(trainer, when: str):
     code = trainer.stop(signal.SIGINT, timeout=30)
     out = trainer.output()
     assert code == 0, f'Ctrl-C {when}: exit {code}\n{out[-3000:]}'
-    for bad in ('FATAL', 'Traceback', 'RCLError', 'KeyboardInterrupt'):
+    for bad in ('FATAL', 'Traceback', 'RCLError', 'KeyboardInterrupt', 'terminate called',
+                'Fatal Python error'):
         assert bad not in out, f'Ctrl-C {when}: {bad} in the output\n{out[-3000:]}'
 
 
@@ -68,6 +70,21 @@ def test_ctrl_c_during_training_exits_zero_every_time(processes, domain_id):
         wait_for(lambda: re.search(r'episode ([5-9]|\d\d+) \(train\)', trainer.output()), 90,
                  'training episodes', proc=trainer)
         assert_clean_interrupt(trainer, f'during training (attempt {attempt + 1})')
+
+
+@pytest.mark.parametrize('gap_ms', [1, 10, 50])
+def test_two_ctrl_c_in_quick_succession_exit_zero(processes, domain_id, gap_ms):
+    # A terminal's Ctrl-C and ros2 launch's forwarded SIGINT reach the node this far apart.
+    # Full-size networks: updates of milliseconds, so the second signal meets the cleanup
+    # (it cut node.stop()'s join short, and the process ended in std::terminate).
+    trainer = start_trainer(processes, domain_id, 'hidden:=[256, 256]', 'train_episodes:=1000',
+                            'eval_episodes:=1')
+    wait_for(lambda: re.search(r'episode ([5-9]\d|\d\d\d+) \(train\)', trainer.output()), 120,
+             'training updates', proc=trainer)
+    trainer.interrupt()
+    time.sleep(gap_ms / 1000)  # the gap under test, not a wait for a condition
+    os.killpg(trainer.proc.pid, signal.SIGINT)
+    assert_clean_interrupt(trainer, f'twice, {gap_ms} ms apart')
 
 
 def test_ctrl_c_during_evaluation_exits_zero(processes, domain_id):
