@@ -198,7 +198,7 @@ def demo_plot(path: Path, title: str, ctrlz: Episodes, baseline: Optional[Episod
     steps, means, _ = evaluation_points(ctrlz)
     if len(steps):
         ax.plot(steps, means, 'o', color='tab:orange', ms=5, mec='k', mew=0.5,
-                label='Ctrl-Z: evaluation mean (as Algorithm 1: exploration noise)')
+                label='Ctrl-Z: evaluation mean (training action selection, as Algorithm 1)')
     for k, (step, _) in enumerate(revert_points(ctrlz)):
         ax.axvline(step, color='tab:red', ls='--', lw=1, alpha=0.8,
                    label='revert' if k == 0 else None)
