@@ -7,12 +7,14 @@ root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "${root}"
 py="${PYTHON:-.venv/bin/python}"
 # study name -> extra report arguments (the studies cut at a budget read (a)'s runs)
-declare -A from=([threshold_cut_200k]=threshold [threshold_cut_300k]=threshold)
-declare -A cut=([threshold_cut_200k]=200000 [threshold_cut_300k]=300000)
+declare -A from=([threshold_cut_200k]=threshold [threshold_cut_300k]=threshold
+                [threshold_sync_cut_500k]=threshold_sync)
+declare -A cut=([threshold_cut_200k]=200000 [threshold_cut_300k]=300000
+               [threshold_sync_cut_500k]=500000)
 studies=("$@")
 if [ ${#studies[@]} -eq 0 ]; then
   studies=(ablation ablation_cap ablation_cap_sync threshold threshold_cut_200k threshold_cut_300k
-           threshold_sync high_lr high_lr_rolling high_lr_sync randomized collapse)
+           threshold_sync threshold_sync_cut_500k high_lr high_lr_rolling high_lr_sync randomized collapse)
 fi
 for study in "${studies[@]}"; do
   src="docs/results/${from[$study]:-$study}/runs"
