@@ -18,7 +18,7 @@ from agent_node.events import (
     RunFinished, RunStarted,
 )
 from agent_node.loop import TrainingLoop
-from agent_node.recording import EpisodeCSV, parse_row, RateMeter, RunFiles
+from agent_node.recording import EpisodeCSV, parse_row, RateMeter, RunFiles, set_aside
 from agent_node.perturb import perturb
 
 torch.set_num_threads(1)
@@ -347,6 +347,38 @@ def test_output_dir_gets_episode_csv_and_config(tmp_path):
     assert json.loads((tmp_path / 'run' / 'config.json').read_text())['run_id'] == 'test'
     # The rows read back are the records the listeners heard.
     assert [parse_row(line.split(',')) for line in lines[1:]] == rec.episodes
+
+
+def test_a_second_run_into_the_same_output_dir_sets_the_first_ones_files_aside(tmp_path):
+    out = tmp_path / 'run'
+    said = []
+    first, _ = make(small(output_dir=str(out), total_steps=15))
+    first.subscribe(RunFiles(str(out), said.append))
+    first.run()
+    kept = {name: (out / name).read_bytes() for name in ('episodes.csv', 'config.json')}
+    assert not said  # nothing there to set aside
+    rows = []
+    for n in (1, 2):
+        loop, rec = make(small(output_dir=str(out), total_steps=5))
+        loop.subscribe(RunFiles(str(out), said.append))
+        loop.run()
+        assert said[-1] == (f"{out} held an earlier run's files: kept as config.{n}.json (was "
+                            f'config.json), episodes.{n}.csv (was episodes.csv)')
+        rows.append(1 + len(rec.episodes))
+    # The first run's rows are whole in .1, the second's in .2, the third's in the plain names.
+    assert (out / 'episodes.1.csv').read_bytes() == kept['episodes.csv']
+    assert (out / 'config.1.json').read_bytes() == kept['config.json']
+    assert len((out / 'episodes.2.csv').read_text().splitlines()) == rows[0]
+    assert len((out / 'episodes.csv').read_text().splitlines()) == rows[1]
+
+
+def test_set_aside_takes_a_number_free_for_both_files(tmp_path):
+    (tmp_path / 'episodes.csv').write_text('new')
+    (tmp_path / 'config.1.json').write_text('older')  # only one of the pair: 1 is taken
+    assert set_aside(str(tmp_path)) == [(str(tmp_path / 'episodes.csv'),
+                                         str(tmp_path / 'episodes.2.csv'))]
+    assert (tmp_path / 'episodes.2.csv').read_text() == 'new'
+    assert set_aside(str(tmp_path)) == []
 
 
 def test_episode_csv_flushes_each_row(tmp_path):

@@ -175,7 +175,8 @@ class TrainerConfig:
         100, "Bound on the trainer's own checkpoint history (revert targets); over it, the one "
         'with the lowest mean evaluation return is dropped, never the newest.')
     output_dir: str = _option(
-        '', 'Directory for episodes.csv and config.json of the run; empty = write no files.')
+        '', 'Directory for episodes.csv and config.json of the run (an earlier run\'s two files '
+        'there are renamed to episodes.N.csv and config.N.json first); empty = write no files.')
     run_id: str = _option(
         '', 'Id of this run, written into every checkpoint; empty = <algo>-<env>-s<seed>-<random '
         'hex>.')

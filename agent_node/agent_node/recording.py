@@ -2,7 +2,8 @@
 
 - :class:`RunFiles`: a run's ``config.json`` (the config in force, the one given, the
   perturbation) and ``episodes.csv`` (one :class:`~agent_node.events.EpisodeRecord` a row),
-  in ``output_dir``.
+  in ``output_dir``; a previous run's two files there are renamed aside first
+  (:func:`set_aside`), never overwritten.
 - :class:`EpisodeCSV`: the episodes.csv writer itself; :func:`parse_row` reads a row back
   (the experiment tooling reads every run through it).
 - :class:`RateMeter`: environment steps per second for the progress report.
@@ -14,7 +15,7 @@ import csv
 import json
 import os
 import time
-from typing import Callable, Optional, Sequence
+from typing import Callable, List, Optional, Sequence, Tuple
 
 from .events import EPISODE_COLUMNS, EpisodeRecord, EVAL, Event, RunFinished, RunStarted, TRAIN
 
@@ -69,16 +70,50 @@ class EpisodeCSV:
         self.close()
 
 
+#: The files of one run in its ``output_dir``, as :class:`RunFiles` writes them.
+RUN_FILES = ('config.json', 'episodes.csv')
+
+
+def set_aside(output_dir: str) -> List[Tuple[str, str]]:
+    """
+    Rename a previous run's ``config.json`` and ``episodes.csv`` in ``output_dir`` to
+    ``config.N.json`` and ``episodes.N.csv``, N the first number free for both (1, 2, ...), so
+    that a second run into the same directory keeps the first one's rows.
+
+    :return: (old, new) paths of the files renamed; empty when there were none.
+    """
+    present = [name for name in RUN_FILES if os.path.exists(os.path.join(output_dir, name))]
+    if not present:
+        return []
+
+    def numbered(name: str, n: int) -> str:
+        stem, ext = os.path.splitext(name)
+        return os.path.join(output_dir, f'{stem}.{n}{ext}')
+
+    n = 1
+    while any(os.path.exists(numbered(name, n)) for name in RUN_FILES):
+        n += 1
+    moved = []
+    for name in present:
+        old = os.path.join(output_dir, name)
+        os.replace(old, numbered(name, n))
+        moved.append((old, numbered(name, n)))
+    return moved
+
+
 class RunFiles:
     """
     A listener that writes ``config.json`` when the run starts and ``episodes.csv`` as it goes,
-    and closes the CSV when the run finishes.
+    and closes the CSV when the run finishes. A previous run's files in the directory are
+    renamed aside first (:func:`set_aside`), and ``notify`` is told which.
 
     :param output_dir: The run's directory (created).
+    :param notify: Called with one line when files were set aside (the trainer logs it).
     """
 
-    def __init__(self, output_dir: str):
+    def __init__(self, output_dir: str, notify: Optional[Callable[[str], None]] = None):
         self.output_dir = output_dir
+        self._notify = notify
         self._csv: Optional[EpisodeCSV] = None
 
     def __call__(self, event: Event) -> None:
@@ -87,6 +122,11 @@ class RunFiles:
                 self._csv.write(event)
         elif isinstance(event, RunStarted):
             os.makedirs(self.output_dir, exist_ok=True)
+            moved = set_aside(self.output_dir)
+            if moved and self._notify is not None:
+                self._notify(f'{self.output_dir} held an earlier run\'s files: kept as '
+                             + ', '.join(f'{os.path.basename(new)} (was '
+                                         f'{os.path.basename(old)})' for old, new in moved))
             with open(os.path.join(self.output_dir, 'config.json'), 'w') as f:
                 json.dump({'run_id': event.run_id, 'config': event.config.to_dict(),
                            'base_config': event.base_config.to_dict(),

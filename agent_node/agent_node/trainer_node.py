@@ -119,7 +119,8 @@ class TrainerNode(Node):
         # The loop's listeners: the files first (a row is on disk before it is published),
         # then this node's publishers, then the progress meter.
         if self.config.output_dir:
-            self.loop.subscribe(RunFiles(self.config.output_dir))
+            # A previous run's files there are renamed aside, with a warning: never replaced.
+            self.loop.subscribe(RunFiles(self.config.output_dir, self.get_logger().warning))
         self.loop.subscribe(self._on_event)
         self._rate = RateMeter()
         self.loop.subscribe(self._rate)
