@@ -85,7 +85,7 @@ def test_json_round_trip_keeps_types():
 #: decision awaited before the next step (lines 12-14).
 PAPER = {'train_episodes': 30, 'eval_episodes': 20, 'eval_actions': 'explore',
          'rolling': False, 'reevaluate_reverts': False, 'noise_scale': 'absolute',
-         'optimizer': 'rmsprop', 'await_decision_s': 2.0}
+         'optimizer': 'rmsprop', 'await_decision_s': 2.0, 'revert_lr_factor': 1.0}
 
 
 def test_preset_paper_sets_the_papers_values_and_an_explicit_value_wins():

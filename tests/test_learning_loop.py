@@ -550,3 +550,29 @@ def test_a_revert_re_evaluates_the_restored_checkpoint():
     assert loop.phase == 'train'
     loop.run()
     assert rec.reevaluations == []
+
+
+@pytest.mark.parametrize('algo', ['td3', 'reinforce'])
+def test_revert_lr_factor_backs_the_learning_rate_off_after_each_revert(algo):
+    loop, rec = make(small(total_steps=200, algo=algo, revert_lr_factor=0.5))
+    optimizers = ([loop.learner.agent.actor_optimizer, loop.learner.agent.critic_optimizer]
+                  if algo == 'td3' else [loop.learner.optimizer])
+
+    def lrs():
+        return {group['lr'] for opt in optimizers for group in opt.param_groups}
+
+    base = loop.config.lr
+    for k in (1, 2):
+        # a checkpoint newer than the one restored, so the request is a new revert
+        step_until(loop, lambda: len(rec.evaluations) == k)
+        assert lrs() == {base * 0.5 ** (k - 1)}
+        assert loop.request_revert(0)[0]
+        step_until(loop, lambda: loop.reverts == k)  # the loop checks the restore is bitwise
+        assert lrs() == {base * 0.5 ** k}
+
+
+def test_revert_lr_factor_is_checked():
+    with pytest.raises(ValueError, match='revert_lr_factor'):
+        TrainerConfig(revert_lr_factor=0.0).resolved().validate()
+    with pytest.raises(ValueError, match='revert_lr_factor'):
+        TrainerConfig(revert_lr_factor=1.5).resolved().validate()

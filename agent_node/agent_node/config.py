@@ -55,7 +55,7 @@ PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
     'paper': MappingProxyType({
         'train_episodes': 30, 'eval_episodes': 20, 'eval_actions': 'explore',
         'rolling': False, 'reevaluate_reverts': False, 'noise_scale': 'absolute',
-        'optimizer': 'rmsprop', 'await_decision_s': 2.0,
+        'optimizer': 'rmsprop', 'await_decision_s': 2.0, 'revert_lr_factor': 1.0,
     }),
 })
 
@@ -119,6 +119,11 @@ class TrainerConfig:
         "default, and the paper's rule): a checkpoint keeps the returns of its one evaluation; "
         'the ablation (docs/results/ablation) found no gain from the guard once evaluation is '
         'sampled.')
+    revert_lr_factor: float = _option(
+        1.0, 'Learning-rate backoff on revert (ours): after the k-th revert every optimizer '
+        'runs at lr * revert_lr_factor**k, the usual answer to a diverging run. 1.0 (the '
+        "default, and the paper's rule): a revert restores the checkpoint's learning state and "
+        'nothing else. In (0, 1].')
     rolling: bool = _option(
         False, 'Rolling evaluation: no evaluation episodes; every train_episodes training '
         'episodes, freeze a checkpoint whose evaluation sample is the returns of the last '
@@ -284,6 +289,8 @@ class TrainerConfig:
                  f'rolling evaluation needs eval_episodes ({self.eval_episodes}) <= '
                  f'train_episodes ({self.train_episodes})')
         need(math.isfinite(self.lr) and self.lr > 0, f'lr must be > 0 and finite, got {self.lr}')
+        need(0.0 < self.revert_lr_factor <= 1.0,
+             f'revert_lr_factor must be in (0, 1], got {self.revert_lr_factor}')
         need(self.batch_size >= 1, f'batch_size must be >= 1, got {self.batch_size}')
         need(0.0 < self.tau <= 1.0, f'tau must be in (0, 1], got {self.tau}')
         need(self.discount < 1.0 and math.isfinite(self.discount),

@@ -56,6 +56,9 @@ class Learner(Protocol):
     def load_state_tensors(self, tensors: Tensors) -> None:
         """Restore :meth:`state_tensors` bitwise."""
 
+    def set_lr(self, lr: float) -> None:
+        """Set every optimizer's learning rate (``revert_lr_factor``)."""
+
 
 class OffPolicyLearner:
     """
@@ -104,6 +107,9 @@ class OffPolicyLearner:
 
     def load_state_tensors(self, tensors: Tensors) -> None:
         self.agent.load_state_tensors(tensors)
+
+    def set_lr(self, lr: float) -> None:
+        self.agent.set_lr(lr)
 
 
 def _box_dims(obs_space: gym.Space, act_space: gym.Space):

@@ -302,6 +302,9 @@ class TrainingLoop:
             self._recent_train_returns.clear()
             self._train_in_block = 0
         self.reverts += 1
+        if self.config.revert_lr_factor != 1.0:
+            # After the bitwise check: the restored state is the checkpoint's, then the backoff.
+            self.learner.set_lr(self.config.lr * self.config.revert_lr_factor ** self.reverts)
         self._reverted_before = True
         self._emit(RevertApplied(entry.checkpoint_id, restored, self.episode, self.env_step))
         if self.config.reevaluate_reverts and self.config.ctrlz and not self.config.rolling:

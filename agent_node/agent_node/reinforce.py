@@ -174,6 +174,11 @@ class Reinforce:
         return checkpointing.state_tensors({'policy': self.policy}, {'optimizer': self.optimizer},
                                            {'reinforce/n_updates': self.n_updates})
 
+    def set_lr(self, lr: float) -> None:
+        """Set the optimizer's learning rate (a backoff after a revert)."""
+        for group in self.optimizer.param_groups:
+            group['lr'] = float(lr)
+
     def load_state_tensors(self, tensors) -> None:
         counters = checkpointing.load_state_tensors(
             tensors, {'policy': self.policy}, {'optimizer': self.optimizer},

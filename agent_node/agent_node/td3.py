@@ -244,6 +244,14 @@ class TD3:
         modules, optimizers = self._state()
         return checkpointing.state_tensors(modules, optimizers, {'td3/n_updates': self.n_updates})
 
+    def set_lr(self, lr: float) -> None:
+        """Set the learning rate of both optimizers (a backoff after a revert)."""
+        for optimizer in (self.actor_optimizer, self.critic_optimizer):
+            for group in optimizer.param_groups:
+                group['lr'] = float(lr)
+        if self._graphed is not None:  # a captured step holds the lr it was captured with
+            self._graphed.reset()
+
     def load_state_tensors(self, tensors) -> None:
         """Restore what :meth:`state_tensors` returned, bitwise."""
         modules, optimizers = self._state()

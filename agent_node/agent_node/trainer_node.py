@@ -56,7 +56,7 @@ RANGES = {
     'tau': (0.0, 1.0), 'expl_noise': (0.0, 1e9), 'policy_noise': (0.0, 1e9),
     'noise_clip': (0.0, 1e9), 'progress_period_s': (0.001, 1e9),
     'resume_timeout_s': (0.001, 1e9), 'wait_for_supervisor_s': (0.0, 1e9),
-    'await_decision_s': (0.0, 1e9),
+    'await_decision_s': (0.0, 1e9), 'revert_lr_factor': (1e-9, 1.0),
 }
 CHOICES = {'algo': ALGORITHMS, 'optimizer': OPTIMIZERS, 'eval_actions': EVAL_ACTIONS,
            'noise_scale': NOISE_SCALES, 'resume_from': RESUME_FROM, 'preset': tuple(PRESETS)}

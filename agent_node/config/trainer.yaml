@@ -16,6 +16,7 @@
     learn_from_eval: true
     warmup_checkpoints: false
     reevaluate_reverts: false
+    revert_lr_factor: 1.0
     rolling: false
     lr: 0.001
     optimizer: rmsprop
