@@ -147,9 +147,9 @@ def probability_of_improvement(res, dst: Path) -> Optional[Figure]:
     ax.set_yticks(range(len(rows)))
     ax.set_yticklabels([r[0] for r in reversed(rows)], fontsize=7)
     ax.set_xlim(-0.02, 1.02)
-    ax.set_xlabel('P(variant > baseline), seeds\' mean lifetime returns (95% CI)')
+    ax.set_xlabel('P(variant > baseline), unpaired, seeds\' mean lifetime returns (95% CI)')
     return _save(fig, dst, 'probability_of_improvement.png',
-                 'Probability of improvement over baseline')
+                 'Probability of improvement over baseline (unpaired)')
 
 
 def threshold_sensitivity(res, dst: Path) -> Optional[Figure]:
