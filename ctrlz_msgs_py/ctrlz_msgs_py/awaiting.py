@@ -49,14 +49,19 @@ class DecisionWaiter:
     :param namespace: The trainer's namespace.
     :param revert_scheduled: Whether a revert is now scheduled in the trainer (the wait for a
         revert decision ends when it is).
+    :param signed: Whether the trainer signs its evaluations (names the likely cause when a
+        matched supervisor sends no decision).
     """
 
-    def __init__(self, node, namespace: str, revert_scheduled: Callable[[], bool]):
+    def __init__(self, node, namespace: str, revert_scheduled: Callable[[], bool], *,
+                 signed: bool = False):
         from diagnostic_msgs.msg import DiagnosticStatus
 
         from .qos import DECISION_QOS
 
         self._revert_scheduled = revert_scheduled
+        self._signed = signed
+        self._decided_any = False
         self._log = node.get_logger()
         self._changed = threading.Condition()
         self._decisions: 'OrderedDict[tuple, DecisionRecord]' = OrderedDict()
@@ -88,6 +93,7 @@ class DecisionWaiter:
             while len(self._decisions) > KEPT_DECISIONS:
                 self._decisions.popitem(last=False)
             self._misses = 0
+            self._decided_any = True
             self._changed.notify_all()
 
     def wait(self, run_id: str, checkpoint_id: int, timeout_s: float,
@@ -125,12 +131,25 @@ class DecisionWaiter:
             self._misses += 1
             misses = self._misses
         waited = 'decision' if record is None else f'revert to checkpoint {record.target}'
+        cause = '' if record is not None or self._decided_any else self._likely_cause()
         if misses >= MAX_MISSES:
             self._log.warning(
                 f'no {waited} for checkpoint {checkpoint_id} within {timeout_s:g} s, '
                 f'{misses} times in a row: training goes on without waiting for decisions '
-                'until one arrives')
+                f'until one arrives{cause}')
         else:
             self._log.warning(f'no {waited} for checkpoint {checkpoint_id} within '
-                              f'{timeout_s:g} s: training goes on', throttle_duration_sec=5.0)
+                              f'{timeout_s:g} s: training goes on{cause}',
+                              throttle_duration_sec=5.0)
         return TIMEOUT
+
+    def _likely_cause(self) -> str:
+        # A supervisor is matched and has decided nothing for this trainer yet: most often it
+        # drops every evaluation on its signature, which only its own log says.
+        if self._signed:
+            return ('; a supervisor is matched but has decided nothing yet: likely cause, '
+                    'signature refused (its auth_key_file holds another key than this '
+                    "trainer's; its log says 'unauthenticated evaluation dropped')")
+        return ('; a supervisor is matched but has decided nothing yet: likely cause, '
+                'signature refused (it has an auth_key_file and this trainer signs nothing: '
+                "give both the same key; its log says 'unauthenticated evaluation dropped')")

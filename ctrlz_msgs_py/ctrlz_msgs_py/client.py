@@ -47,6 +47,10 @@ from .fetching import CheckpointFetcher, DEFAULT_MAX_BYTES, Fetched, FetchReques
 from .records import clip, ContractError, EpisodeReturn, Evaluation, RevertResult
 from .retention import LocalCheckpoint, RevertTargets
 
+#: Seconds from the link's start before it judges who hears its evaluations: DDS discovery,
+#: and a supervisor's discovery scan (every 2 s by default), must have had their time.
+AUDIENCE_GRACE_S = 5.0
+
 class Revert(NamedTuple):
     """A revert the supervisor asked for, ready to restore."""
 
@@ -79,6 +83,9 @@ class TrainerLink:
     :param fetch_missing: Ask the supervisor for a revert target not held here (evicted, or
         from before a resume) instead of only refusing it (:mod:`ctrlz_msgs_py.fetching`).
     :param max_fetch_bytes: Larger checkpoints sent back are refused unread.
+    :param audience_grace_s: From then on, an evaluation published while no supervisor
+        watches this namespace (no decision publisher matched) is said in a warning, once per
+        change (:data:`AUDIENCE_GRACE_S`).
     """
 
     # Long on purpose: the contract's wiring in one place (publishers, service, QoS, fetch).
@@ -86,7 +93,8 @@ class TrainerLink:
                  algorithm: str = 'custom', max_local_checkpoints: int = 100,
                  targets: Optional[RevertTargets] = None, auth_key_file: str = '',
                  key: Optional[bytes] = None, fetch_missing: bool = True,
-                 max_fetch_bytes: int = DEFAULT_MAX_BYTES):
+                 max_fetch_bytes: int = DEFAULT_MAX_BYTES,
+                 audience_grace_s: float = AUDIENCE_GRACE_S):
         import rclpy
         from rcl_interfaces.srv import SetParametersAtomically
         from rclpy.executors import SingleThreadedExecutor
@@ -143,7 +151,11 @@ class TrainerLink:
             if fetch_missing else None
         #: The supervisor's decisions, for :meth:`await_decision`.
         self.decisions = DecisionWaiter(self.node, self.namespace,
-                                        lambda: self.targets.pending is not None)
+                                        lambda: self.targets.pending is not None,
+                                        signed=self.key is not None)
+        self._judge_after = time.monotonic() + audience_grace_s
+        #: Who heard the last evaluation judged: 'watched', 'unwatched', 'nobody' (or None).
+        self.audience: Optional[str] = None
         if self._thread is not None:
             self._thread.start()
 
@@ -189,6 +201,32 @@ class TrainerLink:
                                                        namespace=self.namespace))
         self._evaluation_pub.publish(evaluation_to_msg(evaluation, key=self.key,
                                                        namespace=self.namespace))
+        self._judge_audience(checkpoint_id)
+
+    def _judge_audience(self, checkpoint_id: int) -> None:
+        # Without this, evaluations to no supervisor (none running, another domain, another
+        # namespace watched) go out without a word for a whole run. Said once per change.
+        if time.monotonic() < self._judge_after:
+            return
+        subscribers = self._evaluation_pub.get_subscription_count()
+        audience = 'watched' if self.decisions.supervised else \
+            'unwatched' if subscribers else 'nobody'
+        if audience == self.audience:
+            return
+        before, self.audience = self.audience, audience
+        ns, topic = self.namespace or '/', names.evaluation_topic(self.namespace)
+        if audience == 'nobody':
+            self._log.warning(
+                f'checkpoint {checkpoint_id}: evaluation published to nobody: no supervisor '
+                f'subscribes to {topic} (none running in this ROS_DOMAIN_ID, or it watches '
+                f'other namespaces than {ns}); training goes on unsupervised')
+        elif audience == 'unwatched':
+            self._log.warning(
+                f'checkpoint {checkpoint_id}: {subscribers} subscriber(s) to {topic} but no '
+                f'decision publisher on {names.decision_topic(self.namespace)} is matched: no '
+                f'supervisor watches {ns} (its trainers parameter names other namespaces?)')
+        elif before is not None:
+            self._log.info(f'checkpoint {checkpoint_id}: a supervisor watches {ns} now')
 
     def publish_encoded(self, checkpoint_id: int, returns: Sequence[float], blob: bytes) -> None:
         """

@@ -66,6 +66,11 @@ def parse_checkpoint_label(layout) -> int:
     return int(match.group(1))
 
 
+def is_signed(layout) -> bool:
+    """:return: Whether a message's layout carries an ``hmac/`` tag (checked or not)."""
+    return any(dim.label.startswith('hmac/') for dim in layout.dim[1:MAX_DIMS])
+
+
 def parse_tags(layout, allowed=tuple(TAGS)) -> Dict[str, str]:
     """
     Read the ``<tag>/<value>`` labels of layout dims 1.. (order-independent).

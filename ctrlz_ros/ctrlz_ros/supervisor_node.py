@@ -22,7 +22,7 @@ import time
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.auth import AuthError, load_key
 from ctrlz_msgs_py.codec import CheckpointError, verify_checkpoint
-from ctrlz_msgs_py.convert import checkpoint_from_msg, evaluation_from_msg
+from ctrlz_msgs_py.convert import checkpoint_from_msg, evaluation_from_msg, is_signed
 from ctrlz_msgs_py.diagnostics import decision_to_msg, decision_values
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import clip, ContractError, DecisionRecord, MAX_DECISION_REASON
@@ -80,6 +80,7 @@ class SupervisorNode(Node):
                                      clock=self._steady)
         self._watched_since = {}
         self._publisher_seen = set()
+        self._unchecked_said = set()  # namespaces told that their signatures go unchecked
         self._subscriptions_by_ns = {}
         self._explicit = list(config.namespaces)
         # Stored weights go back to trainers that resume or lack a revert target.
@@ -257,6 +258,12 @@ class SupervisorNode(Node):
         try:
             evaluation = evaluation_from_msg(msg, max_returns=self._param('max_returns'),
                                              key=self._key, namespace=ns)
+            if self._key is None and ns not in self._unchecked_said and is_signed(msg.layout):
+                self._unchecked_said.add(ns)
+                self.get_logger().warning(
+                    f'{ns or "/"}: evaluations arrive signed (hmac), but this supervisor has '
+                    'no auth_key_file: it is not checking them (give it the trainer\'s key to '
+                    'authenticate them and refuse the unsigned)')
             supervision = runs.get(evaluation.run_id)
             if evaluation.reevaluation:
                 record = supervision.on_reevaluation(evaluation)
