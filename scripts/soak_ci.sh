@@ -20,7 +20,6 @@ ci_pid=''
 cleanup() {
   [ -n "${ci_pid}" ] && kill -TERM -- "-${ci_pid}" 2>/dev/null
   for pid in "${hog_pids[@]}"; do kill "${pid}" 2>/dev/null; done
-  wait "${hog_pids[@]}" 2>/dev/null || true
 }
 trap cleanup EXIT
 trap 'exit 130' INT TERM
