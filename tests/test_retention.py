@@ -18,7 +18,12 @@ def test_requests_schedule_replace_and_are_idempotent():
     assert t.request(1) == (True, 'revert to checkpoint 1 scheduled for the next episode boundary')
     assert t.request(1) == (True, 'revert to checkpoint 1 is already scheduled')
     ok, why = t.request(2, reason='collapse')
-    assert ok and 'replaces the pending revert to 1' in why and t.pending == 2
+    assert ok and why.endswith('(replaces the pending revert to 1)') and t.pending == 2
+    # A manual revert that the supervisor's request replaces is named with its reason.
+    assert t.request(0, reason='manual revert (ctrlz revert)')[0]
+    ok, why = t.request(2, reason='collapse', trigger_id=5)
+    assert ok and why.endswith('(replaces the pending revert to 0, requested because: manual '
+                               'revert (ctrlz revert))')
     taken, reason = t.take()
     assert (taken.checkpoint_id, reason, t.pending, t.take()) == (2, 'collapse', None, None)
     t.restored(2)

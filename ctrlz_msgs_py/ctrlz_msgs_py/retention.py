@@ -185,8 +185,11 @@ class RevertTargets:
                 return True, f'checkpoint {checkpoint_id} is already restored'
             replaced, self._pending = self._pending, (entry, reason)
             self.accepted += 1
-        note = '' if replaced is None else \
-            f' (replaces the pending revert to {replaced[0].checkpoint_id})'
+        # Named with its reason: a manual `ctrlz revert` replaced by the supervisor's next
+        # decision (or the other way round) is said, not lost without a word.
+        note = '' if replaced is None else (
+            f' (replaces the pending revert to {replaced[0].checkpoint_id}'
+            + (f', requested because: {replaced[1]}' if replaced[1] else '') + ')')
         return True, (f'revert to checkpoint {checkpoint_id} scheduled for the next episode '
                       f'boundary{note}')
 
