@@ -37,14 +37,18 @@ from experiments.launch import (
 from experiments.live import Live
 from experiments.pair import PairResult, run_pair, thread_env
 from experiments.params import check_trainer_params
+from agent_node.config import ALGORITHMS, TrainerConfig
 from ctrlz_ros.config import problem, SupervisorConfig
 from ctrlz_ros.statistics import TESTS
 
 #: The supervisor's test is its config's default; the threshold is the study's (below).
 SUPERVISOR = SupervisorConfig()
+#: N and M are the trainer's defaults (stdlib config: no torch here).
+TRAINER = TrainerConfig()
 REPO = Path(__file__).resolve().parent.parent
 #: Study (a) with decisions awaited: its committed runs (baselines included) and its setting.
 STUDY_RUNS = REPO / 'docs' / 'results' / 'threshold_sync' / 'runs'
+#: (N and M are the committed runs' own, not whatever the defaults may become.)
 STUDY = {'env': 'InvertedPendulum-v5', 'algo': 'reinforce', 'lr': 0.002, 'steps': 1_000_000,
          'train_episodes': 30, 'eval_episodes': 20, 'test': 'mann_whitney'}
 #: The study's threshold where Ctrl-Z is significantly better per episode (the demo's default).
@@ -188,7 +192,7 @@ def parse_args(argv) -> argparse.Namespace:
                                      description=__doc__.split('\n\n')[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     parser.add_argument('--env', default='InvertedPendulum-v5', help='Gymnasium MuJoCo task')
-    parser.add_argument('--algo', default='reinforce', choices=('ddpg', 'td3', 'reinforce'),
+    parser.add_argument('--algo', default='reinforce', choices=ALGORITHMS,
                         help='learning algorithm')
     parser.add_argument('--lr', type=float, default=0.002,
                         help='learning rate (0.002: the paper\'s high-learning-rate study)')
@@ -204,8 +208,10 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument('--threshold', type=float, default=STUDY_THRESHOLD,
                         help='revert when min rho < threshold (0: never); the default is study '
                              f"(a)'s best, not the supervisor's {SUPERVISOR.threshold:g}")
-    parser.add_argument('--train-episodes', type=int, default=30, help='N (the paper: 30)')
-    parser.add_argument('--eval-episodes', type=int, default=20, help='M (the paper: 20)')
+    parser.add_argument('--train-episodes', type=int, default=TRAINER.train_episodes,
+                        help='N (the paper: 30)')
+    parser.add_argument('--eval-episodes', type=int, default=TRAINER.eval_episodes,
+                        help='M (the paper: 20)')
     parser.add_argument('--hidden', type=int, nargs='+', default=None,
                         help="hidden layer widths; None: the trainer's (400 300 for td3/ddpg, "
                              '32 32 for reinforce)')
