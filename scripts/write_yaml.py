@@ -1,10 +1,11 @@
-"""Write the shipped parameter files from the configs (run after adding or changing a field):
-agent_node/config/trainer.yaml from TrainerConfig, ctrlz_ros/config/supervisor.yaml from
-SupervisorConfig.
+"""Write the shipped parameter files and the parameter reference from the configs (run after
+adding or changing a field): agent_node/config/trainer.yaml from TrainerConfig,
+ctrlz_ros/config/supervisor.yaml from SupervisorConfig, and docs/parameters.md (both tables:
+default, range or choices, when a change applies, the field's help).
 
     bash scripts/with_env.sh .venv/bin/python scripts/write_yaml.py
 
-tests/test_launch.py fails while a file and its config differ.
+tests/test_launch.py and tests/test_supervisor_config.py fail while a file and its config differ.
 """
 
 import json
@@ -60,8 +61,61 @@ def render_supervisor() -> str:
     return render(SUPERVISOR_HEADER, ((n, d) for n, d, _, _ in supervisor_fields()))
 
 
+PARAMETERS_HEADER = """\
+# Parameters
+
+Both tables are generated from the configuration dataclasses (`SupervisorConfig` in
+`ctrlz_ros/ctrlz_ros/config.py`, `TrainerConfig` in `agent_node/agent_node/config.py`) by
+`scripts/write_yaml.py`, which also writes the shipped parameter files
+(`share/ctrlz_ros/config/supervisor.yaml`, `share/agent_node/config/trainer.yaml`);
+`tests/test_supervisor_config.py` fails while this page and the configs differ. The description
+is the one `ros2 param describe` shows. **Read-only** parameters are fixed at start
+(`-p name:=value` or `--params-file`); the others are applied when set at run time
+(`ros2 param set`). `preset` (both nodes) sets the defaults of the parameters it names before the
+rest are read; an explicit value still wins.
+"""
+
+
+def _cell(text: str) -> str:
+    return str(text).replace('|', '\\|').replace('\n', ' ')
+
+
+def _default(value) -> str:
+    return f'`{_text(list(value) if isinstance(value, tuple) else value)}`'
+
+
+def _limits(default, low, high, choices) -> str:
+    if choices:
+        return ', '.join(f'`{c}`' for c in choices)
+    if low is None or isinstance(default, bool):
+        return ''
+    return f'{low:g} to {high:g}' if high is not None and high < 1e9 else f'>= {low:g}'
+
+
+def _table(rows) -> str:
+    lines = ['| parameter | default | range or choices | read-only | description |',
+             '| --- | --- | --- | --- | --- |']
+    for name, default, limits, read_only, help_text in rows:
+        lines.append(f'| `{name}` | {_default(default)} | {_cell(limits)} | '
+                     f'{"yes" if read_only else "no, applied when set"} | {_cell(help_text)} |')
+    return '\n'.join(lines)
+
+
+def render_parameters() -> str:
+    """:return: docs/parameters.md: the supervisor's and the trainer's tables."""
+    from agent_node.trainer_node import CHOICES, MUTABLE, RANGES  # imports rclpy
+    supervisor = [(n, d, _limits(d, f['low'], f['high'], f['choices']), f['read_only'], h)
+                  for n, d, h, f in supervisor_fields()]
+    trainer = [(n, d, _limits(d, *RANGES.get(n, (None, None)), CHOICES.get(n, ())),
+                n not in MUTABLE, h) for n, d, h in trainer_fields()]
+    return (PARAMETERS_HEADER + '\n## Supervisor (`ros2 run ctrlz_ros supervisor`)\n\n'
+            + _table(supervisor) + '\n\n## Trainer (`ros2 run agent_node trainer`)\n\n'
+            + _table(trainer) + '\n')
+
+
 if __name__ == '__main__':
     for path, text in ((REPO / 'agent_node' / 'config' / 'trainer.yaml', render_trainer()),
-                       (REPO / 'ctrlz_ros' / 'config' / 'supervisor.yaml', render_supervisor())):
+                       (REPO / 'ctrlz_ros' / 'config' / 'supervisor.yaml', render_supervisor()),
+                       (REPO / 'docs' / 'parameters.md', render_parameters())):
         path.write_text(text)
         print(f'wrote {path}')

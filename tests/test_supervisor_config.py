@@ -134,3 +134,11 @@ def test_readme_table_matches_the_config():
             "''" if value == '' else '["*"]' if value == [DISCOVER] else str(value))
         assert shown == f'`{text}`', name
         assert when == ('read-only' if facts['read_only'] else 'applied'), name
+
+
+def test_the_parameter_reference_is_generated_from_both_configs():
+    from scripts.write_yaml import render_parameters
+    text = (REPO / 'docs' / 'parameters.md').read_text()
+    assert text == render_parameters(), 'regenerate: python scripts/write_yaml.py'
+    for name, _, _, _ in iter_fields():
+        assert f'| `{name}` |' in text, name
