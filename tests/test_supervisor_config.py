@@ -1,6 +1,6 @@
 """SupervisorConfig, the one source of the supervisor's settings: its rules, and everything made
 from it (the node's descriptors, the shipped YAML, the launch defaults, the runner's and the
-demo's defaults, the README table). Pure: no ROS graph."""
+demo's defaults, the generated parameter reference). Pure: no ROS graph."""
 
 from dataclasses import fields
 from pathlib import Path
@@ -111,29 +111,6 @@ def test_runner_and_demo_take_their_defaults_from_the_config():
     assert (args.test, args.threshold) == (SupervisorConfig().test, STUDY_THRESHOLD)
     with pytest.raises(SystemExit):
         parse_args(['--threshold', '2'])
-
-
-def _readme_table():
-    text = (REPO / 'README.md').read_text()
-    section = text.split('### Supervisor parameters', 1)[1].split('\n### ', 1)[0]
-    rows = {}
-    for line in section.splitlines():
-        cells = [c.strip() for c in line.strip().strip('|').split('|')]
-        if len(cells) == 4 and cells[0].startswith('`'):
-            rows[cells[0].strip('`')] = cells
-    return rows
-
-
-def test_readme_table_matches_the_config():
-    rows = _readme_table()
-    assert list(rows) == [name for name, _, _, _ in iter_fields()]
-    for name, default, _, facts in iter_fields():
-        _, shown, when, _ = rows[name]
-        value = list(default) if isinstance(default, tuple) else default
-        text = {True: 'true', False: 'false'}.get(value) if isinstance(value, bool) else (
-            "''" if value == '' else '["*"]' if value == [DISCOVER] else str(value))
-        assert shown == f'`{text}`', name
-        assert when == ('read-only' if facts['read_only'] else 'applied'), name
 
 
 def test_the_parameter_reference_is_generated_from_both_configs():
