@@ -199,6 +199,32 @@ def test_read_only_parameters_are_described_and_refused(processes, ros_context):
     assert sup.alive()
 
 
+def test_empty_trainers_discover_integers_set_doubles_and_the_lock_shows(processes,
+                                                                         ros_context):
+    # `-p trainers:=[]` reaches rclpy as a parameter of no type: it meant exit 2 ("got None").
+    sup = start(processes, ros_context.domain_id, 'trainers:=[]', 'lock_safety_parameters:=true')
+    client = _client(ros_context, sup)
+    wait_for(lambda: 'supervising every trainer found' in sup.output(), 30, 'discovery mode',
+             proc=sup)
+    (trainers,) = _call(client.get_parameters(['trainers']), 'get trainers', sup).values
+    assert parameter_value_to_python(trainers) == ['*']
+    # The lock is in the descriptors, as `ros2 param describe` shows them.
+    described = _call(client.describe_parameters(['threshold', 'test', 'stale_after_s']),
+                      'describe_parameters', sup).descriptors
+    by_name = {d.name: d for d in described}
+    assert by_name['threshold'].read_only and by_name['test'].read_only
+    assert not by_name['stale_after_s'].read_only
+    # `ros2 param set /ctrlz_supervisor stale_after_s 0` sends an INTEGER: taken as 0.0.
+    (result,) = _set(client, sup, stale_after_s=0)
+    assert result.successful, result.reason
+    (value,) = _call(client.get_parameters(['stale_after_s']), 'get', sup).values
+    assert parameter_value_to_python(value) == 0.0 and isinstance(
+        parameter_value_to_python(value), float)
+    (result,) = _set(client, sup, threshold=0)
+    assert not result.successful and 'read-only' in result.reason
+    assert_clean_interrupt(sup, 'after the parameter checks')
+
+
 def _rate(messages, seconds: float) -> float:
     before = len(messages)
     time.sleep(seconds)

@@ -132,10 +132,17 @@ def test_fixed_parameters_are_read_only_with_ranges_and_doubles_take_integers(pr
     values = _call(client.get_parameters(['lr', 'tau']), 'get_parameters', trainer).values
     assert [(v.type, v.double_value) for v in values] == [(ParameterType.PARAMETER_DOUBLE, 1.0)] * 2
 
+    # The sentinels (-1: the algorithm's value) show the values in force, read-only.
+    values = _call(client.get_parameters(['discount', 'start_steps', 'run_id']),
+                   'get_parameters', trainer).values
+    assert (values[0].double_value, values[1].integer_value, values[2].string_value) == (
+        0.99, 50, '')  # run_id: '' = a fresh id per start (the README says why)
     described = _call(client.describe_parameters(['total_steps', 'tau', 'algo', 'lr',
-                                                  'progress_period_s']),
+                                                  'progress_period_s', 'discount',
+                                                  'start_steps']),
                       'describe_parameters', trainer).descriptors
     by_name = {d.name: d for d in described}
+    assert by_name['discount'].read_only and by_name['start_steps'].read_only
     assert by_name['total_steps'].read_only
     assert by_name['total_steps'].integer_range[0].from_value == 1
     assert by_name['tau'].read_only and by_name['tau'].floating_point_range[0].to_value == 1.0
@@ -148,6 +155,10 @@ def test_fixed_parameters_are_read_only_with_ranges_and_doubles_take_integers(pr
     assert not refused.successful and 'read-only' in refused.reason
     accepted = _call(client.set_parameters([Parameter('progress_period_s', value=2.0)]),
                      'set progress_period_s', trainer).results[0]
+    assert accepted.successful, accepted.reason
+    # An integer, as `ros2 param set ... progress_period_s 3` sends it: taken as 3.0.
+    accepted = _call(client.set_parameters([Parameter('progress_period_s', value=3)]),
+                     'set progress_period_s 3', trainer).results[0]
     assert accepted.successful, accepted.reason
     out_of_range = _call(client.set_parameters([Parameter('progress_period_s', value=0.0)]),
                          'set progress_period_s 0', trainer).results[0]

@@ -141,7 +141,8 @@ class TrainerConfig:
     tau: float = _option(0.005, 'Target network update rate: target <- (1-tau) target + tau net.')
     discount: float = _option(
         -1.0, 'Discount factor gamma; negative = algorithm default (0.99 for td3/ddpg, 0.95 for '
-        'reinforce as in the paper).')
+        'reinforce as in the paper). The running node holds the value in force (param get, '
+        'dump).')
     expl_noise: float = _option(
         0.1, 'Std of the Gaussian exploration noise of td3/ddpg (unit: noise_scale).')
     policy_noise: float = _option(
@@ -158,7 +159,7 @@ class TrainerConfig:
     start_steps: int = _option(
         -1, 'Random-action warm-up of td3/ddpg, in environment steps, before which no update is '
         'made; negative = 10,000 on HalfCheetah and Ant, 1,000 elsewhere (Fujimoto et al.). '
-        'Ignored by reinforce (on-policy).')
+        'Ignored by reinforce (on-policy: 0). The running node holds the value in force.')
     hidden: Tuple[int, ...] = _option(
         (400, 300), 'Hidden layer widths of the td3/ddpg actor and critics (ReLU).')
     reinforce_hidden: Tuple[int, ...] = _option(
@@ -184,7 +185,9 @@ class TrainerConfig:
         'there are renamed to episodes.N.csv and config.N.json first); empty = write no files.')
     run_id: str = _option(
         '', 'Id of this run, written into every checkpoint; empty = <algo>-<env>-s<seed>-<random '
-        'hex>.')
+        'hex>, and the parameter stays empty (a dump is the next run\'s params file, and that run '
+        'needs an id of its own); the id in force is in the log, config.json and every '
+        'checkpoint.')
     auth_key_file: str = _option(
         '', 'Shared key file (the supervisor\'s auth_key_file): sign evaluations and checkpoints '
         'and refuse revert requests without a valid hmac; empty = no authentication.')

@@ -31,6 +31,7 @@ import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.task import Future
 import torch
 
@@ -62,9 +63,16 @@ CHOICES = {'algo': ALGORITHMS, 'optimizer': OPTIMIZERS, 'eval_actions': EVAL_ACT
            'noise_scale': NOISE_SCALES, 'resume_from': RESUME_FROM, 'preset': tuple(PRESETS)}
 
 
-def describe(name: str, default, help_text: str) -> ParameterDescriptor:
+#: Sentinel defaults (-1: the algorithm's or environment's value) that TrainerConfig.resolved
+#: fills in: declared writable, set to the value in force, then made read-only, so that
+#: ``ros2 param get``/``dump`` show what the run uses (and a dump restarts the same run).
+RESOLVED = ('discount', 'start_steps')
+
+
+def describe(name: str, default, help_text: str, read_only: bool = True) -> ParameterDescriptor:
     """:return: The descriptor of a trainer parameter: its help, range, choices, read-only flag."""
-    descriptor = ParameterDescriptor(description=help_text, read_only=name not in MUTABLE)
+    descriptor = ParameterDescriptor(description=help_text,
+                                     read_only=read_only and name not in MUTABLE)
     low, high = RANGES.get(name, (None, None))
     if isinstance(default, float) and low is not None:
         descriptor.floating_point_range = [FloatingPointRange(from_value=float(low),
@@ -92,7 +100,7 @@ class TrainerNode(Node):
         for name, default, help_text in iter_fields():
             value = preset.get(name, default)
             self.declare_parameter(name, list(value) if isinstance(value, tuple) else value,
-                                   describe(name, default, help_text))
+                                   describe(name, default, help_text, name not in RESOLVED))
             if name == 'preset':
                 preset = preset_values(self.get_parameter(name).value)
         values = {name: self.get_parameter(name).value for name, _, _ in iter_fields()}
@@ -103,6 +111,7 @@ class TrainerNode(Node):
                 + ', '.join(f'{n}={v}' for n, v in preset.items())
                 + (f'; given explicitly, kept: {", ".join(kept)}' if kept else ''))
         config = TrainerConfig.from_dict(values).validate()
+        self._show_resolved(config.resolved())
         key = load_key(config.auth_key_file) if config.auth_key_file else None
 
         if config.torch_threads > 0:
@@ -150,6 +159,18 @@ class TrainerNode(Node):
         self._worker.start()
 
     # -- parameters -------------------------------------------------------------------------
+
+    def _show_resolved(self, resolved: TrainerConfig) -> None:
+        # Before the executor spins, so no outside set can come between; set_descriptor then
+        # applies read_only without the on-set checks. run_id stays as given ('' = a fresh id
+        # per start): a dump is the next run's params file, and that run needs an id of its own
+        # (the id in force is in the log, config.json and every checkpoint).
+        help_texts = {name: (default, text) for name, default, text in iter_fields()}
+        self.set_parameters([Parameter(name, value=getattr(resolved, name)) for name in RESOLVED])
+        for name in RESOLVED:
+            descriptor = describe(name, *help_texts[name])
+            descriptor.type = self.get_parameter(name).type_.value  # else refused as NOT_SET
+            self.set_descriptor(name, descriptor)
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         for param in params:

@@ -131,7 +131,8 @@ class SupervisorConfig:
         '', 'Shared key file: sign revert requests and refuse evaluations and checkpoints '
         'without a valid hmac; empty: no authentication.')
     lock_safety_parameters: bool = _option(
-        False, 'Make test, threshold and max_reverts_per_checkpoint read-only after start.')
+        False, 'Make test, threshold and max_reverts_per_checkpoint read-only after start (their '
+        'descriptors say so: ros2 param describe).')
     freeze_heap: bool = _option(
         True, 'After start-up and each diagnostics round, move the objects that survived to '
         "the garbage collector's permanent generation, so that no full collection walks the "

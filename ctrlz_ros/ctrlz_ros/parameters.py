@@ -6,8 +6,9 @@ from typing import Dict
 
 from ctrlz_msgs_py.node_parameters import doubles_accept_integers
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.parameter import Parameter
 
-from .config import iter_fields, preset_values
+from .config import DISCOVER, iter_fields, preset_values, SAFETY
 
 
 def describe(name: str, default, help_text: str, facts: dict) -> ParameterDescriptor:
@@ -37,6 +38,7 @@ def declare_all(node) -> Dict:
     :raises ValueError: On an unknown preset.
     """
     doubles_accept_integers(node, [n for n, d, _, _ in iter_fields() if isinstance(d, float)])
+    empty_trainers_discover(node)
     values = {}
     preset = {}
     for name, default, help_text, facts in iter_fields():
@@ -48,7 +50,26 @@ def declare_all(node) -> Dict:
             preset = preset_values(values[name])
     if preset:
         node.get_logger().info(preset_line(values['preset'], preset, values))
+    if values['lock_safety_parameters']:
+        # Shown by `ros2 param describe` and enforced by rclpy; declared before the lock's own
+        # value was known, so the descriptor is replaced (set_descriptor skips on-set checks).
+        for name, default, help_text, facts in iter_fields():
+            if name in SAFETY:
+                descriptor = describe(name, default, help_text, {**facts, 'read_only': True})
+                descriptor.type = node.get_parameter(name).type_.value  # else: "NOT_SET"
+                node.set_descriptor(name, descriptor)
     return values
+
+
+def empty_trainers_discover(node) -> None:
+    """
+    Make ``-p trainers:=[]`` mean discovery, as the docs say: rcl parses an empty list as a
+    parameter of no type (NOT_SET, value None), which would be refused as "got None".
+    """
+    overrides = getattr(node, '_parameter_overrides', {})
+    param = overrides.get('trainers')
+    if param is not None and param.type_ == Parameter.Type.NOT_SET:
+        overrides['trainers'] = Parameter('trainers', Parameter.Type.STRING_ARRAY, [DISCOVER])
 
 
 def preset_line(preset: str, sets: Dict, values: Dict) -> str:
