@@ -4,6 +4,7 @@ Each subcommand runs as the console script (``.venv/bin/ctrlz``), in the test's 
 against the real supervisor process and a stand-in trainer in the test process.
 """
 
+import os
 from pathlib import Path
 import shutil
 import signal
@@ -42,6 +43,17 @@ BAD = [1.0 + 0.1 * i for i in range(10)]
 def ctrlz(domain, *args, timeout=60):
     return subprocess.run([CTRLZ, *map(str, args)], env=ros_env(domain), capture_output=True,
                           text=True, timeout=timeout)
+
+
+def ctrlz_into_a_closed_pipe(domain, *args):
+    """Run ``ctrlz args | head`` where head has already gone: every write fails (EPIPE)."""
+    read, write = os.pipe()
+    os.close(read)
+    try:
+        return subprocess.run([CTRLZ, *map(str, args)], env=ros_env(domain), stdout=write,
+                              stderr=subprocess.PIPE, text=True, timeout=60)
+    finally:
+        os.close(write)
 
 
 # -- pure parts -------------------------------------------------------------------------------
@@ -123,6 +135,14 @@ def test_every_subcommand_has_help():
         out = subprocess.run([CTRLZ, command, '--help'], capture_output=True, text=True,
                              timeout=60)
         assert out.returncode == 0 and f'usage: ctrlz {command}' in out.stdout
+        assert '``' not in out.stdout  # reST markup of the docstrings, taken out
+
+
+def test_help_into_a_closed_pipe_exits_quietly(domain_id):
+    for args in ((), ('status',), ('watch',), ('revert',), ('history',), ('export',),
+                 ('record',)):
+        out = ctrlz_into_a_closed_pipe(domain_id, *args, '--help')
+        assert out.returncode == 0 and out.stderr == '', (args, out.stderr)
 
 
 # -- against real nodes -----------------------------------------------------------------------
@@ -256,6 +276,9 @@ def test_history_and_export_read_the_supervisors_store(processes, ros_context, t
                                      ['2', '50.0000', '5', '0']]
     assert rows[0][-1] == '*' and rows[1][-1] == 'yes'
     assert 'best mean: checkpoint 0' in out.stdout
+    # `ctrlz history | head`, head gone: no BrokenPipeError traceback.
+    piped = ctrlz_into_a_closed_pipe(domain, 'history', '/h1', '--store', store)
+    assert piped.returncode == 0 and piped.stderr == '', piped.stderr
 
     out_file, pt_file = tmp_path / 'actor.safetensors', tmp_path / 'actor.pt'
     out = ctrlz(domain, 'export', '--store', store, '/h1', 2, out_file, '--pt', pt_file)

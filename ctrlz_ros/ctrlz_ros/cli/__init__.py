@@ -15,3 +15,9 @@ class CliError(Exception):
     def __init__(self, message: str, code: int = FAILED):
         super().__init__(message)
         self.code = code
+
+
+def help_text(doc: str) -> str:
+    """:return: A module docstring's body (after its first paragraph) as ``--help`` text: the
+    reST double backticks, which argparse prints as they are, taken out."""
+    return doc.split('\n\n', 1)[1].replace('``', '')

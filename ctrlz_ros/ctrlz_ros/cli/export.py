@@ -9,7 +9,7 @@ checkpoint's metadata; ``--pt`` also writes it as a ``torch.save`` state_dict.
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import CheckpointError, decode_checkpoint
 
-from . import CliError, FAILED
+from . import CliError, FAILED, help_text
 from .history import open_store, scope
 
 ACTOR_MODULES = ('actor', 'policy')
@@ -68,7 +68,7 @@ def run(args) -> int:
 
 def add_parser(sub):
     p = sub.add_parser('export', help="write a stored checkpoint's actor as safetensors",
-                       description=__doc__.split('\n\n', 1)[1])
+                       description=help_text(__doc__))
     p.add_argument('--store', required=True, metavar='DIR', help="the supervisor's store_dir")
     p.add_argument('--run', dest='run_id', default=None, metavar='RUN_ID',
                    help='the trainer run (default: the one that changed last)')

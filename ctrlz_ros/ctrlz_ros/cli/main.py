@@ -1,6 +1,7 @@
 """``ctrlz``: the operator's command line. ``ctrlz --help`` lists the subcommands."""
 
 import argparse
+import os
 import sys
 
 from ctrlz_msgs_py.records import ContractError
@@ -22,9 +23,25 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = parser().parse_args(argv)
     try:
-        return args.run(args)
+        return _run(argv)
+    except BrokenPipeError:
+        # `ctrlz history | head`: the reader left. Quiet, as cat is; stdout goes to /dev/null
+        # so that the interpreter's own flush at exit does not raise it again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+
+
+def _run(argv) -> int:
+    try:
+        args = parser().parse_args(argv)
+    except SystemExit:
+        sys.stdout.flush()  # `ctrlz --help | head -1`: the closed pipe fails here
+        raise
+    try:
+        code = args.run(args)
+        sys.stdout.flush()  # a closed pipe fails here, inside the handler, not at exit
+        return code
     except CliError as exc:
         print(f'ctrlz {args.command}: {exc}', file=sys.stderr)
         return exc.code

@@ -17,7 +17,7 @@ from ctrlz_msgs_py.qos import (
     CHECKPOINT_QOS, DECISION_QOS, DIAGNOSTICS_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS,
 )
 
-from . import CliError, FAILED
+from . import CliError, FAILED, help_text
 
 PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
               'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'}
@@ -180,7 +180,7 @@ def run(args) -> int:
 
 def add_parser(sub):
     p = sub.add_parser('record', help='record the contract topics into an MCAP file',
-                       description=__doc__.split('\n\n', 1)[1])
+                       description=help_text(__doc__))
     p.add_argument('out', metavar='OUT.mcap', help='the file to write')
     p.add_argument('namespaces', nargs='*', metavar='NS',
                    help='trainer namespaces (default: every trainer found, as they appear)')
