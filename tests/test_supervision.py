@@ -278,3 +278,15 @@ def test_revert_counts_survive_a_restart_and_bad_journal_counts_are_ignored(tmp_
     assert reverts_to_from_state({'1': 2, 'x': 3, '0': -1, '2': True, '99': 4, '3': 'a'},
                                  again.history) == {1: 2}
     assert reverts_to_from_state(['1'], again.history) == {}
+
+
+def test_the_env_step_of_the_checkpoints_metadata_is_in_the_record_and_the_journal(tmp_path):
+    # Evaluations carry no env step on the wire; the weights before them do (ctrlz.env_step).
+    s = Supervision('/r1', store=HistoryStore(tmp_path))
+    for i in range(2):
+        s.on_checkpoint(i, tiny_checkpoint(i))  # tiny_checkpoint: env step 1000 * id
+        s.on_evaluation(ev(i, 10 * i))
+    s.on_evaluation(ev(2, 30))  # no weights came first: unknown, as before
+    assert [s.history.get(i).env_step for i in range(3)] == [0, 1000, None]
+    again = Supervision('/r1', store=HistoryStore(tmp_path))
+    assert [again.history.get(i).env_step for i in range(3)] == [0, 1000, None]

@@ -116,6 +116,9 @@ class Supervision(Reverting):
         #: Content sha256 of the weights received, by id: every revert request names its
         #: target's, so that a trainer that no longer holds it can fetch and verify it.
         self._sha256: Dict[int, str] = {}
+        #: The env step of each checkpoint's metadata (``ctrlz.env_step``) until its
+        #: evaluation, which carries none on the wire, takes it into the record.
+        self._env_steps: Dict[int, int] = {}
         for name in _COUNTERS:
             setattr(self, name, 0)
         self.last_decision: Optional[Decision] = None
@@ -282,6 +285,8 @@ class Supervision(Reverting):
             nothing is changed but the drop counter.
         """
         cid = evaluation.checkpoint_id
+        if env_step is None:
+            env_step = self._env_steps.get(cid)
         if evaluation.reevaluation:
             raise self.drop(f'evaluation of checkpoint {cid} dropped: it is re-evaluation '
                             f'{evaluation.reevaluation} (use on_reevaluation)')
@@ -312,6 +317,7 @@ class Supervision(Reverting):
         # Validated: from here on only memory changes, then the journal line is queued.
         retired = self.retired()
         evicted = self.history.add(cid, returns, env_step=env_step, stamp=stamp)
+        self._env_steps.pop(cid, None)
         if decision.revert and decision.target_id in evicted:
             # best_k evicted the target in this very step: judge against what is kept, so the
             # decision (its row, its message) never names a target that cannot be planned.
@@ -461,6 +467,10 @@ class Supervision(Reverting):
             self._blobs[cid] = bytes(blob)
         self._weights[cid] = len(blob)
         self._sha256[cid] = meta.sha256
+        if cid not in self.history:  # its evaluation is still to come
+            self._env_steps[cid] = meta.env_step
+            for old in [c for c in self._env_steps if c < cid - self.max_id_step]:
+                del self._env_steps[old]  # weights whose evaluation never came
         self._trim_early_blobs()
         self._bound_weights()
         return cid
