@@ -22,22 +22,35 @@ targets), every optimizer's state, SAC's entropy coefficient and the update coun
 safetensors.
 
 On a revert it restores all of that in place at the next rollout boundary that follows an
-episode end (for off-policy algorithms with ``train_freq=1`` that is right after the episode;
-for PPO, at the end of the rollout, where the episode in progress goes on under the restored
-policy), verifies the restore bitwise, and keeps the replay buffer, as in the paper. For
-on-policy algorithms (PPO, A2C) there is no replay buffer: a revert restores the policy and
-its optimizer, and the next rollout is collected by the restored policy.
+episode end (for off-policy algorithms with ``train_freq=1`` that is right after the episode),
+verifies the restore bitwise, and keeps the replay buffer, as in the paper.
+
+On-policy algorithms (PPO, A2C) update once per rollout, so two things differ. Their
+evaluation, due after N episodes, is made at the start of the next rollout, right after SB3's
+update: each checkpoint holds weights no earlier one had (an evaluation in mid-rollout would
+judge the same weights again and again, and the supervisor would compare a policy with
+itself). A revert is restored at the start of a rollout too, after the update and after SB3 has
+reset the rollout buffer: the rollout collected by the reverted-away policy only ever trained
+that policy, which the restore overwrites, and the restored policy's first update trains on
+samples of its own (restored at the rollout's end, SB3's next update would train it on the old
+policy's rollout). The episode in progress goes on under the restored policy.
+
+Whatever the algorithm, an evaluation of weights that have not changed since the last
+checkpoint (published or restored) is skipped, and said (``skipped_evaluations``).
 
 Needs ``stable-baselines3`` (the optional extra ``requirements-sb3.txt``) and torch.
 """
 
 from typing import Any, Dict, List, Optional
 
+from gymnasium import spaces
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 import torch
 
 from .client import TrainerLink
+from .codec import content_sha256
 from .torch_state import load_state_tensors, state_tensors
 
 _ENT_COEF = 'sb3/log_ent_coef'
@@ -68,6 +81,11 @@ def model_state_tensors(model) -> Dict[str, np.ndarray]:
     if isinstance(log_ent_coef, torch.Tensor):
         tensors[_ENT_COEF] = log_ent_coef.detach().cpu().clone().numpy()
     return tensors
+
+
+def _policy_sha256(tensors: Dict[str, np.ndarray]) -> str:
+    # The weights alone: an update with a zero step still moves the optimizer's moments.
+    return content_sha256({k: v for k, v in tensors.items() if k.startswith('policy/')})
 
 
 def load_model_state_tensors(model, tensors: Dict[str, np.ndarray]) -> None:
@@ -126,11 +144,17 @@ class CtrlZCallback(BaseCallback):
         self.eval_steps = 0
         #: (checkpoint id, returns) of every evaluation published.
         self.evaluations: List[tuple] = []
+        #: Evaluations due but skipped: the weights had not changed since the last checkpoint.
+        self.skipped_evaluations = 0
+        self._weights_sha: Optional[str] = None  # of the last checkpoint published or restored
+        self._on_policy = False
+        self._due = False  # on-policy: an evaluation waits for the next update
 
     # -- SB3 hooks ---------------------------------------------------------------------------
 
     def _on_training_start(self) -> None:
         self._episode_returns = np.zeros(self.training_env.num_envs)
+        self._on_policy = isinstance(self.model, OnPolicyAlgorithm)
 
     def _on_step(self) -> bool:
         rewards, dones = self.locals['rewards'], self.locals['dones']
@@ -142,22 +166,51 @@ class CtrlZCallback(BaseCallback):
             self._in_block += 1
             if self._in_block >= self.train_episodes:
                 self._in_block = 0
-                if self.warmup_checkpoints or getattr(self.model, '_n_updates', 1) > 0:
+                if self._on_policy:
+                    self._due = True  # these weights were judged already, or are about to be
+                elif self.warmup_checkpoints or getattr(self.model, '_n_updates', 1) > 0:
                     self._evaluate()
         return True
 
+    def _on_rollout_start(self) -> None:
+        # On-policy: SB3 has just updated (train() runs between rollouts) and reset the
+        # rollout buffer. A revert still pending goes first (an evaluation of the policy it
+        # replaces would be judged for nothing), then the due evaluation, then the revert it
+        # may have brought (awaited): the whole rollout is collected by the policy kept.
+        if not self._on_policy:
+            return
+        ended = self._episode_ended
+        self._restore_pending(ended)
+        if self._due and (self.warmup_checkpoints or self.model._n_updates > 0):
+            self._due = False
+            self._evaluate()
+        self._restore_pending(ended)
+        self._episode_ended = False
+
     def _on_rollout_end(self) -> None:
         # The paper: a revert is applied between episodes, so only at the end of a rollout in
-        # which an episode ended (off-policy, train_freq=1: the step that ended it).
+        # which an episode ended (off-policy, train_freq=1: the step that ended it). On-policy
+        # ones wait for the next rollout's start: restored here, the update that follows
+        # would train the restored policy on the reverted-away policy's rollout.
+        if self._on_policy:
+            return
         ended, self._episode_ended = self._episode_ended, False
-        if not ended or self.link.pending_revert is None:
+        self._restore_pending(ended)
+
+    def _restore_pending(self, episode_ended: bool) -> None:
+        if not episode_ended or self.link.pending_revert is None:
             return
         revert = self.link.take_revert()
-        if revert is not None:
-            load_model_state_tensors(self.model, revert.tensors)
-            self.link.confirm_restored(revert, model_state_tensors(self.model))
-            if self.reevaluate_reverts:
-                self.link.publish_reevaluation(revert.checkpoint_id, self._run_evaluation())
+        if revert is None:
+            return
+        load_model_state_tensors(self.model, revert.tensors)
+        restored = model_state_tensors(self.model)
+        self.link.confirm_restored(revert, restored)
+        self._weights_sha = _policy_sha256(restored)
+        if getattr(self.model, 'use_sde', False):  # the noise was drawn for the old policy
+            self.model.policy.reset_noise(self.training_env.num_envs)
+        if self.reevaluate_reverts:
+            self.link.publish_reevaluation(revert.checkpoint_id, self._run_evaluation())
 
     # -- evaluation ----------------------------------------------------------------------------
 
@@ -165,18 +218,34 @@ class CtrlZCallback(BaseCallback):
         """The training action selection: a policy sample plus the model's action noise."""
         action, _ = self.model.predict(obs, deterministic=False)
         policy = self.model.policy
-        scaled = policy.scale_action(action) if hasattr(policy, 'scale_action') else action
+        # Discrete actions (PPO on CartPole) have no scaled space: stored as taken.
+        boxed = isinstance(policy.action_space, spaces.Box) and hasattr(policy, 'scale_action')
+        scaled = policy.scale_action(action) if boxed else action
         noise = getattr(self.model, 'action_noise', None)
-        if noise is not None:
+        if noise is not None and boxed:
             scaled = np.clip(scaled + noise(), -1, 1)
             action = policy.unscale_action(scaled)
         return action, scaled
 
     def _evaluate(self) -> None:
+        tensors = model_state_tensors(self.model)
+        weights = _policy_sha256(tensors)
+        if weights == self._weights_sha:
+            # The same weights again: the supervisor would compare a policy with itself, and
+            # a revert to this checkpoint would change nothing.
+            self.skipped_evaluations += 1
+            why = (f'ctrlz: evaluation skipped: the policy weights have not changed since '
+                   f'checkpoint {self.link.checkpoint_id} (step {self.num_timesteps}, '
+                   f'{getattr(self.model, "_n_updates", 0)} updates)')
+            self.link.node.get_logger().info(why)
+            if self.verbose:
+                print(why)
+            return
         returns = self._run_evaluation()
         checkpoint_id = self.link.publish_evaluation(
-            returns, model_state_tensors(self.model), env_step=int(self.num_timesteps),
+            returns, tensors, env_step=int(self.num_timesteps),
             extra={'sb3_algorithm': type(self.model).__name__})
+        self._weights_sha = weights
         self.evaluations.append((checkpoint_id, returns))
         self.link.await_decision(checkpoint_id, self.await_decision_s)
         if self.verbose:
@@ -207,6 +276,14 @@ class CtrlZCallback(BaseCallback):
         return returns
 
     def state(self) -> Dict[str, Any]:
-        """:return: Counters for progress lines and tests."""
+        """
+        :return: Counters for progress lines and tests. ``reverts`` were applied (restored);
+            ``reverts_accepted`` were decided and accepted, what the supervisor's
+            ``/diagnostics`` counts: the two differ only by a revert still pending, or one a
+            newer request replaced before it was taken.
+        """
         return {'evaluations': len(self.evaluations), 'eval_steps': self.eval_steps,
-                'reverts': self.link.reverts, 'checkpoint_id': self.link.checkpoint_id}
+                'reverts': self.link.reverts, 'reverts_accepted': self.link.targets.accepted,
+                'revert_pending': self.link.pending_revert,
+                'skipped_evaluations': self.skipped_evaluations,
+                'checkpoint_id': self.link.checkpoint_id}
