@@ -65,3 +65,24 @@ def test_pure_modules_import_no_rclpy_or_torch(package):
     if proc.stdout.strip():
         name, loaded = json.loads(proc.stdout)
         pytest.fail(f'importing {name} loads {", ".join(loaded)}')
+
+
+def _imported_packages(path: Path) -> set:
+    import ast
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found |= {alias.name.split('.')[0] for alias in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.add(node.module.split('.')[0])
+    return found
+
+
+@pytest.mark.parametrize('package, other', [('agent_node', 'ctrlz_ros'),
+                                            ('ctrlz_ros', 'agent_node')])
+def test_the_trainer_and_the_supervisor_never_import_each_other(package, other):
+    # Every Python file of the package, its launch files included: they talk only over ROS 2.
+    root = Path(__file__).resolve().parents[1] / package
+    offenders = [str(p.relative_to(root)) for p in sorted(root.rglob('*.py'))
+                 if 'build' not in p.parts and other in _imported_packages(p)]
+    assert offenders == [], f'{package} imports {other} in {offenders}'

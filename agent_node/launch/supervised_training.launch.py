@@ -14,7 +14,6 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from ctrlz_msgs_py.launch_support import load_parameters, typed_overrides
-from ctrlz_ros.config import defaults
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
@@ -32,7 +31,9 @@ def trainer_defaults() -> dict:
 
 
 def supervisor_defaults() -> dict:
-    return defaults()
+    # The supervisor's installed parameter file (every parameter at its default), not its
+    # config module: agent_node imports nothing of ctrlz_ros, it only starts its node.
+    return load_parameters(_config('ctrlz_ros', 'supervisor.yaml'))
 
 
 def nodes(trainer_args: dict, supervisor_args: dict, namespace: str, trainer_params_file: str,
