@@ -133,3 +133,17 @@ def test_colcon_build_and_ros2_run_from_install(tmp_path, domain_id):
         env=run_env, capture_output=True, text=True, timeout=180)
     assert trainer.returncode == 0, trainer.stdout[-2000:] + trainer.stderr[-2000:]
     assert 'budget of 300 steps reached' in trainer.stdout + trainer.stderr
+
+
+@pytest.mark.parametrize('missing', ['stable_baselines3', 'torch'])
+def test_sb3_without_its_extra_names_make_sb3_deps(missing):
+    """Importing ``ctrlz_msgs_py.sb3`` where the optional extra is not installed (the module
+    hidden from this python: ``None`` in ``sys.modules`` makes its import fail as if absent)
+    fails with a message that says how to install it, not a bare ModuleNotFoundError."""
+    hide = f'import sys; sys.modules[{missing!r}] = None; import ctrlz_msgs_py.sb3'
+    done = subprocess.run([sys.executable, '-c', hide], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode != 0
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith('ModuleNotFoundError:'), done.stderr
+    assert 'make sb3-deps' in last and missing in last, done.stderr

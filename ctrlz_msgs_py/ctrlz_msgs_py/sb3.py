@@ -43,11 +43,19 @@ Needs ``stable-baselines3`` (the optional extra ``requirements-sb3.txt``) and to
 
 from typing import Any, Dict, List, Optional
 
-from gymnasium import spaces
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
-import torch
+
+try:
+    from gymnasium import spaces
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+    import torch
+except ModuleNotFoundError as _missing:
+    raise ModuleNotFoundError(
+        f'ctrlz_msgs_py.sb3 needs the optional Stable-Baselines3 extra, and {_missing.name!r} '
+        'is not installed: run `make sb3-deps` in the ctrlz checkout (or pip install -r '
+        'requirements-sb3.txt -c constraints.txt into this python)',
+        name=_missing.name) from _missing
 
 from .client import TrainerLink
 from .codec import content_sha256
