@@ -36,9 +36,15 @@ def test_agent_node_trainer_passes_every_check(processes, ctrlz_domain_id, ctrlz
     assert trainer.alive() and 'revert applied' in trainer.output()
 
 
-def test_a_correct_stand_in_passes_every_check(ros_context, ctrlz_probe):
-    BrokenTrainer(ros_context.node('standin'), '/ok', flaw=None)
-    testing.check_trainer(ctrlz_probe('/ok', timeout=20))
+@pytest.mark.parametrize('reevaluate', [True, False], ids=['reevaluates', 'no_reevaluation'])
+def test_a_correct_stand_in_passes_every_check(ros_context, ctrlz_probe, reevaluate):
+    # Without a re-evaluation the restore shows in the next checkpoint's derived_from.
+    BrokenTrainer(ros_context.node('standin'), '/ok', flaw=None, reevaluate=reevaluate)
+    probe = ctrlz_probe('/ok', timeout=20)
+    testing.check_trainer(probe)
+    shown = testing.check_revert_restores(probe)
+    assert (isinstance(shown, testing.Evaluation) if reevaluate else
+            shown.meta.extra['derived_from'] == str(probe.accepted.checkpoint_id))
 
 
 EXPECTED = {
@@ -46,12 +52,20 @@ EXPECTED = {
     'ids_not_increasing': 'ids must strictly increase',
     'corrupt_checkpoint': 'invalid checkpoint',
     'label_mismatch': 'carries ctrlz.checkpoint_id',
-    'accepts_unknown': 'unknown checkpoint 1000001 was accepted',
+    'accepts_unknown': r'unknown checkpoint \d+ was accepted',
     'ignores_sha256': 'with a wrong sha256 was accepted',
-    'refuses_all': 'known checkpoint 1 was refused',
+    'refuses_all': r'known checkpoint \d+ was refused',
     'no_reason': 'refused without a reason',
-    'never_restores': 'timed out after 5 s waiting for a re-evaluation of the restored',
+    # accepts the revert and goes on as before (the issue: passed with restore=False)
+    'never_restores': r'the revert to checkpoint \d+ was accepted, but the checkpoints '
+                      r'published since \(\[\d+, \d+\]\) derive from \d+, \d+, not from '
+                      r'\d+: it was not restored$',
     'cut_reevaluation': 'episodes cut or missing',
+    'no_checkpoints': r'no checkpoint on /broken/ctrlz/checkpoint within 2.5 s of evaluation 0',
+    'uncheckpointed': r'evaluations \[1, 3(, \d+)*\] came with no checkpoint of their id on '
+                      r'/broken/ctrlz/checkpoint .*: evaluations for ids never checkpointed',
+    'fake_reevaluation': r'not restored; its re-evaluation of \d+ notwithstanding, nothing was '
+                         r'restored',
 }
 
 
@@ -62,15 +76,38 @@ def test_each_flaw_fails_its_check(ros_context, ctrlz_probe, flaw):
         testing.check_trainer(ctrlz_probe('/broken', timeout=5))
 
 
+@pytest.mark.parametrize('flaw', ['never_restores', 'fake_reevaluation'])
+def test_an_unrestored_revert_fails_with_restore_false_too(ros_context, ctrlz_probe, flaw):
+    # restore=False excuses a trainer that cannot show a restore, not one whose checkpoints
+    # show that it did not restore.
+    BrokenTrainer(ros_context.node('broken'), '/broken', flaw=flaw)
+    with pytest.raises(ConformanceFailure, match='it was not restored'):
+        testing.check_trainer(ctrlz_probe('/broken', timeout=5), restore=False)
+
+
+def test_no_checkpoints_fails_within_the_grace_not_the_timeout(ros_context, ctrlz_probe):
+    # The issue: caught only after a 137 s wait. Now within the grace of the first evaluation.
+    import time
+    BrokenTrainer(ros_context.node('broken'), '/broken', flaw='no_checkpoints')
+    probe = ctrlz_probe('/broken', timeout=120)
+    started = time.monotonic()
+    with pytest.raises(ConformanceFailure, match='no checkpoint on /broken/ctrlz/checkpoint '
+                       'within 5 s of evaluation 0'):
+        testing.check_trainer(probe)
+    assert time.monotonic() - started < 30
+
+
 @pytest.mark.slow
-def test_the_own_loop_example_passes_the_checks_it_can_show(processes, ctrlz_domain_id,
-                                                             ctrlz_probe):
-    # examples/own_loop.py (TrainerLink) does not re-evaluate a restored checkpoint, so the
-    # restore itself is not visible on the contract: every other check applies.
+def test_the_own_loop_example_passes_every_check_without_reevaluating(
+        processes, ctrlz_domain_id, ctrlz_probe):
+    # examples/own_loop.py (TrainerLink) does not re-evaluate a restored checkpoint: its
+    # restore shows in the next checkpoint's derived_from (the issue: it failed restore=True).
     example = Path(__file__).resolve().parents[1] / 'examples' / 'own_loop.py'
     loop = processes([sys.executable, example], ctrlz_domain_id, name='own_loop')
-    testing.check_trainer(ctrlz_probe('/robot1', timeout=180), restore=False)
+    probe = ctrlz_probe('/robot1', timeout=180)
+    testing.check_trainer(probe)
     assert loop.alive(), loop.output()
+    assert f'revert applied: checkpoint {probe.accepted.checkpoint_id}' in loop.output()
 
 
 @pytest.mark.slow

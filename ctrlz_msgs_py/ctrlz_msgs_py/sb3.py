@@ -177,6 +177,10 @@ class CtrlZCallback(BaseCallback):
                 if self._on_policy:
                     self._due = True  # these weights were judged already, or are about to be
                 elif self.warmup_checkpoints or getattr(self.model, '_n_updates', 1) > 0:
+                    # A revert taken at this episode end goes first: evaluated after it, the
+                    # reverted-away policy's evaluation came between the request and the
+                    # restore (the kit's race: one already in flight, and this one).
+                    self._restore_pending(True)
                     self._evaluate()
         return True
 
