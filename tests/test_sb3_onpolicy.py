@@ -1,7 +1,9 @@
 """On-policy learners (SB3 PPO) under CtrlZCallback: a revert discards the rollout of the
 reverted-away policy, checkpoints follow updates (no policy compared with itself), and the
-callback's counters say reverts decided (accepted) against applied."""
+callback's counters say reverts decided (accepted) against applied. And off-policy (TD3): a
+revert pending at an evaluation's episode end is restored before it."""
 
+import numpy as np
 import pytest
 
 from ctrlz_msgs_py.client import TrainerLink
@@ -145,3 +147,44 @@ def test_ppo_reverts_on_diagnostics_agree_with_the_callbacks_counters(processes,
     pending = 0 if state['revert_pending'] is None else 1
     assert state['reverts_accepted'] == state['reverts'] + pending, state
     assert status.checkpoints == state['evaluations']
+
+
+def test_td3_revert_pending_at_an_evaluation_boundary_is_restored_before_it(ros_context):
+    # Off-policy, the kit's race (issue 25, 9): a revert arriving just before the episode end
+    # at which an evaluation is due. Evaluated first, the reverted-away policy's evaluation
+    # came between the request and the restore (with one already in flight, two: fail).
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.noise import NormalActionNoise
+    from ctrlz_msgs_py.sb3 import CtrlZCallback
+    import torch
+
+    torch.set_num_threads(1)
+    link = TrainerLink(ros_context.node('td3', namespace='/td3'), algorithm='sb3-td3')
+    model = sb3.TD3('MlpPolicy', gym.make('InvertedPendulum-v5'), learning_starts=100,
+                    batch_size=32, seed=0, policy_kwargs=dict(net_arch=[16, 16]),
+                    action_noise=NormalActionNoise(np.zeros(1), 0.1 * np.ones(1)))
+    ctrlz = CtrlZCallback(link, gym.make('InvertedPendulum-v5'), train_episodes=3,
+                          eval_episodes=2, reevaluate_reverts=True, await_decision_s=0, seed=0)
+    published = []
+    for name in ('publish_evaluation', 'publish_reevaluation'):
+        def wrapped(*args, _name=name, _real=getattr(link, name), **kwargs):
+            published.append(_name)
+            return _real(*args, **kwargs)
+        setattr(link, name, wrapped)
+
+    class Force(BaseCallback):
+        """At the episode end that completes a block: a revert to the checkpoint before."""
+
+        def _on_step(self):
+            if ('request' not in published and len(ctrlz.evaluations) >= 2
+                    and self.locals['dones'].any()
+                    and ctrlz._in_block == ctrlz.train_episodes - 1):
+                published.append('request')
+                assert link.request_revert(ctrlz.evaluations[-2][0])[0]
+            # Stop two publications after the request's restore.
+            return not (link.reverts and len(published) > published.index('request') + 2)
+
+    model.learn(20_000, callback=[Force(), ctrlz])  # Force first: its request comes first
+    assert link.reverts == 1, published
+    after = published[published.index('request') + 1:]
+    assert after[0] == 'publish_reevaluation', published
