@@ -399,7 +399,7 @@ class SupervisorNode(Node):
 def main(args=None):
     """Run the supervisor until Ctrl-C (exit 0) or shutdown; bad parameters exit 2."""
     rclpy.init(args=args)
-    node = None
+    node = executor = None
     code = 0
     try:
         node = SupervisorNode()
@@ -433,6 +433,12 @@ def main(args=None):
             raise
     finally:
         try:
+            # The executor first: an events executor destroyed while it still holds the node's
+            # callbacks (a Ctrl-C that shut the context down inside spin_once) aborts the
+            # process ("Destroying callback manager with callbacks remaining").
+            if executor is not None:
+                executor.shutdown()
+                executor = None
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown()
