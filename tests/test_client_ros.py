@@ -1,6 +1,10 @@
 """Integration: a user's own training loop (TrainerLink) and Stable-Baselines3 (CtrlZCallback)
 supervised by the real supervisor process over DDS."""
 
+from pathlib import Path
+import signal
+import sys
+
 import numpy as np
 import pytest
 
@@ -174,3 +178,41 @@ def test_trainer_link_with_a_key_is_heard_signs_nothing_unsigned_and_resumes(
     assert revert.checkpoint_id == 4
     again.close()
     assert sup.alive()
+
+
+LINK_LOOP = Path(__file__).with_name('link_loop.py')
+NOT_CLEAN = ('Traceback', 'RCLError', 'ExternalShutdownException', 'ctrlz-link',
+             'terminate called', 'Fatal Python error')
+
+
+def _loop_stopped_by(processes, domain_id, sig, mode):
+    loop = processes([sys.executable, str(LINK_LOOP), f'/sig{mode}', mode], domain_id,
+                     name='loop')
+    wait_for(lambda: 'checkpoint 2 published' in loop.output(), 90, 'the loop publishing',
+             proc=loop)
+    code = loop.stop(sig, timeout=30)
+    return code, loop.output()
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_a_link_of_its_own_stops_on_sigint_and_sigterm_as_on_ctrl_c(processes, domain_id, sig):
+    # TrainerLink('/ns') initialized rclpy with rclpy's handlers: Ctrl-C and SIGTERM shut the
+    # context down under the loop (its next publish: "publisher's context is invalid") and the
+    # link's thread died with an ExternalShutdownException traceback.
+    code, out = _loop_stopped_by(processes, domain_id, sig, 'own')
+    name = signal.Signals(sig).name
+    assert code == 0, f'{name}: exit {code}\n{out[-3000:]}'
+    assert 'stopped by KeyboardInterrupt' in out, f'{name}\n{out[-3000:]}'
+    for bad in NOT_CLEAN:
+        assert bad not in out, f'{name}: {bad} in the output\n{out[-3000:]}'
+
+
+def test_the_links_thread_ends_quietly_when_rclpys_handlers_shut_the_context_down(
+        processes, domain_id):
+    # The loop's own rclpy.init() installed rclpy's handlers: SIGINT shuts the context down,
+    # the loop sees it; the link's spin thread must end without a traceback of its own.
+    code, out = _loop_stopped_by(processes, domain_id, signal.SIGINT, 'user')
+    assert code == 0, f'exit {code}\n{out[-3000:]}'
+    assert 'stopped' in out, out[-3000:]
+    for bad in NOT_CLEAN:
+        assert bad not in out, f'{bad} in the output\n{out[-3000:]}'

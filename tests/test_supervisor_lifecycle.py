@@ -31,13 +31,14 @@ pytestmark = pytest.mark.ros
 COLLAPSE = [0.0] * 20
 
 
-def assert_clean_interrupt(sup, when: str):
-    code = sup.stop(signal.SIGINT, timeout=30)
+def assert_clean_interrupt(sup, when: str, sig: int = signal.SIGINT):
+    code = sup.stop(sig, timeout=30)
     out = sup.output()
-    assert code == 0, f'Ctrl-C {when}: exit {code}\n{out[-3000:]}'
+    what = 'Ctrl-C' if sig == signal.SIGINT else signal.Signals(sig).name
+    assert code == 0, f'{what} {when}: exit {code}\n{out[-3000:]}'
     for bad in ('FATAL', 'Traceback', 'RCLError', 'KeyboardInterrupt', 'terminate called',
                 'Fatal Python error'):
-        assert bad not in out, f'Ctrl-C {when}: {bad} in the output\n{out[-3000:]}'
+        assert bad not in out, f'{what} {when}: {bad} in the output\n{out[-3000:]}'
 
 
 def _call(future, what, proc):
@@ -94,6 +95,20 @@ def test_ctrl_c_while_supervising_exits_zero_and_keeps_the_decisions(processes, 
         feed(trainer, diag, sup, i, IMPROVING[i])
     assert_clean_interrupt(sup, 'while supervising')
     # A clean exit flushes the writer: every decision is in the file.
+    assert [d.checkpoint for d in read_decisions(store / DECISIONS)] == [0, 1, 2]
+
+
+def test_sigterm_while_supervising_is_a_stop_like_ctrl_c(processes, ros_context, tmp_path):
+    store = tmp_path / 'store'
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', f'store_dir:={store}')
+    node = ros_context.node('standin')
+    trainer = StandInTrainer(node, '/r1')
+    diag = DiagnosticsListener(node)
+    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
+    for i in range(3):
+        feed(trainer, diag, sup, i, IMPROVING[i])
+    assert_clean_interrupt(sup, 'while supervising', signal.SIGTERM)
+    # As after Ctrl-C, the writer was flushed: every decision is in the file.
     assert [d.checkpoint for d in read_decisions(store / DECISIONS)] == [0, 1, 2]
 
 

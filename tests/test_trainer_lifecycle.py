@@ -38,13 +38,14 @@ def start_trainer(processes, domain, *extra, ns='/life'):
                               *params(*PHASED, *extra)), domain, name='trainer')
 
 
-def assert_clean_interrupt(trainer, when: str):
-    code = trainer.stop(signal.SIGINT, timeout=30)
+def assert_clean_interrupt(trainer, when: str, sig: int = signal.SIGINT):
+    code = trainer.stop(sig, timeout=30)
     out = trainer.output()
-    assert code == 0, f'Ctrl-C {when}: exit {code}\n{out[-3000:]}'
+    what = 'Ctrl-C' if sig == signal.SIGINT else signal.Signals(sig).name
+    assert code == 0, f'{what} {when}: exit {code}\n{out[-3000:]}'
     for bad in ('FATAL', 'Traceback', 'RCLError', 'KeyboardInterrupt', 'terminate called',
                 'Fatal Python error'):
-        assert bad not in out, f'Ctrl-C {when}: {bad} in the output\n{out[-3000:]}'
+        assert bad not in out, f'{what} {when}: {bad} in the output\n{out[-3000:]}'
 
 
 def _phase_seen(trainer, phase: str) -> bool:
@@ -70,6 +71,18 @@ def test_ctrl_c_during_training_exits_zero_every_time(processes, domain_id):
         wait_for(lambda: re.search(r'episode ([5-9]|\d\d+) \(train\)', trainer.output()), 90,
                  'training episodes', proc=trainer)
         assert_clean_interrupt(trainer, f'during training (attempt {attempt + 1})')
+
+
+@pytest.mark.parametrize('phase', ['train', 'eval'])
+def test_sigterm_is_a_stop_like_ctrl_c(processes, domain_id, phase):
+    # SIGTERM (systemd, docker stop, kill, ros2 launch's escalation) shut rclpy's context down
+    # under the running loop, whose next publish failed: "publisher's context is invalid".
+    # Short episodes, so that a publish is never far off when the signal lands.
+    extra = ('train_episodes:=1000', 'eval_episodes:=1') if phase == 'train' else ()
+    trainer = start_trainer(processes, domain_id, *extra)
+    wait_for(lambda: re.search(rf'episode ([5-9]|\d\d+) \({phase}\)', trainer.output()), 90,
+             f'{phase} episodes', proc=trainer)
+    assert_clean_interrupt(trainer, f'during {phase}', signal.SIGTERM)
 
 
 @pytest.mark.parametrize('gap_ms', [1, 10, 50])

@@ -22,11 +22,22 @@ changes nothing, so a supervisor that retries after an outage causes at most one
 
 It imports rclpy and the message types, and never torch: state arrives as numpy arrays (see
 :mod:`ctrlz_msgs_py.torch_state` to flatten torch modules and optimizers).
+
+Signals. A link that initializes rclpy itself (``TrainerLink('/robot1')`` with rclpy not yet
+initialized) does so without rclpy's signal handlers, which shut the context down under the
+running loop (its next publish failed with "publisher's context is invalid"): Ctrl-C stays
+Python's KeyboardInterrupt in the main thread, and the first SIGTERM raises the same
+KeyboardInterrupt (a stop like Ctrl-C; a second SIGTERM terminates, as by default), so a loop
+that ends on Ctrl-C ends on SIGTERM the same way. The link's own node is closed at exit if the
+loop did not :meth:`~TrainerLink.close` it. The link's spin thread ends quietly when the
+context is shut down by someone else's handlers.
 """
 
+import atexit
 import json
 import math
 import secrets
+import signal
 import threading
 import time
 from typing import Any, Dict, Mapping, NamedTuple, Optional, Sequence, Tuple, Union
@@ -109,18 +120,20 @@ class TrainerLink:
                                                  else None)
 
         self._executor = self._thread = None
-        self._owns_init = False
+        self._owns_init = self._closed = False
         if isinstance(node_or_namespace, str):
             if not rclpy.ok():
-                rclpy.init()
+                from rclpy.signals import SignalHandlerOptions
+                rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
                 self._owns_init = True
+                _sigterm_as_ctrl_c()
             self.node = rclpy.create_node('ctrlz_trainer_link',
                                           namespace=names.normalize_namespace(node_or_namespace)
                                           or '/')
             self._executor = SingleThreadedExecutor()
             self._executor.add_node(self.node)
-            self._thread = threading.Thread(target=self._executor.spin, name='ctrlz-link',
-                                            daemon=True)
+            self._thread = threading.Thread(target=self._spin, name='ctrlz-link', daemon=True)
+            atexit.register(self.close)
         else:
             self.node = node_or_namespace
         ns = self.node.get_namespace()
@@ -440,11 +453,29 @@ class TrainerLink:
 
     # -- shutdown -------------------------------------------------------------------------------
 
+    def _spin(self) -> None:
+        # The link's own thread. A context shut down by rclpy's signal handlers (installed by
+        # whoever initialized rclpy) ends it: quietly, since the main thread has the
+        # KeyboardInterrupt to tell, and a second traceback from here says nothing more.
+        from rclpy.executors import ExternalShutdownException, ShutdownException
+        try:
+            self._executor.spin()
+        except (ExternalShutdownException, ShutdownException, KeyboardInterrupt):
+            pass
+        except Exception:
+            if self.node.context.ok():
+                raise
+
     def close(self) -> None:
-        """Remove the service and publishers (and the own node, executor and rclpy init)."""
+        """Remove the service and publishers (and the own node, executor and rclpy init).
+        Closing twice does nothing."""
         import rclpy
 
+        if self._closed:
+            return
+        self._closed = True
         if self._executor is not None:
+            atexit.unregister(self.close)
             self._executor.shutdown(timeout_sec=1.0)
             self._thread.join(timeout=2.0)
             self.node.destroy_node()
@@ -463,6 +494,23 @@ class TrainerLink:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _sigterm_as_ctrl_c() -> None:
+    """
+    Make the first SIGTERM raise KeyboardInterrupt in the main thread, as Ctrl-C does; the
+    next one terminates (the default again). Only where SIGTERM has its default action and
+    this is the main thread: a program's own handler is left alone.
+    """
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL):
+        return
+
+    def on_sigterm(signum, frame):
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        raise KeyboardInterrupt('SIGTERM')
+
+    signal.signal(signal.SIGTERM, on_sigterm)
 
 
 def _local_entry(fetched: Fetched) -> LocalCheckpoint:
