@@ -585,8 +585,10 @@ def test_live_view_lines_for_decisions():
 
 def test_readme_examples_are_the_shipped_files():
     readme = (REPO / 'README.md').read_text()
+    guide = (REPO / 'docs' / 'own-trainer.md').read_text()
+    assert (REPO / 'examples' / 'sb3_td3.py').read_text().rstrip() in readme
     for name in ('own_loop.py', 'sb3_td3.py'):
-        assert (REPO / 'examples' / name).read_text().rstrip() in readme, name
+        assert (REPO / 'examples' / name).read_text().rstrip() in guide, name
 
 
 def test_snapshot_keeps_finished_runs_and_restores_them(tmp_path):
