@@ -16,13 +16,13 @@ from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint
 from ctrlz_msgs_py.convert import checkpoint_to_msg, episode_return_to_msg, evaluation_to_msg
 from ctrlz_msgs_py.diagnostics import decision_from_msg
-from ctrlz_msgs_py.qos import EPISODE_RETURN_QOS
+from ctrlz_msgs_py.qos import DECISION_QOS, EPISODE_RETURN_QOS
 from ctrlz_msgs_py.records import DecisionRecord, EpisodeReturn, Evaluation, SupervisorStatus
 from ctrlz_ros.cli import export as cli_export
 from ctrlz_ros.cli import CliError
 from ctrlz_ros.cli.record import dependencies, message_definition
 from ctrlz_ros.cli.status import render
-from ctrlz_ros.cli.watch import DecisionFeed
+from ctrlz_ros.cli.watch import DecisionFeed, stamp_text
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
@@ -107,6 +107,53 @@ def test_decision_feed_turns_status_changes_into_decisions():
         't /r: level ERROR: gave up',
         't /r: evaluation of checkpoint 3: mean 2.00 over 2 episodes',
     ]
+
+
+def _decision(checkpoint, stamp, ns='/r'):
+    return DecisionRecord(namespace=ns, checkpoint=checkpoint, revert=False, target=None,
+                          argmin=None, min_rho=None, compared=0, test='mann_whitney',
+                          threshold=0.1, mean=1.0, returns=2, reason='first', stamp=stamp)
+
+
+def test_decision_feed_prints_a_backlog_at_its_own_times_in_time_order():
+    # Transient-local backlogs arrive at once, decisions and evaluations from two
+    # subscriptions in any order: held until quiet, then sorted, each at its own time.
+    now, t0 = [0.0], 1.7e9
+    feed_ = DecisionFeed(clock=lambda: 'now', settle_s=0.5, monotonic=lambda: now[0],
+                         wall=lambda: t0 + 100)
+    feed_.decision(_decision(1, t0 + 11), backlog=True)
+    feed_.decision(_decision(0, t0 + 1), backlog=True)
+    feed_.evaluation('/r', Evaluation(1, (1.0, 3.0)), backlog=True, stamp=t0 + 10)
+    feed_.evaluation('/r', Evaluation(0, (1.0, 3.0)), backlog=True, stamp=t0 + 0.5)
+    feed_.evaluation('/r', Evaluation(9, (1.0, 3.0)), backlog=True, stamp=None)
+    feed_.evaluation('/r', Evaluation(2, (2.0, 2.0)))  # live, while the backlog is held
+    assert feed_.drain(0) == ([], 0)  # not quiet yet
+    now[0] = 0.6
+    lines, position = feed_.drain(0)
+    assert position == 6
+    assert lines == [
+        'earlier /r: evaluation of checkpoint 9: mean 2.00 over 2 episodes',
+        f'{stamp_text(t0 + 0.5)} /r: evaluation of checkpoint 0: mean 2.00 over 2 episodes',
+        f'{stamp_text(t0 + 1)} /r: decision on checkpoint 0: min rho - vs threshold 0.1 -> '
+        'keep (first)',
+        f'{stamp_text(t0 + 10)} /r: evaluation of checkpoint 1: mean 2.00 over 2 episodes',
+        f'{stamp_text(t0 + 11)} /r: decision on checkpoint 1: min rho - vs threshold 0.1 -> '
+        'keep (first)',
+        'now /r: evaluation of checkpoint 2: mean 2.00 over 2 episodes',
+    ]
+    feed_.evaluation('/r', Evaluation(3, (2.0, 2.0)))  # live, nothing held: at once
+    assert feed_.drain(position) == (['now /r: evaluation of checkpoint 3: mean 2.00 over 2 '
+                                      'episodes'], 7)
+    assert stamp_text(t0, now=t0 + 86400 * 3).startswith('20')  # another day: with its date
+
+
+def test_decision_feed_keeps_printing_past_its_keep_limit():
+    feed_ = DecisionFeed(clock=lambda: 't', keep=3)
+    for i in range(5):
+        feed_.evaluation('/r', Evaluation(i, (1.0,)))
+    assert len(feed_.events) == 3
+    lines, position = feed_.drain(3)
+    assert position == 5 and [line.split()[5] for line in lines] == ['3:', '4:']
 
 
 def test_actor_tensors_take_the_actor_module_without_its_prefix():
@@ -215,6 +262,45 @@ def test_watch_shows_evaluations_and_the_revert_decision(processes, ros_context,
                      'checkpoint 0 (rho 0 < 0.2 against checkpoint 0') == 1, out
     assert out.count('decision on checkpoint 0:') == 1, out
     assert watch.stop(signal.SIGINT) == 0 and 'Traceback' not in watch.output()
+
+
+@pytest.mark.ros
+def test_watch_prints_the_backlog_at_its_own_times_in_order(processes, ros_context):
+    domain = ros_context.domain_id
+    sup = start(processes, domain, 'trainers:=["/w2"]', 'threshold:=0.2')
+    node = ros_context.node('cli_backlog')
+    trainer = StandInTrainer(node, '/w2')
+    diag = DiagnosticsListener(node)
+    decisions = {}
+    node.create_subscription(DiagnosticStatus, names.decision_topic('/w2'), lambda msg:
+                             decisions.setdefault(decision_from_msg(msg).checkpoint,
+                                                  decision_from_msg(msg)), DECISION_QOS)
+    wait_for(trainer.subscribed, 30, 'the supervisor subscribed', proc=sup)
+    for i in range(4):
+        feed(trainer, diag, sup, i, GOOD if i != 2 else BAD)
+    wait_for(lambda: len(decisions) == 4, 30, 'the four decisions', proc=sup)
+    # The watch starts seconds after the last decision, so that a line stamped at arrival
+    # shows another time than the message's own.
+    last = max(d.stamp for d in decisions.values())
+    wait_for(lambda: time.time() > last + 2.5, 10, 'two seconds past the last decision')
+    started = time.time()
+    watch = processes([CTRLZ, 'watch', '--plain', '/w2'], domain, name='watch')
+    wait_for(lambda: all(f'decision on checkpoint {i}:' in watch.output() and
+                         f'evaluation of checkpoint {i}:' in watch.output() for i in range(4)),
+             60, 'the backlog in the watch view', proc=watch)
+    assert watch.stop(signal.SIGINT) == 0
+    out = watch.output()
+    arrived = {stamp_text(started + s) for s in range(int(time.time() - started) + 2)}
+    seen = []
+    for line in out.splitlines():
+        words = line.split()
+        if len(words) > 5 and words[1] == '/w2:' and words[2] in ('evaluation', 'decision'):
+            checkpoint = int(words[5].rstrip(':'))
+            seen.append((checkpoint, words[2]))
+            assert words[0] not in arrived, f'stamped at arrival: {line}\n{out}'
+            if words[2] == 'decision':
+                assert words[0] == stamp_text(decisions[checkpoint].stamp), line
+    assert seen == [(i, kind) for i in range(4) for kind in ('evaluation', 'decision')], out
 
 
 @pytest.mark.ros

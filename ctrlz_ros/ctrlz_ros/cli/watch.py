@@ -5,12 +5,21 @@ supervisor's decisions on ``<ns>/ctrlz/decision`` (one line per decision, with i
 ``/diagnostics`` (reverts accepted, failures, level changes) and every trainer's evaluations.
 A namespace whose decision topic is watched gets its decision lines from there only; without it
 (a bare :class:`DecisionFeed`) they are derived from the diagnostics counters.
+
+The backlog: the decision and evaluation topics are transient-local, so a watch that starts
+late receives the recent ones at once, from two subscriptions, in no particular order across
+them. A message written before its subscription was made is a backlog message: its line shows
+the message's own time (the decision's stamp, else the writer's source timestamp; ``earlier``
+where neither is known), not the time it arrived, and the backlog is held until it has been
+quiet for ``settle_s`` and then printed in time order (an evaluation before the decision on
+it), with whatever arrived live meanwhile after it.
 """
 
 import datetime
 import sys
 import threading
 import time
+from typing import List, Optional, Tuple
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.convert import evaluation_from_msg
@@ -22,10 +31,29 @@ from ctrlz_msgs_py.records import ContractError
 from .status import LEVELS, render
 
 
-class DecisionFeed:
-    """Turns successive statuses and evaluations into event lines (pure: no ROS)."""
+def stamp_text(stamp: float, now: Optional[float] = None) -> str:
+    """:return: A wall-clock time (seconds since the epoch) as ``HH:MM:SS``, with the date
+    in front when it is not today's."""
+    when = datetime.datetime.fromtimestamp(stamp)
+    today = datetime.datetime.fromtimestamp(time.time() if now is None else now).date()
+    return when.strftime('%H:%M:%S' if when.date() == today else '%Y-%m-%d %H:%M:%S')
 
-    def __init__(self, clock=None, keep: int = 200):
+
+#: Within one time (or none), a checkpoint's evaluation before its decision, then the rest.
+_RANK = {'evaluation': 0, 'decision': 1, 'status': 2}
+
+
+class DecisionFeed:
+    """Turns successive statuses and evaluations into event lines (pure: no ROS).
+
+    :param clock: The current time as printed (default ``HH:MM:SS``).
+    :param settle_s: A backlog is printed once none of it arrived for this long.
+    :param monotonic: The clock for ``settle_s``; ``wall``: for the time of a live event among
+        held backlog lines.
+    """
+
+    def __init__(self, clock=None, keep: int = 200, settle_s: float = 0.5,
+                 monotonic=time.monotonic, wall=time.time):
         self._clock = clock or (lambda: datetime.datetime.now().strftime('%H:%M:%S'))
         self._last = {}
         #: Namespaces whose decisions come from their decision topic.
@@ -33,10 +61,46 @@ class DecisionFeed:
         self._lock = threading.Lock()
         self.events = []
         self._keep = keep
+        self._settle_s = settle_s
+        self._monotonic, self._wall = monotonic, wall
+        #: Lines held behind a backlog: (sort key, line); the last backlog arrival.
+        self._held: List[Tuple[tuple, str]] = []
+        self._held_at = 0.0
+        self._dropped = 0
 
-    def _emit(self, text: str):
-        self.events.append(f'{self._clock()} {text}')
-        del self.events[:-self._keep]
+    def _emit(self, text: str, *, backlog: bool = False, stamp: Optional[float] = None,
+              namespace: str = '', checkpoint: int = -1, kind: str = 'status'):
+        # Called with the lock held.
+        if backlog:
+            self._held_at = self._monotonic()
+            line = f'{stamp_text(stamp) if stamp else "earlier"} {text}'
+        elif self._held:
+            stamp = self._wall()  # live, but behind a backlog still held: its turn by time
+            line = f'{self._clock()} {text}'
+        else:
+            self._append(f'{self._clock()} {text}')
+            return
+        key = (stamp is not None and stamp > 0, stamp or 0.0, namespace, checkpoint,
+               _RANK.get(kind, 2), len(self._held))
+        self._held.append((key, line))
+
+    def _append(self, line: str):
+        self.events.append(line)
+        over = len(self.events) - self._keep
+        if over > 0:  # the oldest go; drain's positions count every line ever appended
+            del self.events[:over]
+            self._dropped += over
+
+    def release(self, force: bool = False) -> None:
+        """Print the backlog held, in time order, once it has been quiet for ``settle_s``
+        (or now, with ``force``)."""
+        with self._lock:
+            if not self._held or not (force or self._monotonic() - self._held_at
+                                      >= self._settle_s):
+                return
+            for _, line in sorted(self._held):
+                self._append(line)
+            self._held = []
 
     def status(self, status, extra=None) -> None:
         """A supervisor's status for one namespace: emit what changed since the last one."""
@@ -68,27 +132,46 @@ class DecisionFeed:
                 self._emit(f'{ns}: level {LEVELS.get(status.level, status.level)}: '
                            f'{status.message}')
 
-    def evaluation(self, namespace: str, evaluation) -> None:
-        """An evaluation a trainer published."""
+    def evaluation(self, namespace: str, evaluation, *, backlog: bool = False,
+                   stamp: Optional[float] = None) -> None:
+        """An evaluation a trainer published; ``backlog``: written before the watch
+        subscribed, at ``stamp`` (seconds since the epoch, None if unknown)."""
         mean = sum(evaluation.returns) / len(evaluation.returns)
         kind = f're-evaluation {evaluation.reevaluation}' if evaluation.reevaluation else \
             'evaluation'
         with self._lock:
             self._emit(f'{namespace or "/"}: {kind} of checkpoint {evaluation.checkpoint_id}: '
-                       f'mean {mean:.2f} over {len(evaluation.returns)} episodes')
+                       f'mean {mean:.2f} over {len(evaluation.returns)} episodes',
+                       backlog=backlog, stamp=stamp, namespace=namespace,
+                       checkpoint=evaluation.checkpoint_id, kind='evaluation')
 
-    def decision(self, record) -> None:
-        """A decision (:class:`~ctrlz_msgs_py.records.DecisionRecord`) from its topic."""
+    def decision(self, record, *, backlog: bool = False,
+                 stamp: Optional[float] = None) -> None:
+        """A decision (:class:`~ctrlz_msgs_py.records.DecisionRecord`) from its topic;
+        ``backlog`` as for :meth:`evaluation` (its time: the record's stamp, else ``stamp``)."""
         rho = '-' if record.min_rho is None else f'{record.min_rho:.3g}'
         verdict = f'REVERT to checkpoint {record.target}' if record.revert else 'keep'
         with self._lock:
             self._emit(f'{record.namespace or "/"}: decision on checkpoint {record.checkpoint}: '
                        f'min rho {rho} vs threshold {record.threshold:g} -> {verdict} '
-                       f'({record.reason})')
+                       f'({record.reason})', backlog=backlog,
+                       stamp=record.stamp if record.stamp > 0 else stamp,
+                       namespace=record.namespace, checkpoint=record.checkpoint,
+                       kind='decision')
 
-    def drain(self, since: int):
+    def drain(self, since: int, force: bool = False):
+        """:return: The lines after position ``since`` and the position after them (the
+        backlog released first, when it has settled or ``force``)."""
+        self.release(force)
         with self._lock:
-            return self.events[since:], len(self.events)
+            return (self.events[max(0, since - self._dropped):],
+                    self._dropped + len(self.events))
+
+
+def _written(info) -> Optional[float]:
+    """:return: A message's source timestamp (seconds since the epoch), if rmw gave one."""
+    ns = (info or {}).get('source_timestamp') if isinstance(info, dict) else None
+    return ns / 1e9 if ns else None
 
 
 def _diagnostics_source(session, feed, state):
@@ -104,10 +187,13 @@ def _evaluations_source(session, feed, state):
         if ns in subscribed:
             continue
         subscribed.add(ns)
+        since = time.time()
 
-        def on_msg(msg, ns=ns):
+        def on_msg(msg, info, ns=ns, since=since):
+            written = _written(info)
             try:
-                feed.evaluation(ns, evaluation_from_msg(msg))
+                feed.evaluation(ns, evaluation_from_msg(msg), stamp=written,
+                                backlog=written is not None and written < since)
             except ContractError:
                 pass
 
@@ -123,12 +209,16 @@ def _decisions_source(session, feed, state):
             continue
         subscribed.add(ns)
         feed.decision_topics.add(ns)
+        since = time.time()
 
-        def on_msg(msg):
+        def on_msg(msg, info, since=since):
             try:
-                feed.decision(decision_from_msg(msg))
+                record = decision_from_msg(msg)
             except ContractError:
-                pass
+                return
+            written = _written(info) or record.stamp or None
+            feed.decision(record, stamp=written,
+                          backlog=written is not None and written < since)
 
         session.node.create_subscription(DiagnosticStatus, names.decision_topic(ns), on_msg,
                                          DECISION_QOS)
@@ -159,16 +249,21 @@ def run(args) -> int:
                         source(session, feed, state)
                     refreshed = time.monotonic()
                 new, seen = feed.drain(seen)
-                if live:
-                    statuses = listener.snapshot().values()
-                    sys.stdout.write('\x1b[H\x1b[2J' + render(statuses) + '\n\n'
-                                     + '\n'.join(feed.events[-20:]) + '\n')
-                else:
-                    for line in new:
-                        print(line)
-                sys.stdout.flush()
+                _show(feed, listener, new, live)
                 stop.wait(0.25 if not live else 0.5)
+            _show(feed, listener, feed.drain(seen, force=True)[0], live)
     return 0
+
+
+def _show(feed, listener, new, live) -> None:
+    if live:
+        statuses = listener.snapshot().values()
+        sys.stdout.write('\x1b[H\x1b[2J' + render(statuses) + '\n\n'
+                         + '\n'.join(feed.events[-20:]) + '\n')
+    else:
+        for line in new:
+            print(line)
+    sys.stdout.flush()
 
 
 def add_parser(sub):
