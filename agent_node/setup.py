@@ -24,6 +24,9 @@ setup(
     maintainer_email='dev@ctrlz.invalid',
     description='The ctrlz trainer node.',
     license='Apache-2.0',
+    # Console scripts start with `#!/usr/bin/env python3`, whichever python builds them (colcon's
+    # own venv, say), so that they run the python that sourced the workspace, as the lib/ ones do.
+    options={'build_scripts': {'executable': '/usr/bin/env python3'}},
     entry_points={
         'console_scripts': [
             'ctrlz-trainer = agent_node.trainer_main:main',

@@ -26,6 +26,9 @@ setup(
     maintainer_email='dev@ctrlz.invalid',
     description='The ctrlz supervisor node.',
     license='Apache-2.0',
+    # Console scripts start with `#!/usr/bin/env python3`, whichever python builds them (colcon's
+    # own venv, say), so that they run the python that sourced the workspace, as the lib/ ones do.
+    options={'build_scripts': {'executable': '/usr/bin/env python3'}},
     entry_points={
         'console_scripts': [
             'ctrlz-supervisor = ctrlz_ros.supervisor_main:main',

@@ -88,10 +88,22 @@ def colcon_build(tmp_path, *options) -> Path:
     return install
 
 
+def assert_console_scripts_use_the_sourced_python(install: Path) -> None:
+    for package, script in (('ctrlz_ros', 'ctrlz'), ('ctrlz_ros', 'ctrlz-supervisor'),
+                            ('agent_node', 'ctrlz-trainer')):
+        first = (install / package / 'bin' / script).read_text().splitlines()[0]
+        assert first == '#!/usr/bin/env python3', f'{script}: {first}'
+
+
 @pytest.mark.slow
 def test_colcon_symlink_install_lays_out_the_same(tmp_path):
     install = colcon_build(tmp_path, '--symlink-install')
     assert (install / 'ctrlz_ros' / 'bin' / 'ctrlz').is_file()
+    # setuptools' develop mode writes console scripts with the building python whatever
+    # build_scripts says; the documented route is the module, with the sourced python3.
+    cli = subprocess.run(_sourced(install, 'python3 -m ctrlz_ros.cli.main --help'),
+                         capture_output=True, text=True, timeout=60)
+    assert cli.returncode == 0 and 'history' in cli.stdout, cli.stdout + cli.stderr
 
 
 @pytest.mark.ros
@@ -133,6 +145,12 @@ def test_colcon_build_and_ros2_run_from_install(tmp_path, domain_id):
         env=run_env, capture_output=True, text=True, timeout=180)
     assert trainer.returncode == 0, trainer.stdout[-2000:] + trainer.stderr[-2000:]
     assert 'budget of 300 steps reached' in trainer.stdout + trainer.stderr
+    # The console scripts run the python3 that sourced the workspace (the one with numpy and
+    # rclpy), not the python colcon was installed with.
+    assert_console_scripts_use_the_sourced_python(install)
+    cli = subprocess.run(_sourced(install, 'ctrlz --help'), env=run_env, capture_output=True,
+                         text=True, timeout=60)
+    assert cli.returncode == 0 and 'history' in cli.stdout, cli.stdout + cli.stderr
 
 
 @pytest.mark.parametrize('missing', ['stable_baselines3', 'torch'])
