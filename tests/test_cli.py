@@ -24,13 +24,15 @@ from ctrlz_ros.cli.record import dependencies, message_definition
 from ctrlz_ros.cli.status import render
 from ctrlz_ros.cli.watch import DecisionFeed, stamp_text
 from diagnostic_msgs.msg import DiagnosticStatus
+from experiments.launch import node_argv
 import numpy as np
 import pytest
 from std_msgs.msg import Float64, Float64MultiArray
 
 from conftest import ros_env, wait_for
 from standin import DiagnosticsListener, StandInTrainer
-from test_supervisor_ros import feed, start
+from test_supervisor_ros import feed, start, until_status
+from test_trainer_ros import params, SMALL
 
 # The venv's console script (pip route), else the one on PATH (a sourced colcon workspace).
 CTRLZ = str(Path(sys.executable).parent / 'ctrlz')
@@ -154,6 +156,18 @@ def test_decision_feed_keeps_printing_past_its_keep_limit():
     assert len(feed_.events) == 3
     lines, position = feed_.drain(3)
     assert position == 5 and [line.split()[5] for line in lines] == ['3:', '4:']
+
+
+def test_decision_feed_says_a_manual_revert_apart_from_the_supervisors():
+    feed_ = DecisionFeed(clock=lambda: 't')
+    feed_.decision_topics.add('/r')
+    base = dict(namespace='/r', test='mann_whitney', threshold=0.1, last_checkpoint=3)
+    feed_.status(SupervisorStatus(**base, reverts=1, last_revert_target=0),
+                 {'manual_reverts': '0'})
+    feed_.status(SupervisorStatus(**base, reverts=2, last_revert_target=0),
+                 {'manual_reverts': '1'})
+    assert feed_.events[1:] == ['t /r: manual revert applied by the trainer, reported with '
+                                'checkpoint 3 (2 reverts so far, 1 manual)']
 
 
 def test_actor_tensors_take_the_actor_module_without_its_prefix():
@@ -301,6 +315,30 @@ def test_watch_prints_the_backlog_at_its_own_times_in_order(processes, ros_conte
             if words[2] == 'decision':
                 assert words[0] == stamp_text(decisions[checkpoint].stamp), line
     assert seen == [(i, kind) for i in range(4) for kind in ('evaluation', 'decision')], out
+
+
+@pytest.mark.ros
+def test_a_manual_revert_the_trainer_applied_counts_in_the_reverts_column(processes,
+                                                                          ros_context):
+    # The real trainer and supervisor; threshold 0: the supervisor itself never reverts.
+    domain = ros_context.domain_id
+    sup = start(processes, domain, 'trainers:=["/m1"]', 'threshold:=0.0')
+    trainer = processes(node_argv('agent_node', 'trainer', '-r', '__ns:=/m1', *params(
+        *SMALL, 'total_steps:=10000000')), domain, name='trainer')
+    diag = DiagnosticsListener(ros_context.node('cli_manual'))
+    until_status(diag, '/m1', lambda s: s.checkpoints >= 2, trainer, timeout=180,
+                 what='two checkpoints')
+    out = ctrlz(domain, 'revert', '/m1', 0)
+    assert out.returncode == 0 and 'accepted' in out.stdout, out.stdout + out.stderr
+    wait_for(lambda: 'revert applied: checkpoint 0 restored' in trainer.output(), 120,
+             'the revert applied', proc=trainer)
+    status = until_status(diag, '/m1', lambda s: s.reverts == 1, trainer, timeout=120,
+                          what='the manual revert counted (with the next checkpoint)')
+    assert dict(status.extra)['manual_reverts'] == '1'
+    out = ctrlz(domain, 'status')
+    row = next(line.split() for line in out.stdout.splitlines() if line.startswith('/m1 '))
+    assert row[6] == '1', out.stdout  # REVERTS
+    assert sup.alive()
 
 
 @pytest.mark.ros

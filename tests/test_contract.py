@@ -303,3 +303,21 @@ def test_verify_checkpoint_refuses_what_decoding_refuses():
             verify_checkpoint(data)
         with pytest.raises(CheckpointError):
             decode_checkpoint(data)
+
+
+def test_an_end_of_run_round_trips_signed_and_a_forged_one_is_refused():
+    from ctrlz_msgs_py.auth import AuthError
+    from ctrlz_msgs_py.diagnostics import finished_from_msg, finished_to_msg, RunFinished
+    assert names.finished_topic('/r1') == '/r1/ctrlz/finished'
+    done = RunFinished('/r1', 'td3-ab12', 1000, 7, 'budget of 1000 steps reached')
+    key = b'k' * 32
+    assert finished_from_msg(finished_to_msg(done), '/r1') == done
+    assert finished_from_msg(finished_to_msg(done, key=key), '/r1', key=key) == done
+    with pytest.raises(AuthError, match='not signed'):
+        finished_from_msg(finished_to_msg(done), '/r1', key=key)
+    with pytest.raises(AuthError, match='bad hmac'):  # signed for another namespace
+        finished_from_msg(finished_to_msg(done, key=key), '/r2', key=key)
+    msg = finished_to_msg(done)
+    msg.values = msg.values[1:]
+    with pytest.raises(ContractError, match='without run_id'):
+        finished_from_msg(msg, '/r1')

@@ -69,3 +69,24 @@ def test_bounded_and_thread_safe():
 def test_bad_bound(max_count):
     with pytest.raises(ValueError):
         RevertTargets(max_count)
+
+
+def test_manual_reverts_count_those_restored_whose_request_named_no_trigger():
+    t = RevertTargets(10)
+    for i in range(3):
+        t.add(entry(i))
+    assert t.request(0, reason='manual revert (ctrlz revert)')[0]  # trigger -1: ctrlz revert
+    t.take()
+    t.restored(0)
+    assert t.manual_reverts == 1
+    assert t.request(1, trigger_id=4)[0]  # the supervisor's (it names its trigger)
+    t.take()
+    t.restored(1)
+    assert t.manual_reverts == 1
+    # A manual one replaced by the supervisor's before it was taken was never applied.
+    assert t.request(2)[0] and t.request(0, trigger_id=5)[0]
+    t.take()
+    t.restored(0)
+    assert t.manual_reverts == 1
+    t.restored(2)  # a resume (restored, never taken) is not a revert
+    assert t.manual_reverts == 1

@@ -1,7 +1,8 @@
 """The per-trainer supervision core, without ROS: decisions, weights, retries, persistence."""
 
-from ctrlz_msgs_py.codec import verify_checkpoint
+from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint, verify_checkpoint
 from ctrlz_msgs_py.records import Evaluation, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN
+import numpy as np
 import pytest
 
 from ctrlz_ros.store import HistoryStore
@@ -290,3 +291,49 @@ def test_the_env_step_of_the_checkpoints_metadata_is_in_the_record_and_the_journ
     assert [s.history.get(i).env_step for i in range(3)] == [0, 1000, None]
     again = Supervision('/r1', store=HistoryStore(tmp_path))
     assert [again.history.get(i).env_step for i in range(3)] == [0, 1000, None]
+
+
+def _with_manual_reverts(cid, manual):
+    return encode_checkpoint({'w': np.full(4, float(cid), np.float32)},
+                             CheckpointMeta(cid, 'standin', 10 * cid, 'standin',
+                                            extra={'manual_reverts': manual}))
+
+
+def test_manual_reverts_the_trainer_reports_count_among_the_reverts(tmp_path):
+    # A ctrlz revert goes to the trainer, not through the supervisor: the trainer counts the
+    # ones it applied (manual_reverts in each checkpoint's metadata), the supervisor adds them.
+    s = Supervision('/r1', store=HistoryStore(tmp_path))
+    s.on_evaluation(ev(0, 50))
+    s.on_evaluation(ev(1, 100))
+    s.on_evaluation(ev(2, -100))
+    assert revert_to_target(s) == 1
+    s.on_checkpoint(3, _with_manual_reverts(3, '2'))
+    s.on_evaluation(ev(3, 100))
+    status = s.status()
+    assert status.reverts == 3 and dict(status.extra)['manual_reverts'] == '2'
+    for cid, bad in enumerate(('x', '\u00b2', '9' * 30, '1'), 4):  # garbage or lower: kept
+        s.on_checkpoint(cid, _with_manual_reverts(cid, bad))
+    assert s.status().reverts == 3
+    s.writer.flush()
+    assert Supervision('/r1', store=HistoryStore(tmp_path)).status().reverts == 3
+
+
+def test_a_run_the_trainer_said_finished_is_ok_when_gone_or_quiet():
+    s = Supervision('/r1')
+    s.on_evaluation(ev(0, 50))
+    assert s.status(publisher_gone=True).level == LEVEL_WARN  # gone without a word
+    s.finish('budget of 1000 steps reached', last_checkpoint=0)
+    for status in (s.status(publisher_gone=True), s.status(now=1e9, stale_after_s=30)):
+        assert status.level == LEVEL_OK
+        assert status.message.startswith('finished: budget of 1000 steps reached (last '
+                                         'checkpoint 0); checkpoint 0:')
+
+
+def test_a_revert_still_planned_when_the_run_finishes_is_dropped():
+    s = Supervision('/r1')
+    for i, base in enumerate((50, 100, -100)):
+        s.on_evaluation(ev(i, base))
+    assert s.plan is not None
+    s.finish('budget reached')
+    assert s.plan is None and s.status().level == LEVEL_OK
+    assert 'not applied: the run finished first' in s.last_problem

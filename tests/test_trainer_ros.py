@@ -193,3 +193,27 @@ def test_trainer_waits_for_a_supervisor_before_its_first_step(processes, ros_con
     wait_for(lambda: recorder.evaluations and recorder.checkpoints, 120,
              'the first evaluation and a checkpoint', proc=trainer)
     assert recorder.evaluations[0].checkpoint_id == 0
+
+
+def test_a_trainer_that_finished_its_budget_is_shown_finished_not_gone(processes, ros_context):
+    # The trainer says so on <ns>/ctrlz/finished before it leaves; without that word, a trainer
+    # gone from the graph stays WARN ("the trainer left the graph") for ever.
+    from ctrlz_msgs_py.records import LEVEL_OK
+    from test_supervisor_ros import start, until_status
+    domain = ros_context.domain_id
+    sup = start(processes, domain, 'trainers:=["/fin"]')
+    statuses = []
+    diag = DiagnosticsListener(ros_context.node('fin_diag'), on_status=lambda s, entry: (
+        s.namespace == '/fin' and statuses.append(s)))
+    trainer = processes(node_argv('agent_node', 'trainer', '-r', '__ns:=/fin', *params(
+        *SMALL, 'total_steps:=1000')), domain, name='trainer')
+    trainer.proc.wait(240)
+    assert trainer.proc.returncode == 0, trainer.output()
+    until_status(diag, '/fin', lambda s: s.checkpoints >= 1, sup, what='checkpoints recorded')
+    left = len(statuses)
+    # Diagnostics every 0.2 s: twenty more, seconds after the trainer's participant left.
+    wait_for(lambda: len(statuses) >= left + 20, 60, 'statuses after the trainer left', proc=sup)
+    for status in statuses[left + 10:]:
+        assert status.level == LEVEL_OK, status
+        assert status.message.startswith('finished: budget of 1000 steps reached'), status
+    assert 'finished: budget of 1000 steps reached' in sup.output()

@@ -390,6 +390,7 @@ class TrainingLoop:
                 'mean_return': repr(mean_return),
                 'derived_from': str(self.checkpoint_id),
                 'updates': str(self.updates),
+                'manual_reverts': str(self.checkpoints.manual_reverts),
             })
         blob = encode_checkpoint(self._frozen, meta)
         entry = LocalCheckpoint(checkpoint_id, blob, decode_checkpoint_meta(blob).sha256,

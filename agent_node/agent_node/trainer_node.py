@@ -208,6 +208,9 @@ class TrainerNode(Node):
                     f'budget of {self.config.total_steps} steps reached: {self.loop.episode} '
                     f'episodes, {self.loop.reverts} reverts, {self.loop.env_step} steps in '
                     f'{elapsed:.1f} s ({self.loop.env_step / elapsed:.1f} steps/s)')
+                # The supervisor then shows the run as finished, not as a trainer that left.
+                self.link.finish(self.loop.env_step, f'budget of {self.config.total_steps} '
+                                 f'steps reached after {self.loop.env_step} steps')
         except Exception as exc:  # a crash in learning must end the process, loudly
             if self._interrupted():
                 # Ctrl-C shut the context down under a publish: a stop, not a failure.

@@ -120,6 +120,13 @@ def fetch_reply_tag(key: bytes, namespace: str, request: Iterable, reply: Iterab
         _text(namespace), *map(_text, request), b'', *map(_text, reply)))
 
 
+def finished_tag(key: bytes, namespace: str, run_id: str, env_step: int,
+                 last_checkpoint: int, message: str) -> str:
+    """:return: The hex HMAC of a trainer's end of run as sent to ``namespace``."""
+    return _mac(key, b'ctrlz/finished/1', (_text(namespace), _text(run_id), _text(env_step),
+                                            _text(last_checkpoint), _text(message)))
+
+
 def restore_tag(key: bytes, namespace: str, checkpoint_id: int, blob) -> str:
     """:return: The hex HMAC of a checkpoint sent back on ``<namespace>/ctrlz/restore`` (its own
         kind, so that it never verifies as a trainer's checkpoint, nor the reverse)."""

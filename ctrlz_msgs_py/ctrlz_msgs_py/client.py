@@ -111,8 +111,10 @@ class TrainerLink:
         from rclpy.executors import SingleThreadedExecutor
         from std_msgs.msg import Float64, Float64MultiArray, UInt8MultiArray
 
+        from diagnostic_msgs.msg import DiagnosticStatus
+
         from .qos import (
-            CHECKPOINT_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS, REVERT_SERVICE_QOS,
+            CHECKPOINT_QOS, EPISODE_RETURN_QOS, EVALUATION_QOS, FINISHED_QOS, REVERT_SERVICE_QOS,
         )
 
         #: The shared HMAC key, or None (unsigned).
@@ -156,6 +158,8 @@ class TrainerLink:
             Float64MultiArray, names.evaluation_topic(self.namespace), EVALUATION_QOS)
         self._checkpoint_pub = self.node.create_publisher(
             UInt8MultiArray, names.checkpoint_topic(self.namespace), CHECKPOINT_QOS)
+        self._finished_pub = self.node.create_publisher(
+            DiagnosticStatus, names.finished_topic(self.namespace), FINISHED_QOS)
         # A deep request queue: a flood cannot push the supervisor's request out.
         self._service = self.node.create_service(
             SetParametersAtomically, names.revert_service(self.namespace), self._on_revert,
@@ -198,7 +202,8 @@ class TrainerLink:
         mean = float(np.mean(returns))
         meta = CheckpointMeta(checkpoint_id, self.run_id, int(env_step), self.algorithm, extra={
             **dict(extra or {}), 'eval_returns': json.dumps(list(returns)),
-            'mean_return': repr(mean), 'derived_from': str(self.checkpoint_id)})
+            'mean_return': repr(mean), 'derived_from': str(self.checkpoint_id),
+            'manual_reverts': str(self.targets.manual_reverts)})
         blob = encode_checkpoint(state_tensors, meta)
         entry = LocalCheckpoint(checkpoint_id, blob, decode_checkpoint_meta(blob).sha256, mean,
                                 int(env_step))
@@ -279,6 +284,26 @@ class TrainerLink:
         :return: ``'kept'``, ``'revert'``, ``'timeout'`` or ``'skipped'`` (no supervisor).
         """
         return self.decisions.wait(self.run_id, checkpoint_id, timeout_s, stop)
+
+    def finish(self, env_step: int = 0, message: str = 'training finished',
+               timeout_s: float = 2.0) -> bool:
+        """
+        Say that this run is over (its budget reached) on ``<ns>/ctrlz/finished``, so that the
+        supervisor shows it as finished (OK) once the trainer leaves the graph, not as a
+        trainer that left (WARN). Call it once, after the last evaluation, before closing.
+        Refuses revert requests from then on.
+
+        :param timeout_s: Wait at most this long for the subscribers to acknowledge it.
+        :return: Whether every matched subscriber acknowledged it in time.
+        """
+        from rclpy.duration import Duration
+
+        from .diagnostics import finished_to_msg, RunFinished
+        self.targets.close()
+        self._finished_pub.publish(finished_to_msg(RunFinished(
+            self.namespace, self.run_id, int(env_step), self.checkpoint_id, clip(message)),
+            key=self.key))
+        return self._finished_pub.wait_for_all_acked(Duration(seconds=timeout_s))
 
     # -- reverts --------------------------------------------------------------------------------
 
@@ -486,7 +511,8 @@ class TrainerLink:
                 self.fetcher.close()
             for entity in (self._service,):
                 self.node.destroy_service(entity)
-            for pub in (self._episode_pub, self._evaluation_pub, self._checkpoint_pub):
+            for pub in (self._episode_pub, self._evaluation_pub, self._checkpoint_pub,
+                        self._finished_pub):
                 self.node.destroy_publisher(pub)
 
     def __enter__(self) -> 'TrainerLink':

@@ -6,7 +6,7 @@ Pure conversions; every ``*_from_msg`` validates and raises :class:`~.records.Co
 with what is wrong, trusting no sender.
 """
 
-from typing import Dict, Optional
+from typing import Dict, NamedTuple, Optional
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
@@ -144,3 +144,55 @@ def decision_from_msg(msg: DiagnosticStatus) -> DecisionRecord:
     if len(msg.values) > 4 * len(DECISION_FIELDS):
         raise ContractError(f'decision with {len(msg.values)} values')
     return decision_from_values({v.key: v.value for v in msg.values})
+
+
+class RunFinished(NamedTuple):
+    """A trainer's word that its run is over (the budget reached): ``<ns>/ctrlz/finished``, a
+    ``DiagnosticStatus`` named ``ctrlz finished: <ns>`` (level OK, ``message`` why, each field
+    below a KeyValue, and ``hmac`` with a key)."""
+
+    namespace: str
+    run_id: str
+    env_step: int
+    #: The run's last checkpoint id (-1: none).
+    last_checkpoint: int
+    message: str
+
+
+def finished_to_msg(finished: RunFinished, key: Optional[bytes] = None) -> DiagnosticStatus:
+    """:return: The message of a trainer's end of run (signed with ``key``)."""
+    from .auth import finished_tag
+    values = [KeyValue(key='run_id', value=finished.run_id),
+              KeyValue(key='env_step', value=str(int(finished.env_step))),
+              KeyValue(key='last_checkpoint', value=str(int(finished.last_checkpoint)))]
+    if key is not None:
+        values.append(KeyValue(key='hmac', value=finished_tag(
+            key, finished.namespace, finished.run_id, finished.env_step,
+            finished.last_checkpoint, finished.message)))
+    return DiagnosticStatus(level=bytes([0]), name=f'ctrlz finished: {finished.namespace or "/"}',
+                            message=finished.message, hardware_id=finished.namespace or '/',
+                            values=values)
+
+
+def finished_from_msg(msg: DiagnosticStatus, namespace: str,
+                      key: Optional[bytes] = None) -> RunFinished:
+    """
+    Read a trainer's end of run received on ``namespace``'s topic.
+
+    :raises ContractError: If it is not one, a field does not parse, or (with ``key``) its
+        HMAC is missing or wrong.
+    """
+    from .auth import check_tag, finished_tag
+    if not msg.name.startswith('ctrlz finished: ') or len(msg.values) > 8:
+        raise ContractError(f'not a ctrlz end of run: {clip(msg.name, 64)!r}')
+    values = {v.key: v.value for v in msg.values}
+    try:
+        env_step, last = int(values['env_step']), int(values['last_checkpoint'])
+        run_id = values['run_id']
+    except (KeyError, ValueError):
+        raise ContractError('end of run without run_id, env_step or last_checkpoint') from None
+    finished = RunFinished(namespace, clip(run_id, 128), env_step, last, clip(msg.message))
+    if key is not None:
+        check_tag(finished_tag(key, namespace, run_id, env_step, last, msg.message),
+                  values.get('hmac', ''), 'end of run')
+    return finished

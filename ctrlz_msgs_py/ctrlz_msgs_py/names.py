@@ -17,6 +17,7 @@ REVERT = 'revert'
 FETCH = 'fetch'
 RESTORE = 'restore'
 DECISION = 'decision'
+FINISHED = 'finished'
 DIAGNOSTICS_TOPIC = '/diagnostics'
 
 EPISODE_RETURN_TYPE = 'std_msgs/msg/Float64'
@@ -93,6 +94,11 @@ def restore_topic(namespace: str) -> str:
 def decision_topic(namespace: str) -> str:
     """:return: ``<ns>/ctrlz/decision`` (the supervisor's decisions about that trainer)."""
     return _name(namespace, DECISION)
+
+
+def finished_topic(namespace: str) -> str:
+    """:return: ``<ns>/ctrlz/finished`` (the trainer says there that its run is over)."""
+    return _name(namespace, FINISHED)
 
 
 def namespace_of_evaluation_topic(topic: str):

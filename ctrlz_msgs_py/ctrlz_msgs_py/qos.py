@@ -38,6 +38,13 @@ DECISION_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=100,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
+#: A trainer's end of run (``<ns>/ctrlz/finished``): reliable, transient-local with depth 1, so
+#: that a supervisor whose subscription matches a moment late still receives it (the trainer
+#: waits, briefly, for it to be acknowledged before it leaves).
+FINISHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
 #: The revert service (trainer side): a deep request queue, so that a flood of requests
 #: cannot push the supervisor's request out before the trainer takes it.
 REVERT_SERVICE_QOS = QoSProfile(

@@ -120,6 +120,12 @@ class RevertTargets:
         self._last_trigger = -1
         #: Distinct requests accepted (scheduled); repeats are not counted.
         self.accepted = 0
+        #: Reverts restored whose request named no trigger (``trigger_id`` < 0): not a
+        #: supervisor's decision, but ``ctrlz revert`` or another client's. Trainers report
+        #: it in every checkpoint's metadata (``manual_reverts``), and the supervisor adds it
+        #: to the reverts it counts.
+        self.manual_reverts = 0
+        self._pending_manual = self._taken_manual = False
 
     def add(self, entry: LocalCheckpoint) -> List[int]:
         """Keep a new checkpoint. :return: The ids evicted to stay within the bound."""
@@ -184,6 +190,7 @@ class RevertTargets:
             if self._pending is None and self._restored == checkpoint_id:
                 return True, f'checkpoint {checkpoint_id} is already restored'
             replaced, self._pending = self._pending, (entry, reason)
+            self._pending_manual = trigger_id < 0
             self.accepted += 1
         # Named with its reason: a manual `ctrlz revert` replaced by the supervisor's next
         # decision (or the other way round) is said, not lost without a word.
@@ -203,12 +210,16 @@ class RevertTargets:
         """:return: The scheduled revert's checkpoint and reason (now unscheduled), or None."""
         with self._lock:
             pending, self._pending = self._pending, None
+            self._taken_manual = pending is not None and self._pending_manual
             return pending
 
     def restored(self, checkpoint_id: int) -> None:
         """Record that a checkpoint was restored (a repeated request for it is then a no-op)."""
         with self._lock:
             self._restored = checkpoint_id
+            if self._taken_manual:  # a revert taken by take(), not a resume
+                self.manual_reverts += 1
+                self._taken_manual = False
 
     def close(self) -> None:
         """Refuse every later request and drop the scheduled one."""

@@ -144,6 +144,17 @@ class Reverting:
             self.gave_up = False
         self._save_state()
 
+    def finish(self, message: str, last_checkpoint: int = -1) -> None:
+        """Record the trainer's word that this run is over (``<ns>/ctrlz/finished``): from
+        then on it is shown as finished (OK), not as stale or gone."""
+        self.finished = f'finished: {message}' + (
+            f' (last checkpoint {last_checkpoint})' if last_checkpoint >= 0 else '')
+        if self.plan is not None:  # a finished trainer restores nothing more: not retried
+            self.last_problem = (f'revert to {self.plan.target_id} not applied: the run '
+                                 'finished first')
+            self.plan = None
+            self._save_state()
+
     # -- diagnostics ------------------------------------------------------------------------
 
     def auto_stale_after_s(self, floor: float = 30.0, first: float = 600.0) -> float:
@@ -185,7 +196,9 @@ class Reverting:
             stale_after_s = self.auto_stale_after_s()
         since = self.last_evaluation_stamp if self.last_evaluation_stamp is not None \
             else watched_since
-        if level == LEVEL_OK and publisher_gone:
+        if level == LEVEL_OK and self.finished is not None:
+            message = f'{self.finished}; {message}'  # gone or quiet: as it said it would be
+        elif level == LEVEL_OK and publisher_gone:
             level, message = LEVEL_WARN, 'the trainer left the graph (stopped?); ' + message
         elif (level == LEVEL_OK and stale_after_s > 0 and now is not None and since is not None
               and now - since > stale_after_s):
@@ -198,11 +211,13 @@ class Reverting:
                  ('reevaluations', str(self.reevaluations)),
                  ('retired_checkpoints', str(len(self.retired()))),
                  ('missed_evaluations', str(self.missed_evaluations)),
+                 ('manual_reverts', str(self.manual_reverts)),
                  ('run_id', self.run_id),
                  ('last_problem', self.last_problem)) + tuple(extra)
         return SupervisorStatus(
             namespace=self.namespace, level=level, message=message,
-            checkpoints=len(self.history), evaluations=self.evaluations, reverts=self.reverts,
+            checkpoints=len(self.history), evaluations=self.evaluations,
+            reverts=self.reverts + self.manual_reverts,
             failed_reverts=self.failed_reverts,
             best_checkpoint=None if best is None else best.checkpoint_id,
             last_checkpoint=self.history.last_id,

@@ -51,7 +51,7 @@ RETRACT_AFTER = 3
 
 #: Counters kept in every journal line (see :mod:`.journal`).
 _COUNTERS = ('evaluations', 'reevaluations', 'reverts', 'failed_reverts', 'dropped',
-             'missed_evaluations', 'weights_evicted')
+             'missed_evaluations', 'weights_evicted', 'manual_reverts')
 
 
 class Supervision(Reverting):
@@ -128,6 +128,8 @@ class Supervision(Reverting):
         #: Monotonic times of the last evaluations, for the automatic stale time.
         self._stamps = collections.deque(maxlen=8)
         self.gave_up = False
+        #: The trainer's word that the run is over (its message), or None.
+        self.finished: Optional[str] = None
         self.plan: Optional[RevertPlan] = None
         #: The newest evaluation when it jumped past the one before: ``(id, id before or -1,
         #: ids counted missed)``, and the evaluations seen since below it (see RETRACT_AFTER).
@@ -467,6 +469,11 @@ class Supervision(Reverting):
             self._blobs[cid] = bytes(blob)
         self._weights[cid] = len(blob)
         self._sha256[cid] = meta.sha256
+        # Reverts the trainer applied that no supervisor decided (ctrlz revert), as it counts
+        # them; they count among the reverts (status). Only ever up within a run.
+        manual = meta.extra.get('manual_reverts', '')
+        if manual.isascii() and manual.isdigit() and len(manual) < 19:
+            self.manual_reverts = max(self.manual_reverts, int(manual))
         if cid not in self.history:  # its evaluation is still to come
             self._env_steps[cid] = meta.env_step
             for old in [c for c in self._env_steps if c < cid - self.max_id_step]:

@@ -23,8 +23,8 @@ from ctrlz_msgs_py import names
 from ctrlz_msgs_py.auth import AuthError, load_key
 from ctrlz_msgs_py.codec import CheckpointError, verify_checkpoint
 from ctrlz_msgs_py.convert import checkpoint_from_msg, evaluation_from_msg, is_signed
-from ctrlz_msgs_py.diagnostics import decision_to_msg, decision_values
-from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, EVALUATION_QOS
+from ctrlz_msgs_py.diagnostics import decision_to_msg, decision_values, finished_from_msg
+from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, EVALUATION_QOS, FINISHED_QOS
 from ctrlz_msgs_py.records import clip, ContractError, DecisionRecord, MAX_DECISION_REASON
 from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
@@ -226,6 +226,10 @@ class SupervisorNode(Node):
                                      lambda msg, ns=ns: self._guarded(ns, 'checkpoint',
                                                                       self._on_checkpoint, msg),
                                      CHECKPOINT_QOS),
+            self.create_subscription(DiagnosticStatus, names.finished_topic(ns),
+                                     lambda msg, ns=ns: self._guarded(ns, 'end of run',
+                                                                      self._on_finished, msg),
+                                     FINISHED_QOS),
         )
         self._decision_pubs[ns] = self.create_publisher(DiagnosticStatus,
                                                         names.decision_topic(ns), DECISION_QOS)
@@ -359,6 +363,25 @@ class SupervisorNode(Node):
         # durable off the executor); the line's stamp times the ingest (bench_transport).
         self.get_logger().debug(f'{ns or "/"}: checkpoint {cid} held ({len(blob)} bytes, '
                                 f'{(time.perf_counter() - began) * 1e3:.2f} ms in the callback)')
+
+    def _on_finished(self, ns: str, msg: DiagnosticStatus):
+        # The trainer's word that its run is over: once it leaves, it is shown as finished.
+        runs = self._trainers[ns]
+        try:
+            finished = finished_from_msg(msg, ns, key=self._key)
+        except ContractError as exc:
+            word = 'unauthenticated ' if isinstance(exc, AuthError) else ''
+            self._report(ns, runs.current.drop(f'{word}end of run dropped: {exc}'))
+            return
+        supervision = runs.get(finished.run_id, create=False)
+        if supervision is None:
+            self.get_logger().info(f'{ns or "/"}: run {finished.run_id} finished (a run not '
+                                   f'supervised here): {finished.message}')
+            return
+        supervision.finish(finished.message, finished.last_checkpoint)
+        self.get_logger().info(f'{ns or "/"}: run {finished.run_id} finished: '
+                               f'{finished.message} (last checkpoint '
+                               f'{finished.last_checkpoint})')
 
     # -- diagnostics ------------------------------------------------------------------------
 

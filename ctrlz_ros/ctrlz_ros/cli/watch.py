@@ -56,6 +56,7 @@ class DecisionFeed:
                  monotonic=time.monotonic, wall=time.time):
         self._clock = clock or (lambda: datetime.datetime.now().strftime('%H:%M:%S'))
         self._last = {}
+        self._manual = {}
         #: Namespaces whose decisions come from their decision topic.
         self.decision_topics = set()
         self._lock = threading.Lock()
@@ -106,25 +107,35 @@ class DecisionFeed:
         """A supervisor's status for one namespace: emit what changed since the last one."""
         extra = dict(status.extra if extra is None else extra)
         ns = status.namespace or '/'
+        manual = extra.get('manual_reverts', '0')
+        manual = int(manual) if manual.isascii() and manual.isdigit() else 0
         with self._lock:
             before = self._last.get(status.namespace)
             self._last[status.namespace] = status
+            manual_before = self._manual.get(status.namespace, manual)
+            self._manual[status.namespace] = manual
             if before is None:
                 self._emit(f'{ns}: supervised, {status.checkpoints} checkpoints, '
                            f'{status.reverts} reverts, test {status.test} threshold '
                            f'{status.threshold:g}')
                 return
+            # The reverts counted: the supervisor's accepted, plus the manual ones applied.
+            own = status.reverts - manual > before.reverts - manual_before
             if (status.evaluations > before.evaluations and status.last_checkpoint is not None
                     and status.namespace not in self.decision_topics):
                 rho = '-' if status.last_min_rho is None else f'{status.last_min_rho:.3g}'
-                verdict = ('REVERT' if status.reverts > before.reverts
+                verdict = ('REVERT' if own
                            or status.last_revert_target != before.last_revert_target
                            else 'keep')
                 self._emit(f'{ns}: decision on checkpoint {status.last_checkpoint}: min rho '
                            f'{rho} vs threshold {status.threshold:g} -> {verdict}')
-            if status.reverts > before.reverts:
+            if own:
                 self._emit(f'{ns}: revert to checkpoint {status.last_revert_target} accepted '
                            f'by the trainer ({status.reverts} so far)')
+            if manual > manual_before:
+                self._emit(f'{ns}: manual revert applied by the trainer, reported with '
+                           f'checkpoint {status.last_checkpoint} ({status.reverts} reverts so '
+                           f'far, {manual} manual)')
             if status.failed_reverts > before.failed_reverts:
                 problem = extra.get('last_problem', '') or status.message
                 self._emit(f'{ns}: revert FAILED ({problem})')
