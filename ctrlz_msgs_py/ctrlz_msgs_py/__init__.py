@@ -7,10 +7,23 @@ The supervisor (``ctrlz_ros``) and the trainer (``agent_node``) both import this
 never each other.
 """
 
-from .records import (  # noqa: F401
-    ContractError, Evaluation, EpisodeReturn, RevertRequest, RevertResult, SupervisorStatus,
-)
-from .codec import (  # noqa: F401
-    Checkpoint, CheckpointError, CheckpointMeta, FORMAT_VERSION, content_sha256,
-    decode_checkpoint, decode_checkpoint_meta, encode_checkpoint,
-)
+# The names below load their module on first use (PEP 562), so that importing a light
+# submodule (``ctrlz_msgs_py.entry``, ``names``) does not pull in numpy and safetensors.
+_LAZY = {
+    **dict.fromkeys(('ContractError', 'Evaluation', 'EpisodeReturn', 'RevertRequest',
+                     'RevertResult', 'SupervisorStatus'), '.records'),
+    **dict.fromkeys(('Checkpoint', 'CheckpointError', 'CheckpointMeta', 'FORMAT_VERSION',
+                     'content_sha256', 'decode_checkpoint', 'decode_checkpoint_meta',
+                     'encode_checkpoint'), '.codec'),
+}
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    from importlib import import_module
+    value = getattr(import_module(module, __name__), name)
+    globals()[name] = value
+    return value

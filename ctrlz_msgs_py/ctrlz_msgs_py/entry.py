@@ -1,0 +1,54 @@
+"""The nodes' entry points: light enough (stdlib only) to catch a Ctrl-C during the heavy
+imports, and only the first SIGINT interrupts.
+
+``agent_node.trainer_main`` and ``ctrlz_ros.supervisor_main`` are each :func:`run` of their
+node's ``main``: importing a node module (torch, Gymnasium, MuJoCo, rclpy) takes seconds, and a
+Ctrl-C then raises KeyboardInterrupt from inside an import; here that is an ordinary exit 0
+like any other Ctrl-C.
+"""
+
+import signal
+from typing import Callable, Optional, Sequence
+
+
+def interrupt_once() -> None:
+    """
+    Make the first SIGINT raise KeyboardInterrupt, as Python's own handler does, and ignore
+    every later one.
+
+    A terminal's Ctrl-C and ``ros2 launch``'s forwarded SIGINT reach a node milliseconds apart.
+    A second KeyboardInterrupt raised while the first is handled lands in rclpy's C++ (a
+    callback or a destructor during destroy_node: pybind11 aborts with ``terminate called``),
+    cuts the cleanup short, or, once Python has reset SIGINT at exit, kills the process. A
+    SIGINT ignored from the start (``cmd &`` in a script) stays ignored.
+    """
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        return
+    interrupted = []
+
+    def on_sigint(signum, frame):
+        if interrupted:  # a second signal tripped before SIG_IGN took over
+            return
+        interrupted.append(signum)
+        # SIG_IGN, not a Python function: Python keeps it through its own shutdown.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, on_sigint)
+
+
+def run(load_main: Callable[[], Callable], args: Optional[Sequence[str]] = None) -> int:
+    """
+    :param load_main: Imports the node module and returns its ``main``.
+    :return: The node's exit code; 0 for a Ctrl-C while importing it.
+    """
+    interrupt_once()
+    try:
+        node_main = load_main()
+    except (KeyboardInterrupt, ImportError) as exc:
+        # A Ctrl-C inside a pybind11 extension's import (rclpy's, torch's) comes out as
+        # ImportError('initialization failed') raised from the KeyboardInterrupt.
+        if isinstance(exc, KeyboardInterrupt) or isinstance(exc.__cause__, KeyboardInterrupt):
+            return 0
+        raise
+    return node_main(args)
