@@ -38,9 +38,12 @@ for n in range(1, EPISODES + 1):
     link.publish_episode_return(episode(learn=True))
     if n % N == 0:  # freeze, evaluate M episodes, publish (weights first, then the returns)
         with torch.no_grad():
-            link.publish_evaluation([episode(learn=False) for _ in range(M)], state())
+            checkpoint = link.publish_evaluation([episode(learn=False) for _ in range(M)],
+                                                 state())
+        link.await_decision(checkpoint, timeout_s=2.0)  # the paper's test, before going on
     revert = link.take_revert()  # between episodes: restore what the supervisor asks for
     if revert is not None:
         load_state_tensors(revert.tensors, {'policy': policy}, {'optimizer': optimizer})
         link.confirm_restored(revert, state())
+link.finish()  # the supervisor shows the run as finished, not gone
 link.close()
