@@ -11,6 +11,15 @@ import rclpy
 
 from ctrlz_msgs_py.client import TrainerLink
 
+
+def work(seconds: float) -> None:
+    """Busy for about ``seconds``: a stand-in for a loop's computation (CPU, not a wait, so a
+    signal arrives while Python runs, as in a real learner)."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        sum(range(1000))
+
+
 namespace, mode = sys.argv[1], sys.argv[2] if len(sys.argv) > 2 else 'own'
 if mode == 'user':
     rclpy.init()
@@ -26,7 +35,7 @@ try:
             checkpoint = link.publish_evaluation([1.0, 2.0], {'w': weights}, env_step=episode)
             print(f'checkpoint {checkpoint} published', flush=True)
         link.take_revert()
-        time.sleep(0.005)  # an episode's worth of work
+        work(0.005)  # an episode's worth of work
     print('stopped: the context was shut down', flush=True)
 except KeyboardInterrupt:
     print('stopped by KeyboardInterrupt', flush=True)
@@ -35,5 +44,5 @@ except Exception:
         raise
     print('stopped: the context was shut down under a publish', flush=True)
 finally:
-    time.sleep(1.0)  # the loop's own cleanup (saving the model, say) takes a moment
+    work(1.0)  # the loop's own cleanup (saving the model, say) takes a moment
     link.close()

@@ -458,7 +458,10 @@ def test_record_writes_mcap_that_decodes_to_what_was_published(processes, ros_co
     # Decisions are transient-local: a recorder that matched the supervisor late still gets them.
     wait_for(lambda: 'receiving /m1/ctrlz/decision' in rec.output(), 30, 'the decisions',
              proc=rec)
-    time.sleep(1.0)  # a few more /diagnostics messages
+    # Two more /diagnostics rounds that count both evaluations, so the recorder holds one too.
+    counted = []
+    DiagnosticsListener(node, lambda status, _: status.evaluations == 2 and counted.append(1))
+    wait_for(lambda: len(counted) >= 2, 30, 'two more /diagnostics rounds', proc=sup)
     assert rec.stop(signal.SIGINT) == 0, rec.output()
     assert '/m1/ctrlz/evaluation: 2' in rec.output()
 

@@ -83,8 +83,10 @@ def test_two_ctrl_c_in_quick_succession_exit_zero(processes, domain_id, tmp_path
     assert_clean_interrupt(sup, f'twice, {gap_ms} ms apart')
 
 
-def test_ctrl_c_while_supervising_exits_zero_and_keeps_the_decisions(processes, ros_context,
-                                                                     tmp_path):
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['ctrl-c', 'sigterm'])
+def test_a_stop_while_supervising_exits_zero_and_keeps_the_decisions(processes, ros_context,
+                                                                     tmp_path, sig):
+    # SIGTERM is a stop like Ctrl-C.
     store = tmp_path / 'store'
     sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', f'store_dir:={store}')
     node = ros_context.node('standin')
@@ -93,22 +95,8 @@ def test_ctrl_c_while_supervising_exits_zero_and_keeps_the_decisions(processes, 
     wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
     for i in range(3):
         feed(trainer, diag, sup, i, IMPROVING[i])
-    assert_clean_interrupt(sup, 'while supervising')
+    assert_clean_interrupt(sup, 'while supervising', sig)
     # A clean exit flushes the writer: every decision is in the file.
-    assert [d.checkpoint for d in read_decisions(store / DECISIONS)] == [0, 1, 2]
-
-
-def test_sigterm_while_supervising_is_a_stop_like_ctrl_c(processes, ros_context, tmp_path):
-    store = tmp_path / 'store'
-    sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', f'store_dir:={store}')
-    node = ros_context.node('standin')
-    trainer = StandInTrainer(node, '/r1')
-    diag = DiagnosticsListener(node)
-    wait_for(trainer.subscribed, 30, 'supervisor subscriptions', proc=sup)
-    for i in range(3):
-        feed(trainer, diag, sup, i, IMPROVING[i])
-    assert_clean_interrupt(sup, 'while supervising', signal.SIGTERM)
-    # As after Ctrl-C, the writer was flushed: every decision is in the file.
     assert [d.checkpoint for d in read_decisions(store / DECISIONS)] == [0, 1, 2]
 
 
