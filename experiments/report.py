@@ -118,6 +118,7 @@ class Results:
 
     def __init__(self, runs: List[Run], reps: int, seed: int):
         self.runs, self.reps, self.seed = runs, reps, seed
+        self._paired: Dict[Tuple, Optional[PairedComparison]] = {}
         self.envs = sorted({r.env for r in runs})
         self.algos = sorted({r.algo for r in runs})
         self.variants = variant_order(r.variant for r in runs)
@@ -150,6 +151,12 @@ class Results:
                against: str = 'baseline') -> Optional[PairedComparison]:
         """:return: ``variant`` against ``against`` seed by seed in ``metric`` over the seeds
         both have (None when they share none)."""
+        key = (env, algo, variant, metric, against)
+        if key not in self._paired:  # the tables ask for the same comparison more than once
+            self._paired[key] = self._pair(*key)
+        return self._paired[key]
+
+    def _pair(self, env, algo, variant, metric, against) -> Optional[PairedComparison]:
         theirs = {r.seed: getattr(r, metric) for r in self.by_key.get((env, algo, against), [])}
         diffs = [getattr(r, metric) - theirs[r.seed]
                  for r in self.by_key.get((env, algo, variant), []) if r.seed in theirs]

@@ -228,8 +228,9 @@ def parse_args(argv) -> argparse.Namespace:
                         help='running-mean window of the plot, in episodes')
     args = parser.parse_args(argv)
     args.study = in_study(args)
+    args.study_runs = study_results() if args.study else None  # read once: seed and summary
     if args.seed is None:
-        res = study_results() if args.study else None
+        res = args.study_runs
         args.seed = (median_seed(res, args.threshold) if res is not None else None) or 0
     if args.baseline == 'committed' and not (args.study and _committed_baseline(args.seed)):
         args.baseline = 'run'  # the committed runs are another setting's: run it here
@@ -330,10 +331,8 @@ def main(argv=None) -> int:
     lines = summary_lines(title, c, ctrlz.wall_s)
     if b_ep is not None:
         lines += baseline_lines(c, summarize(b_ep), origin)
-    if args.study:
-        res = study_results()
-        if res is not None:
-            lines += study_lines(res, args.threshold, args.seed)
+    if args.study_runs is not None:
+        lines += study_lines(args.study_runs, args.threshold, args.seed)
     lines += [f'plot     : {png}', f'runs     : {out / "ctrlz"}'
               + (f', {b_dir}' if b_dir is not None else '')]
     text = '\n'.join(lines)
