@@ -55,15 +55,22 @@ def test_a_resumed_trainer_fetches_and_applies_the_supervisors_own_revert(proces
     match = wait_for(lambda: RESUMED.search(second.output()), 120, 'the resume', proc=second)
     run_id, next_id = match.group(1), int(match.group(5))
     # No request built here: the supervisor's own, decided on an evaluation after the resume.
-    fetched = wait_for(lambda: re.search(
-        r'checkpoint (\d+) fetched from the supervisor', second.output()), 240,
-        'a revert target fetched', proc=second)
-    target = int(fetched.group(1))
-    applied = wait_for(lambda: re.search(
-        rf'revert applied: checkpoint {target} restored.*sha256 ([0-9a-f]+)', second.output()),
-        120, 'the fetched revert applied', proc=second)
+    # A later evaluation may move the supervisor's plan to another target before the first
+    # one fetched is asked for again, so any target fetched and then applied will do.
+    fetched = r'checkpoint (\d+) fetched from the supervisor'
+
+    def applied_fetched():
+        log = second.output()
+        targets = {int(t) for t in re.findall(fetched, log)}
+        return next((m for m in re.finditer(
+            r'revert applied: checkpoint (\d+) restored.*sha256 ([0-9a-f]+)', log)
+            if int(m.group(1)) in targets), None)
+
+    applied = wait_for(applied_fetched, 360, 'a revert to a fetched target applied',
+                       proc=second)
+    target = int(applied.group(1))
     stored = HistoryStore(store_dir).for_run(run_id).checkpoint_path('/r', target)
-    assert decode_checkpoint_meta(stored.read_bytes()).sha256.startswith(applied.group(1))
+    assert decode_checkpoint_meta(stored.read_bytes()).sha256.startswith(applied.group(2))
     assert f'revert to checkpoint {target} refused: checkpoint {target} is not held here' \
         in second.output()
     assert target < next_id or re.search(rf'checkpoint {target} at step', second.output())
