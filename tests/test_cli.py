@@ -149,6 +149,36 @@ def test_decision_feed_prints_a_backlog_at_its_own_times_in_time_order():
     assert stamp_text(t0, now=t0 + 86400 * 3).startswith('20')  # another day: with its date
 
 
+def test_a_backlog_from_one_topic_waits_for_the_other_a_bounded_time():
+    # The evaluations' backlog (from the trainer) may arrive seconds before the decisions'
+    # (from the supervisor, discovered later): held for the other side, up to pair_s.
+    now, t0 = [0.0], 1.7e9
+    feed_ = DecisionFeed(clock=lambda: 'now', settle_s=0.5, pair_s=5.0,
+                         monotonic=lambda: now[0], wall=lambda: t0 + 100)
+    feed_.decision_topics.update({'/r', '/u'})
+    feed_.evaluation('/r', Evaluation(0, (1.0, 3.0)), backlog=True, stamp=t0 + 0.5)
+    feed_.evaluation('/r', Evaluation(1, (1.0, 3.0)), backlog=True, stamp=t0 + 10)
+    now[0] = 3.0
+    assert feed_.drain(0) == ([], 0)  # quiet, but the decisions have not come yet
+    feed_.decision(_decision(0, t0 + 1), backlog=True)
+    now[0] = 3.2
+    assert feed_.drain(0) == ([], 0)  # both sides now, not quiet yet
+    now[0] = 3.7
+    lines, position = feed_.drain(0)
+    assert [line.split()[3] for line in lines] == ['evaluation', 'decision', 'evaluation']
+    # A namespace whose supervisor never answers (no decisions): printed after pair_s.
+    feed_.evaluation('/u', Evaluation(0, (1.0,)), backlog=True, stamp=t0 + 2)
+    now[0] = 8.0
+    assert feed_.drain(position) == ([], position)
+    now[0] = 8.8
+    assert len(feed_.drain(position)[0]) == 1
+    # Without its decisions watched, a namespace's backlog is printed once quiet.
+    plain = DecisionFeed(clock=lambda: 'now', settle_s=0.5, monotonic=lambda: now[0])
+    plain.evaluation('/r', Evaluation(0, (1.0,)), backlog=True, stamp=t0)
+    now[0] = 9.4
+    assert len(plain.drain(0)[0]) == 1
+
+
 def test_decision_feed_keeps_printing_past_its_keep_limit():
     feed_ = DecisionFeed(clock=lambda: 't', keep=3)
     for i in range(5):

@@ -12,7 +12,11 @@ them. A message written before its subscription was made is a backlog message: i
 the message's own time (the decision's stamp, else the writer's source timestamp; ``earlier``
 where neither is known), not the time it arrived, and the backlog is held until it has been
 quiet for ``settle_s`` and then printed in time order (an evaluation before the decision on
-it), with whatever arrived live meanwhile after it.
+it), with whatever arrived live meanwhile after it. The two topics come from two processes (the
+trainer and the supervisor), discovered at their own times: a namespace whose decisions are
+watched and whose held backlog has come from one of its topics only is held up to ``pair_s``
+longer for the other, so that a slow discovery does not print the decisions after the
+evaluations' backlog (an unsupervised trainer's backlog waits that long).
 """
 
 import datetime
@@ -41,6 +45,8 @@ def stamp_text(stamp: float, now: Optional[float] = None) -> str:
 
 #: Within one time (or none), a checkpoint's evaluation before its decision, then the rest.
 _RANK = {'evaluation': 0, 'decision': 1, 'status': 2}
+#: The two backlogs of a namespace whose decisions are watched.
+_PAIR = {'evaluation', 'decision'}
 
 
 class DecisionFeed:
@@ -48,12 +54,14 @@ class DecisionFeed:
 
     :param clock: The current time as printed (default ``HH:MM:SS``).
     :param settle_s: A backlog is printed once none of it arrived for this long.
+    :param pair_s: ... and once each namespace whose decisions are watched has a backlog from
+        both of its topics, or this long after the first backlog line was held.
     :param monotonic: The clock for ``settle_s``; ``wall``: for the time of a live event among
         held backlog lines.
     """
 
     def __init__(self, clock=None, keep: int = 200, settle_s: float = 0.5,
-                 monotonic=time.monotonic, wall=time.time):
+                 monotonic=time.monotonic, wall=time.time, pair_s: float = 5.0):
         self._clock = clock or (lambda: datetime.datetime.now().strftime('%H:%M:%S'))
         self._last = {}
         self._manual = {}
@@ -66,7 +74,10 @@ class DecisionFeed:
         self._monotonic, self._wall = monotonic, wall
         #: Lines held behind a backlog: (sort key, line); the last backlog arrival.
         self._held: List[Tuple[tuple, str]] = []
-        self._held_at = 0.0
+        self._held_at = self._first_held = 0.0
+        self._pair_s = pair_s
+        #: namespace -> the kinds ('evaluation', 'decision') of its held backlog lines.
+        self._held_kinds = {}
         self._dropped = 0
 
     def _emit(self, text: str, *, backlog: bool = False, stamp: Optional[float] = None,
@@ -74,6 +85,9 @@ class DecisionFeed:
         # Called with the lock held.
         if backlog:
             self._held_at = self._monotonic()
+            if not self._held:
+                self._first_held = self._held_at
+            self._held_kinds.setdefault(namespace, set()).add(kind)
             line = f'{stamp_text(stamp) if stamp else "earlier"} {text}'
         elif self._held:
             stamp = self._wall()  # live, but behind a backlog still held: its turn by time
@@ -96,12 +110,21 @@ class DecisionFeed:
         """Print the backlog held, in time order, once it has been quiet for ``settle_s``
         (or now, with ``force``)."""
         with self._lock:
-            if not self._held or not (force or self._monotonic() - self._held_at
-                                      >= self._settle_s):
+            if not self._held or not (force or self._settled()):
                 return
             for _, line in sorted(self._held):
                 self._append(line)
             self._held = []
+            self._held_kinds = {}
+
+    def _settled(self) -> bool:
+        # Called with the lock held.
+        now = self._monotonic()
+        if now - self._held_at < self._settle_s:
+            return False
+        one_sided = any(ns in self.decision_topics and len(kinds & _PAIR) == 1
+                        for ns, kinds in self._held_kinds.items())
+        return not one_sided or now - self._first_held >= self._pair_s
 
     def status(self, status, extra=None) -> None:
         """A supervisor's status for one namespace: emit what changed since the last one."""
