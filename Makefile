@@ -6,9 +6,14 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.ctrlz-deps
 PACKAGES := ctrlz_msgs_py ctrlz_ros agent_node
 PYTEST_ARGS ?=
+# pytest-xdist workers: the integration tests mostly wait on other processes (DDS, a node
+# starting), so twice the cores keeps both busy. Each worker draws its tests' ROS domains from
+# the machine-wide flock'd pool (tests/conftest.py). TEST_WORKERS=0: one process.
+TEST_WORKERS ?= 4
+XDIST := -n $(TEST_WORKERS) --dist loadfile
 DEMO_ARGS ?=
 
-.PHONY: venv sb3-deps install lint test test-fast bench bench-deps demo supervisor colcon-venv clean
+.PHONY: venv sb3-deps install lint test test-all test-fast bench bench-deps demo supervisor colcon-venv clean
 
 $(STAMP): requirements.txt constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -45,11 +50,16 @@ install: $(STAMP)
 lint: $(STAMP)
 	$(PY) -m ruff check .
 
+# make test: everything but the `long` tests (studies, long fault loops, builds, Ray), a few
+# minutes; make test-all: every test, what CI runs.
 test: install lint sb3-deps ray-deps
-	bash scripts/with_env.sh $(PY) -m pytest $(PYTEST_ARGS)
+	bash scripts/with_env.sh $(PY) -m pytest $(XDIST) -m "not long" $(PYTEST_ARGS)
+
+test-all: install lint sb3-deps ray-deps
+	bash scripts/with_env.sh $(PY) -m pytest $(XDIST) $(PYTEST_ARGS)
 
 test-fast: install lint
-	bash scripts/with_env.sh $(PY) -m pytest -m "not ros" $(PYTEST_ARGS)
+	bash scripts/with_env.sh $(PY) -m pytest $(XDIST) -m "not ros" $(PYTEST_ARGS)
 
 # Benchmarks print figures; they are not tests. bench-deps adds Stable-Baselines3 for the
 # like-for-like trainer comparison.

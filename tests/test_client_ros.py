@@ -66,6 +66,7 @@ def test_trainer_link_publishes_and_restores_a_revert_bitwise(processes, ros_con
     assert status.last_revert_target == 3 and status.checkpoints == 5
 
 
+@pytest.mark.long  # an SB3 run to a collapse
 def test_sb3_td3_collapse_from_a_learning_rate_spike_is_caught_and_restored(
         processes, ros_context):
     gym = pytest.importorskip('gymnasium')

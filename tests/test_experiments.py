@@ -226,6 +226,7 @@ def test_report_renders_every_variant(grid_run, tmp_path):
     assert refused.returncode == 2 and 'must be positive' in refused.stderr
 
 
+@pytest.mark.long  # the demo, end to end
 def test_demo_smoke(tmp_path):
     out = tmp_path / 'demo'
     # DDPG with tiny networks: the default REINFORCE would finish 1200 steps in a fraction of a
@@ -561,6 +562,7 @@ def test_run_stats_come_from_the_files_not_the_logs(tmp_path):
     assert not list(tmp_path.glob('*.log'))
 
 
+@pytest.mark.long  # every committed study
 def test_committed_runs_give_the_same_evaluation_counts_from_their_episodes():
     # docs/results holds runs made when the runner still read the logs; the count from the
     # trainer's episodes.csv must agree with the log's on every one of them.

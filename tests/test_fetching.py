@@ -12,6 +12,7 @@ from ctrlz_msgs_py.convert import checkpoint_to_msg, checkpoint_from_msg
 from ctrlz_msgs_py.records import ContractError
 from ctrlz_msgs_py.retention import LocalCheckpoint, RevertTargets
 from ctrlz_ros.serving import choose, next_id
+from ctrlz_ros.config import SupervisorConfig
 from ctrlz_ros.supervision import Supervision
 from ctrlz_msgs_py.records import Evaluation
 import pytest
@@ -83,7 +84,7 @@ def test_a_restored_checkpoint_is_bounded_before_it_is_read_and_signed_as_its_ow
 
 
 def test_the_supervisor_sends_the_best_or_latest_held_and_ids_continue_past_early_weights():
-    s = Supervision('/r', threshold=0.0)
+    s = Supervision('/r', SupervisorConfig(threshold=0.0))
     for cid, mean in enumerate((1.0, 5.0, 5.0, 2.0)):
         s.on_checkpoint(cid, tiny_checkpoint(cid))
         s.on_evaluation(Evaluation(cid, (mean, mean)))

@@ -22,6 +22,7 @@ from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt8MultiArray
 
 from ctrlz_ros.store import HistoryStore
+from ctrlz_ros.config import SupervisorConfig
 from ctrlz_ros.supervision import Dropped, Supervision
 from standin import tiny_checkpoint
 
@@ -165,8 +166,10 @@ steps = st.lists(st.one_of(
        st.sampled_from([('all', None), ('best_k', 2)]), st.booleans())
 def test_supervision_survives_any_sequence(tmp_path_factory, sequence, test, retention, stored):
     store = HistoryStore(tmp_path_factory.mktemp('fuzz')) if stored else None
-    s = Supervision('/r', test=test, retention=retention[0], k=retention[1], store=store,
-                    max_id_step=10, max_weights_bytes=2000, keep_best=1, max_attempts=2)
+    # k: the best_k bound, and the best checkpoints whose weights the bound never evicts.
+    config = SupervisorConfig(test=test, history=retention[0], k=retention[1] or 1,
+                              max_id_step=10, max_weights_bytes=2000, revert_attempts=2)
+    s = Supervision('/r', config, store=store)
     now = 0.0
     for kind, a, b in sequence:
         now += 1.0
@@ -190,7 +193,7 @@ def test_supervision_survives_any_sequence(tmp_path_factory, sequence, test, ret
         assert len([c for c in s._weights if c not in s.history]) <= 8
         s.status(now, -1)
     if store is not None:
-        again = Supervision('/r', test=test, retention=retention[0], k=retention[1], store=store)
+        again = Supervision('/r', config, store=store)
         assert again.history.ids() == s.history.ids()
         assert (again.evaluations, again.reverts, again.dropped) == (
             s.evaluations, s.reverts, s.dropped)

@@ -18,6 +18,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from ctrlz_ros.journal import JOURNAL, load_journal, Writer
 from ctrlz_ros.runs import TrainerRuns
 from ctrlz_ros.store import HistoryStore
+from ctrlz_ros.config import SupervisorConfig
 from ctrlz_ros.supervision import Dropped, Supervision
 from standin import tiny_checkpoint
 
@@ -84,7 +85,7 @@ def test_killer_3_mean_test_on_huge_values_twice_does_not_crash():
     # Before: the first was accepted (mean NaN), the second raised "argmax of an empty sequence".
     with pytest.raises(ContractError, match='beyond the bound'):
         Evaluation(0, (1.7e308, -1.7e308))
-    s = Supervision('/r', test='mean')
+    s = Supervision('/r', SupervisorConfig(test='mean'))
     for cid in (0, 1):
         with pytest.raises(Dropped, match='beyond the bound'):
             s.on_evaluation(_unchecked(cid, [1.7e308, -1.7e308]))
@@ -214,7 +215,7 @@ def test_revert_request_bounds():
 # -- forged data cannot take over --------------------------------------------------------------
 
 def test_a_huge_id_cannot_switch_supervision_off():
-    s = Supervision('/r', max_id_step=1000)
+    s = Supervision('/r', SupervisorConfig(max_id_step=1000))
     s.on_evaluation(ev(0, 10))
     with pytest.raises(Dropped, match='jumps'):
         s.on_evaluation(ev(100_000_000_000_000_000, -1000))
@@ -290,7 +291,7 @@ def test_counters_are_in_the_same_line_as_their_record(tmp_path):
 
 
 def test_error_clears_after_a_later_success():
-    s = Supervision('/r', max_attempts=1)
+    s = Supervision('/r', SupervisorConfig(revert_attempts=1))
     for i in range(3):
         s.on_evaluation(ev(i, 10 * i))
     s.on_evaluation(ev(3, -1000))
@@ -319,7 +320,7 @@ def test_stale_by_default_from_the_evaluation_period():
 def test_weights_bound_keeps_the_best_and_the_revert_target(tmp_path):
     for store in (None, HistoryStore(tmp_path)):
         size = len(tiny_checkpoint(0, size=1000))
-        s = Supervision('/r', max_weights_bytes=5 * size, keep_best=2, store=store)
+        s = Supervision('/r', SupervisorConfig(max_weights_bytes=5 * size, k=2), store=store)
         for i in range(20):
             base = 1000 if i == 3 else i  # checkpoint 3 is the best by far
             s.on_checkpoint(i, tiny_checkpoint(i, size=1000))
@@ -333,7 +334,7 @@ def test_weights_bound_keeps_the_best_and_the_revert_target(tmp_path):
 
 
 def test_best_k_never_targets_a_checkpoint_evicted_in_the_same_step():
-    s = Supervision('/r', retention='best_k', k=2)
+    s = Supervision('/r', SupervisorConfig(history='best_k', k=2))
     for i, base in enumerate([50, 60, 70]):
         s.on_evaluation(ev(i, base))
     decision = s.on_evaluation(ev(3, -1000))  # evicted at once, and it reverts

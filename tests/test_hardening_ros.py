@@ -198,6 +198,7 @@ def rss_mb(pid: int) -> float:
     return 0.0
 
 
+@pytest.mark.long  # 300 checkpoints of 2 MB
 def test_memory_stays_bounded_with_300_checkpoints_of_2mb(processes, ros_context):
     bound = 128 * 1024 * 1024
     sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]',

@@ -19,6 +19,7 @@ from ctrlz_msgs_py.retention import LocalCheckpoint, RevertTargets
 from ctrlz_ros.decision_log import DECISIONS, DecisionLog, read_decisions
 from ctrlz_ros.journal import JOURNAL, Writer
 from ctrlz_ros.store import HistoryStore
+from ctrlz_ros.config import SupervisorConfig
 from ctrlz_ros.supervision import Supervision
 from rclpy.task import Future
 import pytest
@@ -229,7 +230,7 @@ def test_decision_log_and_supervision_share_the_order_on_one_writer(tmp_path):
 # -- 6. the smaller findings --------------------------------------------------------------------
 
 def test_best_k_never_decides_a_revert_to_a_checkpoint_it_evicts_in_the_same_step():
-    s = Supervision('/r', retention='best_k', k=2)
+    s = Supervision('/r', SupervisorConfig(history='best_k', k=2))
     s.on_evaluation(Evaluation(0, (0.0,) * 20))
     # Mostly 10 with one disaster: the lowest mean, yet the current evaluation (all 5) beats
     # it in only 1 of 20 pairs, so it is the argmin of rho, and best_k evicts it right away.
@@ -267,7 +268,7 @@ def test_a_restart_logs_no_blob_without_evaluation_for_journaled_checkpoints(tmp
 
 
 def test_a_forged_first_id_of_1e18_shows_a_bounded_missed_count():
-    s = Supervision('/r', max_id_step=1000)
+    s = Supervision('/r', SupervisorConfig(max_id_step=1000))
     s.on_evaluation(ev(10 ** 18, 0))
     assert s.missed_evaluations <= 1000
 
@@ -377,7 +378,7 @@ def test_an_idle_run_still_gives_way_to_a_new_one():
 
 def test_one_forged_id_ahead_blocks_the_genuine_stream_for_at_most_two_evaluations(tmp_path):
     from ctrlz_ros.supervision import Dropped, RETRACT_AFTER
-    s = Supervision('/r', store=HistoryStore(tmp_path), max_id_step=1000)
+    s = Supervision('/r', SupervisorConfig(max_id_step=1000), store=HistoryStore(tmp_path))
     for i in range(11):
         s.on_evaluation(ev(i, i))
     s.on_evaluation(ev(1010, -1000))  # the largest step allowed
@@ -394,7 +395,7 @@ def test_one_forged_id_ahead_blocks_the_genuine_stream_for_at_most_two_evaluatio
     again = Supervision('/r', store=HistoryStore(tmp_path))
     assert again.history.ids() == s.history.ids() and again.evaluations == s.evaluations
     # Out-of-order ids below the jump that do not continue the stream retract nothing.
-    t = Supervision('/r', max_id_step=1000)
+    t = Supervision('/r', SupervisorConfig(max_id_step=1000))
     for i in range(5):
         t.on_evaluation(ev(i, i))
     t.on_evaluation(ev(6, 6))  # one lost on the way: a real gap

@@ -152,10 +152,13 @@ def test_best_ties_go_to_newest():
     assert history.best().checkpoint_id == 2
 
 
-@pytest.mark.parametrize('retention, k', [('all', None), ('best_k', 1), ('best_k', 5)])
-def test_random_operations_match_brute_force(retention, k):
-    rng = np.random.default_rng(11 if k is None else 11 + k)
-    history = History(retention, k)
+@pytest.mark.parametrize('retention, k, bound', [
+    ('all', None, None), ('best_k', 1, None), ('best_k', 5, None), ('all', None, 4)])
+def test_random_operations_match_brute_force(retention, k, bound):
+    rng = np.random.default_rng(11 + (k or 0) + (bound or 0) * 7)
+    history = History(retention, k, max_records=bound)
+    held_at_most = k if retention == 'best_k' else bound
+    evictions = 0
     expected = {}
     next_id = 0
     for step in range(120):
@@ -186,15 +189,31 @@ def test_random_operations_match_brute_force(retention, k):
         returns = rng.integers(0, 6, size=count) * 1.5 + (step // 40)
         evicted = history.add(next_id, returns, env_step=next_id * 10)
         expected[next_id] = Record.from_returns(next_id, returns, env_step=next_id * 10)
-        if retention == 'best_k' and len(expected) > k:
+        if held_at_most is not None and len(expected) > held_at_most:
             # Brute force: lowest mean goes, the oldest among equals.
             worst = min(expected.values(), key=lambda r: (r.mean, r.checkpoint_id))
             assert evicted == [worst.checkpoint_id]
             del expected[worst.checkpoint_id]
+            evictions += 1
         else:
             assert evicted == []
         assert_consistent(history, expected.values())
     assert history.last_id == next_id
+    # Every eviction of 'all' is the bound's; best_k's are not counted as such.
+    assert history.bounded_out == (evictions if retention == 'all' else 0)
+    assert bound is None or (evictions > 0 and len(history) == bound)
+
+
+def test_the_bound_of_all_is_checked_and_kept_by_a_reload():
+    for retention, k, bound in (('all', None, 0), ('all', None, True), ('best_k', 2, 3)):
+        with pytest.raises(ValueError, match='max_records'):
+            History(retention, k, max_records=bound)
+    history = History('all', max_records=2)
+    for cid, mean in enumerate((5.0, 1.0, 3.0, 4.0)):
+        history.add(cid, [mean, mean])
+    assert history.ids() == [0, 3] and history.bounded_out == 2  # 1.0, then 3.0 left
+    again = History.from_records(history.records(), 'all', max_records=history.max_records)
+    assert again.ids() == [0, 3] and again.max_records == 2
 
 
 def test_from_records_round_trip():

@@ -95,6 +95,7 @@ def assert_console_scripts_use_the_sourced_python(install: Path) -> None:
         assert first == '#!/usr/bin/env python3', f'{script}: {first}'
 
 
+@pytest.mark.long  # a colcon build
 @pytest.mark.slow
 def test_colcon_symlink_install_lays_out_the_same(tmp_path):
     install = colcon_build(tmp_path, '--symlink-install')
@@ -106,6 +107,7 @@ def test_colcon_symlink_install_lays_out_the_same(tmp_path):
     assert cli.returncode == 0 and 'history' in cli.stdout, cli.stdout + cli.stderr
 
 
+@pytest.mark.long  # a colcon build
 @pytest.mark.ros
 @pytest.mark.slow
 def test_colcon_build_and_ros2_run_from_install(tmp_path, domain_id):

@@ -1,11 +1,14 @@
 """The per-trainer supervision core, without ROS: decisions, weights, retries, persistence."""
 
+from dataclasses import replace
+
 from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint, verify_checkpoint
 from ctrlz_msgs_py.records import Evaluation, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN
 import numpy as np
 import pytest
 
 from ctrlz_ros.store import HistoryStore
+from ctrlz_ros.config import SupervisorConfig
 from ctrlz_ros.supervision import Dropped, Supervision
 from standin import tiny_checkpoint
 
@@ -29,7 +32,7 @@ def test_ties_zero_reverts_on_an_identical_evaluation():
     # The paper's eq. (1): a plateau (identical evaluations) gives rho 0; ours gives 0.5.
     solved = Evaluation(0, (1000.0,) * 5)
     for ties, revert in (('half', False), ('zero', True)):
-        s = Supervision('/r1', ties=ties)
+        s = Supervision('/r1', SupervisorConfig(ties=ties))
         s.on_evaluation(solved)
         assert s.on_evaluation(Evaluation(1, solved.returns)).revert is revert, ties
 
@@ -85,7 +88,7 @@ def test_early_weights_are_bounded():
 
 
 def test_failed_revert_backs_off_exponentially_and_gives_up():
-    s = Supervision('/r1', max_attempts=3, backoff_s=1.0)
+    s = Supervision('/r1', SupervisorConfig(revert_attempts=3, revert_backoff_s=1.0))
     s.on_evaluation(ev(0, 100))
     s.on_evaluation(ev(1, -100))
     assert s.due_revert(0.0) is s.plan
@@ -146,7 +149,7 @@ def test_persisted_history_and_counters_survive_a_restart(tmp_path):
 
 def test_best_k_evicts_weights_from_memory_and_disk(tmp_path):
     store = HistoryStore(tmp_path)
-    s = Supervision('/r1', retention='best_k', k=2, store=store)
+    s = Supervision('/r1', SupervisorConfig(history='best_k', k=2), store=store)
     for i, base in enumerate([50, 10, 60, 70]):
         s.on_evaluation(ev(i, base))
         s.on_checkpoint(i, tiny_checkpoint(i))
@@ -156,11 +159,12 @@ def test_best_k_evicts_weights_from_memory_and_disk(tmp_path):
 
 
 def test_an_id_evicted_before_a_restart_stays_refused(tmp_path):
-    s = Supervision('/r1', retention='best_k', k=1, store=HistoryStore(tmp_path))
+    s = Supervision('/r1', SupervisorConfig(history='best_k', k=1), store=HistoryStore(tmp_path))
     s.on_evaluation(ev(0, 100))
     s.on_evaluation(ev(1, 0))  # the worse one is evicted at once
     assert s.history.ids() == [0]
-    again = Supervision('/r1', retention='best_k', k=1, store=HistoryStore(tmp_path))
+    again = Supervision('/r1', SupervisorConfig(history='best_k', k=1),
+                        store=HistoryStore(tmp_path))
     with pytest.raises(Dropped):
         again.on_evaluation(ev(1, 50))
     assert again.history.ids() == [0] and again.history.last_id == 1
@@ -228,7 +232,7 @@ def revert_to_target(s):
 
 
 def test_the_revert_cap_retires_a_checkpoint_and_sends_the_next_collapse_elsewhere():
-    s = Supervision('/r1', max_reverts_per_checkpoint=2)
+    s = Supervision('/r1', SupervisorConfig(max_reverts_per_checkpoint=2))
     s.on_evaluation(ev(0, 50))
     s.on_evaluation(ev(1, 100))  # the best
     targets = []
@@ -260,18 +264,20 @@ def test_a_cap_set_at_run_time_applies_from_the_next_evaluation():
     for cid in range(2, 5):
         s.on_evaluation(ev(cid, -100))
         revert_to_target(s)
-    s.max_reverts_per_checkpoint = 3  # what the node does on `ros2 param set`
+    s.config = replace(s.config, max_reverts_per_checkpoint=3)  # as `ros2 param set` does
     assert s.on_evaluation(ev(5, -100)).target_id == 0
 
 
 def test_revert_counts_survive_a_restart_and_bad_journal_counts_are_ignored(tmp_path):
-    s = Supervision('/r1', store=HistoryStore(tmp_path), max_reverts_per_checkpoint=1)
+    s = Supervision('/r1', SupervisorConfig(max_reverts_per_checkpoint=1),
+                    store=HistoryStore(tmp_path))
     s.on_evaluation(ev(0, 50))
     s.on_evaluation(ev(1, 100))
     s.on_evaluation(ev(2, -100))
     assert revert_to_target(s) == 1
     s.writer.flush()
-    again = Supervision('/r1', store=HistoryStore(tmp_path), max_reverts_per_checkpoint=1)
+    again = Supervision('/r1', SupervisorConfig(max_reverts_per_checkpoint=1),
+                        store=HistoryStore(tmp_path))
     assert again.reverts_to == {1: 1} and again.retired() == {1}
     assert again.on_evaluation(ev(3, -100)).target_id == 0
     # The journal is ours, but a damaged count must not stop a restart or invent a retirement.
@@ -337,3 +343,21 @@ def test_a_revert_still_planned_when_the_run_finishes_is_dropped():
     s.finish('budget reached')
     assert s.plan is None and s.status().level == LEVEL_OK
     assert 'not applied: the run finished first' in s.last_problem
+
+
+def test_max_history_bounds_all_and_the_paper_preset_lifts_the_bound(caplog, tmp_path):
+    s = Supervision('/r1', SupervisorConfig(max_history=3), store=HistoryStore(tmp_path))
+    with caplog.at_level('WARNING', logger='ctrlz_ros.supervision'):
+        for cid, base in enumerate((50, 10, 60, 70, 80)):
+            s.on_evaluation(ev(cid, base))
+    assert s.history.ids() == [2, 3, 4]  # 10, then 50: the lowest means left the test
+    assert dict(s.status().extra)['history_bounded_out'] == '2'
+    said = [r for r in caplog.records if 'max_history 3' in r.getMessage()]
+    assert len(said) == 1  # once, not per evaluation
+    s.writer.flush()
+    again = Supervision('/r1', SupervisorConfig(max_history=3), store=HistoryStore(tmp_path))
+    assert again.history.ids() == [2, 3, 4] and again.history.max_records == 3
+    paper = SupervisorConfig.from_dict({'preset': 'paper'})
+    assert paper.max_history == 0
+    assert Supervision('/r2', paper).history.max_records is None
+    assert Supervision('/r3').history.max_records == SupervisorConfig().max_history > 0

@@ -23,8 +23,9 @@ def test_every_field_has_help_a_valid_default_and_is_applied_or_read_only():
         assert facts['read_only'] != facts['runtime'], name
         assert problem(name, default) is None, name
     read_only = {n for n, _, _, f in iter_fields() if f['read_only']}
-    assert read_only == {'preset', 'trainers', 'ties', 'history', 'k', 'store_dir', 'auth_key_file',
-                         'lock_safety_parameters', 'max_runs', 'freeze_heap', 'tune_malloc'}
+    assert read_only == {'preset', 'trainers', 'ties', 'history', 'k', 'max_history', 'store_dir',
+                         'auth_key_file', 'lock_safety_parameters', 'max_runs', 'freeze_heap',
+                         'tune_malloc'}
 
 
 @pytest.mark.parametrize('name, value, words', [
@@ -61,10 +62,10 @@ def test_integers_for_doubles_lists_for_trainers_and_discovery_spellings():
 
 
 #: The paper's protocol, as the paper states it: Mann-Whitney (its main variant) at rho 0.1,
-#: eq. (1) counting only R_curr > R_prev, every checkpoint kept, and Algorithm 1 reverting to
-#: the argmin however often it was reverted to before.
+#: eq. (1) counting only R_curr > R_prev, every checkpoint kept (with no bound), and Algorithm 1
+#: reverting to the argmin however often it was reverted to before.
 PAPER = {'test': 'mann_whitney', 'threshold': 0.1, 'ties': 'zero', 'history': 'all',
-         'max_reverts_per_checkpoint': 0}
+         'max_history': 0, 'max_reverts_per_checkpoint': 0}
 
 
 def test_preset_paper_sets_the_papers_values_and_an_explicit_value_wins():

@@ -63,6 +63,7 @@ def test_ctrl_c_during_start_up_exits_zero(processes, domain_id, delay):
         pytest.skip(f'the trainer had finished starting within {delay} s on this machine')
 
 
+@pytest.mark.long  # a fault loop
 def test_ctrl_c_during_training_exits_zero_every_time(processes, domain_id):
     # Repeated, because the old failure (a publish racing the shutdown) hit 2 times in 3.
     for attempt in range(3):

@@ -15,6 +15,7 @@
     ties: half
     history: all
     k: 10
+    max_history: 10000
     store_dir: ''
     discovery_period_s: 2.0
     diagnostics_period_s: 1.0

@@ -45,7 +45,7 @@ PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
     'none': MappingProxyType({}),
     'paper': MappingProxyType({
         'test': 'mann_whitney', 'threshold': 0.1, 'ties': 'zero', 'history': 'all',
-        'max_reverts_per_checkpoint': 0,
+        'max_history': 0, 'max_reverts_per_checkpoint': 0,
     }),
 })
 
@@ -64,8 +64,9 @@ class SupervisorConfig:
     preset: str = _option(
         'none', "Named defaults, set before every other parameter: none (the defaults as they "
         "are) or paper (the paper's protocol: test mann_whitney, threshold 0.1, ties zero, "
-        'history all, max_reverts_per_checkpoint 0). A parameter given explicitly (-p, params '
-        'file) still wins; the node logs what the preset set.', choices=tuple(PRESETS))
+        'history all, max_history 0, max_reverts_per_checkpoint 0). A parameter given '
+        'explicitly (-p, params file) still wins; the node logs what the preset set.',
+        choices=tuple(PRESETS))
 
     # --- what is supervised, and how it is judged -----------------------------------------
     trainers: Tuple[str, ...] = _option(
@@ -87,6 +88,11 @@ class SupervisorConfig:
         'all', 'Checkpoints kept: all, or best_k (the k best by mean return).', choices=POLICIES)
     k: int = _option(10, 'Checkpoints kept when history is best_k; also the best checkpoints '
                          'whose weights max_weights_bytes never evicts.', low=1, high=1_000_000)
+    max_history: int = _option(
+        10_000, 'Checkpoints held at most when history is all (ours): past it the one with the '
+        'lowest mean return leaves the test, as with best_k, so that the cost of a decision '
+        '(O(checkpoints x returns)) and the memory stay bounded. 0: no bound, the paper\'s '
+        '"every checkpoint" (the cost grows with the run).', low=0, high=10_000_000)
     store_dir: str = _option(
         '', 'Directory where the history (and decisions.csv) is persisted durably; empty keeps '
         'it in memory. A restarted supervisor reloads it and carries on.')

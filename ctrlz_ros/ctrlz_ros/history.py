@@ -53,7 +53,9 @@ class History:
 
     Retention rules:
 
-    - ``'all'``: keep every checkpoint (the paper's default).
+    - ``'all'``: keep every checkpoint (the paper's default); with ``max_records``, at most that
+      many: past it the lowest mean goes, as with ``'best_k'`` (ours: a bound on the cost of a
+      decision and on the memory of a long run).
     - ``'best_k'``: keep the ``k`` checkpoints with the highest mean return. On equal means the
       newer checkpoint is kept (the older is evicted): the newer policy has had more training
       for the same performance. The checkpoint just added may itself be evicted, if it is
@@ -61,10 +63,12 @@ class History:
 
     :param retention: One of :data:`RETENTIONS`.
     :param k: How many checkpoints ``'best_k'`` keeps, >= 1; must be None for ``'all'``.
-    :raises ValueError: If ``retention`` or ``k`` is invalid.
+    :param max_records: The bound of ``'all'`` (None: none); must be None for ``'best_k'``.
+    :raises ValueError: If ``retention``, ``k`` or ``max_records`` is invalid.
     """
 
-    def __init__(self, retention: str = 'all', k: Optional[int] = None):
+    def __init__(self, retention: str = 'all', k: Optional[int] = None, *,
+                 max_records: Optional[int] = None):
         if retention not in RETENTIONS:
             raise ValueError(f'unknown retention {retention!r}: expected one of '
                              f'{", ".join(RETENTIONS)}')
@@ -75,8 +79,17 @@ class History:
         elif k is not None:
             raise ValueError(
                 f"k applies only to retention 'best_k', got k={k!r} with {retention!r}")
+        if max_records is not None:
+            if retention != 'all' or isinstance(max_records, bool) or not isinstance(
+                    max_records, (int, np.integer)) or max_records < 1:
+                raise ValueError(f"max_records is an integer >= 1 for retention 'all', got "
+                                 f'{max_records!r} with {retention!r}')
+            max_records = int(max_records)
         self._retention = retention
         self._k = k
+        self._max_records = max_records
+        #: Records the bound of ``'all'`` has taken out (``max_records``).
+        self.bounded_out = 0
         self._records: Dict[int, Record] = {}
         self._seen: Set[int] = set()
         self._last_id: Optional[int] = None
@@ -98,7 +111,8 @@ class History:
 
     @classmethod
     def from_records(cls, records: Iterable[Record], retention: str = 'all',
-                     k: Optional[int] = None, *, last_id: Optional[int] = None) -> 'History':
+                     k: Optional[int] = None, *, last_id: Optional[int] = None,
+                     max_records: Optional[int] = None) -> 'History':
         """
         Rebuild a history, e.g. from :meth:`ctrlz_ros.store.HistoryStore.load` after a restart.
 
@@ -109,12 +123,13 @@ class History:
         :param records: The records to add.
         :param retention: The retention rule, as for :class:`History`.
         :param k: As for :class:`History`.
+        :param max_records: As for :class:`History`.
         :param last_id: The highest id the history had ever seen, if known (e.g. kept in the
             store's state), so that ids evicted before the restart stay rejected.
         :raises DuplicateCheckpointError: If two records share an id.
         :raises ValueError: If ``retention`` or ``k`` is invalid.
         """
-        history = cls(retention, k)
+        history = cls(retention, k, max_records=max_records)
         for record in sorted(records, key=lambda r: r.checkpoint_id):
             history.add(record.checkpoint_id, record.returns, record.env_step, record.stamp,
                         reevaluations=record.reevaluations)
@@ -135,6 +150,11 @@ class History:
     def k(self) -> Optional[int]:
         """How many checkpoints ``'best_k'`` keeps; None for ``'all'``."""
         return self._k
+
+    @property
+    def max_records(self) -> Optional[int]:
+        """The bound of ``'all'``; None for none (and for ``'best_k'``)."""
+        return self._max_records
 
     @property
     def last_id(self) -> Optional[int]:
@@ -243,8 +263,8 @@ class History:
         :param env_step: The trainer's environment step at the checkpoint, if known.
         :param stamp: When the evaluation was received, in seconds.
         :param reevaluations: Re-evaluations already pooled into ``returns`` (a reload).
-        :return: The ids evicted by ``'best_k'`` (possibly ``[checkpoint_id]`` itself), else
-            ``[]``.
+        :return: The ids evicted by ``'best_k'`` or the bound of ``'all'`` (possibly
+            ``[checkpoint_id]`` itself), else ``[]``.
         :raises TypeError: If ``checkpoint_id`` is not an integer.
         :raises DuplicateCheckpointError: If ``checkpoint_id`` was already added (even if since
             evicted).
@@ -268,6 +288,9 @@ class History:
         self._seen.add(checkpoint_id)
         self._last_id = checkpoint_id
         if self._retention == 'best_k' and self._size > self._k:
+            return [self._evict_worst()]
+        if self._max_records is not None and self._size > self._max_records:
+            self.bounded_out += 1
             return [self._evict_worst()]
         return []
 

@@ -184,7 +184,7 @@ class RevertClient:
             self._arm(ns, delay, lambda: self.dispatch(ns))
         else:
             log.error(f'{ns or "/"}: revert to checkpoint {target} failed ({clip(error)}); '
-                      f'giving up after {supervision.max_attempts} attempts')
+                      f'giving up after {supervision.config.revert_attempts} attempts')
 
     # -- one-shot timers --------------------------------------------------------------------
 

@@ -80,7 +80,7 @@ class Reverting:
 
     def retired(self) -> frozenset:
         """:return: The checkpoints the revert cap leaves out of the test (none without a cap)."""
-        cap = self.max_reverts_per_checkpoint
+        cap = self.config.max_reverts_per_checkpoint
         if not cap:
             return frozenset()
         return frozenset(c for c, n in self.reverts_to.items() if n >= cap)
@@ -117,13 +117,13 @@ class Reverting:
         plan.in_flight_since = None
         plan.last_error = clip(error)
         self.last_problem = f'revert to {plan.target_id}: {plan.last_error}'
-        if plan.attempts >= self.max_attempts:
+        if plan.attempts >= self.config.revert_attempts:
             self.failed_reverts += 1
             self.gave_up = True
             self.plan = None
             self._save_state()
             return False
-        plan.not_before = now + self.backoff_s * 2 ** (plan.attempts - 1)
+        plan.not_before = now + self.config.revert_backoff_s * 2 ** (plan.attempts - 1)
         return True
 
     def revert_succeeded(self):
@@ -187,7 +187,7 @@ class Reverting:
         if self.plan is not None:
             level = LEVEL_WARN
             message = (f'reverting to checkpoint {self.plan.target_id} '
-                       f'(attempt {self.plan.attempts}/{self.max_attempts}'
+                       f'(attempt {self.plan.attempts}/{self.config.revert_attempts}'
                        + (f', last error: {self.plan.last_error}' if self.plan.last_error else '')
                        + ')')
         elif self.gave_up:
@@ -206,11 +206,12 @@ class Reverting:
             message = (f'no evaluation for {now - since:.0f} s (trainer stopped?); ' + message)
         extra = (('weights', str(len(self._weights))),
                  ('weights_bytes', str(self.weights_bytes)),
-                 ('max_weights_bytes', str(self.max_weights_bytes)),
+                 ('max_weights_bytes', str(self.config.max_weights_bytes)),
                  ('weights_evicted', str(self.weights_evicted)),
                  ('reevaluations', str(self.reevaluations)),
                  ('retired_checkpoints', str(len(self.retired()))),
                  ('missed_evaluations', str(self.missed_evaluations)),
+                 ('history_bounded_out', str(self.history.bounded_out)),
                  ('manual_reverts', str(self.manual_reverts)),
                  ('run_id', self.run_id),
                  ('last_problem', self.last_problem)) + tuple(extra)
@@ -223,4 +224,4 @@ class Reverting:
             last_checkpoint=self.history.last_id,
             last_min_rho=None if decision is None else decision.min_rho,
             last_revert_target=self.last_revert_target, dropped_messages=self.dropped,
-            test=self.test, threshold=self.threshold, extra=extra)
+            test=self.config.test, threshold=self.config.threshold, extra=extra)

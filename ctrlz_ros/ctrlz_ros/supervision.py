@@ -23,6 +23,7 @@ import numpy as np
 
 from .decision import Decision, decide
 from .documents import encode_document, encode_record
+from .config import SupervisorConfig
 from .history import History
 from .journal import encode_line, JOURNAL, load_journal, Writer
 from .record import DuplicateCheckpointError, HistoryError, Record
@@ -32,6 +33,13 @@ from .store import HistoryStore
 
 
 __all__ = ['Dropped', 'RevertPlan', 'Supervision']
+
+
+def _history(config: SupervisorConfig) -> History:
+    """:return: An empty history with the retention ``config`` names."""
+    if config.history == 'best_k':
+        return History('best_k', config.k)
+    return History('all', max_records=config.max_history or None)
 
 
 class Dropped(Exception):
@@ -59,56 +67,38 @@ class Supervision(Reverting):
     One supervised trainer run.
 
     :param namespace: The trainer's namespace (normalized, e.g. ``'/robot1'``).
-    :param test: ``mann_whitney``, ``gaussian`` or ``mean``.
-    :param threshold: Revert when the minimum rho is below it.
-    :param ties: How Mann-Whitney counts ties: ``half`` (ours) or ``zero`` (the paper's eq. 1).
-    :param retention: The history's retention rule, ``all`` or ``best_k`` (the node's
-        ``history`` parameter).
-    :param k: The bound for ``best_k``.
+    :param config: The supervisor's settings (:class:`~.config.SupervisorConfig`; its defaults
+        when None): the test, threshold and ties; the history's retention (``history``, ``k``,
+        ``max_history``); the revert's attempts and backoff (``revert_attempts``,
+        ``revert_backoff_s``); the bounds (``max_id_step``, ``max_weights_bytes``, with the
+        ``k`` best checkpoints' weights never evicted); and the revert cap
+        (``max_reverts_per_checkpoint``: ours, 0 the paper's rule; a checkpoint reverted to
+        this many times is *retired*, left out of every later test and never a target again,
+        so that a checkpoint whose restored policy falls back in training every time does not
+        pin the learner to it; the counts are journaled, so a restart keeps them). The node
+        replaces :attr:`config` when a runtime parameter is set; it applies from the next
+        message on.
     :param store: Where to persist the history (scoped to the run), or None for memory only.
     :param writer: The :class:`~.journal.Writer` that does the store's writes; None: writes
         happen at once, in the caller (tests).
-    :param max_attempts: Attempts of one revert before giving up.
-    :param backoff_s: The first retry delay; doubled after each failure.
-    :param max_id_step: An evaluation id more than this past the last one is refused (a
-        forged huge id would otherwise make every later real one "out of order").
-    :param max_weights_bytes: Bound on the weights held (memory without a store, disk with
-        one); over it the oldest weights outside the best ``keep_best`` go, never a pending
-        revert target.
-    :param keep_best: How many best checkpoints' weights the bound never evicts.
     :param run_id: The trainer run this history belongs to.
-    :param max_reverts_per_checkpoint: The revert cap (ours; 0, the default: none, the paper's
-        rule). A checkpoint reverted to this many times is *retired*: left out of every later
-        test and never a target again. Why: a checkpoint whose restored policy falls back in
-        training every time pins the learner to it; the cap lets it learn on from its own
-        policy instead. The counts are journaled, so a restart keeps them.
     :param logger: Where problems found while loading the store go.
     """
 
-    def __init__(self, namespace: str, *, test: str = 'mann_whitney', threshold: float = 0.1,
-                 retention: str = 'all', k: Optional[int] = None,
+    def __init__(self, namespace: str, config: Optional[SupervisorConfig] = None, *,
                  store: Optional[HistoryStore] = None, writer: Optional[Writer] = None,
-                 max_attempts: int = 5, backoff_s: float = 0.5, max_id_step: int = 1000,
-                 max_weights_bytes: int = 1 << 30, keep_best: int = 10, run_id: str = '',
-                 max_reverts_per_checkpoint: int = 0, ties: str = 'half', logger=None):
+                 run_id: str = '', logger=None):
         self.namespace = namespace
         self.run_id = run_id
-        self.test = test
-        self.threshold = threshold
-        self.ties = ties
+        #: The settings in force (frozen; replaced as a whole when a parameter is set).
+        self.config = config if config is not None else SupervisorConfig()
         self.store = store
-        self.max_attempts = max_attempts
-        self.backoff_s = backoff_s
-        self.max_id_step = max_id_step
-        self.max_weights_bytes = max_weights_bytes
-        self.keep_best = keep_best
-        self.max_reverts_per_checkpoint = max_reverts_per_checkpoint
         #: Accepted reverts by target checkpoint id (for the revert cap).
         self.reverts_to: Dict[int, int] = {}
         self._log = logger or logging.getLogger('ctrlz_ros.supervision')
         self.writer = writer if writer is not None or store is None else Writer(
             self._log, threaded=False)
-        self.history = History(retention, k)
+        self.history = _history(self.config)
         #: Checkpoint bytes by id, when no store holds them (the store keeps them on disk).
         self._blobs: Dict[int, bytes] = {}
         #: Size of the weights held (memory or disk) by id.
@@ -168,6 +158,7 @@ class Supervision(Reverting):
         last_id = state.get('last_id')
         self.history = History.from_records(
             merged.values(), self.history.retention, self.history.k,
+            max_records=self.history.max_records,
             last_id=last_id if isinstance(last_id, int) and last_id >= 0 else None)
         for cid in set(with_checkpoint) & set(self.history.ids()):
             try:
@@ -302,12 +293,12 @@ class Supervision(Reverting):
             last = self.history.last_id
         try:
             self.history.check_new(cid)
-            if last is not None and cid - last > self.max_id_step:
+            if last is not None and cid - last > self.config.max_id_step:
                 raise HistoryError(f'checkpoint {cid} jumps {cid - last} ids past the last one '
-                                   f'({last}); at most {self.max_id_step} allowed')
-            decision = decide(cid, returns, self.history, test=self.test,
-                              threshold=self.threshold, retired=self.retired(),
-                              ties=self.ties)
+                                   f'({last}); at most {self.config.max_id_step} allowed')
+            decision = decide(cid, returns, self.history, test=self.config.test,
+                              threshold=self.config.threshold, retired=self.retired(),
+                              ties=self.config.ties)
             # The stored form, encoded before anything changes (it must not fail later);
             # the mean is the decision's, computed once by the same moments().
             record_json = encode_document(cid, returns, decision.current_mean, env_step,
@@ -319,18 +310,23 @@ class Supervision(Reverting):
         # Validated: from here on only memory changes, then the journal line is queued.
         retired = self.retired()
         evicted = self.history.add(cid, returns, env_step=env_step, stamp=stamp)
+        if evicted and self.history.bounded_out == 1 and self.history.retention == 'all':
+            self._log.warning(
+                f'{self.namespace or "/"}: the history holds max_history '
+                f'{self.history.max_records} checkpoints: from now on the one with the lowest '
+                'mean return leaves the test as each new one comes (max_history 0: no bound)')
         self._env_steps.pop(cid, None)
         if decision.revert and decision.target_id in evicted:
             # best_k evicted the target in this very step: judge against what is kept, so the
             # decision (its row, its message) never names a target that cannot be planned.
-            decision = decide(cid, returns, self.history, test=self.test,
-                              threshold=self.threshold, retired=retired | set(evicted),
-                              ties=self.ties)
+            decision = decide(cid, returns, self.history, test=self.config.test,
+                              threshold=self.config.threshold, retired=retired | set(evicted),
+                              ties=self.config.ties)
         self.evaluations += 1
         # Ids of a run start at 0: a gap was lost on the way (DDS depth, a burst), or came
         # before this supervisor joined and beyond the replay depth. At most max_id_step per
         # gap: a forged first id of 10^18 is no 10^18 evaluations missed.
-        gap = min(cid - (last + 1 if last is not None else 0), self.max_id_step)
+        gap = min(cid - (last + 1 if last is not None else 0), self.config.max_id_step)
         self.missed_evaluations += gap
         self._jump = (cid, -1 if last is None else last, gap) if gap > 0 else None
         self._behind, self._behind_last = 0, -1 if last is None else last
@@ -459,9 +455,9 @@ class Supervision(Reverting):
             raise self.drop(
                 f'checkpoint {cid} dropped: it is not in the history (evicted, or older than '
                 f'the latest evaluation {last} without one of its own)')
-        if last is not None and cid - last > self.max_id_step:
+        if last is not None and cid - last > self.config.max_id_step:
             raise self.drop(f'checkpoint {cid} dropped: {cid - last} ids past the last '
-                            f'evaluation ({last}); at most {self.max_id_step} allowed')
+                            f'evaluation ({last}); at most {self.config.max_id_step} allowed')
         if cid in self.history and self.store is not None:
             self.writer.put(self.store.checkpoint_path(self.namespace, cid), bytes(blob))
         else:
@@ -476,7 +472,7 @@ class Supervision(Reverting):
             self.manual_reverts = max(self.manual_reverts, int(manual))
         if cid not in self.history:  # its evaluation is still to come
             self._env_steps[cid] = meta.env_step
-            for old in [c for c in self._env_steps if c < cid - self.max_id_step]:
+            for old in [c for c in self._env_steps if c < cid - self.config.max_id_step]:
                 del self._env_steps[old]  # weights whose evaluation never came
         self._trim_early_blobs()
         self._bound_weights()
@@ -496,14 +492,15 @@ class Supervision(Reverting):
 
     def _bound_weights(self):
         total = self.weights_bytes
-        if total <= self.max_weights_bytes:
+        if total <= self.config.max_weights_bytes:
             return
         best = sorted(self.history.records(), key=lambda r: (r.mean, r.checkpoint_id))
-        keep = {r.checkpoint_id for r in best[-self.keep_best:]} if self.keep_best else set()
+        keep_best = self.config.k
+        keep = {r.checkpoint_id for r in best[-keep_best:]} if keep_best else set()
         if self.plan is not None:
             keep.add(self.plan.target_id)
         for cid in sorted(self._weights):  # oldest first
-            if total <= self.max_weights_bytes:
+            if total <= self.config.max_weights_bytes:
                 break
             if cid in keep or cid not in self.history:
                 continue

@@ -15,6 +15,7 @@ that is paused or absent must not stop diagnostics, discovery or reverts. ``use_
 applies to the message stamps (``/diagnostics`` headers), as ROS tools expect.
 """
 
+from dataclasses import replace
 import inspect
 import sys
 import time
@@ -57,8 +58,9 @@ class SupervisorNode(Node):
         super().__init__('ctrlz_supervisor', **kwargs)
         config = SupervisorConfig.from_dict(declare_all(self)).validate()
         p = config.to_dict()
-        self._test = p['test']
-        self._threshold = p['threshold']
+        #: The settings in force: every run's Supervision gets it; a runtime parameter set
+        #: replaces it (and theirs).
+        self._config = config
         self._key = load_key(p['auth_key_file']) if p['auth_key_file'] else None
         self._store = HistoryStore(p['store_dir']) if p['store_dir'] else None
         # Deadlines are steady time whatever use_sim_time says (the module docstring).
@@ -111,7 +113,7 @@ class SupervisorNode(Node):
             freeze_survivors()
         self.get_logger().info(
             f'supervising {", ".join(self._explicit) if self._explicit else "every trainer found"}'
-            f' with preset={p["preset"]} test={self._test} threshold={self._threshold}'
+            f' with preset={p["preset"]} test={config.test} threshold={config.threshold}'
             f' ties={p["ties"]}'
             f' history={p["history"]}'
             + (f' k={p["k"]}' if p['history'] == 'best_k' else '')
@@ -155,25 +157,20 @@ class SupervisorNode(Node):
             self.get_logger().error(f'applying parameters: {type(exc).__name__}: {clip(exc)}')
 
     def _apply(self, name: str, value):
-        supervisions = self._all_supervisions()
-        if name in ('test', 'threshold'):
-            setattr(self, '_' + name, value)
-            for supervision in supervisions:
-                setattr(supervision, name, value)
-        elif name in ('revert_attempts', 'revert_backoff_s', 'max_id_step',
-                      'max_weights_bytes', 'max_reverts_per_checkpoint'):
-            attribute = {'revert_attempts': 'max_attempts',
-                         'revert_backoff_s': 'backoff_s'}.get(name, name)
-            for supervision in supervisions:
-                setattr(supervision, attribute, value)
-        elif name == 'diagnostics_period_s':
+        field = SupervisorConfig.__dataclass_fields__.get(name)
+        if field is None or not field.metadata['runtime']:
+            return
+        # Each run's Supervision reads its config per message; the node reads the rest per
+        # message or per check, and re-creates the timers here.
+        self._config = replace(self._config, **{name: value})
+        for supervision in self._all_supervisions():
+            supervision.config = replace(supervision.config, **{name: value})
+        if name == 'diagnostics_period_s':
             self._diagnostics_timer = self._replace_timer(
                 self._diagnostics_timer, value, self._publish_diagnostics)
         elif name == 'discovery_period_s' and self._discovery_timer is not None:
             self._discovery_timer = self._replace_timer(self._discovery_timer, value,
                                                         self._discover)
-        else:
-            return
         self.get_logger().info(f'{name} set to {value}')
 
     def _replace_timer(self, timer, period_s: float, callback):
@@ -202,15 +199,8 @@ class SupervisorNode(Node):
                 self._watch(ns)
 
     def _make_supervision(self, ns: str, run_id: str, store) -> Supervision:
-        retention = self._param('history')
-        return Supervision(
-            ns, test=self._test, threshold=self._threshold, retention=retention,
-            k=self._param('k') if retention == 'best_k' else None, store=store,
-            writer=self._writer, max_attempts=self._param('revert_attempts'),
-            backoff_s=self._param('revert_backoff_s'), max_id_step=self._param('max_id_step'),
-            max_weights_bytes=self._param('max_weights_bytes'), keep_best=self._param('k'),
-            max_reverts_per_checkpoint=self._param('max_reverts_per_checkpoint'),
-            ties=self._param('ties'), run_id=run_id, logger=self.get_logger())
+        return Supervision(ns, self._config, store=store, writer=self._writer, run_id=run_id,
+                           logger=self.get_logger())
 
     def _watch(self, ns: str):
         if ns in self._trainers:
