@@ -120,6 +120,34 @@ def test_sb3_td3_collapse_from_a_learning_rate_spike_is_caught_and_restored(
     assert all(decode_meta(link, i) > 1500 for i, _ in ctrlz.evaluations)
 
 
+def test_sb3_learn_returning_says_the_run_finished_and_then_refuses_reverts(
+        processes, ros_context):
+    gym = pytest.importorskip('gymnasium')
+    sb3 = pytest.importorskip('stable_baselines3', reason='the sb3 extra is not installed')
+    import torch
+    from ctrlz_msgs_py.records import LEVEL_OK
+    from ctrlz_msgs_py.sb3 import CtrlZCallback
+
+    torch.set_num_threads(1)
+    sup = start(processes, ros_context.domain_id, 'trainers:=["/sb3f"]')
+    diag = DiagnosticsListener(ros_context.node('sb3f_diag'))
+    node = ros_context.node('sb3f_loop', namespace='/sb3f')
+    link = TrainerLink(node, algorithm='sb3-td3')
+    wait_for(lambda: link._evaluation_pub.get_subscription_count() > 0, 30,
+             'supervisor subscribed', proc=sup)
+    model = sb3.TD3('MlpPolicy', gym.make('InvertedPendulum-v5'), learning_starts=50,
+                    batch_size=16, policy_kwargs=dict(net_arch=[8]), seed=0)
+    ctrlz = CtrlZCallback(link, gym.make('InvertedPendulum-v5'), train_episodes=2,
+                          eval_episodes=2, seed=0)
+    model.learn(300, callback=ctrlz)
+    assert ctrlz.evaluations, 'no evaluation published'
+    ok, reason = link.request_revert(ctrlz.evaluations[0][0])
+    assert not ok, reason  # finished: reverts are refused from then on
+    link.close()  # its publishers leave the graph
+    until_status(diag, '/sb3f', lambda s: s.level == LEVEL_OK and s.message.startswith(
+        'finished: TD3.learn() returned at step'), sup, what='the run shown finished')
+
+
 def decode_meta(link, checkpoint_id):
     from ctrlz_msgs_py.codec import decode_checkpoint_meta
     return decode_checkpoint_meta(link.targets.get(checkpoint_id).blob).env_step

@@ -30,6 +30,7 @@ import re
 from types import MappingProxyType
 from typing import Any, Dict, Iterator, Mapping, Tuple
 
+from ctrlz_msgs_py.protocol import EVAL_EPISODES, TRAIN_EPISODES
 from ctrlz_msgs_py.records import RUN_ID_PATTERN
 
 ALGORITHMS = ('td3', 'ddpg', 'reinforce')
@@ -53,7 +54,8 @@ LONG_WARMUP_ENVS = ('HalfCheetah', 'Ant')
 PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
     'none': MappingProxyType({}),
     'paper': MappingProxyType({
-        'train_episodes': 30, 'eval_episodes': 20, 'eval_actions': 'explore',
+        'train_episodes': TRAIN_EPISODES, 'eval_episodes': EVAL_EPISODES,
+        'eval_actions': 'explore',
         'rolling': False, 'reevaluate_reverts': False, 'noise_scale': 'absolute',
         'optimizer': 'rmsprop', 'await_decision_s': 2.0, 'revert_lr_factor': 1.0,
     }),
@@ -95,9 +97,10 @@ class TrainerConfig:
         'episodes and publish a checkpoint after each evaluation. False = the unaugmented '
         'baseline: training episodes only, no evaluations, no checkpoints.')
     train_episodes: int = _option(
-        30, 'N: training episodes between two evaluations (the paper: 30).')
+        TRAIN_EPISODES, 'N: training episodes between two evaluations (the paper: 30).')
     eval_episodes: int = _option(
-        20, 'M: evaluation episodes of each frozen policy, without updates (the paper: 20).')
+        EVAL_EPISODES,
+        'M: evaluation episodes of each frozen policy, without updates (the paper: 20).')
     eval_actions: str = _option(
         'explore', "How evaluation episodes act. 'explore' (the paper's Algorithm 1, line 11: "
         '"repeating steps 6-7", i.e. the training action selection): td3/ddpg add Gaussian '

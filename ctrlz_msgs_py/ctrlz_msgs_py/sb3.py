@@ -59,6 +59,7 @@ except ModuleNotFoundError as _missing:
 
 from .client import TrainerLink
 from .codec import content_sha256
+from .protocol import EVAL_EPISODES, TRAIN_EPISODES
 from .torch_state import load_state_tensors, state_tensors
 
 _ENT_COEF = 'sb3/log_ent_coef'
@@ -126,13 +127,17 @@ class CtrlZCallback(BaseCallback):
         supervisor's decision (and a revert's request), as our trainer's ``await_decision_s``
         (:meth:`TrainerLink.await_decision`); 0 = go straight on.
     :param seed: Seeds the evaluation env's first reset.
+    :param finish_at_end: When ``learn()`` returns, say that the run is over
+        (:meth:`TrainerLink.finish`), so that the supervisor shows it finished (OK) rather than
+        gone (WARN), and refuse reverts from then on. False when ``learn()`` is called again to
+        continue the same run: then call ``callback.link.finish(env_step)`` after the last.
     """
 
-    def __init__(self, link: TrainerLink, eval_env, *, train_episodes: int = 30,
-                 eval_episodes: int = 20, store_eval_transitions: bool = True,
+    def __init__(self, link: TrainerLink, eval_env, *, train_episodes: int = TRAIN_EPISODES,
+                 eval_episodes: int = EVAL_EPISODES, store_eval_transitions: bool = True,
                  warmup_checkpoints: bool = False, reevaluate_reverts: bool = False,
                  await_decision_s: float = 2.0, seed: Optional[int] = None,
-                 verbose: int = 0):
+                 finish_at_end: bool = True, verbose: int = 0):
         super().__init__(verbose)
         if train_episodes < 1 or eval_episodes < 1:
             raise ValueError('train_episodes and eval_episodes must be >= 1')
@@ -145,6 +150,7 @@ class CtrlZCallback(BaseCallback):
         self.reevaluate_reverts = reevaluate_reverts
         self.await_decision_s = float(await_decision_s)
         self._seed = seed
+        self.finish_at_end = finish_at_end
         self._in_block = 0
         self._episode_ended = False
         self._episode_returns: Optional[np.ndarray] = None
@@ -163,6 +169,12 @@ class CtrlZCallback(BaseCallback):
     def _on_training_start(self) -> None:
         self._episode_returns = np.zeros(self.training_env.num_envs)
         self._on_policy = isinstance(self.model, OnPolicyAlgorithm)
+
+    def _on_training_end(self) -> None:
+        if self.finish_at_end:
+            self.link.finish(env_step=int(self.num_timesteps),
+                             message=f'{type(self.model).__name__}.learn() returned at step '
+                                     f'{self.num_timesteps}')
 
     def _on_step(self) -> bool:
         rewards, dones = self.locals['rewards'], self.locals['dones']
