@@ -54,7 +54,7 @@ def render(header: str, fields) -> str:
 
 
 def render_trainer() -> str:
-    return render(TRAINER_HEADER, ((n, d) for n, d, _ in trainer_fields()))
+    return render(TRAINER_HEADER, ((n, d) for n, d, _, _ in trainer_fields()))
 
 
 def render_supervisor() -> str:
@@ -103,11 +103,9 @@ def _table(rows) -> str:
 
 def render_parameters() -> str:
     """:return: docs/parameters.md: the supervisor's and the trainer's tables."""
-    from agent_node.trainer_node import CHOICES, MUTABLE, RANGES  # imports rclpy
-    supervisor = [(n, d, _limits(d, f['low'], f['high'], f['choices']), f['read_only'], h)
-                  for n, d, h, f in supervisor_fields()]
-    trainer = [(n, d, _limits(d, *RANGES.get(n, (None, None)), CHOICES.get(n, ())),
-                n not in MUTABLE, h) for n, d, h in trainer_fields()]
+    rows = [[(n, d, _limits(d, f['low'], f['high'], f['choices']), f['read_only'], h)
+             for n, d, h, f in fields()] for fields in (supervisor_fields, trainer_fields)]
+    supervisor, trainer = rows
     return (PARAMETERS_HEADER + '\n## Supervisor (`ros2 run ctrlz_ros supervisor`)\n\n'
             + _table(supervisor) + '\n\n## Trainer (`ros2 run agent_node trainer`)\n\n'
             + _table(trainer) + '\n')

@@ -88,3 +88,25 @@ def test_a_sigint_ignored_from_the_start_stays_ignored(entry):
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # as `cmd &` in a script starts it
     entry.interrupt_once()
     assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+
+
+def test_a_ctrl_c_that_escapes_main_exits_zero_without_a_traceback():
+    # Under load the one KeyboardInterrupt can land in main's own `except` or `finally` (after
+    # rclpy's handler has shut the context down and spin_once raised RCLError): uncaught, Python
+    # re-raises SIGINT on itself (exit -2, a traceback). run() ends it as the Ctrl-C it is.
+    from ctrlz_msgs_py.entry import run
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    def main(args):
+        try:
+            raise RuntimeError('failed to initialize wait set: the given context is not valid')
+        except RuntimeError:
+            raise KeyboardInterrupt
+
+    try:
+        code = run(lambda: main, [])
+    except KeyboardInterrupt:  # not raised out of the test: it would stop pytest itself
+        pytest.fail('the KeyboardInterrupt escaped run()')
+    assert code == 0
+    with pytest.raises(RuntimeError, match='not a Ctrl-C'):  # anything else still raises
+        run(lambda: lambda args: (_ for _ in ()).throw(RuntimeError('not a Ctrl-C')), [])

@@ -99,7 +99,7 @@ def test_every_trainer_argument_types_and_launch_ros_accepts_them():
 
 def test_trainer_yaml_lists_every_trainer_parameter_with_its_default():
     from agent_node.config import iter_fields
-    expected = {n: list(d) if isinstance(d, tuple) else d for n, d, _ in iter_fields()}
+    expected = {n: list(d) if isinstance(d, tuple) else d for n, d, _, _ in iter_fields()}
     assert load_parameters(TRAINER_YAML) == expected, \
         'regenerate it: python scripts/write_yaml.py'
 

@@ -20,7 +20,7 @@ def test_defaults_are_the_papers():
 
 def test_every_field_has_help_text():
     names = [f.name for f in dataclasses.fields(TrainerConfig)]
-    assert [n for n, _, _ in iter_fields()] == names
+    assert [n for n, _, _, _ in iter_fields()] == names
     for name in names:
         assert len(field_help(name)) > 10, name
     with pytest.raises(KeyError):
@@ -106,7 +106,7 @@ def test_preset_paper_sets_the_papers_values_and_an_explicit_value_wins():
 def test_every_field_a_preset_does_not_set_keeps_its_default():
     for preset, sets in PRESETS.items():
         config = TrainerConfig.from_dict({'preset': preset}).validate()
-        for name, value, _ in iter_fields():
+        for name, value, _, _ in iter_fields():
             if name not in sets and name != 'preset':
                 assert getattr(config, name) == value, (preset, name)
         TrainerConfig.from_dict(dict(sets)).validate()  # every row is valid on its own

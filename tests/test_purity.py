@@ -17,7 +17,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 #: package -> (its pure modules, the packages none of them may import)
 PURE = {
-    'ctrlz_msgs_py': (('ctrlz_msgs_py', 'ctrlz_msgs_py.names', 'ctrlz_msgs_py.protocol',
+    'ctrlz_msgs_py': (('ctrlz_msgs_py', 'ctrlz_msgs_py.names', 'ctrlz_msgs_py.options',
+                       'ctrlz_msgs_py.protocol',
                        'ctrlz_msgs_py.records', 'ctrlz_msgs_py.codec', 'ctrlz_msgs_py.convert',
                        'ctrlz_msgs_py.auth',
                        'ctrlz_msgs_py.fetching', 'ctrlz_msgs_py.launch_support',

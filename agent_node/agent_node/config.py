@@ -23,13 +23,14 @@ the paper's protocol). A value given explicitly still wins; :meth:`TrainerConfig
 the node apply it that way (a plain ``TrainerConfig(preset=...)`` does not).
 """
 
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 import json
 import math
 import re
 from types import MappingProxyType
 from typing import Any, Dict, Iterator, Mapping, Tuple
 
+from ctrlz_msgs_py.options import iter_options, option
 from ctrlz_msgs_py.protocol import EVAL_EPISODES, TRAIN_EPISODES
 from ctrlz_msgs_py.records import RUN_ID_PATTERN
 
@@ -41,6 +42,8 @@ EVAL_ACTIONS = ('explore', 'deterministic')
 NOISE_SCALES = ('absolute', 'scaled')
 #: Which of the supervisor's stored checkpoints a resumed trainer continues from.
 RESUME_FROM = ('best', 'latest')
+#: The upper bound of counts that have no natural maximum (int64-safe, for the descriptors).
+_BIG = 2 ** 62
 
 #: Environments where Fujimoto et al. (2018) take 10,000 random steps before learning.
 LONG_WARMUP_ENVS = ('HalfCheetah', 'Ant')
@@ -62,172 +65,191 @@ PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
 })
 
 
-def _option(default, help: str):
-    """A dataclass field with its help text, which becomes the ROS parameter's description."""
-    return field(default=default, metadata={'help': help})
-
-
 @dataclass(frozen=True)
 class TrainerConfig:
     """All settings of one training run. Build with keywords, check with :meth:`validate`."""
 
-    preset: str = _option(
+    preset: str = option(
         'none', "Named defaults, set before every other parameter: 'none' (the defaults as "
         "they are) or 'paper' (the paper's protocol: train_episodes 30, eval_episodes 20, "
         "eval_actions explore, rolling false, reevaluate_reverts false, noise_scale absolute, "
         'optimizer rmsprop, await_decision_s 2). A parameter given explicitly (-p, params file) '
-        'still wins; the node logs what the preset set.')
+        'still wins; the node logs what the preset set.',
+        choices=tuple(PRESETS))
 
     # --- the run -------------------------------------------------------------------------
-    env: str = _option(
+    env: str = option(
         'InvertedPendulum-v5',
         'Gymnasium environment id (MuJoCo v5: HalfCheetah, Ant, Reacher, Hopper, Walker2d, '
         'Humanoid, InvertedPendulum); created with gymnasium.make(env).')
-    algo: str = _option(
+    algo: str = option(
         'td3', "Learning algorithm: 'td3', 'ddpg' (Fujimoto et al.'s \"our DDPG\": TD3 with one "
-        "critic, no target smoothing, no delay) or 'reinforce' (baseline-free).")
-    seed: int = _option(
+        "critic, no target smoothing, no delay) or 'reinforce' (baseline-free).",
+        choices=ALGORITHMS)
+    seed: int = option(
         0, 'Seed of everything random in the run: network init, exploration, replay sampling, '
         'the environment (first reset) and its action space.')
-    total_steps: int = _option(
+    total_steps: int = option(
         1_000_000, 'Budget of environment steps, evaluation steps included (the paper reports '
-        '1 million). The episode in progress when it is reached is cut and not reported.')
-    ctrlz: bool = _option(
+        '1 million). The episode in progress when it is reached is cut and not reported.',
+        low=1, high=_BIG)
+    ctrlz: bool = option(
         True, 'Ctrl-Z protocol: alternate train_episodes training and eval_episodes evaluation '
         'episodes and publish a checkpoint after each evaluation. False = the unaugmented '
         'baseline: training episodes only, no evaluations, no checkpoints.')
-    train_episodes: int = _option(
-        TRAIN_EPISODES, 'N: training episodes between two evaluations (the paper: 30).')
-    eval_episodes: int = _option(
+    train_episodes: int = option(
+        TRAIN_EPISODES, 'N: training episodes between two evaluations (the paper: 30).',
+        low=1, high=_BIG)
+    eval_episodes: int = option(
         EVAL_EPISODES,
-        'M: evaluation episodes of each frozen policy, without updates (the paper: 20).')
-    eval_actions: str = _option(
+        'M: evaluation episodes of each frozen policy, without updates (the paper: 20).',
+        low=1, high=_BIG)
+    eval_actions: str = option(
         'explore', "How evaluation episodes act. 'explore' (the paper's Algorithm 1, line 11: "
         '"repeating steps 6-7", i.e. the training action selection): td3/ddpg add Gaussian '
         "exploration noise, reinforce samples from its policy. 'deterministic' (our earlier "
-        'deviation): the actor without noise, the mean action of reinforce.')
-    learn_from_eval: bool = _option(
+        'deviation): the actor without noise, the mean action of reinforce.',
+        choices=EVAL_ACTIONS)
+    learn_from_eval: bool = option(
         True, "reinforce only, with eval_actions='explore': after an evaluation phase, one "
         'gradient step on each of its episodes in the order played (they are on-policy samples '
         'of the frozen policy, the on-policy counterpart of keeping evaluation transitions in '
         'the replay buffer). False = evaluation episodes are not learned from.')
-    warmup_checkpoints: bool = _option(
+    warmup_checkpoints: bool = option(
         False, 'Freeze, evaluate and offer as revert targets checkpoints taken before the '
         'first gradient step (during the start_steps random warm-up of td3/ddpg). False: the '
         'first checkpoint is the first block of train_episodes that ends after learning began.')
-    reevaluate_reverts: bool = _option(
+    reevaluate_reverts: bool = option(
         False, "Winner's-curse guard: right after a revert is applied, evaluate the restored "
         'checkpoint again (eval_episodes episodes) and publish it as a re-evaluation of the '
         'same id; the supervisor pools the returns into that checkpoint record. False (the '
         "default, and the paper's rule): a checkpoint keeps the returns of its one evaluation; "
         'the ablation (docs/results/ablation) found no gain from the guard once evaluation is '
         'sampled.')
-    revert_lr_factor: float = _option(
+    revert_lr_factor: float = option(
         1.0, 'Learning-rate backoff on revert (ours): after the k-th revert every optimizer '
         'runs at lr * revert_lr_factor**k, the usual answer to a diverging run. 1.0 (the '
         "default, and the paper's rule): a revert restores the checkpoint's learning state and "
-        'nothing else. In (0, 1].')
-    rolling: bool = _option(
+        'nothing else. In (0, 1].',
+        low=1e-9, high=1.0)
+    rolling: bool = option(
         False, 'Rolling evaluation: no evaluation episodes; every train_episodes training '
         'episodes, freeze a checkpoint whose evaluation sample is the returns of the last '
         'eval_episodes training episodes (exploration noise and updates included). '
         'Needs eval_episodes <= train_episodes.')
 
     # --- learning hyperparameters (perturbed by perturb.py) ------------------------------
-    lr: float = _option(
+    lr: float = option(
         1e-3, 'Learning rate of every optimizer (Fujimoto et al. 2018: 1e-3 for td3/ddpg; the '
         'same for reinforce; lr:=0.002 for the high-learning-rate experiment).')
-    optimizer: str = _option(
+    optimizer: str = option(
         'rmsprop', "Optimizer: 'rmsprop' (the paper: no momentum) or 'adam' (Fujimoto et al.), "
-        'PyTorch defaults otherwise.')
-    batch_size: int = _option(100, 'Minibatch size of off-policy updates (td3/ddpg).')
-    tau: float = _option(0.005, 'Target network update rate: target <- (1-tau) target + tau net.')
-    discount: float = _option(
+        'PyTorch defaults otherwise.',
+        choices=OPTIMIZERS)
+    batch_size: int = option(100, 'Minibatch size of off-policy updates (td3/ddpg).',
+        low=1, high=_BIG)
+    tau: float = option(0.005, 'Target network update rate: target <- (1-tau) target + tau net.',
+        low=0.0, high=1.0)
+    discount: float = option(
         -1.0, 'Discount factor gamma; negative = algorithm default (0.99 for td3/ddpg, 0.95 for '
         'reinforce as in the paper). The running node holds the value in force (param get, '
         'dump).')
-    expl_noise: float = _option(
-        0.1, 'Std of the Gaussian exploration noise of td3/ddpg (unit: noise_scale).')
-    policy_noise: float = _option(
-        0.2, 'TD3 target policy smoothing noise std (unit: noise_scale; not used by ddpg).')
-    noise_clip: float = _option(
-        0.5, 'TD3 clip of the smoothing noise (unit: noise_scale; not used by ddpg).')
-    noise_scale: str = _option(
+    expl_noise: float = option(
+        0.1, 'Std of the Gaussian exploration noise of td3/ddpg (unit: noise_scale).',
+        low=0.0, high=1e9)
+    policy_noise: float = option(
+        0.2, 'TD3 target policy smoothing noise std (unit: noise_scale; not used by ddpg).',
+        low=0.0, high=1e9)
+    noise_clip: float = option(
+        0.5, 'TD3 clip of the smoothing noise (unit: noise_scale; not used by ddpg).',
+        low=0.0, high=1e9)
+    noise_scale: str = option(
         'absolute', "Unit of expl_noise, policy_noise and noise_clip: 'absolute' = action "
         "units, as in the paper-era reference code (sfujim/TD3, 2018); 'scaled' = fractions "
-        "of each action dimension's half-width (the later reference code).")
-    policy_freq: int = _option(
+        "of each action dimension's half-width (the later reference code).",
+        choices=NOISE_SCALES)
+    policy_freq: int = option(
         2, 'TD3 policy delay: one actor and target update every policy_freq critic updates '
-        '(ddpg: always 1).')
-    start_steps: int = _option(
+        '(ddpg: always 1).',
+        low=1, high=_BIG)
+    start_steps: int = option(
         -1, 'Random-action warm-up of td3/ddpg, in environment steps, before which no update is '
         'made; negative = 10,000 on HalfCheetah and Ant, 1,000 elsewhere (Fujimoto et al.). '
         'Ignored by reinforce (on-policy: 0). The running node holds the value in force.')
-    hidden: Tuple[int, ...] = _option(
+    hidden: Tuple[int, ...] = option(
         (400, 300), 'Hidden layer widths of the td3/ddpg actor and critics (ReLU).')
-    reinforce_hidden: Tuple[int, ...] = _option(
+    reinforce_hidden: Tuple[int, ...] = option(
         (32, 32), "Hidden layer widths of REINFORCE's Gaussian policy (the paper: 32 per layer).")
-    reinforce_log_std: float = _option(
+    reinforce_log_std: float = option(
         0.0, "Initial log standard deviation of REINFORCE's Gaussian policy (learned, "
         'state-independent), in action units.')
-    buffer_size: int = _option(
-        1_000_000, 'Replay buffer capacity in transitions (td3/ddpg); oldest overwritten first.')
+    buffer_size: int = option(
+        1_000_000, 'Replay buffer capacity in transitions (td3/ddpg); oldest overwritten first.',
+        low=1, high=_BIG)
 
     # --- machinery -----------------------------------------------------------------------
-    device: str = _option(
+    device: str = option(
         'cpu', "Torch device: 'cpu', 'cuda' or 'cuda:<index>'; a CUDA device that is not "
         'available is an error, not a silent fallback.')
-    perturb_seed: int = _option(
+    perturb_seed: int = option(
         -1, 'Randomized-hyperparameters experiment: scale every learning hyperparameter by '
-        'U(0.5, 1.5) drawn from this seed (same draws for every algorithm); -1 = none.')
-    max_local_checkpoints: int = _option(
+        'U(0.5, 1.5) drawn from this seed (same draws for every algorithm); -1 = none.',
+        low=-1, high=_BIG)
+    max_local_checkpoints: int = option(
         100, "Bound on the trainer's own checkpoint history (revert targets); over it, the one "
-        'with the lowest mean evaluation return is dropped, never the newest.')
-    output_dir: str = _option(
+        'with the lowest mean evaluation return is dropped, never the newest.',
+        low=1, high=_BIG)
+    output_dir: str = option(
         '', 'Directory for episodes.csv and config.json of the run (an earlier run\'s two files '
         'there are renamed to episodes.N.csv and config.N.json first); empty = write no files.')
-    run_id: str = _option(
+    run_id: str = option(
         '', 'Id of this run, written into every checkpoint; empty = <algo>-<env>-s<seed>-<random '
         'hex>, and the parameter stays empty (a dump is the next run\'s params file, and that run '
         'needs an id of its own); the id in force is in the log, config.json and every '
         'checkpoint.')
-    auth_key_file: str = _option(
+    auth_key_file: str = option(
         '', 'Shared key file (the supervisor\'s auth_key_file): sign evaluations and checkpoints '
         'and refuse revert requests without a valid hmac; empty = no authentication.')
-    resume: bool = _option(
+    resume: bool = option(
         False, "Continue from the supervisor's stored checkpoint of this namespace's current run "
         '(resume_from) instead of from scratch: the run id and the checkpoint ids continue; '
         'needs a supervisor with the weights (README "Resuming from the supervisor").')
-    resume_from: str = _option(
+    resume_from: str = option(
         'best', "The stored checkpoint resume takes: 'best' (highest mean evaluation return) or "
-        "'latest'.")
-    resume_timeout_s: float = _option(
+        "'latest'.",
+        choices=RESUME_FROM)
+    resume_timeout_s: float = option(
         60.0, 'How long resume waits for the supervisor and the checkpoint, in seconds; then '
-        'the trainer exits 1.')
-    wait_for_supervisor_s: float = _option(
+        'the trainer exits 1.',
+        low=0.001, high=1e9)
+    wait_for_supervisor_s: float = option(
         0.0, 'Before the first step, wait up to this many seconds until the evaluation and '
         'checkpoint topics each have a matched subscriber (a supervisor that DDS discovery has '
         'paired with this trainer) and, when await_decision_s > 0, the decision topic a matched '
         'publisher (so that the first evaluation is awaited too), then train. 0 = start at '
         'once: the learning never waits for the supervisor to appear. The grid runner sets it '
         'for supervised runs, so that a short run on a fast machine is not over before '
-        'discovery.')
-    await_decision_s: float = _option(
+        'discovery.',
+        low=0.0, high=1e9)
+    await_decision_s: float = option(
         2.0, "After publishing an evaluation, wait up to this many seconds for the supervisor's "
         'decision on it (and, for a revert, its request) before the next episode: the test and '
         'the revert happen in the loop, as in Algorithm 1 (lines 12-14), so a revert is applied '
         'at the boundary right after its evaluation whatever the timing, and a supervised run '
         'is reproducible on one machine. Skipped while no supervisor is matched, and after 3 '
         'waits in a row that timed out, until a decision arrives. 0 = never wait (asynchronous: '
-        'a revert is applied at the first episode boundary after it arrives).')
-    progress_period_s: float = _option(
+        'a revert is applied at the first episode boundary after it arrives).',
+        low=0.0, high=1e9)
+    progress_period_s: float = option(
         5.0, 'Period of progress reports and the window of the steps-per-second measurement, '
-        'in seconds.')
-    torch_threads: int = _option(
+        'in seconds.',
+        runtime=True, low=0.001, high=1e9)
+    torch_threads: int = option(
         1, 'CPU threads of torch in the trainer process; 1 by default: 400-300 networks at batch '
         '100 gain little from more, and parallel runs must not oversubscribe the cores. '
-        '0 = torch default.')
-    fused_update: bool = _option(
+        '0 = torch default.',
+        low=0, high=1024)
+    fused_update: bool = option(
         True, 'td3/ddpg on a CPU: update without autograd, on one flat parameter buffer per '
         'network (agent_node/fused.py; the same arithmetic, tested against autograd and the '
         'recorded reference). False = the autograd update. Ignored on a CUDA device.')
@@ -404,7 +426,9 @@ def with_preset(preset: str, explicit: Mapping[str, Any]) -> Dict[str, Any]:
     return {**preset_values(preset), 'preset': preset, **explicit}
 
 
-def iter_fields() -> Iterator[Tuple[str, Any, str]]:
-    """:return: ``(name, default, help)`` of every field, in declaration order."""
-    for f in fields(TrainerConfig):
-        yield f.name, f.default, f.metadata['help']
+def iter_fields() -> Iterator[Tuple[str, Any, str, dict]]:
+    """:return: ``(name, default, help, facts)`` of every field, in declaration order
+    (:func:`ctrlz_msgs_py.options.iter_options`: ranges and choices as ``ros2 param describe``
+    shows them, mirroring the hard rules of :meth:`TrainerConfig.validate`, which stays the
+    authority, e.g. it also refuses tau = 0)."""
+    return iter_options(TrainerConfig)

@@ -22,11 +22,9 @@ import time
 
 from ctrlz_msgs_py.auth import load_key
 from ctrlz_msgs_py.client import TrainerLink
-from ctrlz_msgs_py.node_parameters import doubles_accept_integers
+from ctrlz_msgs_py.node_parameters import describe, doubles_accept_integers
 from ctrlz_msgs_py.records import ContractError
-from rcl_interfaces.msg import (
-    FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
-)
+from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
@@ -35,53 +33,21 @@ from rclpy.parameter import Parameter
 from rclpy.task import Future
 import torch
 
-from .config import (
-    ALGORITHMS, EVAL_ACTIONS, iter_fields, NOISE_SCALES, OPTIMIZERS, preset_values, PRESETS,
-    RESUME_FROM, TrainerConfig,
-)
+from .config import iter_fields, preset_values, TrainerConfig
 from .events import EpisodeRecord, EvaluationDone, ReevaluationDone, RevertApplied
 from .loop import TrainingLoop
 from .perturb import RunSettings
 from .recording import RateMeter, RunFiles
 
-#: Parameters that may change while training; every other one is fixed for the run.
-MUTABLE = ('progress_period_s',)
-
-_BIG = 2 ** 62  # int64-safe upper bound for counts that have no natural maximum
-#: Ranges shown by ``ros2 param describe`` (and checked by rclpy), mirroring the hard rules of
-#: TrainerConfig.validate, which stays the authority (e.g. it also refuses tau = 0).
-RANGES = {
-    'total_steps': (1, _BIG), 'train_episodes': (1, _BIG), 'eval_episodes': (1, _BIG),
-    'batch_size': (1, _BIG), 'policy_freq': (1, _BIG), 'buffer_size': (1, _BIG),
-    'max_local_checkpoints': (1, _BIG), 'perturb_seed': (-1, _BIG), 'torch_threads': (0, 1024),
-    'tau': (0.0, 1.0), 'expl_noise': (0.0, 1e9), 'policy_noise': (0.0, 1e9),
-    'noise_clip': (0.0, 1e9), 'progress_period_s': (0.001, 1e9),
-    'resume_timeout_s': (0.001, 1e9), 'wait_for_supervisor_s': (0.0, 1e9),
-    'await_decision_s': (0.0, 1e9), 'revert_lr_factor': (1e-9, 1.0),
-}
-CHOICES = {'algo': ALGORITHMS, 'optimizer': OPTIMIZERS, 'eval_actions': EVAL_ACTIONS,
-           'noise_scale': NOISE_SCALES, 'resume_from': RESUME_FROM, 'preset': tuple(PRESETS)}
+#: Parameters that may change while training (``runtime`` in their field's facts); every other
+#: one is fixed for the run.
+MUTABLE = tuple(name for name, _, _, facts in iter_fields() if facts['runtime'])
 
 
 #: Sentinel defaults (-1: the algorithm's or environment's value) that TrainerConfig.resolved
 #: fills in: declared writable, set to the value in force, then made read-only, so that
 #: ``ros2 param get``/``dump`` show what the run uses (and a dump restarts the same run).
 RESOLVED = ('discount', 'start_steps')
-
-
-def describe(name: str, default, help_text: str, read_only: bool = True) -> ParameterDescriptor:
-    """:return: The descriptor of a trainer parameter: its help, range, choices, read-only flag."""
-    descriptor = ParameterDescriptor(description=help_text,
-                                     read_only=read_only and name not in MUTABLE)
-    low, high = RANGES.get(name, (None, None))
-    if isinstance(default, float) and low is not None:
-        descriptor.floating_point_range = [FloatingPointRange(from_value=float(low),
-                                                              to_value=float(high))]
-    elif isinstance(default, int) and not isinstance(default, bool) and low is not None:
-        descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
-    if name in CHOICES:
-        descriptor.additional_constraints = 'one of ' + ', '.join(CHOICES[name])
-    return descriptor
 
 
 class TrainerNode(Node):
@@ -92,18 +58,20 @@ class TrainerNode(Node):
         self._started = False
         # Registered before declaring, so that the initial values are validated too.
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        doubles_accept_integers(self, [n for n, d, _ in iter_fields() if isinstance(d, float)])
+        doubles_accept_integers(self, [n for n, d, _, _ in iter_fields() if isinstance(d, float)])
         # Fixed parameters are read_only: rclpy still applies their overrides at declaration
         # (it skips the read-only check there) and refuses every later set. preset comes
         # first; its values are the defaults of the rest, so an override still wins.
         preset = {}
-        for name, default, help_text in iter_fields():
+        for name, default, help_text, facts in iter_fields():
             value = preset.get(name, default)
+            # RESOLVED ones are made read-only once their value in force is set.
+            facts = {**facts, 'read_only': facts['read_only'] and name not in RESOLVED}
             self.declare_parameter(name, list(value) if isinstance(value, tuple) else value,
-                                   describe(name, default, help_text, name not in RESOLVED))
+                                   describe(default, help_text, facts))
             if name == 'preset':
                 preset = preset_values(self.get_parameter(name).value)
-        values = {name: self.get_parameter(name).value for name, _, _ in iter_fields()}
+        values = {name: self.get_parameter(name).value for name, _, _, _ in iter_fields()}
         if preset:
             kept = [f'{n}={values[n]}' for n in preset if values[n] != preset[n]]
             self.get_logger().info(
@@ -165,10 +133,11 @@ class TrainerNode(Node):
         # applies read_only without the on-set checks. run_id stays as given ('' = a fresh id
         # per start): a dump is the next run's params file, and that run needs an id of its own
         # (the id in force is in the log, config.json and every checkpoint).
-        help_texts = {name: (default, text) for name, default, text in iter_fields()}
+        fields_by_name = {name: (default, text, facts)
+                          for name, default, text, facts in iter_fields()}
         self.set_parameters([Parameter(name, value=getattr(resolved, name)) for name in RESOLVED])
         for name in RESOLVED:
-            descriptor = describe(name, *help_texts[name])
+            descriptor = describe(*fields_by_name[name])
             descriptor.type = self.get_parameter(name).type_.value  # else refused as NOT_SET
             self.set_descriptor(name, descriptor)
 

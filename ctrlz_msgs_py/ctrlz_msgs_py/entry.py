@@ -51,4 +51,12 @@ def run(load_main: Callable[[], Callable], args: Optional[Sequence[str]] = None)
         if isinstance(exc, KeyboardInterrupt) or isinstance(exc.__cause__, KeyboardInterrupt):
             return 0
         raise
-    return node_main(args)
+    try:
+        return node_main(args)
+    except KeyboardInterrupt:
+        # The one Ctrl-C, raised where main's handlers no longer catch it: rclpy's handler
+        # shuts the context down at once, and Python raises KeyboardInterrupt at the next
+        # bytecode, which can be inside main's `except` (spin_once's RCLError on the dead
+        # context, under load) or its `finally`, which has then run. Uncaught, Python would
+        # re-raise SIGINT on itself and exit -2 with a traceback.
+        return 0

@@ -1,6 +1,7 @@
-"""A parameter helper both nodes use: doubles that accept integer literals (``-p lr:=1``, and
-``ros2 param set /node threshold 0``)."""
+"""Parameter helpers both nodes use: doubles that accept integer literals (``-p lr:=1``, and
+``ros2 param set /node threshold 0``), and a descriptor made from a config field's facts."""
 
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.parameter import Parameter
 
 
@@ -32,3 +33,18 @@ def doubles_accept_integers(node, doubles) -> None:
                 for p in params]
 
     node.add_pre_set_parameters_callback(coerce)
+
+
+def describe(default, help_text: str, facts: dict) -> ParameterDescriptor:
+    """:return: The descriptor of a parameter from its config field's facts
+    (:func:`ctrlz_msgs_py.options.iter_options`): its help, range, choices and read-only flag."""
+    descriptor = ParameterDescriptor(description=help_text, read_only=facts['read_only'])
+    low, high = facts['low'], facts['high']
+    if isinstance(default, float) and low is not None:
+        descriptor.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                              to_value=float(high))]
+    elif isinstance(default, int) and not isinstance(default, bool) and low is not None:
+        descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
+    if facts['choices']:
+        descriptor.additional_constraints = 'one of ' + ', '.join(facts['choices'])
+    return descriptor

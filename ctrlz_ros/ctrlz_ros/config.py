@@ -16,12 +16,13 @@ the paper's protocol). A value given explicitly still wins; :meth:`SupervisorCon
 and the node apply it that way (a plain ``SupervisorConfig(preset=...)`` does not).
 """
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 import math
 from types import MappingProxyType
 from typing import Any, Dict, Iterator, Mapping, Optional, Tuple
 
 from ctrlz_msgs_py import names
+from ctrlz_msgs_py.options import iter_options, option
 
 from .history import POLICIES
 from .statistics import TESTS, TIES
@@ -50,18 +51,11 @@ PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
 })
 
 
-def _option(default, help: str, *, runtime: bool = False, low=None, high=None,
-            choices: Tuple[str, ...] = ()):
-    """A field with its help (the parameter's description) and its ROS descriptor facts."""
-    return field(default=default, metadata={'help': help, 'runtime': runtime, 'low': low,
-                                            'high': high, 'choices': choices})
-
-
 @dataclass(frozen=True)
 class SupervisorConfig:
     """All settings of one supervisor. Build with keywords, check with :meth:`validate`."""
 
-    preset: str = _option(
+    preset: str = option(
         'none', "Named defaults, set before every other parameter: none (the defaults as they "
         "are) or paper (the paper's protocol: test mann_whitney, threshold 0.1, ties zero, "
         'history all, max_history 0, max_reverts_per_checkpoint 0). A parameter given '
@@ -69,94 +63,94 @@ class SupervisorConfig:
         choices=tuple(PRESETS))
 
     # --- what is supervised, and how it is judged -----------------------------------------
-    trainers: Tuple[str, ...] = _option(
+    trainers: Tuple[str, ...] = option(
         (DISCOVER,), 'Trainer namespaces to supervise, e.g. ["/robot1", "/robot2"]; ["*"] (the '
         'default; an empty list too) discovers every */ctrlz/evaluation topic on the graph, '
         'and keeps discovering.')
-    test: str = _option(
+    test: str = option(
         'mann_whitney', 'Continual-improvement test: ' + ', '.join(TESTS) + '. Applied from '
         'the next evaluation on.', runtime=True, choices=TESTS)
-    threshold: float = _option(
+    threshold: float = option(
         DEFAULT_THRESHOLD, 'Revert when min rho over the history is below this; 0 never '
         'reverts. Applied from the next evaluation on.', runtime=True, low=0.0, high=1.0)
-    ties: str = _option(
+    ties: str = option(
         'half', "How Mann-Whitney rho counts a tie between a current and an earlier return: "
         "half (the default, ours: identical evaluations give rho 0.5) or zero (the paper's "
         'eq. 1, rho = P(C > P): identical evaluations give rho 0 and a revert). The gaussian '
         'and mean tests ignore it.', choices=TIES)
-    history: str = _option(
+    history: str = option(
         'all', 'Checkpoints kept: all, or best_k (the k best by mean return).', choices=POLICIES)
-    k: int = _option(10, 'Checkpoints kept when history is best_k; also the best checkpoints '
+    k: int = option(10, 'Checkpoints kept when history is best_k; also the best checkpoints '
                          'whose weights max_weights_bytes never evicts.', low=1, high=1_000_000)
-    max_history: int = _option(
+    max_history: int = option(
         10_000, 'Checkpoints held at most when history is all (ours): past it the one with the '
         'lowest mean return leaves the test, as with best_k, so that the cost of a decision '
         '(O(checkpoints x returns)) and the memory stay bounded. 0: no bound, the paper\'s '
         '"every checkpoint" (the cost grows with the run).', low=0, high=10_000_000)
-    store_dir: str = _option(
+    store_dir: str = option(
         '', 'Directory where the history (and decisions.csv) is persisted durably; empty keeps '
         'it in memory. A restarted supervisor reloads it and carries on.')
 
     # --- timers (ROS clock; see the README's "Clocks") -------------------------------------
-    discovery_period_s: float = _option(
+    discovery_period_s: float = option(
         2.0, 'Seconds between graph scans for trainers (discovery mode). Applied at once: the '
         'timer is re-created.', runtime=True, low=0.001, high=1e6)
-    diagnostics_period_s: float = _option(
+    diagnostics_period_s: float = option(
         1.0, 'Seconds between /diagnostics messages. Applied at once: the timer is re-created.',
         runtime=True, low=0.001, high=1e6)
 
     # --- reverts -----------------------------------------------------------------------------
-    revert_attempts: int = _option(
+    revert_attempts: int = option(
         5, 'Attempts of one revert call (service absent, refused, no response) before giving '
         'up. Applied from the next attempt on.', runtime=True, low=1, high=1_000_000)
-    revert_backoff_s: float = _option(
+    revert_backoff_s: float = option(
         0.5, 'First retry delay of a failed revert, doubled after each failure. Applied from '
         'the next failure on.', runtime=True, low=0.0, high=1e6)
-    max_reverts_per_checkpoint: int = _option(
+    max_reverts_per_checkpoint: int = option(
         0, 'The revert cap (ours): a checkpoint reverted to this many times is retired, left '
         'out of every later test and never a target again; 0 (the default): no cap, the '
         "paper's rule. Applied from the next evaluation on.", runtime=True, low=0,
         high=1_000_000)
-    revert_timeout_s: float = _option(
+    revert_timeout_s: float = option(
         5.0, 'Seconds to wait for a revert response. Applied from the next check on.',
         runtime=True, low=0.001, high=1e6)
 
     # --- bounds on what arrives ------------------------------------------------------------
-    max_checkpoint_bytes: int = _option(
+    max_checkpoint_bytes: int = option(
         256 * 1024 * 1024, 'Larger checkpoint messages are dropped. Applied from the next '
         'message on.', runtime=True, low=1, high=_BIG)
-    max_returns: int = _option(
+    max_returns: int = option(
         100_000, 'Evaluations with more returns are dropped. Applied from the next message on.',
         runtime=True, low=1, high=_BIG)
-    stale_after_s: float = _option(
+    stale_after_s: float = option(
         -1.0, 'Warn in diagnostics when a trainer has sent no evaluation for this long; -1: '
         'automatic, 3 x its evaluation period (at least 30 s; 10 min before its second '
         'evaluation); 0 disables. Applied from the next diagnostics message on.',
         runtime=True, low=-1.0, high=1e9)
-    auth_key_file: str = _option(
+    auth_key_file: str = option(
         '', 'Shared key file: sign revert requests and refuse evaluations and checkpoints '
         'without a valid hmac; empty: no authentication.')
-    lock_safety_parameters: bool = _option(
+    lock_safety_parameters: bool = option(
         False, 'Make test, threshold and max_reverts_per_checkpoint read-only after start (their '
         'descriptors say so: ros2 param describe).')
-    freeze_heap: bool = _option(
+    freeze_heap: bool = option(
         True, 'After start-up and each diagnostics round, move the objects that survived to '
         "the garbage collector's permanent generation, so that no full collection walks the "
         'history (76-170 ms pauses with 1,000 trainers); false: CPython\'s default.')
-    tune_malloc: bool = _option(
+    tune_malloc: bool = option(
         True, "At start, raise glibc's mmap threshold (32 MB) and trim threshold (16 MB), so "
         "that a checkpoint's megabyte copies reuse mapped pages instead of faulting fresh "
         'ones (publish -> held 8.7 -> 5.3 ms for 2 MB over shared memory, idle); costs up to '
         "16 MB of freed memory per malloc arena kept in RSS. false: glibc's defaults (or the "
         'MALLOC_* environment).')
-    max_id_step: int = _option(
+    max_id_step: int = option(
         1000, 'Refuse an evaluation (or checkpoint) id more than this past the last one. '
         'Applied from the next message on.', runtime=True, low=1, high=_BIG)
-    max_weights_bytes: int = _option(
+    max_weights_bytes: int = option(
         1 << 30, 'Bound on the weights held per trainer run (memory without a store, disk with '
         'one); the oldest outside the best k go first, never a pending revert target. Applied '
         'from the next checkpoint on.', runtime=True, low=1, high=_BIG)
-    max_runs: int = _option(
+    max_runs: int = option(
         4, 'Trainer runs held per namespace (one history each); a new run evicts the least '
         'recently active one that is no longer active (not current, no pending revert, no '
         'evaluation for its stale time), and is refused while every held run is active.',
@@ -254,12 +248,9 @@ SAFETY = ('test', 'threshold', 'max_reverts_per_checkpoint')
 
 
 def iter_fields() -> Iterator[Tuple[str, Any, str, dict]]:
-    """:return: ``(name, default, help, facts)`` per field, in declaration order; ``facts``
-    holds ``runtime``, ``read_only``, ``low``, ``high``, ``choices``."""
-    for f in fields(SupervisorConfig):
-        facts = dict(f.metadata)
-        facts['read_only'] = not facts['runtime']
-        yield f.name, f.default, facts.pop('help'), facts
+    """:return: ``(name, default, help, facts)`` per field, in declaration order
+    (:func:`ctrlz_msgs_py.options.iter_options`)."""
+    return iter_options(SupervisorConfig)
 
 
 def defaults() -> Dict[str, Any]:

@@ -4,25 +4,10 @@ is not applied at run time."""
 
 from typing import Dict
 
-from ctrlz_msgs_py.node_parameters import doubles_accept_integers
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from ctrlz_msgs_py.node_parameters import describe, doubles_accept_integers
 from rclpy.parameter import Parameter
 
 from .config import DISCOVER, iter_fields, preset_values, SAFETY
-
-
-def describe(name: str, default, help_text: str, facts: dict) -> ParameterDescriptor:
-    """:return: The descriptor of one supervisor parameter."""
-    descriptor = ParameterDescriptor(description=help_text, read_only=facts['read_only'])
-    low, high = facts['low'], facts['high']
-    if isinstance(default, float) and low is not None:
-        descriptor.floating_point_range = [FloatingPointRange(from_value=float(low),
-                                                              to_value=float(high))]
-    elif isinstance(default, int) and not isinstance(default, bool) and low is not None:
-        descriptor.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
-    if facts['choices']:
-        descriptor.additional_constraints = 'one of ' + ', '.join(facts['choices'])
-    return descriptor
 
 
 def declare_all(node) -> Dict:
@@ -45,7 +30,7 @@ def declare_all(node) -> Dict:
         value = preset.get(name, default)
         value = list(value) if isinstance(value, tuple) else value
         values[name] = node.declare_parameter(
-            name, value, describe(name, default, help_text, facts)).value
+            name, value, describe(default, help_text, facts)).value
         if name == 'preset':  # the first field
             preset = preset_values(values[name])
     if preset:
@@ -55,7 +40,7 @@ def declare_all(node) -> Dict:
         # value was known, so the descriptor is replaced (set_descriptor skips on-set checks).
         for name, default, help_text, facts in iter_fields():
             if name in SAFETY:
-                descriptor = describe(name, default, help_text, {**facts, 'read_only': True})
+                descriptor = describe(default, help_text, {**facts, 'read_only': True})
                 descriptor.type = node.get_parameter(name).type_.value  # else: "NOT_SET"
                 node.set_descriptor(name, descriptor)
     return values
