@@ -307,6 +307,36 @@ MAX_REASON_CHARS = 4096
 _SHA256 = re.compile(r'[0-9a-f]{64}')
 
 
+def request_arguments(request: SetParametersAtomically.Request, types: Dict[str, tuple],
+                      what: str) -> Dict[str, object]:
+    """
+    The arguments of a request on a SetParametersAtomically service of the contract (the revert
+    and fetch services): bounded before it is read, each argument known, once, of its type.
+
+    :param types: ``name -> (ParameterType, value field, type word)`` of the arguments allowed.
+    :param what: The service's word in the errors (``revert``, ``fetch``).
+    :return: The values by name.
+    :raises ContractError: If an argument is unknown, repeated or of the wrong type, or there
+        are more than ``types`` names.
+    """
+    if len(request.parameters) > len(types):
+        raise ContractError(f'{what} request has {len(request.parameters)} arguments, at most '
+                            f'{len(types)} expected')
+    values = {}
+    for param in request.parameters:
+        if param.name not in types:
+            raise ContractError(f'unknown {what} argument {param.name[:64]!r}; expected '
+                                + ', '.join(types))
+        if param.name in values:
+            raise ContractError(f'{what} argument {param.name!r} given twice')
+        ptype, field, word = types[param.name]
+        if param.value.type != ptype:
+            raise ContractError(f'{what} argument {param.name!r} must be a {word} (type '
+                                f'{ptype}), got type {param.value.type}')
+        values[param.name] = getattr(param.value, field)
+    return values
+
+
 def revert_request_from_srv(request: SetParametersAtomically.Request, *,
                             key: Optional[bytes] = None, namespace: str = '') -> RevertRequest:
     """
@@ -316,23 +346,7 @@ def revert_request_from_srv(request: SetParametersAtomically.Request, *,
     :raises ContractError: If ``checkpoint_id`` is missing, an argument is unknown, repeated,
         of the wrong type or out of bounds; :class:`~.auth.AuthError` on a missing or bad hmac.
     """
-    if len(request.parameters) > len(_REVERT_TYPES):
-        raise ContractError(f'revert request has {len(request.parameters)} arguments, at most '
-                            f'{len(_REVERT_TYPES)} expected')
-    values = {}
-    for param in request.parameters:
-        if param.name not in _REVERT_TYPES:
-            raise ContractError(
-                f'unknown revert argument {param.name[:64]!r}; expected '
-                + ', '.join(_REVERT_TYPES))
-        if param.name in values:
-            raise ContractError(f'revert argument {param.name!r} given twice')
-        ptype, field, word = _REVERT_TYPES[param.name]
-        if param.value.type != ptype:
-            raise ContractError(
-                f'revert argument {param.name!r} must be a {word} (type {ptype}), '
-                f'got type {param.value.type}')
-        values[param.name] = getattr(param.value, field)
+    values = request_arguments(request, _REVERT_TYPES, 'revert')
     if 'checkpoint_id' not in values:
         raise ContractError('revert request lacks the integer argument checkpoint_id')
     if len(values.get('reason', '')) > MAX_REASON_CHARS:

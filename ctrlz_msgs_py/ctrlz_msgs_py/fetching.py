@@ -39,7 +39,7 @@ from std_msgs.msg import UInt8MultiArray
 from . import names
 from .auth import AuthError, check_tag, fetch_reply_tag, fetch_tag, restore_tag
 from .codec import CheckpointError, decode_checkpoint, decode_checkpoint_meta
-from .convert import _param, blob_from_msg, blob_to_msg
+from .convert import _param, blob_from_msg, blob_to_msg, request_arguments
 from .records import _check_id, clip, ContractError, RUN_ID_PATTERN
 
 SELECTS = ('best', 'latest', 'id')
@@ -136,20 +136,7 @@ def fetch_request_from_srv(request, *, key: Optional[bytes] = None,
     :raises ContractError: On unknown, repeated or mistyped arguments;
         :class:`~.auth.AuthError` on a missing or bad hmac when ``key`` is given.
     """
-    if len(request.parameters) > len(_TYPES):
-        raise ContractError(f'fetch request has {len(request.parameters)} arguments, at most '
-                            f'{len(_TYPES)} expected')
-    values = {}
-    for param in request.parameters:
-        if param.name not in _TYPES:
-            raise ContractError(f'unknown fetch argument {param.name[:64]!r}; expected '
-                                + ', '.join(_TYPES))
-        if param.name in values:
-            raise ContractError(f'fetch argument {param.name!r} given twice')
-        ptype, field, word = _TYPES[param.name]
-        if param.value.type != ptype:
-            raise ContractError(f'fetch argument {param.name!r} must be a {word}')
-        values[param.name] = getattr(param.value, field)
+    values = request_arguments(request, _TYPES, 'fetch')
     tag = values.pop('hmac', '')
     record = FetchRequest(**values)
     if key is not None:
