@@ -51,11 +51,11 @@ lint: $(STAMP)
 	$(PY) -m ruff check .
 
 # make test: everything but the `long` tests (studies, long fault loops, builds, Ray), a few
-# minutes; make test-all: every test, what CI runs.
+# minutes; make test-all: every test (with colcon for the build tests), what CI runs.
 test: install lint sb3-deps ray-deps
 	bash scripts/with_env.sh $(PY) -m pytest $(XDIST) -m "not long" $(PYTEST_ARGS)
 
-test-all: install lint sb3-deps ray-deps
+test-all: install lint sb3-deps ray-deps colcon-venv
 	bash scripts/with_env.sh $(PY) -m pytest $(XDIST) $(PYTEST_ARGS)
 
 test-fast: install lint

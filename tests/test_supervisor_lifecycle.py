@@ -11,10 +11,12 @@ import threading
 import time
 
 from ctrlz_msgs_py import names
+from ctrlz_msgs_py.entry import PHASES
 from ctrlz_msgs_py.diagnostics import decision_from_msg
 from ctrlz_msgs_py.polling import poll
 from ctrlz_msgs_py.qos import DECISION_QOS, DIAGNOSTICS_QOS
 from ctrlz_ros.decision_log import DECISIONS, read_decisions
+from experiments.launch import node_env
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import pytest
 from rclpy.parameter import Parameter, parameter_value_to_python
@@ -59,15 +61,17 @@ def _set(client, proc, **values):
 
 # -- Ctrl-C -----------------------------------------------------------------------------------
 
-@pytest.mark.parametrize('delay', [0.2, 0.6, 1.2, 2.5])
-def test_ctrl_c_during_start_up_exits_zero(processes, domain_id, tmp_path, delay):
+@pytest.mark.parametrize('phase', PHASES)
+def test_ctrl_c_during_start_up_exits_zero(processes, domain_id, tmp_path, phase):
+    # CTRLZ_PAUSE_AT holds the supervisor in one start-up phase, so the Ctrl-C lands there on
+    # any machine.
     sup = processes(supervisor_argv('trainers:=["/r1"]', f'store_dir:={tmp_path / "store"}'),
-                    domain_id)
-    time.sleep(delay)
-    started = 'supervising' in sup.output()
-    assert_clean_interrupt(sup, f'{delay} s into start-up')
-    if started:
-        pytest.skip(f'the supervisor had finished starting within {delay} s on this machine')
+                    domain_id, env=node_env(domain_id, {'CTRLZ_PAUSE_AT': phase}))
+    wait_for(lambda: f'ctrlz: paused at {phase}' in sup.output(), 120,
+             f'the supervisor paused at {phase}', proc=sup)
+    if phase != 'node':  # the node says so once built, before it spins
+        assert 'supervising' not in sup.output()
+    assert_clean_interrupt(sup, f'at start-up ({phase})')
 
 
 @pytest.mark.parametrize('gap_ms', [1, 10, 50])

@@ -10,10 +10,11 @@ import signal
 import time
 
 from ctrlz_msgs_py import names
+from ctrlz_msgs_py.entry import PHASES
 from ctrlz_msgs_py.convert import evaluation_from_msg, revert_request_to_srv, revert_result_from_srv
 from ctrlz_msgs_py.qos import EVALUATION_QOS
 from ctrlz_msgs_py.records import RevertRequest
-from experiments.launch import node_argv
+from experiments.launch import node_argv, node_env
 import pytest
 from rcl_interfaces.msg import ParameterType
 from rcl_interfaces.srv import SetParametersAtomically
@@ -52,15 +53,18 @@ def _phase_seen(trainer, phase: str) -> bool:
     return re.search(rf'episode \d+ \({phase}\)', trainer.output()) is not None
 
 
-@pytest.mark.parametrize('delay', [0.3, 1.2, 2.5])
-def test_ctrl_c_during_start_up_exits_zero(processes, domain_id, delay):
-    trainer = start_trainer(processes, domain_id)
-    time.sleep(delay)
-    # The point is start-up: an interrupt after training began is another test's case.
-    started = 'training td3 on' in trainer.output()
-    assert_clean_interrupt(trainer, f'{delay} s into start-up')
-    if started:
-        pytest.skip(f'the trainer had finished starting within {delay} s on this machine')
+@pytest.mark.parametrize('phase', PHASES)
+def test_ctrl_c_during_start_up_exits_zero(processes, domain_id, phase):
+    # CTRLZ_PAUSE_AT holds the trainer in one start-up phase (before its heavy imports, after
+    # rclpy.init, with the node built), so the Ctrl-C lands there on any machine.
+    trainer = processes(node_argv('agent_node', 'trainer', '-r', '__ns:=/life',
+                                  *params(*PHASED)), domain_id, name='trainer',
+                        env=node_env(domain_id, {'CTRLZ_PAUSE_AT': phase}))
+    wait_for(lambda: f'ctrlz: paused at {phase}' in trainer.output(), 120,
+             f'the trainer paused at {phase}', proc=trainer)
+    if phase != 'node':  # the node says so once built, before it spins
+        assert 'training td3 on' not in trainer.output()
+    assert_clean_interrupt(trainer, f'at start-up ({phase})')
 
 
 @pytest.mark.long  # a fault loop

@@ -22,6 +22,7 @@ import time
 
 from ctrlz_msgs_py.auth import load_key
 from ctrlz_msgs_py.client import TrainerLink
+from ctrlz_msgs_py.entry import phase
 from ctrlz_msgs_py.node_parameters import describe, doubles_accept_integers
 from ctrlz_msgs_py.records import ContractError
 from rcl_interfaces.msg import SetParametersResult
@@ -290,7 +291,9 @@ def main(args=None):
     node = None
     code = 0
     try:
+        phase('init')
         node = TrainerNode()
+        phase('node')
         rclpy.spin_until_future_complete(node, node.finished)
         code = node.finished.result()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -5,10 +5,20 @@ imports, and only the first SIGINT interrupts.
 node's ``main``: importing a node module (torch, Gymnasium, MuJoCo, rclpy) takes seconds, and a
 Ctrl-C then raises KeyboardInterrupt from inside an import; here that is an ordinary exit 0
 like any other Ctrl-C.
+
+:func:`phase` marks the start-up phases (``import``, ``init``, ``node``) where a test can stop a
+node with ``CTRLZ_PAUSE_AT``, so that its signal lands in that phase whatever the machine's
+speed (tests/test_*_lifecycle.py).
 """
 
+import os
 import signal
+import time
 from typing import Callable, Optional, Sequence
+
+#: The start-up phases, in order: before the node module's heavy imports; after ``rclpy.init``;
+#: once the node is built, before it spins.
+PHASES = ('import', 'init', 'node')
 
 
 def interrupt_once() -> None:
@@ -37,6 +47,19 @@ def interrupt_once() -> None:
     signal.signal(signal.SIGINT, on_sigint)
 
 
+def phase(name: str) -> None:
+    """
+    A fault-injection point: when the environment's ``CTRLZ_PAUSE_AT`` names this phase, say
+    ``ctrlz: paused at <name>`` and wait there until a signal ends the process (a Ctrl-C raises
+    KeyboardInterrupt here, as it would in the phase's own work). Otherwise nothing.
+    """
+    if os.environ.get('CTRLZ_PAUSE_AT') != name:
+        return
+    print(f'ctrlz: paused at {name} (CTRLZ_PAUSE_AT)', flush=True)
+    while True:
+        time.sleep(3600)
+
+
 def run(load_main: Callable[[], Callable], args: Optional[Sequence[str]] = None) -> int:
     """
     :param load_main: Imports the node module and returns its ``main``.
@@ -44,6 +67,7 @@ def run(load_main: Callable[[], Callable], args: Optional[Sequence[str]] = None)
     """
     interrupt_once()
     try:
+        phase('import')
         node_main = load_main()
     except (KeyboardInterrupt, ImportError) as exc:
         # A Ctrl-C inside a pybind11 extension's import (rclpy's, torch's) comes out as

@@ -25,6 +25,7 @@ from ctrlz_msgs_py.auth import AuthError, load_key
 from ctrlz_msgs_py.codec import CheckpointError, verify_checkpoint
 from ctrlz_msgs_py.convert import checkpoint_from_msg, evaluation_from_msg, is_signed
 from ctrlz_msgs_py.diagnostics import decision_to_msg, decision_values, finished_from_msg
+from ctrlz_msgs_py.entry import phase
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, EVALUATION_QOS, FINISHED_QOS
 from ctrlz_msgs_py.records import clip, ContractError, DecisionRecord, MAX_DECISION_REASON
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -415,7 +416,9 @@ def main(args=None):
     node = executor = None
     code = 0
     try:
+        phase('init')
         node = SupervisorNode()
+        phase('node')
         # rclpy's logger finds each enabled line's caller with inspect, whose first lookup
         # scans every loaded module from disk: 60 ms, in the first revert's callback when the
         # log level hides the start-up lines (bench_scale). Paid here instead.
