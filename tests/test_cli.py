@@ -420,8 +420,12 @@ def test_history_and_export_read_the_supervisors_store(processes, ros_context, t
         count = 0 if before is None else before.evaluations
         trainer.checkpoint_pub.publish(checkpoint_to_msg(cid, blob))
         trainer.evaluate(cid, returns, weights=False)
+        # Held is not yet on disk: pending_writes 0 in the same status says it is durable
+        # (the store's writer batches its fsyncs), so the CLI's read finds it.
         wait_for(lambda: (s := diag.get('/h1')) is not None and s.evaluations > count
-                 and int(dict(s.extra)['weights']) > cid, 30, f'checkpoint {cid} stored', proc=sup)
+                 and int(dict(s.extra)['weights']) > cid
+                 and dict(s.extra)['pending_writes'] == '0', 30, f'checkpoint {cid} stored',
+                 proc=sup)
 
     out = ctrlz(domain, 'history', '/h1', '--store', store)
     assert out.returncode == 0, out.stderr
