@@ -9,9 +9,9 @@ import time
 from typing import Dict, List, Optional, Tuple
 
 # The trainer's schema, in one place (agent_node.events: the record and its columns, read and
-# written by agent_node.recording; stdlib only, no torch).
+# written by agent_node.run_files; stdlib only, no torch).
 from agent_node.events import EPISODE_COLUMNS, EpisodeRecord
-from agent_node.recording import parse_row
+from agent_node.run_files import parse_row
 import numpy as np
 
 from experiments.files import Tail

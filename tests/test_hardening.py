@@ -16,7 +16,7 @@ import pytest
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from ctrlz_ros.journal import JOURNAL, load_journal, Writer
-from ctrlz_ros.runs import TrainerRuns
+from ctrlz_ros.trainer_runs import TrainerRuns
 from ctrlz_ros.store import HistoryStore
 from ctrlz_ros.config import SupervisorConfig
 from ctrlz_ros.supervision import Dropped, Supervision

@@ -365,7 +365,7 @@ def test_new_run_ids_cannot_evict_a_run_that_is_still_active(inprocess_superviso
 
 
 def test_an_idle_run_still_gives_way_to_a_new_one():
-    from ctrlz_ros.runs import TrainerRuns
+    from ctrlz_ros.trainer_runs import TrainerRuns
     runs = TrainerRuns('/r', lambda run, st: Supervision('/r', run_id=run), max_runs=2)
     for i in range(3):  # stamps long past: idle
         runs.get('old', now=0.0).on_evaluation(ev(i, i, run_id='old'), stamp=0.0)

@@ -18,7 +18,7 @@ from agent_node.events import (
     RunFinished, RunStarted,
 )
 from agent_node.loop import TrainingLoop
-from agent_node.recording import EpisodeCSV, parse_row, RateMeter, RunFiles, set_aside
+from agent_node.run_files import EpisodeCSV, parse_row, RateMeter, RunFiles, set_aside
 from agent_node.perturb import perturb
 
 torch.set_num_threads(1)

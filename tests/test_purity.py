@@ -26,9 +26,9 @@ PURE = {
                       ('rclpy', 'torch')),
     'ctrlz_ros': (('ctrlz_ros.statistics', 'ctrlz_ros.decision', 'ctrlz_ros.history',
                    'ctrlz_ros.store', 'ctrlz_ros.supervision', 'ctrlz_ros.journal',
-                   'ctrlz_ros.reverting', 'ctrlz_ros.runs', 'ctrlz_ros.config',
-                   'ctrlz_ros.decision_log', 'ctrlz_ros.record', 'ctrlz_ros.documents',
-                   'ctrlz_ros.files', 'ctrlz_ros.namespace_keys', 'ctrlz_ros.line_budget',
+                   'ctrlz_ros.reverting', 'ctrlz_ros.trainer_runs', 'ctrlz_ros.config',
+                   'ctrlz_ros.decision_log', 'ctrlz_ros.checkpoint_record', 'ctrlz_ros.documents',
+                   'ctrlz_ros.durable_files', 'ctrlz_ros.namespace_keys', 'ctrlz_ros.line_budget',
                    'ctrlz_ros.heap', 'ctrlz_ros.malloc',
                    # the store-reading subcommands work without a ROS graph
                    'ctrlz_ros.cli.history', 'ctrlz_ros.cli.export'),
@@ -38,7 +38,7 @@ PURE = {
                     'agent_node.reinforce', 'agent_node.learner', 'agent_node.loop'),
                    ('rclpy',)),
     # the loop's events and the run files: the tooling reads episodes.csv through them
-    'agent_node.events': (('agent_node.events', 'agent_node.recording'),
+    'agent_node.events': (('agent_node.events', 'agent_node.run_files'),
                           ('rclpy', 'torch', 'gymnasium')),
     # the tooling imports rclpy only to look at the graph, inside the launcher's probe
     'experiments': (('experiments.cli', 'experiments.report', 'experiments.live',

@@ -2,7 +2,7 @@
 
 :class:`~agent_node.loop.TrainingLoop` runs the protocol and hands every event, in the order it
 happens, to each of its listeners (callables taking one event): the trainer node publishes
-them, :mod:`agent_node.recording` writes them to files, a test collects them. A listener that
+them, :mod:`agent_node.run_files` writes them to files, a test collects them. A listener that
 cares about a few kinds of event checks ``isinstance`` and ignores the rest.
 
 The order within a run::

@@ -5,7 +5,7 @@ buffer) and every random stream. The node drives it one environment step at a ti
 (:meth:`TrainingLoop.step`), from a thread or a timer, and hears of it through its listeners:
 every episode, frozen checkpoint, evaluation, re-evaluation and revert is an event
 (:mod:`agent_node.events`) handed to each listener in turn. The loop writes no file and keeps
-no clock: :mod:`agent_node.recording` has the listeners that do.
+no clock: :mod:`agent_node.run_files` has the listeners that do.
 
 **Schedule.** With ``ctrlz`` (the paper's protocol): N = ``train_episodes`` training episodes
 (exploration noise; during the first ``start_steps`` environment steps, uniformly random

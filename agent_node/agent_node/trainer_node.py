@@ -38,7 +38,7 @@ from .config import iter_fields, preset_values, TrainerConfig
 from .events import EpisodeRecord, EvaluationDone, ReevaluationDone, RevertApplied
 from .loop import TrainingLoop
 from .perturb import RunSettings
-from .recording import RateMeter, RunFiles
+from .run_files import RateMeter, RunFiles
 
 #: Parameters that may change while training (``runtime`` in their field's facts); every other
 #: one is fixed for the run.

@@ -11,7 +11,7 @@ from typing import Any, Dict, List
 
 import numpy as np
 
-from ctrlz_ros.record import Record
+from ctrlz_ros.checkpoint_record import Record
 from ctrlz_ros.statistics import moments, ReturnsError, validate_returns
 
 __all__ = ['FORMAT_VERSION', 'record_document', 'record_from_document', 'encode_record',

@@ -3,8 +3,8 @@ The history of checkpoints and their evaluation returns that Ctrl-Z tests agains
 
 A :class:`History` keeps every checkpoint (retention ``'all'``, the paper's default) or only
 the best ``k`` by mean return (retention ``'best_k'``, which the paper suggests where storage is
-a concern). Besides the :class:`~ctrlz_ros.record.Record` of each checkpoint it maintains,
-incrementally, the summaries a decision reads, so that no decision rebuilds them:
+a concern). Besides the :class:`~ctrlz_ros.checkpoint_record.Record` of each checkpoint it
+maintains, incrementally, the summaries a decision reads, so that no decision rebuilds them:
 
 - every evaluation's returns, sorted, in one buffer (:meth:`History.values`), for Mann-Whitney;
 - each evaluation's lowest and highest return (:meth:`History.bounds`), which settle the
@@ -21,7 +21,7 @@ from typing import Dict, Iterable, List, Optional, Set, Tuple
 
 import numpy as np
 
-from ctrlz_ros.record import (
+from ctrlz_ros.checkpoint_record import (
     check_id, DuplicateCheckpointError, HistoryError, OutOfOrderCheckpointError, Record)
 from ctrlz_ros.statistics import moments, moments_of_valid, validate_returns
 

@@ -29,8 +29,8 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 from ctrlz_msgs_py.records import clip
 
 from .documents import record_from_document
-from .files import atomic_write
-from .record import Record
+from .durable_files import atomic_write
+from .checkpoint_record import Record
 
 JOURNAL = 'journal.jsonl'
 

@@ -24,7 +24,7 @@ from ctrlz_msgs_py.records import clip, ContractError
 from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import UInt8MultiArray
 
-from .runs import TrainerRuns
+from .trainer_runs import TrainerRuns
 from .supervision import Supervision
 
 

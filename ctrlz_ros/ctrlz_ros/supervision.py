@@ -26,7 +26,7 @@ from .documents import encode_document, encode_record
 from .config import SupervisorConfig
 from .history import History
 from .journal import encode_line, JOURNAL, load_journal, Writer
-from .record import DuplicateCheckpointError, HistoryError, Record
+from .checkpoint_record import DuplicateCheckpointError, HistoryError, Record
 from .reverting import reverts_to_from_state, Reverting, RevertPlan
 from .statistics import ReturnsError, validate_returns
 from .store import HistoryStore

@@ -47,7 +47,7 @@ from .line_budget import LineBudget
 from .malloc import tune_malloc
 from .parameters import declare_all
 from .revert_client import RevertClient
-from .runs import TrainerRuns
+from .trainer_runs import TrainerRuns
 from .serving import CheckpointServer
 from .store import HistoryStore
 from .supervision import Dropped, Supervision
