@@ -104,6 +104,23 @@ def test_a_stop_while_supervising_exits_zero_and_keeps_the_decisions(processes, 
     assert [d.checkpoint for d in read_decisions(store / DECISIONS)] == [0, 1, 2]
 
 
+def test_ctrl_c_inside_an_evaluation_callback_exits_zero_without_a_fatal_line(processes,
+                                                                              ros_context):
+    # Under ros2 launch the Ctrl-C landed in a callback halfway (2 of 15 launches): rclpy's
+    # handler had shut the context down under it ("publisher's context is invalid") and the
+    # KeyboardInterrupt came out of it, which the executor logs as FATAL with a stack. The
+    # supervisor, held inside its evaluation callback (CTRLZ_PAUSE_AT), gets the Ctrl-C there.
+    domain = ros_context.domain_id
+    sup = processes(supervisor_argv('trainers:=["/r1"]'), domain,
+                    env=node_env(domain, {'CTRLZ_PAUSE_AT': 'evaluation'}))
+    trainer = StandInTrainer(ros_context.node('standin'), '/r1')
+    wait_for(trainer.subscribed, 60, 'supervisor subscriptions', proc=sup)
+    trainer.evaluate(0, IMPROVING[0], weights=False)
+    wait_for(lambda: 'ctrlz: paused at evaluation' in sup.output(), 60,
+             'the supervisor inside its evaluation callback', proc=sup)
+    assert_clean_interrupt(sup, 'inside an evaluation callback')
+
+
 @pytest.mark.parametrize('pending', ['service absent, retrying', 'request in flight'])
 def test_ctrl_c_with_a_revert_pending_exits_zero(processes, ros_context, pending):
     sup = start(processes, ros_context.domain_id, 'trainers:=["/r1"]', 'revert_attempts:=1000',

@@ -6,14 +6,14 @@ node's ``main``: importing a node module (torch, Gymnasium, MuJoCo, rclpy) takes
 Ctrl-C then raises KeyboardInterrupt from inside an import; here that is an ordinary exit 0
 like any other Ctrl-C.
 
-:func:`phase` marks the start-up phases (``import``, ``init``, ``node``) where a test can stop a
-node with ``CTRLZ_PAUSE_AT``, so that its signal lands in that phase whatever the machine's
-speed (tests/test_*_lifecycle.py).
+:func:`phase` marks the phases (``import``, ``init``, ``node``; the supervisor's ``evaluation``
+callback) where a test can stop a node with ``CTRLZ_PAUSE_AT``, so that its signal lands in that
+phase whatever the machine's speed (tests/test_*_lifecycle.py).
 """
 
 import os
 import signal
-import time
+import threading
 from typing import Callable, Optional, Sequence
 
 #: The start-up phases, in order: before the node module's heavy imports; after ``rclpy.init``;
@@ -34,30 +34,57 @@ def interrupt_once() -> None:
     """
     if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
         return
-    interrupted = []
+    _interrupted.clear()
+    _soft.clear()
+    _stop.clear()
+    signal.signal(signal.SIGINT, _on_sigint)
 
-    def on_sigint(signum, frame):
-        if interrupted:  # a second signal tripped before SIG_IGN took over
-            return
-        interrupted.append(signum)
-        # SIG_IGN, not a Python function: Python keeps it through its own shutdown.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        raise KeyboardInterrupt
 
-    signal.signal(signal.SIGINT, on_sigint)
+#: Set by the first SIGINT once :func:`stop_on_interrupt` was called (a node spinning).
+_stop = threading.Event()
+_soft = []  # non-empty once the first SIGINT should set _stop instead of raising
+_interrupted = []
+
+
+def _on_sigint(signum, frame):
+    if _interrupted:  # a second signal tripped before SIG_IGN took over
+        return
+    _interrupted.append(signum)
+    # SIG_IGN, not a Python function: Python keeps it through its own shutdown.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if _soft:
+        _stop.set()
+        return
+    raise KeyboardInterrupt
+
+
+def stop_on_interrupt() -> threading.Event:
+    """
+    From now on the first SIGINT sets the returned event instead of raising: for a node's spin
+    loop, whose callbacks a KeyboardInterrupt would otherwise hit halfway (rclpy's executor logs
+    it as FATAL with a stack). The loop checks the event and stops; the node is then destroyed
+    with its context still valid. Call it after :func:`interrupt_once`, before the loop, in a
+    process whose ``rclpy.init`` left SIGINT to Python (``SignalHandlerOptions.SIGTERM``).
+    A SIGINT ignored from the start stays ignored (the event is never set).
+    """
+    _soft.append(True)
+    if _interrupted:  # the Ctrl-C came before: stop at once
+        _stop.set()
+    return _stop
 
 
 def phase(name: str) -> None:
     """
     A fault-injection point: when the environment's ``CTRLZ_PAUSE_AT`` names this phase, say
     ``ctrlz: paused at <name>`` and wait there until a signal ends the process (a Ctrl-C raises
-    KeyboardInterrupt here, as it would in the phase's own work). Otherwise nothing.
+    KeyboardInterrupt here, as it would in the phase's own work; in a spinning node's callback it
+    sets :func:`stop_on_interrupt`'s event, and the callback returns). Otherwise nothing.
     """
     if os.environ.get('CTRLZ_PAUSE_AT') != name:
         return
     print(f'ctrlz: paused at {name} (CTRLZ_PAUSE_AT)', flush=True)
-    while True:
-        time.sleep(3600)
+    while not _stop.wait(0.05):  # a Ctrl-C raises here, or, once spinning, sets _stop
+        pass
 
 
 def run(load_main: Callable[[], Callable], args: Optional[Sequence[str]] = None) -> int:

@@ -25,7 +25,7 @@ from ctrlz_msgs_py.auth import AuthError, load_key
 from ctrlz_msgs_py.codec import CheckpointError, verify_checkpoint
 from ctrlz_msgs_py.convert import checkpoint_from_msg, evaluation_from_msg, is_signed
 from ctrlz_msgs_py.diagnostics import decision_to_msg, decision_values, finished_from_msg
-from ctrlz_msgs_py.entry import phase
+from ctrlz_msgs_py.entry import interrupt_once, phase, stop_on_interrupt
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, EVALUATION_QOS, FINISHED_QOS
 from ctrlz_msgs_py.records import clip, ContractError, DecisionRecord, MAX_DECISION_REASON
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -36,6 +36,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
 from .config import problem, SAFETY, SupervisorConfig
@@ -249,6 +250,7 @@ class SupervisorNode(Node):
             self.get_logger().warning(f'{ns or "/"}: {clip(dropped, 400)}')
 
     def _on_evaluation(self, ns: str, msg: Float64MultiArray):
+        phase('evaluation')  # a test's Ctrl-C inside this callback (CTRLZ_PAUSE_AT)
         runs = self._trainers[ns]
         try:
             evaluation = evaluation_from_msg(msg, max_returns=self._param('max_returns'),
@@ -412,7 +414,12 @@ class SupervisorNode(Node):
 
 def main(args=None):
     """Run the supervisor until Ctrl-C (exit 0) or shutdown; bad parameters exit 2."""
-    rclpy.init(args=args)
+    # SIGINT stays Python's (ours: the first one only), SIGTERM is rclpy's. Once spinning, a
+    # Ctrl-C sets an event the loop checks: rclpy's own SIGINT handler would shut the context
+    # down under a callback halfway through (its next log line or publish fails, and the
+    # executor logs that as FATAL), and a KeyboardInterrupt would land in the callback.
+    interrupt_once()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.SIGTERM)
     node = executor = None
     code = 0
     try:
@@ -431,7 +438,8 @@ def main(args=None):
         # trainers, but it stops).
         executor = EventsExecutor()
         executor.add_node(node)
-        while rclpy.ok():
+        stop = stop_on_interrupt()
+        while rclpy.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=0.5)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
