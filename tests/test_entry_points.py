@@ -110,3 +110,14 @@ def test_a_ctrl_c_that_escapes_main_exits_zero_without_a_traceback():
     assert code == 0
     with pytest.raises(RuntimeError, match='not a Ctrl-C'):  # anything else still raises
         run(lambda: lambda args: (_ for _ in ()).throw(RuntimeError('not a Ctrl-C')), [])
+
+
+def test_a_node_that_keeps_sigint_honours_it_even_when_inherited_ignored():
+    # The supervisor leaves SIGINT to Python; started by `cmd &` or under a runner that ignores
+    # SIGINT, it must still stop on launch's SIGINT, as rclpy's own handler made it do.
+    from ctrlz_msgs_py.entry import interrupt_once, stop_on_interrupt
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    interrupt_once(honour_ignored=True)
+    stop = stop_on_interrupt()
+    signal.raise_signal(signal.SIGINT)  # spinning: sets the event, raises nothing
+    assert stop.is_set() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN

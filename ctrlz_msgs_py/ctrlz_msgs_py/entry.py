@@ -21,7 +21,7 @@ from typing import Callable, Optional, Sequence
 PHASES = ('import', 'init', 'node')
 
 
-def interrupt_once() -> None:
+def interrupt_once(honour_ignored: bool = False) -> None:
     """
     Make the first SIGINT raise KeyboardInterrupt, as Python's own handler does, and ignore
     every later one.
@@ -30,9 +30,13 @@ def interrupt_once() -> None:
     A second KeyboardInterrupt raised while the first is handled lands in rclpy's C++ (a
     callback or a destructor during destroy_node: pybind11 aborts with ``terminate called``),
     cuts the cleanup short, or, once Python has reset SIGINT at exit, kills the process. A
-    SIGINT ignored from the start (``cmd &`` in a script) stays ignored.
+    SIGINT ignored from the start (``cmd &`` in a script) stays ignored, unless
+    ``honour_ignored``: a node that leaves SIGINT to Python (the supervisor) must stop on the
+    SIGINT of ``ros2 launch`` or a runner whatever it inherited, as rclpy's handler did.
     """
-    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+    current = signal.getsignal(signal.SIGINT)
+    if current is not signal.default_int_handler and not (
+            honour_ignored and current is signal.SIG_IGN):
         return
     _interrupted.clear()
     _soft.clear()

@@ -418,7 +418,7 @@ def main(args=None):
     # Ctrl-C sets an event the loop checks: rclpy's own SIGINT handler would shut the context
     # down under a callback halfway through (its next log line or publish fails, and the
     # executor logs that as FATAL), and a KeyboardInterrupt would land in the callback.
-    interrupt_once()
+    interrupt_once(honour_ignored=True)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.SIGTERM)
     node = executor = None
     code = 0
