@@ -96,7 +96,10 @@ def run(load_main: Callable[[], Callable], args: Optional[Sequence[str]] = None)
     :param load_main: Imports the node module and returns its ``main``.
     :return: The node's exit code; 0 for a Ctrl-C while importing it.
     """
-    interrupt_once()
+    # Honoured even if inherited as ignored (`cmd &` in a script, a runner, CI under nohup): a
+    # node stops on the SIGINT of ros2 launch, a runner or a test whoever started it, as
+    # rclpy's own handler made it do once initialized.
+    interrupt_once(honour_ignored=True)
     try:
         phase('import')
         node_main = load_main()
