@@ -481,8 +481,15 @@ class SpunContext:
         self._thread.start()
 
     def _spin(self):
+        from rclpy._rclpy_pybind11 import InvalidHandle
         while not self._stop.is_set() and self.context.ok():
-            self.executor.spin_once(timeout_sec=0.05)
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except InvalidHandle:
+                # An entity destroyed from another thread (a TrainerLink closed on one of these
+                # nodes) while this one built its wait set: the next turn waits without it.
+                # Uncaught, it ended this thread and nothing in the context was spun again.
+                continue
 
     def node(self, name: str, namespace: str = ''):
         """:return: A new node in this context, spun from now on."""
