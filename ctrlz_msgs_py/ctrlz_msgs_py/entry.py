@@ -19,6 +19,8 @@ from typing import Callable, Optional, Sequence
 #: The start-up phases, in order: before the node module's heavy imports; after ``rclpy.init``;
 #: once the node is built, before it spins.
 PHASES = ('import', 'init', 'node')
+#: The phase to pause at, read once: phase() is also called per evaluation (a hot path).
+_PAUSE_AT = os.environ.get('CTRLZ_PAUSE_AT')
 
 
 def interrupt_once(honour_ignored: bool = False) -> None:
@@ -84,7 +86,7 @@ def phase(name: str) -> None:
     KeyboardInterrupt here, as it would in the phase's own work; in a spinning node's callback it
     sets :func:`stop_on_interrupt`'s event, and the callback returns). Otherwise nothing.
     """
-    if os.environ.get('CTRLZ_PAUSE_AT') != name:
+    if _PAUSE_AT != name:
         return
     print(f'ctrlz: paused at {name} (CTRLZ_PAUSE_AT)', flush=True)
     while not _stop.wait(0.05):  # a Ctrl-C raises here, or, once spinning, sets _stop
