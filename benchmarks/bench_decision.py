@@ -3,8 +3,8 @@
 Time one Ctrl-Z decision against a long history, and check it against scipy.
 
 Builds a History of ``--checkpoints`` evaluations of ``--returns`` returns each (timing each
-add), then times :func:`ctrlz_ros.decision.decide` for each test (median, p95, p99 over
-``--repeats`` decisions), beside :func:`ctrlz_ros.decision.rho_against_history` (rho against
+add), then times :func:`ctrlz_ros.core.decision.decide` for each test (median, p95, p99 over
+``--repeats`` decisions), beside :func:`ctrlz_ros.core.decision.rho_against_history` (rho against
 every checkpoint) and a Python loop over ``scipy.stats.mannwhitneyu`` computing U / (n m), and
 checks that they give the same rho and the same decision.
 
@@ -21,9 +21,9 @@ import time
 
 import numpy as np
 
-from ctrlz_ros.decision import decide, rho_against_history
-from ctrlz_ros.history import History
-from ctrlz_ros.statistics import TESTS
+from ctrlz_ros.core.decision import decide, rho_against_history
+from ctrlz_ros.core.history import History
+from ctrlz_ros.core.statistics import TESTS
 
 
 def timed(function, arguments):

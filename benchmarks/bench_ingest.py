@@ -42,14 +42,14 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 #: do not count), far lighter than cProfile; the inner ones are parts of the outer one above.
 STAGES = (
     ('ctrlz_ros.supervisor_node', 'evaluation_from_msg', 'convert (evaluation_from_msg)', 0),
-    ('ctrlz_ros.supervision', 'Supervision.on_evaluation', 'Supervision.on_evaluation', 0),
-    ('ctrlz_ros.supervision', 'decide', 'decide', 1),
-    ('ctrlz_ros.supervision', 'encode_document', 'encode the record (json)', 1),
-    ('ctrlz_ros.history', 'History.add', 'History.add', 1),
-    ('ctrlz_ros.supervision', 'Supervision._journal', 'journal line (state json, queue)', 1),
+    ('ctrlz_ros.core.supervision', 'Supervision.on_evaluation', 'Supervision.on_evaluation', 0),
+    ('ctrlz_ros.core.supervision', 'decide', 'decide', 1),
+    ('ctrlz_ros.core.supervision', 'encode_document', 'encode the record (json)', 1),
+    ('ctrlz_ros.core.history', 'History.add', 'History.add', 1),
+    ('ctrlz_ros.core.supervision', 'Supervision._journal', 'journal line (state json, queue)', 1),
     # The row is queued inside on_evaluation, before the journal line (a plan's barrier).
     ('ctrlz_ros.supervisor_node', 'SupervisorNode._record_decision', 'decision record', 1),
-    ('ctrlz_ros.decision_log', 'DecisionLog.append', 'decisions.csv row (queue)', 2),
+    ('ctrlz_ros.core.decision_log', 'DecisionLog.append', 'decisions.csv row (queue)', 2),
     ('ctrlz_ros.supervisor_node', 'SupervisorNode._publish_decision', 'decision message', 0),
     ('ctrlz_ros.supervisor_node', 'decision_to_msg', 'decision_to_msg', 1),
 )

@@ -38,7 +38,7 @@ from ctrlz_msgs_py.convert import evaluation_to_msg, revert_request_from_srv, re
 from ctrlz_msgs_py.qos import EVALUATION_QOS
 from ctrlz_msgs_py.records import ContractError, Evaluation, RevertResult
 from ctrlz_msgs_py.testing import DiagnosticsListener, SpunContext
-from ctrlz_ros.heap import freeze_survivors
+from ctrlz_ros.core.heap import freeze_survivors
 import numpy as np
 from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import Float64MultiArray

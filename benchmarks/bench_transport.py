@@ -12,7 +12,7 @@
    ``--segment-size BYTES`` runs the shm transport with a smaller (or larger) segment than the
    profile's 32 MB, from a temporary copy: what a checkpoint needs in flight.
    ``--malloc both`` (the default) does so with the supervisor's ``tune_malloc`` on and off
-   (:mod:`ctrlz_ros.malloc`), so every round runs four configurations in turn.
+   (:mod:`ctrlz_ros.core.malloc`), so every round runs four configurations in turn.
 2. revert: a ``<ns>/ctrlz/revert`` call from this process to a real trainer node process that
    is training (InvertedPendulum-v5, small networks), from ``call_async`` to the response.
 

@@ -5,7 +5,7 @@ package_name = 'ctrlz_ros'
 setup(
     name=package_name,
     version='0.1.0',
-    packages=[package_name, package_name + '.cli'],
+    packages=[package_name, package_name + '.core', package_name + '.cli'],
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),

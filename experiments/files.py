@@ -5,7 +5,7 @@ import json
 from pathlib import Path
 from typing import List
 
-from ctrlz_ros.store import atomic_write
+from ctrlz_ros.core.store import atomic_write
 
 
 def read_text(path: Path) -> str:

@@ -10,7 +10,7 @@ import sys
 import time
 
 from ctrlz_msgs_py.records import DecisionRecord
-from ctrlz_ros.decision_log import DECISIONS, parse_lines
+from ctrlz_ros.core.decision_log import DECISIONS, parse_lines
 
 from experiments.episodes import EpisodeTail
 from experiments.files import Tail

@@ -6,7 +6,7 @@ import math
 import re
 from typing import Dict, List, Mapping, Sequence
 
-from ctrlz_ros.config import iter_fields as supervisor_fields, SupervisorConfig
+from ctrlz_ros.core.config import iter_fields as supervisor_fields, SupervisorConfig
 
 from experiments.launch import node_argv
 

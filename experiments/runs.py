@@ -24,7 +24,7 @@ import time
 import traceback
 from typing import Callable, Dict, List, Optional, Tuple
 
-from ctrlz_ros.decision_log import DECISIONS, read_decisions
+from ctrlz_ros.core.decision_log import DECISIONS, read_decisions
 
 from experiments.episodes import evaluations_published, read_episodes, summarize
 from experiments.files import atomic_write_json, log_tail

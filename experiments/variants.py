@@ -1,15 +1,15 @@
 """The methods a grid compares, by name: ``baseline`` or ``ctrlz-<test>[:<label>][@<threshold>]``.
 
-The tests and the default threshold are the supervisor core's own (``ctrlz_ros.statistics``,
-``ctrlz_ros.decision``), so a name means what the supervisor will do.
+The tests and the default threshold are the supervisor core's own (``ctrlz_ros.core.statistics``,
+``ctrlz_ros.core.decision``), so a name means what the supervisor will do.
 """
 
 from dataclasses import dataclass
 import re
 from typing import Dict, Iterable, List, Optional
 
-from ctrlz_ros.config import DEFAULT_THRESHOLD
-from ctrlz_ros.statistics import TESTS
+from ctrlz_ros.core.config import DEFAULT_THRESHOLD
+from ctrlz_ros.core.statistics import TESTS
 
 
 @dataclass(frozen=True)

@@ -38,8 +38,8 @@ from experiments.live import Live
 from experiments.pair import PairResult, run_pair, thread_env
 from experiments.params import check_trainer_params
 from agent_node.config import ALGORITHMS, TrainerConfig
-from ctrlz_ros.config import problem, SupervisorConfig
-from ctrlz_ros.statistics import TESTS
+from ctrlz_ros.core.config import problem, SupervisorConfig
+from ctrlz_ros.core.statistics import TESTS
 
 #: The supervisor's test is its config's default; the threshold is the study's (below).
 SUPERVISOR = SupervisorConfig()

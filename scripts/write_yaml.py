@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from agent_node.config import iter_fields as trainer_fields
-from ctrlz_ros.config import iter_fields as supervisor_fields
+from ctrlz_ros.core.config import iter_fields as supervisor_fields
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -27,7 +27,7 @@ TRAINER_HEADER = """\
 
 SUPERVISOR_HEADER = """\
 # Parameters of the ctrlz supervisor, with their defaults (one per SupervisorConfig field in
-# ctrlz_ros/ctrlz_ros/config.py; the README's "Supervisor parameters" table says what each one
+# ctrlz_ros/ctrlz_ros/core/config.py; the README's "Supervisor parameters" table says what each one
 # means, `ros2 param describe` shows each one's help). Use it as a template:
 #   ros2 run ctrlz_ros supervisor --ros-args --params-file supervisor.yaml
 #   ros2 launch ctrlz_ros supervisor.launch.py params_file:=supervisor.yaml
@@ -65,7 +65,7 @@ PARAMETERS_HEADER = """\
 # Parameters
 
 Both tables are generated from the configuration dataclasses (`SupervisorConfig` in
-`ctrlz_ros/ctrlz_ros/config.py`, `TrainerConfig` in `agent_node/agent_node/config.py`) by
+`ctrlz_ros/ctrlz_ros/core/config.py`, `TrainerConfig` in `agent_node/agent_node/config.py`) by
 `scripts/write_yaml.py`, which also writes the shipped parameter files
 (`share/ctrlz_ros/config/supervisor.yaml`, `share/agent_node/config/trainer.yaml`);
 `tests/test_supervisor_config.py` fails while this page and the configs differ. The description

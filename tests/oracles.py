@@ -4,7 +4,7 @@ checked against (they are not used by the supervisor).
 
 The earlier returns come as a ``(K, Mmax)`` float64 matrix padded with NaN, with ``counts[k]``
 valid returns at the start of row ``k``: the definitions written as plainly as numpy allows,
-rather than as fast. Formerly in :mod:`ctrlz_ros.statistics`.
+rather than as fast. Formerly in :mod:`ctrlz_ros.core.statistics`.
 """
 
 import math
@@ -12,7 +12,7 @@ from typing import Callable, Dict, Optional, Tuple
 
 import numpy as np
 
-from ctrlz_ros.statistics import check_test, check_ties, ReturnsError, validate_returns
+from ctrlz_ros.core.statistics import check_test, check_ties, ReturnsError, validate_returns
 
 _EPS = float(np.finfo(np.float64).eps)
 
@@ -95,7 +95,7 @@ def rho_mann_whitney(current, previous, counts, *, check: bool = True,
                      ties: str = 'half') -> np.ndarray:
     """
     The Mann-Whitney rho (the definition, ties counting one half or, with ``ties='zero'``,
-    nothing as in the paper's eq. 1, is in :func:`ctrlz_ros.statistics.rho_mann_whitney_rows`)
+    nothing as in the paper's eq. 1, is in :func:`ctrlz_ros.core.statistics.rho_mann_whitney_rows`)
     of ``current`` against each row of the ``(K, Mmax)`` NaN-padded ``previous``
     (``counts[k]`` valid returns per row), by one ``np.searchsorted`` of the whole matrix per
     side: a form independent of the production kernel's pooled rows.

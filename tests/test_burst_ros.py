@@ -5,9 +5,9 @@ import signal
 
 from ctrlz_msgs_py.convert import evaluation_to_msg
 from ctrlz_msgs_py.records import Evaluation
-from ctrlz_ros.decision_log import DECISIONS, read_decisions
-from ctrlz_ros.journal import load_scope
-from ctrlz_ros.store import HistoryStore
+from ctrlz_ros.core.decision_log import DECISIONS, read_decisions
+from ctrlz_ros.core.journal import load_scope
+from ctrlz_ros.core.store import HistoryStore
 import pytest
 
 from conftest import wait_for

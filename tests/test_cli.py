@@ -537,7 +537,7 @@ def test_exported_actor_loads_into_the_trainers_own_network(tmp_path, algo):
     from agent_node.learner import make_learner
     from agent_node.networks import Actor, GaussianPolicy
     from ctrlz_ros.cli.main import main
-    from ctrlz_ros.store import HistoryStore
+    from ctrlz_ros.core.store import HistoryStore
     from safetensors.torch import load_file
 
     env = gym.make('InvertedPendulum-v5')

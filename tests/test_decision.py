@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from ctrlz_ros.decision import Decision, decide, rho_against_history
-from ctrlz_ros.history import History
-from ctrlz_ros.statistics import ReturnsError, TESTS, TIES
+from ctrlz_ros.core.decision import Decision, decide, rho_against_history
+from ctrlz_ros.core.history import History
+from ctrlz_ros.core.statistics import ReturnsError, TESTS, TIES
 from oracles import history_matrix, rho
 
 

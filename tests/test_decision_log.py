@@ -2,8 +2,8 @@
 
 from ctrlz_msgs_py.diagnostics import decision_from_msg, decision_to_msg
 from ctrlz_msgs_py.records import ContractError, DECISION_FIELDS, DecisionRecord
-from ctrlz_ros.decision_log import DecisionLog, DECISIONS, parse_lines, read_decisions
-from ctrlz_ros.journal import Writer
+from ctrlz_ros.core.decision_log import DecisionLog, DECISIONS, parse_lines, read_decisions
+from ctrlz_ros.core.journal import Writer
 import pytest
 
 

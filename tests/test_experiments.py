@@ -19,8 +19,8 @@ import sys
 import time
 
 from ctrlz_msgs_py.records import DecisionRecord
-from ctrlz_ros.decision_log import DecisionLog, DECISIONS, read_decisions
-from ctrlz_ros.journal import Writer
+from ctrlz_ros.core.decision_log import DecisionLog, DECISIONS, read_decisions
+from ctrlz_ros.core.journal import Writer
 import numpy as np
 import pytest
 

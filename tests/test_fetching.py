@@ -12,8 +12,8 @@ from ctrlz_msgs_py.convert import checkpoint_to_msg, checkpoint_from_msg
 from ctrlz_msgs_py.records import ContractError
 from ctrlz_msgs_py.retention import LocalCheckpoint, RevertTargets
 from ctrlz_ros.serving import choose, next_id
-from ctrlz_ros.config import SupervisorConfig
-from ctrlz_ros.supervision import Supervision
+from ctrlz_ros.core.config import SupervisorConfig
+from ctrlz_ros.core.supervision import Supervision
 from ctrlz_msgs_py.records import Evaluation
 import pytest
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue

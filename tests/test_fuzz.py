@@ -21,9 +21,9 @@ from rcl_interfaces.msg import Parameter, ParameterValue
 from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt8MultiArray
 
-from ctrlz_ros.store import HistoryStore
-from ctrlz_ros.config import SupervisorConfig
-from ctrlz_ros.supervision import Dropped, Supervision
+from ctrlz_ros.core.store import HistoryStore
+from ctrlz_ros.core.config import SupervisorConfig
+from ctrlz_ros.core.supervision import Dropped, Supervision
 from standin import tiny_checkpoint
 
 EXAMPLES = int(os.environ.get('CTRLZ_FUZZ_EXAMPLES', '60'))

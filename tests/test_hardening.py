@@ -15,11 +15,11 @@ from ctrlz_msgs_py.records import (
 import pytest
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from ctrlz_ros.journal import JOURNAL, load_journal, Writer
-from ctrlz_ros.trainer_runs import TrainerRuns
-from ctrlz_ros.store import HistoryStore
-from ctrlz_ros.config import SupervisorConfig
-from ctrlz_ros.supervision import Dropped, Supervision
+from ctrlz_ros.core.journal import JOURNAL, load_journal, Writer
+from ctrlz_ros.core.trainer_runs import TrainerRuns
+from ctrlz_ros.core.store import HistoryStore
+from ctrlz_ros.core.config import SupervisorConfig
+from ctrlz_ros.core.supervision import Dropped, Supervision
 from standin import tiny_checkpoint
 
 KEY = b'k' * 32

@@ -16,11 +16,11 @@ from ctrlz_msgs_py.fetching import (
 )
 from ctrlz_msgs_py.records import ContractError, Evaluation, RevertRequest
 from ctrlz_msgs_py.retention import LocalCheckpoint, RevertTargets
-from ctrlz_ros.decision_log import DECISIONS, DecisionLog, read_decisions
-from ctrlz_ros.journal import JOURNAL, Writer
-from ctrlz_ros.store import HistoryStore
-from ctrlz_ros.config import SupervisorConfig
-from ctrlz_ros.supervision import Supervision
+from ctrlz_ros.core.decision_log import DECISIONS, DecisionLog, read_decisions
+from ctrlz_ros.core.journal import JOURNAL, Writer
+from ctrlz_ros.core.store import HistoryStore
+from ctrlz_ros.core.config import SupervisorConfig
+from ctrlz_ros.core.supervision import Supervision
 from rclpy.task import Future
 import pytest
 
@@ -365,7 +365,7 @@ def test_new_run_ids_cannot_evict_a_run_that_is_still_active(inprocess_superviso
 
 
 def test_an_idle_run_still_gives_way_to_a_new_one():
-    from ctrlz_ros.trainer_runs import TrainerRuns
+    from ctrlz_ros.core.trainer_runs import TrainerRuns
     runs = TrainerRuns('/r', lambda run, st: Supervision('/r', run_id=run), max_runs=2)
     for i in range(3):  # stamps long past: idle
         runs.get('old', now=0.0).on_evaluation(ev(i, i, run_id='old'), stamp=0.0)
@@ -377,7 +377,7 @@ def test_an_idle_run_still_gives_way_to_a_new_one():
 
 
 def test_one_forged_id_ahead_blocks_the_genuine_stream_for_at_most_two_evaluations(tmp_path):
-    from ctrlz_ros.supervision import Dropped, RETRACT_AFTER
+    from ctrlz_ros.core.supervision import Dropped, RETRACT_AFTER
     s = Supervision('/r', SupervisorConfig(max_id_step=1000), store=HistoryStore(tmp_path))
     for i in range(11):
         s.on_evaluation(ev(i, i))

@@ -12,8 +12,8 @@ from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import decode_checkpoint_meta
 from ctrlz_msgs_py.convert import revert_request_from_srv, revert_result_to_srv
 from ctrlz_msgs_py.records import RevertResult
-from ctrlz_ros.journal import load_scope
-from ctrlz_ros.store import HistoryStore
+from ctrlz_ros.core.journal import load_scope
+from ctrlz_ros.core.store import HistoryStore
 from experiments.launch import node_argv
 import pytest
 from rcl_interfaces.msg import SetParametersResult

@@ -1,5 +1,5 @@
 """freeze_heap: the supervisor moves its survivors out of the garbage collector's full passes
-(:mod:`ctrlz_ros.heap`), and what it freezes stays bounded when its history is.
+(:mod:`ctrlz_ros.core.heap`), and what it freezes stays bounded when its history is.
 
 A real :class:`~ctrlz_ros.supervisor_node.SupervisorNode` in this process (its own context and
 domain), fed through its evaluation subscription's callback, as ``benchmarks.bench_ingest``
@@ -10,7 +10,7 @@ import gc
 
 from ctrlz_msgs_py.convert import evaluation_to_msg
 from ctrlz_msgs_py.records import Evaluation
-from ctrlz_ros.heap import freeze_survivors
+from ctrlz_ros.core.heap import freeze_survivors
 
 
 def evaluation(i: int):

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from ctrlz_ros.history import (
+from ctrlz_ros.core.history import (
     DuplicateCheckpointError, History, HistoryError, OutOfOrderCheckpointError, Record)
-from ctrlz_ros.statistics import moments, ReturnsError
+from ctrlz_ros.core.statistics import moments, ReturnsError
 
 
 def snapshot(history):

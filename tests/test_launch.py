@@ -29,7 +29,7 @@ BUILTIN = {'use_sim_time', 'start_type_description_service'}  # rclpy declares t
 
 
 def supervisor_defaults():
-    from ctrlz_ros.config import defaults
+    from ctrlz_ros.core.config import defaults
     return defaults()  # as both launch files (the shipped YAML holds the same: a test checks)
 
 

@@ -1,6 +1,6 @@
 """The per-evaluation log line budget: at most n lines per second per key, the rest counted."""
 
-from ctrlz_ros.line_budget import LineBudget
+from ctrlz_ros.core.line_budget import LineBudget
 
 
 def test_lines_over_the_budget_are_counted_and_reported_by_the_next_line():

@@ -13,7 +13,7 @@ import pytest
 
 COPIES = """
 import os, resource, sys
-from ctrlz_ros.malloc import tune_malloc
+from ctrlz_ros.core.malloc import tune_malloc
 tuned = tune_malloc() if sys.argv[1] == 'tuned' else None
 body = os.urandom(2_000_000)
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -46,7 +46,7 @@ def test_tuned_malloc_reuses_pages_for_megabyte_copies():
 def test_tune_malloc_reports_whether_it_took_effect():
     # In a process of its own: the thresholds are process-wide, and the pytest process (and
     # every test after this one) keeps glibc's defaults.
-    code = 'from ctrlz_ros.malloc import tune_malloc; print(tune_malloc(), tune_malloc())'
+    code = 'from ctrlz_ros.core.malloc import tune_malloc; print(tune_malloc(), tune_malloc())'
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          timeout=60, check=True).stdout.split()
     assert out == (['True', 'True'] if GLIBC else ['False', 'False'])  # both mallopt calls

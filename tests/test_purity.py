@@ -14,6 +14,8 @@ import sys
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+#: The supervisor's pure core: nothing in this folder may import rclpy or torch.
+CORE = REPO / 'ctrlz_ros' / 'ctrlz_ros' / 'core'
 
 #: package -> (its pure modules, the packages none of them may import)
 PURE = {
@@ -24,14 +26,10 @@ PURE = {
                        'ctrlz_msgs_py.fetching', 'ctrlz_msgs_py.launch_support',
                        'ctrlz_msgs_py.polling', 'ctrlz_msgs_py.diagnostics'),  # not qos: rclpy's
                       ('rclpy', 'torch')),
-    'ctrlz_ros': (('ctrlz_ros.statistics', 'ctrlz_ros.decision', 'ctrlz_ros.history',
-                   'ctrlz_ros.store', 'ctrlz_ros.supervision', 'ctrlz_ros.journal',
-                   'ctrlz_ros.reverting', 'ctrlz_ros.trainer_runs', 'ctrlz_ros.config',
-                   'ctrlz_ros.decision_log', 'ctrlz_ros.checkpoint_record', 'ctrlz_ros.documents',
-                   'ctrlz_ros.durable_files', 'ctrlz_ros.namespace_keys', 'ctrlz_ros.line_budget',
-                   'ctrlz_ros.heap', 'ctrlz_ros.malloc',
-                   # the store-reading subcommands work without a ROS graph
-                   'ctrlz_ros.cli.history', 'ctrlz_ros.cli.export'),
+    # a folder rule: every module of the supervisor's core/, and the store-reading subcommands
+    # (they work without a ROS graph)
+    'ctrlz_ros': (tuple(f'ctrlz_ros.core.{path.stem}' for path in sorted(CORE.glob('*.py')))
+                  + ('ctrlz_ros.cli.history', 'ctrlz_ros.cli.export'),
                   ('rclpy', 'torch')),
     'agent_node': (('agent_node.config', 'agent_node.perturb', 'agent_node.networks',
                     'agent_node.buffer', 'agent_node.checkpointing', 'agent_node.td3',
@@ -61,6 +59,7 @@ for name in modules:
 @pytest.mark.parametrize('package', sorted(PURE))
 def test_pure_modules_import_no_rclpy_or_torch(package):
     modules, forbidden = PURE[package]
+    assert modules, f'no modules found for {package}'
     proc = subprocess.run([sys.executable, '-c', PROBE, json.dumps([modules, forbidden])],
                           cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr

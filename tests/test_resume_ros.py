@@ -10,7 +10,7 @@ from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import decode_checkpoint
 from ctrlz_msgs_py.convert import revert_request_to_srv
 from ctrlz_msgs_py.records import RevertRequest
-from ctrlz_ros.store import HistoryStore
+from ctrlz_ros.core.store import HistoryStore
 from experiments.launch import node_argv
 import numpy as np
 import pytest

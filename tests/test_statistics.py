@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from ctrlz_ros.statistics import (
+from ctrlz_ros.core.statistics import (
     moments, ReturnsError, rho_gaussian_from_moments, rho_mann_whitney_rows,
     rho_mean_from_means, TESTS, TIES, validate_returns)
 # The reference (NaN-padded) forms: the oracles of the production kernels above.

@@ -6,8 +6,8 @@ import os
 import numpy as np
 import pytest
 
-from ctrlz_ros.history import History, Record
-from ctrlz_ros.store import atomic_write, HistoryStore, namespace_from_key, namespace_key
+from ctrlz_ros.core.history import History, Record
+from ctrlz_ros.core.store import atomic_write, HistoryStore, namespace_from_key, namespace_key
 
 
 def leftovers(directory):

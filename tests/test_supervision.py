@@ -7,9 +7,9 @@ from ctrlz_msgs_py.records import Evaluation, LEVEL_ERROR, LEVEL_OK, LEVEL_WARN
 import numpy as np
 import pytest
 
-from ctrlz_ros.store import HistoryStore
-from ctrlz_ros.config import SupervisorConfig
-from ctrlz_ros.supervision import Dropped, Supervision
+from ctrlz_ros.core.store import HistoryStore
+from ctrlz_ros.core.config import SupervisorConfig
+from ctrlz_ros.core.supervision import Dropped, Supervision
 from standin import tiny_checkpoint
 
 
@@ -281,7 +281,7 @@ def test_revert_counts_survive_a_restart_and_bad_journal_counts_are_ignored(tmp_
     assert again.reverts_to == {1: 1} and again.retired() == {1}
     assert again.on_evaluation(ev(3, -100)).target_id == 0
     # The journal is ours, but a damaged count must not stop a restart or invent a retirement.
-    from ctrlz_ros.reverting import reverts_to_from_state
+    from ctrlz_ros.core.reverting import reverts_to_from_state
     assert reverts_to_from_state({'1': 2, 'x': 3, '0': -1, '2': True, '99': 4, '3': 'a'},
                                  again.history) == {1: 2}
     assert reverts_to_from_state(['1'], again.history) == {}
@@ -347,7 +347,7 @@ def test_a_revert_still_planned_when_the_run_finishes_is_dropped():
 
 def test_max_history_bounds_all_and_the_paper_preset_lifts_the_bound(caplog, tmp_path):
     s = Supervision('/r1', SupervisorConfig(max_history=3), store=HistoryStore(tmp_path))
-    with caplog.at_level('WARNING', logger='ctrlz_ros.supervision'):
+    with caplog.at_level('WARNING', logger='ctrlz_ros.core.supervision'):
         for cid, base in enumerate((50, 10, 60, 70, 80)):
             s.on_evaluation(ev(cid, base))
     assert s.history.ids() == [2, 3, 4]  # 10, then 50: the lowest means left the test

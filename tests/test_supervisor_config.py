@@ -7,7 +7,7 @@ from pathlib import Path
 import re
 
 from ctrlz_msgs_py.launch_support import load_parameters
-from ctrlz_ros.config import (
+from ctrlz_ros.core.config import (
     DEFAULT_THRESHOLD, defaults, DISCOVER, iter_fields, PRESETS, problem, SupervisorConfig,
 )
 import pytest

@@ -15,7 +15,7 @@ from ctrlz_msgs_py.entry import PHASES
 from ctrlz_msgs_py.diagnostics import decision_from_msg
 from ctrlz_msgs_py.polling import poll
 from ctrlz_msgs_py.qos import DECISION_QOS, DIAGNOSTICS_QOS
-from ctrlz_ros.decision_log import DECISIONS, read_decisions
+from ctrlz_ros.core.decision_log import DECISIONS, read_decisions
 from experiments.launch import node_env
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import pytest
@@ -166,7 +166,7 @@ def _dump(client, proc) -> dict:
 
 @pytest.mark.parametrize('mode', ['discovery', 'explicit'])
 def test_param_dump_round_trips_through_a_params_file(processes, ros_context, tmp_path, mode):
-    from ctrlz_ros.config import iter_fields
+    from ctrlz_ros.core.config import iter_fields
     given = [] if mode == 'discovery' else [
         'trainers:=["/r1", "/r2"]', 'threshold:=0', 'history:=best_k', 'k:=3',
         f'store_dir:={tmp_path / "store"}', 'diagnostics_period_s:=0.5', 'stale_after_s:=0']

@@ -1,5 +1,5 @@
 """Settings as dataclass fields that carry their ROS parameter's facts, for both nodes' configs
-(``agent_node.config.TrainerConfig``, ``ctrlz_ros.config.SupervisorConfig``): the help (the
+(``agent_node.config.TrainerConfig``, ``ctrlz_ros.core.config.SupervisorConfig``): the help (the
 parameter's description), whether it is applied when set at run time (else ``read_only``), and
 its range or choices, which ``ros2 param describe`` shows and rclpy enforces. The configs'
 ``validate`` stays the authority on the rules a descriptor cannot say.

@@ -1,5 +1,5 @@
 # Parameters of the ctrlz supervisor, with their defaults (one per SupervisorConfig field in
-# ctrlz_ros/ctrlz_ros/config.py; the README's "Supervisor parameters" table says what each one
+# ctrlz_ros/ctrlz_ros/core/config.py; the README's "Supervisor parameters" table says what each one
 # means, `ros2 param describe` shows each one's help). Use it as a template:
 #   ros2 run ctrlz_ros supervisor --ros-args --params-file supervisor.yaml
 #   ros2 launch ctrlz_ros supervisor.launch.py params_file:=supervisor.yaml

@@ -1,13 +1,13 @@
-"""The supervisor's ROS parameters, made from :class:`~.config.SupervisorConfig`: one per field,
-with its help as the description, its range or choices, and ``read_only`` for every field that
-is not applied at run time."""
+"""The supervisor's ROS parameters, made from :class:`~.core.config.SupervisorConfig`: one per
+field, with its help as the description, its range or choices, and ``read_only`` for every field
+that is not applied at run time."""
 
 from typing import Dict
 
 from ctrlz_msgs_py.node_parameters import describe, doubles_accept_integers
 from rclpy.parameter import Parameter
 
-from .config import DISCOVER, iter_fields, preset_values, SAFETY
+from .core.config import DISCOVER, iter_fields, preset_values, SAFETY
 
 
 def declare_all(node) -> Dict:

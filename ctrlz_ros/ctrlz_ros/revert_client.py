@@ -1,12 +1,12 @@
 """The supervisor's calls to each trainer's ``<ns>/ctrlz/revert`` service.
 
-A decided revert (a :class:`~.reverting.RevertPlan` of the trainer's current run) is sent the
+A decided revert (a :class:`~.core.reverting.RevertPlan` of the trainer's current run) is sent the
 moment it is decided, from the evaluation's callback. With a store, the plan must be durable
 first: the callback waits for the writer thread's fsync of the plan's journal line, which the
 writer does at once for such a line (about a millisecond; bounded by ``durable_wait_s``, after
 which a timer tries again). Nothing polls: a timeout and each retry's backoff are one-shot
 timers of that trainer. The decisions (attempts, backoff, giving up) are the ROS-free
-:class:`~.reverting.Reverting`'s; this module only moves them onto ROS.
+:class:`~.core.reverting.Reverting`'s; this module only moves them onto ROS.
 """
 
 import time
@@ -26,7 +26,7 @@ PREPARE_PERIOD_S = 1.0
 class RevertClient:
     """
     :param node: The supervisor node (clients, timers and the guard condition are its).
-    :param current: ``current(ns)`` returns the :class:`~.supervision.Supervision` of the
+    :param current: ``current(ns)`` returns the :class:`~.core.supervision.Supervision` of the
         trainer's current run.
     :param timeout_s: ``timeout_s()`` returns the seconds an attempt may take (a parameter).
     :param key: The HMAC key requests are signed with, or None.

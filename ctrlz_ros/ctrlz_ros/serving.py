@@ -24,8 +24,8 @@ from ctrlz_msgs_py.records import clip, ContractError
 from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import UInt8MultiArray
 
-from .trainer_runs import TrainerRuns
-from .supervision import Supervision
+from .core.trainer_runs import TrainerRuns
+from .core.supervision import Supervision
 
 
 def choose(supervision: Supervision, request: FetchRequest) -> Tuple[Optional[int], str]:

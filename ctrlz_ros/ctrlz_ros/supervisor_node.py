@@ -6,7 +6,7 @@ when the test rejects continued improvement, calls the trainer's revert service.
 decisions themselves live in the ROS-free :mod:`.supervision`; this module only wires them.
 Every decision is also published on ``<ns>/ctrlz/decision`` and, with a store, appended to
 ``decisions.csv`` (:mod:`.decision_log`). The parameters are the fields of
-:class:`~.config.SupervisorConfig`.
+:class:`~.core.config.SupervisorConfig`.
 
 Clocks: every timer runs on the steady clock, and every deadline (revert retry and timeout,
 stale trainer) is measured on the monotonic clock, the same clock, whatever ``use_sim_time``
@@ -39,19 +39,19 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
-from .config import problem, SAFETY, SupervisorConfig
-from .decision_log import DecisionLog
+from .core.config import problem, SAFETY, SupervisorConfig
+from .core.decision_log import DecisionLog
 from .diagnostics_rounds import DiagnosticsRounds
-from .heap import freeze_survivors
-from .journal import Writer
-from .line_budget import LineBudget
-from .malloc import tune_malloc
+from .core.heap import freeze_survivors
+from .core.journal import Writer
+from .core.line_budget import LineBudget
+from .core.malloc import tune_malloc
 from .parameters import declare_all
 from .revert_client import RevertClient
-from .trainer_runs import TrainerRuns
+from .core.trainer_runs import TrainerRuns
 from .serving import CheckpointServer
-from .store import HistoryStore
-from .supervision import Dropped, Supervision
+from .core.store import HistoryStore
+from .core.supervision import Dropped, Supervision
 
 class SupervisorNode(Node):
     """Supervise trainers: record evaluations and checkpoints, test, revert, diagnose."""
@@ -109,7 +109,7 @@ class SupervisorNode(Node):
             p['diagnostics_period_s'], self._publish_diagnostics, clock=self._steady)
         if p['tune_malloc'] and not tune_malloc():
             self.get_logger().info('tune_malloc: this C library has no mallopt; left as it is')
-        # A full collection would walk everything made so far (freeze_heap, ctrlz_ros.heap).
+        # A full collection would walk everything made so far (freeze_heap, ctrlz_ros.core.heap).
         self._freeze_heap = p['freeze_heap']
         if self._freeze_heap:
             freeze_survivors()

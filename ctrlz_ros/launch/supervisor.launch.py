@@ -11,7 +11,7 @@ import os
 
 from ament_index_python.packages import get_package_share_directory
 from ctrlz_msgs_py.launch_support import typed_overrides
-from ctrlz_ros.config import defaults
+from ctrlz_ros.core.config import defaults
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration

@@ -9,7 +9,7 @@ from . import CliError, FAILED
 
 def open_store(directory: str):
     """:return: The HistoryStore at ``directory``; :class:`CliError` if there is none."""
-    from ctrlz_ros.store import HistoryStore
+    from ctrlz_ros.core.store import HistoryStore
     if not Path(directory).is_dir():
         raise CliError(f'no store at {directory}: give the supervisor\'s store_dir', FAILED)
     return HistoryStore(directory)
@@ -20,7 +20,7 @@ def scope(store, namespace: str, run_id=None):
     :return: The store scoped to one trainer run of a namespace (``run_id``, else the run that
         changed last; the supervisor keeps one history per run); CliError if absent.
     """
-    from ctrlz_ros.journal import latest_run
+    from ctrlz_ros.core.journal import latest_run
     ns = names.normalize_namespace(namespace)
     if ns not in store.namespaces():
         known = ', '.join(n or '/' for n in store.namespaces()) or 'none'
@@ -34,7 +34,7 @@ def scope(store, namespace: str, run_id=None):
 
 def load(store, namespace: str, run_id=None):
     """:return: ``(records, ids with weights, problems, state)`` of one namespace's run."""
-    from ctrlz_ros.journal import load_scope
+    from ctrlz_ros.core.journal import load_scope
     return load_scope(scope(store, namespace, run_id), names.normalize_namespace(namespace))
 
 

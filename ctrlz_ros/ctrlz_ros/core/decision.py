@@ -16,9 +16,9 @@ from typing import AbstractSet, Optional, Tuple
 
 import numpy as np
 
-from ctrlz_ros.config import DEFAULT_THRESHOLD
-from ctrlz_ros.history import History
-from ctrlz_ros.statistics import (
+from ctrlz_ros.core.config import DEFAULT_THRESHOLD
+from ctrlz_ros.core.history import History
+from ctrlz_ros.core.statistics import (
     check_test, check_ties, moments, moments_of_valid, ReturnsError, rho_gaussian_from_moments,
     rho_mann_whitney_rows, rho_mann_whitney_sorted, rho_mean_from_means, validate_returns)
 
@@ -35,7 +35,7 @@ class Decision:
     :ivar target_id: The checkpoint to revert to; None unless ``revert``.
     :ivar min_rho: The smallest rho against an earlier checkpoint; None if none was compared.
     :ivar threshold: The significance threshold used.
-    :ivar test: The test used, one of :data:`ctrlz_ros.statistics.TESTS`.
+    :ivar test: The test used, one of :data:`ctrlz_ros.core.statistics.TESTS`.
     :ivar compared: How many earlier checkpoints were compared.
     :ivar reason: A sentence saying why, for logs and diagnostics.
     :ivar argmin_id: The checkpoint of ``min_rho`` (after tie-breaks), also when not
@@ -83,11 +83,11 @@ def rho_against_history(test: str, returns, history: History, *,
     Uses the history's maintained summaries (sorted returns, moments), never a rebuilt matrix.
     :func:`decide` needs only the minimum and computes less (see there).
 
-    :param test: One of :data:`ctrlz_ros.statistics.TESTS`.
+    :param test: One of :data:`ctrlz_ros.core.statistics.TESTS`.
     :param returns: The current evaluation's returns, 1-D.
     :param history: The earlier checkpoints.
     :param exclude_id: A checkpoint to leave out (the current one, if already added).
-    :param ties: How Mann-Whitney counts ties, one of :data:`~ctrlz_ros.statistics.TIES`
+    :param ties: How Mann-Whitney counts ties, one of :data:`~ctrlz_ros.core.statistics.TIES`
         (the other tests ignore it).
     :return: ``(ids, rho, means)``: the ids compared, ascending, their rho, and their mean
         returns.
@@ -202,7 +202,7 @@ def decide(checkpoint_id: int, returns, history: History, *, test: str = 'mann_w
     :param checkpoint_id: The current checkpoint's id.
     :param returns: Its evaluation's episode returns, 1-D, finite.
     :param history: The earlier checkpoints.
-    :param test: One of :data:`ctrlz_ros.statistics.TESTS`.
+    :param test: One of :data:`ctrlz_ros.core.statistics.TESTS`.
     :param threshold: The significance threshold, in ``[0, 1]``.
     :param retired: Checkpoints left out of the test and never a target (the revert cap,
         ours: see :class:`~.supervision.Supervision`); empty: the paper's rule.

@@ -6,7 +6,7 @@ returns are stochastically greater than those of an earlier checkpoint. Ctrl-Z r
 hypothesis of continual improvement when ``min(rho) < threshold`` over every earlier checkpoint.
 
 The functions compare one current evaluation against ``K`` earlier evaluations at once, from
-summaries that :class:`ctrlz_ros.history.History` keeps up to date as checkpoints arrive: the
+summaries that :class:`ctrlz_ros.core.history.History` keeps up to date as checkpoints arrive: the
 sorted returns of each evaluation, concatenated (:func:`rho_mann_whitney_rows`), and the
 :func:`moments` of each evaluation for the Gaussian and mean tests
 (:func:`rho_gaussian_from_moments`, :func:`rho_mean_from_means`). The straightforward
@@ -114,8 +114,8 @@ def moments(returns) -> Tuple[float, float]:
     Both are sums of the returns less their minimum, taken with :func:`math.fsum` (correctly
     rounded), so they depend on the returns as a multiset only: the same returns in any order
     give bit-identical moments, and constant returns give their value and a variance of exactly
-    0. :class:`ctrlz_ros.history.History` and :func:`ctrlz_ros.decision.decide` both use this,
-    so identical evaluations compare as exactly equal.
+    0. :class:`~.history.History` and :func:`~.decision.decide` both use this, so identical
+    evaluations compare as exactly equal.
 
     :param returns: The returns of one evaluation, 1-D.
     :return: ``(mean, variance)``; the variance is NaN for a single return.
@@ -152,7 +152,7 @@ def rho_mann_whitney_rows(current, values, counts, ties: str = 'half') -> np.nda
 
     ``O(N log n)`` for ``N`` earlier returns: each is searched among the sorted current ones
     (twice, for ties), and the per-evaluation sums are one ``reduceat``. Sorted rows search
-    faster (the searches are predictable), as :class:`ctrlz_ros.history.History` keeps them.
+    faster (the searches are predictable), as :class:`ctrlz_ros.core.history.History` keeps them.
 
     :param current: The current evaluation's returns, 1-D, finite (validated here).
     :param values: ``(N,)`` float64 earlier returns, evaluation after evaluation, finite

@@ -100,7 +100,7 @@ class Writer:
 
     def __init__(self, logger=None, on_durable: Optional[Callable[[], None]] = None,
                  threaded: bool = True):
-        self._log = logger or logging.getLogger('ctrlz_ros.journal')
+        self._log = logger or logging.getLogger('ctrlz_ros.core.journal')
         self.on_durable = on_durable
         self._jobs = collections.deque()
         self._cond = threading.Condition()

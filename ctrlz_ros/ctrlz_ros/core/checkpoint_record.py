@@ -10,7 +10,7 @@ from typing import Optional
 
 import numpy as np
 
-from ctrlz_ros.statistics import moments, validate_returns
+from ctrlz_ros.core.statistics import moments, validate_returns
 
 __all__ = [
     'HistoryError',
@@ -52,7 +52,7 @@ class Record:
     :ivar checkpoint_id: The checkpoint's id, >= 0.
     :ivar returns: The evaluation's episode returns, a read-only 1-D float64 array in the
         order received.
-    :ivar mean: Their mean, as :func:`ctrlz_ros.statistics.moments` computes it.
+    :ivar mean: Their mean, as :func:`ctrlz_ros.core.statistics.moments` computes it.
     :ivar env_step: The trainer's environment step at the checkpoint, if known.
     :ivar stamp: When the evaluation was received, in seconds (any clock; 0 if unknown).
     :ivar reevaluations: How many re-evaluations (after reverts to it) are pooled into
@@ -85,7 +85,7 @@ class Record:
         """
         Create a record, computing the mean from the returns.
 
-        :raises ctrlz_ros.statistics.ReturnsError: If the returns are invalid.
+        :raises ctrlz_ros.core.statistics.ReturnsError: If the returns are invalid.
         """
         returns = validate_returns(returns)
         return cls(checkpoint_id, returns, moments(returns)[0], env_step, stamp)
@@ -96,7 +96,7 @@ class Record:
         """
         A record of fields already checked, built without checking them again (the history's
         add, per evaluation): ``returns`` is a fresh array from
-        :func:`~ctrlz_ros.statistics.validate_returns` (made read-only here), the id from
+        :func:`~ctrlz_ros.core.statistics.validate_returns` (made read-only here), the id from
         :func:`check_id`.
         """
         returns.setflags(write=False)

@@ -25,10 +25,10 @@ from typing import Any, Dict, Iterable, List, Optional, Set, Tuple
 import numpy as np
 
 from ctrlz_msgs_py.records import RUN_ID_PATTERN
-from ctrlz_ros.documents import FORMAT_VERSION, record_document, record_from_document
-from ctrlz_ros.durable_files import atomic_write, fsync_directory, PathLike, TEMP_SUFFIX
-from ctrlz_ros.namespace_keys import namespace_from_key, namespace_key, ROOT_KEY
-from ctrlz_ros.checkpoint_record import Record
+from ctrlz_ros.core.documents import FORMAT_VERSION, record_document, record_from_document
+from ctrlz_ros.core.durable_files import atomic_write, fsync_directory, PathLike, TEMP_SUFFIX
+from ctrlz_ros.core.namespace_keys import namespace_from_key, namespace_key, ROOT_KEY
+from ctrlz_ros.core.checkpoint_record import Record
 
 __all__ = [
     'atomic_write',

@@ -3,7 +3,7 @@ The history of checkpoints and their evaluation returns that Ctrl-Z tests agains
 
 A :class:`History` keeps every checkpoint (retention ``'all'``, the paper's default) or only
 the best ``k`` by mean return (retention ``'best_k'``, which the paper suggests where storage is
-a concern). Besides the :class:`~ctrlz_ros.checkpoint_record.Record` of each checkpoint it
+a concern). Besides the :class:`~ctrlz_ros.core.checkpoint_record.Record` of each checkpoint it
 maintains, incrementally, the summaries a decision reads, so that no decision rebuilds them:
 
 - every evaluation's returns, sorted, in one buffer (:meth:`History.values`), for Mann-Whitney;
@@ -21,9 +21,9 @@ from typing import Dict, Iterable, List, Optional, Set, Tuple
 
 import numpy as np
 
-from ctrlz_ros.checkpoint_record import (
+from ctrlz_ros.core.checkpoint_record import (
     check_id, DuplicateCheckpointError, HistoryError, OutOfOrderCheckpointError, Record)
-from ctrlz_ros.statistics import moments, moments_of_valid, validate_returns
+from ctrlz_ros.core.statistics import moments, moments_of_valid, validate_returns
 
 __all__ = [
     'RETENTIONS',
@@ -114,7 +114,7 @@ class History:
                      k: Optional[int] = None, *, last_id: Optional[int] = None,
                      max_records: Optional[int] = None) -> 'History':
         """
-        Rebuild a history, e.g. from :meth:`ctrlz_ros.store.HistoryStore.load` after a restart.
+        Rebuild a history, e.g. from :meth:`ctrlz_ros.core.store.HistoryStore.load` after a restart.
 
         The records are added in ascending id order (the order given does not matter), with
         their means recomputed from their returns; ``'best_k'`` evicts as it goes (stored files
@@ -270,7 +270,7 @@ class History:
             evicted).
         :raises OutOfOrderCheckpointError: If ``checkpoint_id`` is below the last id added.
         :raises HistoryError: If ``checkpoint_id`` is negative.
-        :raises ctrlz_ros.statistics.ReturnsError: If the returns are invalid.
+        :raises ctrlz_ros.core.statistics.ReturnsError: If the returns are invalid.
         """
         checkpoint_id = self.check_new(checkpoint_id)
         returns = validate_returns(returns)
@@ -323,7 +323,7 @@ class History:
         :return: The new record (``best_k`` evicts nothing here: the count is unchanged; a
             lowered mean only makes the checkpoint the first to go later).
         :raises KeyError: If the checkpoint is not held.
-        :raises ctrlz_ros.statistics.ReturnsError: If the returns are invalid.
+        :raises ctrlz_ros.core.statistics.ReturnsError: If the returns are invalid.
         """
         old = self.get(checkpoint_id)
         combined = np.concatenate([old.returns, validate_returns(returns)])
@@ -339,7 +339,7 @@ class History:
     def retract_last(self, checkpoint_id: int, last_id: Optional[int]) -> None:
         """
         Take back the newest checkpoint as if it had never been added (a forged id far ahead of
-        the stream, see :class:`~ctrlz_ros.supervision.Supervision`): its row goes, and ids
+        the stream, see :class:`~ctrlz_ros.core.supervision.Supervision`): its row goes, and ids
         continue above ``last_id``.
         """
         if checkpoint_id in self._records:

@@ -11,8 +11,8 @@ from typing import Any, Dict, List
 
 import numpy as np
 
-from ctrlz_ros.checkpoint_record import Record
-from ctrlz_ros.statistics import moments, ReturnsError, validate_returns
+from ctrlz_ros.core.checkpoint_record import Record
+from ctrlz_ros.core.statistics import moments, ReturnsError, validate_returns
 
 __all__ = ['FORMAT_VERSION', 'record_document', 'record_from_document', 'encode_record',
            'encode_document']

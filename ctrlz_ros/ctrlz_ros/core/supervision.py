@@ -95,7 +95,7 @@ class Supervision(Reverting):
         self.store = store
         #: Accepted reverts by target checkpoint id (for the revert cap).
         self.reverts_to: Dict[int, int] = {}
-        self._log = logger or logging.getLogger('ctrlz_ros.supervision')
+        self._log = logger or logging.getLogger('ctrlz_ros.core.supervision')
         self.writer = writer if writer is not None or store is None else Writer(
             self._log, threaded=False)
         self.history = _history(self.config)
