@@ -59,7 +59,7 @@ test-all: install lint sb3-deps ray-deps colcon-venv
 	bash scripts/with_env.sh $(PY) -m pytest $(XDIST) $(PYTEST_ARGS)
 
 test-fast: install lint
-	bash scripts/with_env.sh $(PY) -m pytest $(XDIST) -m "not ros" $(PYTEST_ARGS)
+	bash scripts/with_env.sh $(PY) -m pytest $(XDIST) tests/unit $(PYTEST_ARGS)
 
 # Benchmarks print figures; they are not tests. bench-deps adds Stable-Baselines3 for the
 # like-for-like trainer comparison.
@@ -76,7 +76,7 @@ bench: bench-deps
 	bash scripts/with_env.sh $(PY) -m benchmarks.bench_overhead
 	bash scripts/with_env.sh $(PY) -m benchmarks.bench_sb3_overhead
 
-# colcon in a venv of its own, for tests/test_packaging.py's colcon build (skipped without it).
+# colcon in a venv of its own, for tests/ros/test_packaging_ros.py's colcon build (skipped without it).
 colcon-venv: .venv-colcon/bin/colcon
 .venv-colcon/bin/colcon: requirements-dev.txt
 	$(PYTHON) -m venv .venv-colcon

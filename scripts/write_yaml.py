@@ -5,7 +5,8 @@ default, range or choices, when a change applies, the field's help).
 
     bash scripts/with_env.sh .venv/bin/python scripts/write_yaml.py
 
-tests/test_launch.py and tests/test_supervisor_config.py fail while a file and its config differ.
+tests/unit/test_launch.py and tests/unit/test_supervisor_config.py fail while a file and its
+config differ.
 """
 
 import json
@@ -68,7 +69,7 @@ Both tables are generated from the configuration dataclasses (`SupervisorConfig`
 `ctrlz_ros/ctrlz_ros/core/config.py`, `TrainerConfig` in `agent_node/agent_node/config.py`) by
 `scripts/write_yaml.py`, which also writes the shipped parameter files
 (`share/ctrlz_ros/config/supervisor.yaml`, `share/agent_node/config/trainer.yaml`);
-`tests/test_supervisor_config.py` fails while this page and the configs differ. The description
+`tests/unit/test_supervisor_config.py` fails while this page and the configs differ. The description
 is the one `ros2 param describe` shows. **Read-only** parameters are fixed at start
 (`-p name:=value` or `--params-file`); the others are applied when set at run time
 (`ros2 param set`). `preset` (both nodes) sets the defaults of the parameters it names before the

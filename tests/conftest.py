@@ -1,5 +1,10 @@
 """Shared fixtures: an isolated ROS domain per test, real node processes, their cleanup.
 
+Two tiers, one folder each: ``tests/unit`` (pure: no ROS graph, fast, many) and ``tests/ros``
+(integration: real nodes in separate processes, each test in its own domain). The folder sets the
+``ros`` marker (:func:`pytest_collection_modifyitems`), so ``-m "not ros"`` and ``tests/unit``
+select the same tests.
+
 Every test that touches ROS gets a ROS_DOMAIN_ID of its own (so concurrent test runs on one
 machine do not see each other) and keeps DDS discovery on localhost. Node processes are
 started by the tooling's launcher (:class:`experiments.launch.NodeProcess`), as the runner and
@@ -32,6 +37,16 @@ if str(Path(sys.prefix)) not in os.environ.get('AMENT_PREFIX_PATH', '').split(os
 # checkouts, say) from ever sharing a domain while a test holds it.
 TEST_DOMAINS = (10, 139)
 _POOL = DomainPool(*TEST_DOMAINS)
+
+#: Every test under this folder is an integration test: it gets the ``ros`` marker.
+ROS_TESTS = Path(__file__).resolve().parent / 'ros'
+
+
+def pytest_collection_modifyitems(items):
+    """The folder sets the marker: ``ros`` on every test under tests/ros, on none elsewhere."""
+    for item in items:
+        if ROS_TESTS in Path(item.path).resolve().parents:
+            item.add_marker(pytest.mark.ros)
 
 
 @pytest.fixture

@@ -11,7 +11,7 @@ The order within a run::
     (EpisodeRecord | CheckpointFrozen | EvaluationDone | ReevaluationDone | RevertApplied)*
     RunFinished
 
-No torch, rclpy or Gymnasium here (``tests/test_purity.py``): the experiment tooling reads
+No torch, rclpy or Gymnasium here (``tests/unit/test_purity.py``): the experiment tooling reads
 episodes.csv rows as :class:`EpisodeRecord` too.
 """
 

@@ -11,9 +11,9 @@ flat gradient buffer, ReLU masks from the activations), and an optimizer step or
 update is a handful of vector operations over one buffer.
 
 It is the same arithmetic as :meth:`agent_node.td3.TD3.update` (same minibatches, same noise
-draws, same formulas; sums may round in another order): ``tests/test_learning_fused.py``
+draws, same formulas; sums may round in another order): ``tests/unit/test_learning_fused.py``
 compares gradients with autograd in float64 and steps with the autograd path in float32, and
-``tests/test_learning_reference.py`` holds both paths to the recorded reference. The
+``tests/unit/test_learning_reference.py`` holds both paths to the recorded reference. The
 optimizers' state stays in the ``torch.optim`` objects, as views of the flat buffers, so
 checkpoints are the same whichever path wrote them.
 """

@@ -11,7 +11,7 @@ One gradient step of :meth:`TD3.update`:
 5. every ``policy_freq``-th update: actor loss -mean Q_1(s, pi(s)), then Polyak-average every
    target network with rate tau.
 
-For speed (the same arithmetic, see ``tests/test_learning_reference.py``): the critics are one
+For speed (the same arithmetic, see ``tests/unit/test_learning_reference.py``): the critics are one
 batched :class:`~agent_node.networks.CriticEnsemble` (one ``baddbmm`` per layer for both), the
 optimizers step all parameters with multi-tensor kernels, the actor's gradient is taken with
 respect to the actor's parameters only (the critic's weight gradients of step 5 were computed

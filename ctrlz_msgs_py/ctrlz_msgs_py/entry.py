@@ -8,7 +8,7 @@ like any other Ctrl-C.
 
 :func:`phase` marks the phases (``import``, ``init``, ``node``; the supervisor's ``evaluation``
 callback) where a test can stop a node with ``CTRLZ_PAUSE_AT``, so that its signal lands in that
-phase whatever the machine's speed (tests/test_*_lifecycle.py).
+phase whatever the machine's speed (tests/ros/test_*_lifecycle.py).
 """
 
 import os

@@ -12,8 +12,8 @@ def doubles_accept_integers(node, doubles) -> None:
 
     rclpy types a parameter by its default and refuses an override of another type, and the
     command line parses ``0`` as an integer. rclpy has no public hook between parsing the
-    overrides and declaring, hence the one private dict; tests/test_trainer_lifecycle.py and
-    tests/test_supervisor_ros.py check the behaviour, so an rclpy change shows up there.
+    overrides and declaring, hence the one private dict; tests/ros/test_trainer_lifecycle.py and
+    tests/ros/test_supervisor_ros.py check the behaviour, so an rclpy change shows up there.
 
     :param node: The node, before it declares ``doubles``.
     :param doubles: Names of its double parameters.

@@ -11,7 +11,7 @@ what was allocated since the last round.
 Cost: a reference cycle that is still alive at a freeze and becomes garbage later is never
 reclaimed. Reference counting still frees everything else, frozen or not (a checkpoint evicted
 from the history goes as before); the supervisor's steady state makes no such cycles
-(``tests/test_heap.py`` counts the permanent generation over many evaluations). Pure: no rclpy.
+(``tests/unit/test_heap.py`` counts the permanent generation over many evaluations). Pure: no rclpy.
 """
 
 import gc

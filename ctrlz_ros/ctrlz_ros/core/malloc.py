@@ -5,7 +5,7 @@ Each checkpoint crosses the supervisor as several live copies of a few megabytes
 glibc serves allocations above its mmap threshold with a fresh ``mmap`` and gives freed
 memory above its trim threshold back to the kernel, so each copy touches new pages and takes
 a page fault for every 4 KB of them: three live 2 MB copies made 50 times cost ~72,000 minor
-faults here, and 1,465 with the thresholds below (``tests/test_malloc.py``). End to end,
+faults here, and 1,465 with the thresholds below (``tests/unit/test_malloc.py``). End to end,
 publish -> held for a 2.1 MB checkpoint over shared memory went from a median of 8.7 to 5.3 ms
 on the idle machine, and from 19.8 to 12.3 ms under load (``benchmarks.bench_transport
 --malloc both``; README, Benchmarks).

@@ -1,6 +1,7 @@
 """How td3/ and reinforce/ were made: the loop of commit e64ffdb, before it emitted events
 (it took callbacks and wrote the files itself). It does not run against today's loop; the test
-that reads the files, tests/test_learning_loop.py, runs the same runs through today's listeners.
+that reads the files, tests/unit/test_learning_loop.py, runs the same runs through today's
+listeners.
 
     git archive e64ffdb agent_node/agent_node ctrlz_msgs_py/ctrlz_msgs_py | tar -x -C /tmp/ref
     PYTHONPATH=/tmp/ref/agent_node:/tmp/ref/ctrlz_msgs_py .venv/bin/python \

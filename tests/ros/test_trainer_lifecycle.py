@@ -25,7 +25,6 @@ from std_msgs.msg import Float64MultiArray
 from conftest import wait_for
 from test_trainer_ros import params
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 # Long evaluation phases (1 training episode, 200 evaluation ones) so a signal or a revert can
 # be aimed at one; the progress line names the phase every 0.2 s.

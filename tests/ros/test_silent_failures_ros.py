@@ -3,7 +3,6 @@ a namespace no supervisor watches, a key on the supervisor only, and a keyless s
 receives signed input each say so, within the first evaluation period."""
 
 import numpy as np
-import pytest
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.awaiting import TIMEOUT
@@ -16,7 +15,6 @@ from conftest import wait_for
 from test_supervisor_ros import start
 from test_trainer_lifecycle import start_trainer
 
-pytestmark = pytest.mark.ros
 
 KEY = b'a shared secret of 32 bytes.....\n'
 

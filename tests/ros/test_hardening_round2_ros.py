@@ -15,7 +15,6 @@ from ctrlz_msgs_py.records import RevertResult
 from ctrlz_ros.core.journal import load_scope
 from ctrlz_ros.core.store import HistoryStore
 from experiments.launch import node_argv
-import pytest
 from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import SetParametersAtomically
 
@@ -25,7 +24,6 @@ from test_resume_ros import RESUMED
 from test_supervisor_ros import start, until_status
 from test_trainer_ros import call, params, SMALL
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 #: The mean test at 0.6 reverts every evaluation that is not strictly above every earlier one
 #: (rho is 0, 0.5 or 1): a real trainer's run gets reverts soon and often.

@@ -13,7 +13,7 @@ import sys
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 #: The supervisor's pure core: nothing in this folder may import rclpy or torch.
 CORE = REPO / 'ctrlz_ros' / 'ctrlz_ros' / 'core'
 
@@ -83,7 +83,7 @@ def _imported_packages(path: Path) -> set:
                                             ('ctrlz_ros', 'agent_node')])
 def test_the_trainer_and_the_supervisor_never_import_each_other(package, other):
     # Every Python file of the package, its launch files included: they talk only over ROS 2.
-    root = Path(__file__).resolve().parents[1] / package
+    root = Path(__file__).resolve().parents[2] / package
     offenders = [str(p.relative_to(root)) for p in sorted(root.rglob('*.py'))
                  if 'build' not in p.parts and other in _imported_packages(p)]
     assert offenders == [], f'{package} imports {other} in {offenders}'

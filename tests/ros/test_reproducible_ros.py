@@ -17,7 +17,7 @@ from conftest import wait_for
 from test_supervisor_ros import start
 from test_trainer_ros import params
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.long]  # two runs
+pytestmark = pytest.mark.long  # two runs
 
 # REINFORCE at the paper's high learning rate, short blocks: an evaluation every ~10 episodes,
 # and at threshold 0.5 a revert after most of them.

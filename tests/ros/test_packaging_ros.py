@@ -1,8 +1,9 @@
 """Packaging: what ``ros2 run``, ``rosdep`` and ``colcon`` see of the three packages.
 
-The colcon test builds the packages in a temporary workspace with colcon (``make colcon-venv``
-installs it in a venv of its own, so the build python differs from the run python, as in the
-issue's report) and starts the nodes from ``install/`` as ``ros2 run`` does.
+The colcon test (the pure checks: ``tests/unit/test_packaging.py``) builds the packages in a
+temporary workspace with colcon (``make colcon-venv`` installs it in a venv of its own, so the
+build python differs from the run python, as in the issue's report) and starts the nodes from
+``install/`` as ``ros2 run`` does.
 """
 
 import os
@@ -11,14 +12,12 @@ import shutil
 import signal
 import subprocess
 import sys
-import xml.etree.ElementTree as ET
 
-from ament_index_python.packages import get_package_prefix
 import pytest
 
 from conftest import NodeProcess, ros_env, wait_for
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 PACKAGES = ('ctrlz_msgs_py', 'ctrlz_ros', 'agent_node')
 EXECUTABLES = {'ctrlz_msgs_py': set(), 'ctrlz_ros': {'supervisor'}, 'agent_node': {'trainer'}}
 
@@ -37,25 +36,8 @@ def colcon() -> str:
     return found or (str(local) if local.exists() else '')
 
 
-@pytest.mark.parametrize('package', PACKAGES)
-def test_package_xml_dependencies_are_known_rosdep_keys(package):
-    root = ET.parse(REPO / package / 'package.xml').getroot()
-    keys = {e.text.strip() for e in root if e.tag.endswith('depend')}
-    assert keys, 'no dependencies read'
-    unknown = keys - ROS_PACKAGES - ROSDEP_KEYS
-    assert not unknown, f'{package}: not a vetted rosdep key: {sorted(unknown)}'
 
 
-@pytest.mark.parametrize('package', PACKAGES)
-def test_pip_install_lays_out_only_the_ros2_run_executables(package):
-    lib = Path(get_package_prefix(package)) / 'lib' / package
-    found = {p.name for p in lib.iterdir()} if lib.is_dir() else set()
-    assert found == EXECUTABLES[package]
-    for name in found:
-        assert os.access(lib / name, os.X_OK)
-        assert (lib / name).read_text().startswith('#!/usr/bin/env python3')
-    share = Path(get_package_prefix(package)) / 'share' / package
-    assert (share / 'package.xml').is_file()
 
 
 def _sourced(install: Path, command: str) -> list:
@@ -95,21 +77,9 @@ def assert_console_scripts_use_the_sourced_python(install: Path) -> None:
         assert first == '#!/usr/bin/env python3', f'{script}: {first}'
 
 
-@pytest.mark.long  # a colcon build
-@pytest.mark.slow
-def test_colcon_symlink_install_lays_out_the_same(tmp_path):
-    install = colcon_build(tmp_path, '--symlink-install')
-    assert (install / 'ctrlz_ros' / 'bin' / 'ctrlz').is_file()
-    # setuptools' develop mode writes console scripts with the building python whatever
-    # build_scripts says; the documented route is the module, with the sourced python3.
-    cli = subprocess.run(_sourced(install, 'python3 -m ctrlz_ros.cli.main --help'),
-                         capture_output=True, text=True, timeout=60)
-    assert cli.returncode == 0 and 'history' in cli.stdout, cli.stdout + cli.stderr
 
 
 @pytest.mark.long  # a colcon build
-@pytest.mark.ros
-@pytest.mark.slow
 def test_colcon_build_and_ros2_run_from_install(tmp_path, domain_id):
     install = colcon_build(tmp_path)
     assert (install / 'ctrlz_ros' / 'bin' / 'ctrlz-supervisor').is_file()
@@ -155,15 +125,3 @@ def test_colcon_build_and_ros2_run_from_install(tmp_path, domain_id):
     assert cli.returncode == 0 and 'history' in cli.stdout, cli.stdout + cli.stderr
 
 
-@pytest.mark.parametrize('missing', ['stable_baselines3', 'torch'])
-def test_sb3_without_its_extra_names_make_sb3_deps(missing):
-    """Importing ``ctrlz_msgs_py.sb3`` where the optional extra is not installed (the module
-    hidden from this python: ``None`` in ``sys.modules`` makes its import fail as if absent)
-    fails with a message that says how to install it, not a bare ModuleNotFoundError."""
-    hide = f'import sys; sys.modules[{missing!r}] = None; import ctrlz_msgs_py.sb3'
-    done = subprocess.run([sys.executable, '-c', hide], capture_output=True, text=True,
-                          timeout=120)
-    assert done.returncode != 0
-    last = done.stderr.strip().splitlines()[-1]
-    assert last.startswith('ModuleNotFoundError:'), done.stderr
-    assert 'make sb3-deps' in last and missing in last, done.stderr

@@ -17,7 +17,6 @@ import pytest
 
 from conftest import wait_for
 
-pytestmark = pytest.mark.ros
 
 RUN = 'td3-test-0001'
 

@@ -8,13 +8,11 @@ from ctrlz_msgs_py.records import Evaluation
 from ctrlz_ros.core.decision_log import DECISIONS, read_decisions
 from ctrlz_ros.core.journal import load_scope
 from ctrlz_ros.core.store import HistoryStore
-import pytest
 
 from conftest import wait_for
 from standin import DiagnosticsListener, StandInTrainer
 from test_supervisor_ros import start, until_status
 
-pytestmark = pytest.mark.ros
 
 BURST = 400
 

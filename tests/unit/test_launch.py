@@ -4,25 +4,20 @@
 where they are importable (a Jazzy install). Everywhere, the parameter dicts the launch files
 hand to launch_ros (made by :mod:`ctrlz_msgs_py.launch_support`) are checked against Jazzy
 launch_ros's rules for parameter dicts (normalize_parameter_dict / evaluate_parameter_dict,
-restated below from their documented behaviour), and the real nodes start with the shipped
-YAML files plus such a dict written as launch_ros writes it (a ``/**`` params file).
+restated below from their documented behaviour). The real nodes starting with the shipped YAML
+files: ``tests/ros/test_launch_ros.py``.
 """
 
 import importlib.util
 from pathlib import Path
-import signal
 
 from ament_index_python.packages import get_package_share_directory
 from ctrlz_msgs_py.launch_support import load_parameters, parse_argument, typed_overrides
-from experiments.launch import node_argv
 import pytest
-from rclpy.parameter_client import AsyncParameterClient
-import yaml
-
-from conftest import wait_for
 
 
-REPO = Path(__file__).resolve().parents[1]
+
+REPO = Path(__file__).resolve().parents[2]
 SUPERVISOR_YAML = REPO / 'ctrlz_ros' / 'config' / 'supervisor.yaml'
 TRAINER_YAML = REPO / 'agent_node' / 'config' / 'trainer.yaml'
 BUILTIN = {'use_sim_time', 'start_type_description_service'}  # rclpy declares these itself
@@ -120,49 +115,12 @@ def test_launch_files_compile():
         compile(path.read_text(), str(path), 'exec')
 
 
-def _write_launch_params(path: Path, params: dict) -> Path:
-    # launch_ros hands a parameter dict to the node as a temporary '/**' params file.
-    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
-    return path
 
 
-def _all_parameters(node, fqn, proc):
-    client = AsyncParameterClient(node, fqn)
-    wait_for(client.services_are_ready, 60, f'{fqn} parameter services', proc=proc)
-    future = client.list_parameters()
-    wait_for(future.done, 30, 'list_parameters', proc=proc)
-    names = [n for n in future.result().result.names if n not in BUILTIN]
-    future = client.get_parameters(names)
-    wait_for(future.done, 30, 'get_parameters', proc=proc)
-    from rclpy.parameter import parameter_value_to_python
-    return {n: parameter_value_to_python(v) for n, v in zip(names, future.result().values)}
 
 
-@pytest.mark.ros
-def test_supervisor_yaml_matches_the_node_and_launch_params_start_it(processes, ros_context,
-                                                                    tmp_path):
-    overrides = typed_overrides({'trainers': '["/robot1", "/robot2"]', 'threshold': '0',
-                                 'k': '4', 'history': 'best_k'}, supervisor_defaults())
-    launch_ros_accepts(overrides)
-    extra = _write_launch_params(tmp_path / 'launch_params.yaml', overrides)
-    sup = processes(node_argv('ctrlz_ros', 'supervisor', '--params-file', SUPERVISOR_YAML,
-                             '--params-file', extra), ros_context.domain_id, name='supervisor')
-    values = _all_parameters(ros_context.node('launch_observer'), '/ctrlz_supervisor', sup)
-    expected = {**load_parameters(SUPERVISOR_YAML), **overrides}
-    assert {k: list(v) if isinstance(v, list) else v for k, v in values.items()} == expected
-    assert sup.stop(signal.SIGINT) == 0
 
 
-@pytest.mark.ros
-@pytest.mark.slow
-def test_trainer_starts_with_the_shipped_yaml(processes, domain_id, tmp_path):
-    extra = _write_launch_params(tmp_path / 'launch_params.yaml', typed_overrides(
-        {'total_steps': '300', 'ctrlz': 'false', 'hidden': '[16]'}, load_parameters(TRAINER_YAML)))
-    trainer = processes(node_argv('agent_node', 'trainer', '--params-file', TRAINER_YAML,
-                                 '--params-file', extra), domain_id, name='trainer')
-    trainer.proc.wait(120)
-    assert trainer.proc.returncode == 0, trainer.output()
-    assert 'budget of 300 steps reached' in trainer.output()
 
 
 @pytest.mark.skipif(importlib.util.find_spec('launch_ros') is None,

@@ -2,7 +2,7 @@
 
 Gradients against autograd in float64 (tight), whole updates against the autograd path in
 float32 (to rounding), the flat optimizer steps against torch.optim, and checkpoints across
-both paths. ``tests/test_learning_reference.py`` holds the default (fused) path to the recorded
+both paths. ``tests/unit/test_learning_reference.py`` holds the default (fused) path to the recorded
 reference as well.
 """
 

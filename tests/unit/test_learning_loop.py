@@ -424,7 +424,7 @@ def test_events_come_in_protocol_order():
 #: episodes.csv and config.json of two runs written by the loop before it emitted events
 #: (TD3 and REINFORCE on InvertedPendulum-v5, whose returns are episode lengths: integers,
 #: the same on any CPU as long as the episodes are), each with a revert and a re-evaluation.
-REFERENCE = Path(__file__).parent / 'data' / 'reference_run'
+REFERENCE = Path(__file__).resolve().parents[1] / 'data' / 'reference_run'
 
 
 @pytest.mark.parametrize('algo', ['td3', 'reinforce'])

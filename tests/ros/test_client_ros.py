@@ -15,7 +15,6 @@ from conftest import wait_for
 from standin import DiagnosticsListener
 from test_supervisor_ros import start, until_status
 
-pytestmark = pytest.mark.ros
 
 
 def state(value: float):
@@ -209,7 +208,7 @@ def test_trainer_link_with_a_key_is_heard_signs_nothing_unsigned_and_resumes(
     assert sup.alive()
 
 
-LINK_LOOP = Path(__file__).with_name('link_loop.py')
+LINK_LOOP = Path(__file__).resolve().parents[1] / 'link_loop.py'
 NOT_CLEAN = ('Traceback', 'RCLError', 'ExternalShutdownException', 'ctrlz-link',
              'terminate called', 'Fatal Python error')
 

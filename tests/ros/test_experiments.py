@@ -37,9 +37,8 @@ from experiments.stats import (
 )
 from experiments.variants import parse_variant
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
-pytestmark = pytest.mark.ros
 
 # 1200 steps: ~2 s of training with one torch thread, well over the ~0.5 s DDS discovery
 # takes here (a run shorter than discovery ends before the supervisor sees it).

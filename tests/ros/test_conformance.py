@@ -14,7 +14,6 @@ import pytest
 from broken_trainer import BrokenTrainer, FLAWS
 from test_trainer_ros import params
 
-pytestmark = pytest.mark.ros
 
 
 @pytest.fixture
@@ -22,7 +21,6 @@ def ctrlz_domain_id(domain_id):
     return domain_id  # the kit's probe in this test's own domain
 
 
-@pytest.mark.slow
 def test_agent_node_trainer_passes_every_check(processes, ctrlz_domain_id, ctrlz_probe):
     trainer = processes(node_argv('agent_node', 'trainer', '-r', '__ns:=/conform', *params(
         'env:=InvertedPendulum-v5', 'algo:=td3', 'hidden:=[16, 16]', 'start_steps:=100',
@@ -97,12 +95,11 @@ def test_no_checkpoints_fails_within_the_grace_not_the_timeout(ros_context, ctrl
     assert time.monotonic() - started < 30
 
 
-@pytest.mark.slow
 def test_the_own_loop_example_passes_every_check_without_reevaluating(
         processes, ctrlz_domain_id, ctrlz_probe):
     # examples/own_loop.py (TrainerLink) does not re-evaluate a restored checkpoint: its
     # restore shows in the next checkpoint's derived_from (the issue: it failed restore=True).
-    example = Path(__file__).resolve().parents[1] / 'examples' / 'own_loop.py'
+    example = Path(__file__).resolve().parents[2] / 'examples' / 'own_loop.py'
     loop = processes([sys.executable, example], ctrlz_domain_id, name='own_loop')
     probe = ctrlz_probe('/robot1', timeout=180)
     testing.check_trainer(probe)
@@ -110,12 +107,11 @@ def test_the_own_loop_example_passes_every_check_without_reevaluating(
     assert f'revert applied: checkpoint {probe.accepted.checkpoint_id}' in loop.output()
 
 
-@pytest.mark.slow
 def test_the_sb3_learner_passes_every_check(processes, ctrlz_domain_id, ctrlz_probe):
     pytest.importorskip('stable_baselines3', reason='the sb3 extra is not installed')
     # CtrlZCallback (SB3 TD3) in a process of its own, with the restored checkpoint
     # re-evaluated, so that the kit sees the restore too.
-    script = Path(__file__).resolve().parent / 'sb3_trainer.py'
+    script = Path(__file__).resolve().parents[1] / 'sb3_trainer.py'
     learner = processes([sys.executable, script, '/sb3conform'], ctrlz_domain_id, name='sb3')
     testing.check_trainer(ctrlz_probe('/sb3conform', timeout=180))
     assert learner.alive(), learner.output()

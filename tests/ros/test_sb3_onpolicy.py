@@ -9,7 +9,6 @@ import pytest
 from ctrlz_msgs_py.client import TrainerLink
 from ctrlz_msgs_py.codec import content_sha256, decode_checkpoint
 
-pytestmark = pytest.mark.ros
 
 gym = pytest.importorskip('gymnasium')
 sb3 = pytest.importorskip('stable_baselines3', reason='the sb3 extra is not installed')

@@ -13,7 +13,6 @@ from ctrlz_msgs_py.records import RevertRequest
 from ctrlz_ros.core.store import HistoryStore
 from experiments.launch import node_argv
 import numpy as np
-import pytest
 from rcl_interfaces.srv import SetParametersAtomically
 
 from conftest import wait_for
@@ -21,7 +20,6 @@ from standin import DiagnosticsListener
 from test_supervisor_ros import start, until_status
 from test_trainer_ros import call, params, Recorder, SMALL
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 RESUMED = re.compile(r'resumed run (\S+) from checkpoint (\d+) at step (\d+) \(restored state '
                      r'sha256 ([0-9a-f]{64}) verified\); next checkpoint id (\d+)')

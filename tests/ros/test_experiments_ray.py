@@ -43,7 +43,7 @@ from experiments.grid import load_grid
 from experiments.ray_backend import pack, task_cpus, unpack
 from test_experiments import cli_env, processes_mentioning, REPO, TINY_TRAINER  # noqa: I001
 
-pytestmark = [pytest.mark.ros, pytest.mark.long]  # a Ray cluster
+pytestmark = pytest.mark.long  # a Ray cluster
 
 HAVE_RAY = importlib.util.find_spec('ray') is not None
 needs_ray = pytest.mark.skipif(not HAVE_RAY, reason='Ray is not installed: it is the optional '

@@ -3,8 +3,8 @@
 A finder placed first on ``sys.meta_path`` raises what a Ctrl-C raises inside that import: a bare
 KeyboardInterrupt (a Python import) or, as a pybind11 extension's import does (rclpy's
 ``_rclpy_pybind11``: CI met it), ``ImportError('initialization failed')`` raised from it. The
-integration tests send a real SIGINT at start-up (tests/test_trainer_lifecycle.py,
-tests/test_supervisor_lifecycle.py); which import it lands in depends on the machine's speed, so
+integration tests send a real SIGINT at start-up (tests/ros/test_trainer_lifecycle.py,
+tests/ros/test_supervisor_lifecycle.py); which import it lands in depends on the machine's speed, so
 this tier pins each case.
 """
 
@@ -74,7 +74,7 @@ def test_a_real_import_error_still_raises(failing_import, entry, heavy):
 @pytest.mark.parametrize('entry', [trainer_main, supervisor_main])
 def test_only_the_first_sigint_interrupts(entry):
     # The terminal's and ros2 launch's SIGINTs, milliseconds apart: the second must not raise
-    # into the first one's cleanup (tests/test_*_lifecycle.py send both to the real nodes).
+    # into the first one's cleanup (tests/ros/test_*_lifecycle.py send both to the real nodes).
     signal.signal(signal.SIGINT, signal.default_int_handler)
     entry.interrupt_once()
     with pytest.raises(KeyboardInterrupt):

@@ -28,7 +28,6 @@ from standin import DiagnosticsListener, StandInTrainer
 from test_supervisor_ros import (feed, forget_node, IMPROVING, start, start_supervised,
                                  supervisor_argv, until_status)
 
-pytestmark = pytest.mark.ros
 
 COLLAPSE = [0.0] * 20
 

@@ -12,7 +12,7 @@ from ctrlz_ros.core.config import (
 )
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_every_field_has_help_a_valid_default_and_is_applied_or_read_only():

@@ -18,7 +18,6 @@ from conftest import wait_for
 from standin import DiagnosticsListener, StandInTrainer, tiny_checkpoint
 from test_supervisor_ros import feed, IMPROVING, start, start_supervised, until_status, weights
 
-pytestmark = pytest.mark.ros
 
 
 def raw_evaluation(cid, data, run='standin'):
@@ -257,7 +256,6 @@ def test_dds_security_is_not_in_our_fast_dds_wheels(tmp_path, domain_id):
     assert "doesn't have the security libraries" in out.stderr
 
 
-@pytest.mark.slow
 def test_trainer_answers_a_flood_and_verifies_signatures(processes, ros_context, tmp_path):
     from ctrlz_msgs_py import names
     from ctrlz_msgs_py.convert import revert_request_to_srv, revert_result_from_srv

@@ -4,7 +4,7 @@ Nothing received may raise anything but the contract's refusals: the codec, the 
 converters, the supervision core over arbitrary sequences, and the trainer's revert-request
 parsing. ``make test`` runs a modest number of examples; for a long run::
 
-    CTRLZ_FUZZ_EXAMPLES=20000 make test PYTEST_ARGS='tests/test_fuzz.py'
+    CTRLZ_FUZZ_EXAMPLES=20000 make test PYTEST_ARGS='tests/unit/test_fuzz.py'
 """
 
 import json

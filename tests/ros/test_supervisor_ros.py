@@ -15,7 +15,6 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt8MultiArray
 from conftest import wait_for
 from standin import DiagnosticsListener, StandInTrainer, tiny_checkpoint
 
-pytestmark = pytest.mark.ros
 
 IMPROVING = [[10.0 * i + j for j in range(20)] for i in range(6)]
 

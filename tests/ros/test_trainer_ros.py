@@ -14,7 +14,6 @@ from ctrlz_msgs_py.convert import (
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, EVALUATION_QOS
 from ctrlz_msgs_py.records import RevertRequest
 from experiments.launch import node_argv
-import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParametersAtomically
@@ -23,7 +22,6 @@ from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 from conftest import wait_for
 from standin import DiagnosticsListener
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 SMALL = ('env:=InvertedPendulum-v5', 'algo:=td3', 'hidden:=[32, 32]', 'start_steps:=100',
          'train_episodes:=3', 'eval_episodes:=2', 'batch_size:=32', 'progress_period_s:=1.0')

@@ -1,0 +1,110 @@
+"""The shipped parameter YAML files start the real nodes (the parameter rules themselves:
+``tests/unit/test_launch.py``).
+
+``launch`` and ``launch_ros`` are not on PyPI, so the launch description itself is built only
+where they are importable (a Jazzy install). Everywhere, the parameter dicts the launch files
+hand to launch_ros (made by :mod:`ctrlz_msgs_py.launch_support`) are checked against Jazzy
+launch_ros's rules for parameter dicts (normalize_parameter_dict / evaluate_parameter_dict,
+restated below from their documented behaviour), and the real nodes start with the shipped
+YAML files plus such a dict written as launch_ros writes it (a ``/**`` params file).
+"""
+
+from pathlib import Path
+import signal
+
+from ctrlz_msgs_py.launch_support import load_parameters, typed_overrides
+from experiments.launch import node_argv
+from rclpy.parameter_client import AsyncParameterClient
+import yaml
+
+from conftest import wait_for
+
+
+REPO = Path(__file__).resolve().parents[2]
+SUPERVISOR_YAML = REPO / 'ctrlz_ros' / 'config' / 'supervisor.yaml'
+TRAINER_YAML = REPO / 'agent_node' / 'config' / 'trainer.yaml'
+BUILTIN = {'use_sim_time', 'start_type_description_service'}  # rclpy declares these itself
+
+
+def supervisor_defaults():
+    from ctrlz_ros.core.config import defaults
+    return defaults()  # as both launch files (the shipped YAML holds the same: a test checks)
+
+
+def launch_ros_accepts(params: dict) -> None:
+    """
+    Raise TypeError where Jazzy's launch_ros would refuse a parameter dict: values must be
+    bool, int, float, str or bytes, or a non-empty sequence of one of bool, int, float, str
+    (ints and floats may mix: they become floats); nested dicts flatten with '.'.
+    """
+    for name, value in params.items():
+        if not isinstance(name, str):
+            raise TypeError(f'parameter name {name!r} is not a string')
+        if isinstance(value, dict):
+            launch_ros_accepts({f'{name}.{k}': v for k, v in value.items()})
+        elif isinstance(value, (list, tuple)):
+            kinds = {type(v) for v in value}
+            if not value or not (len(kinds) == 1 or kinds == {int, float}) \
+                    or not kinds <= {bool, int, float, str}:
+                raise TypeError(f'Expected a non-empty sequence, with items of uniform type. '
+                                f'Got inconsistent input for "{name}"')
+        elif not isinstance(value, (bool, int, float, str, bytes)):
+            raise TypeError(f'unsupported value type {type(value)} for "{name}"')
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+
+def _write_launch_params(path: Path, params: dict) -> Path:
+    # launch_ros hands a parameter dict to the node as a temporary '/**' params file.
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
+    return path
+
+
+def _all_parameters(node, fqn, proc):
+    client = AsyncParameterClient(node, fqn)
+    wait_for(client.services_are_ready, 60, f'{fqn} parameter services', proc=proc)
+    future = client.list_parameters()
+    wait_for(future.done, 30, 'list_parameters', proc=proc)
+    names = [n for n in future.result().result.names if n not in BUILTIN]
+    future = client.get_parameters(names)
+    wait_for(future.done, 30, 'get_parameters', proc=proc)
+    from rclpy.parameter import parameter_value_to_python
+    return {n: parameter_value_to_python(v) for n, v in zip(names, future.result().values)}
+
+
+def test_supervisor_yaml_matches_the_node_and_launch_params_start_it(processes, ros_context,
+                                                                    tmp_path):
+    overrides = typed_overrides({'trainers': '["/robot1", "/robot2"]', 'threshold': '0',
+                                 'k': '4', 'history': 'best_k'}, supervisor_defaults())
+    launch_ros_accepts(overrides)
+    extra = _write_launch_params(tmp_path / 'launch_params.yaml', overrides)
+    sup = processes(node_argv('ctrlz_ros', 'supervisor', '--params-file', SUPERVISOR_YAML,
+                             '--params-file', extra), ros_context.domain_id, name='supervisor')
+    values = _all_parameters(ros_context.node('launch_observer'), '/ctrlz_supervisor', sup)
+    expected = {**load_parameters(SUPERVISOR_YAML), **overrides}
+    assert {k: list(v) if isinstance(v, list) else v for k, v in values.items()} == expected
+    assert sup.stop(signal.SIGINT) == 0
+
+
+def test_trainer_starts_with_the_shipped_yaml(processes, domain_id, tmp_path):
+    extra = _write_launch_params(tmp_path / 'launch_params.yaml', typed_overrides(
+        {'total_steps': '300', 'ctrlz': 'false', 'hidden': '[16]'}, load_parameters(TRAINER_YAML)))
+    trainer = processes(node_argv('agent_node', 'trainer', '--params-file', TRAINER_YAML,
+                                 '--params-file', extra), domain_id, name='trainer')
+    trainer.proc.wait(120)
+    assert trainer.proc.returncode == 0, trainer.output()
+    assert 'budget of 300 steps reached' in trainer.output()
+
+
