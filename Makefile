@@ -67,14 +67,7 @@ bench-deps: install
 	$(PY) -m pip install --quiet -r requirements-bench.txt -c constraints.txt
 
 bench: bench-deps
-	bash scripts/with_env.sh $(PY) -m benchmarks.bench_decision
-	bash scripts/with_env.sh $(PY) -m benchmarks.bench_transport
-	bash scripts/with_env.sh $(PY) -m benchmarks.bench_trainer
-	bash scripts/with_env.sh $(PY) -m benchmarks.bench_update
-	bash scripts/with_env.sh $(PY) -m benchmarks.bench_reinforce
-	bash scripts/with_env.sh $(PY) -m benchmarks.bench_gpu
-	bash scripts/with_env.sh $(PY) -m benchmarks.bench_overhead
-	bash scripts/with_env.sh $(PY) -m benchmarks.bench_sb3_overhead
+	bash scripts/with_env.sh $(PY) -m benchmarks.table
 
 # colcon in a venv of its own, for tests/ros/test_packaging_ros.py's colcon build (skipped without it).
 colcon-venv: .venv-colcon/bin/colcon

@@ -5,12 +5,7 @@ Each subcommand runs as the console script (``.venv/bin/ctrlz``), in the test's 
 against the real supervisor process and a stand-in trainer in the test process.
 """
 
-import os
-from pathlib import Path
-import shutil
 import signal
-import subprocess
-import sys
 import time
 
 from ctrlz_msgs_py import names
@@ -25,63 +20,15 @@ from experiments.launch import node_argv
 import numpy as np
 from std_msgs.msg import Float64, Float64MultiArray
 
-from conftest import ros_env, wait_for
+from cli_runner import CTRLZ, ctrlz, ctrlz_into_a_closed_pipe
+from conftest import wait_for
 from standin import DiagnosticsListener, StandInTrainer
 from test_supervisor_ros import feed, start, until_status
 from test_trainer_ros import params, SMALL
 
-# The venv's console script (pip route), else the one on PATH (a sourced colcon workspace).
-CTRLZ = str(Path(sys.executable).parent / 'ctrlz')
-if not Path(CTRLZ).exists():
-    CTRLZ = shutil.which('ctrlz') or CTRLZ
+# the returns of an improving policy, and of a collapsed one
 GOOD = [100.0 + i for i in range(10)]
 BAD = [1.0 + 0.1 * i for i in range(10)]
-
-
-def ctrlz(domain, *args, timeout=60):
-    return subprocess.run([CTRLZ, *map(str, args)], env=ros_env(domain), capture_output=True,
-                          text=True, timeout=timeout)
-
-
-def ctrlz_into_a_closed_pipe(domain, *args):
-    """Run ``ctrlz args | head`` where head has already gone: every write fails (EPIPE)."""
-    read, write = os.pipe()
-    os.close(read)
-    try:
-        return subprocess.run([CTRLZ, *map(str, args)], env=ros_env(domain), stdout=write,
-                              stderr=subprocess.PIPE, text=True, timeout=60)
-    finally:
-        os.close(write)
-
-
-# -- pure parts -------------------------------------------------------------------------------
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-# -- against real nodes -----------------------------------------------------------------------
-
 
 
 def test_status_and_watch_say_clearly_when_no_supervisor_answers(domain_id):

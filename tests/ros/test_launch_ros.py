@@ -1,12 +1,6 @@
-"""The shipped parameter YAML files start the real nodes (the parameter rules themselves:
-``tests/unit/test_launch.py``).
-
-``launch`` and ``launch_ros`` are not on PyPI, so the launch description itself is built only
-where they are importable (a Jazzy install). Everywhere, the parameter dicts the launch files
-hand to launch_ros (made by :mod:`ctrlz_msgs_py.launch_support`) are checked against Jazzy
-launch_ros's rules for parameter dicts (normalize_parameter_dict / evaluate_parameter_dict,
-restated below from their documented behaviour), and the real nodes start with the shipped
-YAML files plus such a dict written as launch_ros writes it (a ``/**`` params file).
+"""The shipped parameter YAML files start the real nodes, alone and with a parameter dict written
+as launch_ros writes it (a ``/**`` params file); the parameter rules themselves:
+``tests/unit/test_launch.py``.
 """
 
 from pathlib import Path
@@ -18,52 +12,8 @@ from rclpy.parameter_client import AsyncParameterClient
 import yaml
 
 from conftest import wait_for
-
-
-REPO = Path(__file__).resolve().parents[2]
-SUPERVISOR_YAML = REPO / 'ctrlz_ros' / 'config' / 'supervisor.yaml'
-TRAINER_YAML = REPO / 'agent_node' / 'config' / 'trainer.yaml'
-BUILTIN = {'use_sim_time', 'start_type_description_service'}  # rclpy declares these itself
-
-
-def supervisor_defaults():
-    from ctrlz_ros.core.config import defaults
-    return defaults()  # as both launch files (the shipped YAML holds the same: a test checks)
-
-
-def launch_ros_accepts(params: dict) -> None:
-    """
-    Raise TypeError where Jazzy's launch_ros would refuse a parameter dict: values must be
-    bool, int, float, str or bytes, or a non-empty sequence of one of bool, int, float, str
-    (ints and floats may mix: they become floats); nested dicts flatten with '.'.
-    """
-    for name, value in params.items():
-        if not isinstance(name, str):
-            raise TypeError(f'parameter name {name!r} is not a string')
-        if isinstance(value, dict):
-            launch_ros_accepts({f'{name}.{k}': v for k, v in value.items()})
-        elif isinstance(value, (list, tuple)):
-            kinds = {type(v) for v in value}
-            if not value or not (len(kinds) == 1 or kinds == {int, float}) \
-                    or not kinds <= {bool, int, float, str}:
-                raise TypeError(f'Expected a non-empty sequence, with items of uniform type. '
-                                f'Got inconsistent input for "{name}"')
-        elif not isinstance(value, (bool, int, float, str, bytes)):
-            raise TypeError(f'unsupported value type {type(value)} for "{name}"')
-
-
-
-
-
-
-
-
-
-
-
-
-
-
+from launch_rules import (BUILTIN, launch_ros_accepts, supervisor_defaults, SUPERVISOR_YAML,
+                          TRAINER_YAML)
 
 
 def _write_launch_params(path: Path, params: dict) -> Path:

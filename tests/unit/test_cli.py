@@ -2,11 +2,7 @@
 help. Every subcommand against real nodes: ``tests/ros/test_cli_ros.py``.
 """
 
-import os
-from pathlib import Path
-import shutil
 import subprocess
-import sys
 
 from ctrlz_msgs_py.codec import CheckpointMeta, encode_checkpoint
 from ctrlz_msgs_py.records import DecisionRecord, Evaluation, SupervisorStatus
@@ -18,34 +14,9 @@ from ctrlz_ros.cli.watch import DecisionFeed, stamp_text
 import numpy as np
 import pytest
 
-from conftest import ros_env
+from cli_runner import CTRLZ, ctrlz_into_a_closed_pipe
 
 # The venv's console script (pip route), else the one on PATH (a sourced colcon workspace).
-CTRLZ = str(Path(sys.executable).parent / 'ctrlz')
-if not Path(CTRLZ).exists():
-    CTRLZ = shutil.which('ctrlz') or CTRLZ
-GOOD = [100.0 + i for i in range(10)]
-BAD = [1.0 + 0.1 * i for i in range(10)]
-
-
-def ctrlz(domain, *args, timeout=60):
-    return subprocess.run([CTRLZ, *map(str, args)], env=ros_env(domain), capture_output=True,
-                          text=True, timeout=timeout)
-
-
-def ctrlz_into_a_closed_pipe(domain, *args):
-    """Run ``ctrlz args | head`` where head has already gone: every write fails (EPIPE)."""
-    read, write = os.pipe()
-    os.close(read)
-    try:
-        return subprocess.run([CTRLZ, *map(str, args)], env=ros_env(domain), stdout=write,
-                              stderr=subprocess.PIPE, text=True, timeout=60)
-    finally:
-        os.close(write)
-
-
-# -- pure parts -------------------------------------------------------------------------------
-
 def test_status_table_lists_each_trainer():
     table = render([SupervisorStatus('/b', level=1, message='retrying', checkpoints=3,
                                      reverts=1, best_checkpoint=0, last_checkpoint=2,

@@ -4,7 +4,7 @@
 where they are importable (a Jazzy install). Everywhere, the parameter dicts the launch files
 hand to launch_ros (made by :mod:`ctrlz_msgs_py.launch_support`) are checked against Jazzy
 launch_ros's rules for parameter dicts (normalize_parameter_dict / evaluate_parameter_dict,
-restated below from their documented behaviour). The real nodes starting with the shipped YAML
+restated in ``tests/launch_rules.py``). The real nodes starting with the shipped YAML
 files: ``tests/ros/test_launch_ros.py``.
 """
 
@@ -15,38 +15,8 @@ from ament_index_python.packages import get_package_share_directory
 from ctrlz_msgs_py.launch_support import load_parameters, parse_argument, typed_overrides
 import pytest
 
+from launch_rules import launch_ros_accepts, REPO, supervisor_defaults, TRAINER_YAML
 
-
-REPO = Path(__file__).resolve().parents[2]
-SUPERVISOR_YAML = REPO / 'ctrlz_ros' / 'config' / 'supervisor.yaml'
-TRAINER_YAML = REPO / 'agent_node' / 'config' / 'trainer.yaml'
-BUILTIN = {'use_sim_time', 'start_type_description_service'}  # rclpy declares these itself
-
-
-def supervisor_defaults():
-    from ctrlz_ros.core.config import defaults
-    return defaults()  # as both launch files (the shipped YAML holds the same: a test checks)
-
-
-def launch_ros_accepts(params: dict) -> None:
-    """
-    Raise TypeError where Jazzy's launch_ros would refuse a parameter dict: values must be
-    bool, int, float, str or bytes, or a non-empty sequence of one of bool, int, float, str
-    (ints and floats may mix: they become floats); nested dicts flatten with '.'.
-    """
-    for name, value in params.items():
-        if not isinstance(name, str):
-            raise TypeError(f'parameter name {name!r} is not a string')
-        if isinstance(value, dict):
-            launch_ros_accepts({f'{name}.{k}': v for k, v in value.items()})
-        elif isinstance(value, (list, tuple)):
-            kinds = {type(v) for v in value}
-            if not value or not (len(kinds) == 1 or kinds == {int, float}) \
-                    or not kinds <= {bool, int, float, str}:
-                raise TypeError(f'Expected a non-empty sequence, with items of uniform type. '
-                                f'Got inconsistent input for "{name}"')
-        elif not isinstance(value, (bool, int, float, str, bytes)):
-            raise TypeError(f'unsupported value type {type(value)} for "{name}"')
 
 
 def test_rule_checker_refuses_what_launch_ros_refuses():

@@ -6,7 +6,6 @@ Here the layouts and the dependency keys; the colcon build that starts the nodes
 
 import os
 from pathlib import Path
-import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -15,9 +14,7 @@ from ament_index_python.packages import get_package_prefix
 import pytest
 
 
-REPO = Path(__file__).resolve().parents[2]
-PACKAGES = ('ctrlz_msgs_py', 'ctrlz_ros', 'agent_node')
-EXECUTABLES = {'ctrlz_msgs_py': set(), 'ctrlz_ros': {'supervisor'}, 'agent_node': {'trainer'}}
+from colcon_workspace import colcon_build, EXECUTABLES, PACKAGES, REPO, sourced
 
 # Dependency keys checked against rosdistro's rosdep/python.yaml (2026-08 snapshot) or Jazzy's
 # package list. A key not here needs the same check (and, failing it, a README note and a
@@ -26,12 +23,6 @@ ROS_PACKAGES = {'rclpy', 'std_msgs', 'diagnostic_msgs', 'rcl_interfaces', 'ament
                 'ros2launch', 'ctrlz_msgs_py', 'ctrlz_ros'}
 ROSDEP_KEYS = {'python3-numpy', 'python3-yaml', 'python3-torch', 'python3-gymnasium-pip',
                'python3-mujoco-pip', 'python3-pytest', 'mcap-ros2-support'}
-
-
-def colcon() -> str:
-    found = os.environ.get('CTRLZ_COLCON') or shutil.which('colcon')
-    local = REPO / '.venv-colcon' / 'bin' / 'colcon'
-    return found or (str(local) if local.exists() else '')
 
 
 @pytest.mark.parametrize('package', PACKAGES)
@@ -55,45 +46,13 @@ def test_pip_install_lays_out_only_the_ros2_run_executables(package):
     assert (share / 'package.xml').is_file()
 
 
-def _sourced(install: Path, command: str) -> list:
-    # As a user does: source the workspace, with the python that has rclpy first on PATH.
-    return ['bash', '-c', f'source {install}/setup.bash && exec {command}']
-
-
-def colcon_build(tmp_path, *options) -> Path:
-    """Build the three packages in a fresh workspace; check lib/<pkg>; return install/."""
-    exe = colcon()
-    if not exe:
-        pytest.skip('colcon not found: run `make colcon-venv` (or set CTRLZ_COLCON, or put '
-                    'colcon on PATH) to run the colcon build test')
-    src = tmp_path / 'ws' / 'src'
-    for package in PACKAGES:
-        shutil.copytree(REPO / package, src / package,
-                        ignore=shutil.ignore_patterns('build', '*.egg-info', '__pycache__'))
-    env = dict(os.environ)
-    env.pop('AMENT_PREFIX_PATH', None)  # only the workspace, not the venv's copy
-    build = subprocess.run([exe, 'build', *options, '--event-handlers', 'console_cohesion-'],
-                           cwd=tmp_path / 'ws', env=env, capture_output=True, text=True,
-                           timeout=600)
-    assert build.returncode == 0, build.stdout[-3000:] + build.stderr[-3000:]
-    install = tmp_path / 'ws' / 'install'
-    for package in PACKAGES:
-        lib = install / package / 'lib' / package
-        found = {p.name for p in lib.iterdir() if p.is_file()} if lib.is_dir() else set()
-        assert found == EXECUTABLES[package], f'{package}: lib holds {sorted(found)}'
-        assert (install / package / 'share' / package / 'package.xml').is_file()
-    return install
-
-
-
-
 @pytest.mark.long  # a colcon build
 def test_colcon_symlink_install_lays_out_the_same(tmp_path):
     install = colcon_build(tmp_path, '--symlink-install')
     assert (install / 'ctrlz_ros' / 'bin' / 'ctrlz').is_file()
     # setuptools' develop mode writes console scripts with the building python whatever
     # build_scripts says; the documented route is the module, with the sourced python3.
-    cli = subprocess.run(_sourced(install, 'python3 -m ctrlz_ros.cli.main --help'),
+    cli = subprocess.run(sourced(install, 'python3 -m ctrlz_ros.cli.main --help'),
                          capture_output=True, text=True, timeout=60)
     assert cli.returncode == 0 and 'history' in cli.stdout, cli.stdout + cli.stderr
 
