@@ -15,6 +15,12 @@ nodes here.
   after a bounded wait, to the node's process group (it runs in a session of its own).
   :func:`stop_together` stops several at once (one node's bound, not the sum), and
   :func:`stop_all` whatever this process started and is still running.
+- **Evidence of a stop that had to escalate**: before each escalation step, a line in the
+  node's log with the kernel's state of SIGINT there; a node that catches SIGUSR1 (the entry
+  points register ``faulthandler`` for it, :func:`ctrlz_msgs_py.entry.dump_stacks_on`) is sent
+  SIGUSR1 and given :data:`DUMP_WAIT_S` to write every thread's Python stack into its log.
+  Once it has ended, its log is copied to :data:`KEPT_LOGS` (a rerun deletes an unfinished
+  run's folder) and stderr says where.
 - **Domains**: a runner takes ids from :class:`DomainPool` (140..229, one machine-wide
   ``flock`` per id in use); the tests take 10..139 (``tests/conftest.py``), so that a test run
   beside a running grid never sees the grid's trainers.
@@ -23,6 +29,7 @@ nodes here.
 import fcntl
 import os
 from pathlib import Path
+import shutil
 import signal
 import subprocess
 import sys
@@ -33,6 +40,12 @@ from typing import Dict, List, Mapping, Optional, Sequence
 
 #: Default range of ROS domain ids handed to trainer/supervisor pairs (Fast DDS: 0..232).
 DOMAIN_RANGE = (140, 229)
+#: The signal that makes a node write every thread's stack to its log (ctrlz_msgs_py.entry).
+DUMP_SIGNAL = signal.SIGUSR1
+#: Seconds a node gets to write that dump before the escalation goes on.
+DUMP_WAIT_S = 1.0
+#: Where the log of a node whose stop had to escalate is copied (outside the run folders).
+KEPT_LOGS = Path(tempfile.gettempdir()) / 'ctrlz-escalated'
 
 
 # --- where a node is, and its environment ------------------------------------------------
@@ -102,7 +115,10 @@ class NodeProcess:
         # once): a second one would interrupt the node's own cleanup.
         self._interrupted = False
         self._interrupt_lock = threading.Lock()
+        self._stop_sent_at: Optional[float] = None  # monotonic time of the stop's first signal
         self.log_path = Path(log_path)
+        #: The copy of the log kept after a stop that had to escalate (None otherwise).
+        self.kept_log: Optional[Path] = None
         self.domain = int(domain)
         self._log = open(self.log_path, 'wb')
         with _LIVE_LOCK:
@@ -149,17 +165,30 @@ class NodeProcess:
              escalate_s: float = 5.0) -> Optional[int]:
         """
         Stop it: ``sig`` (SIGINT, as Ctrl-C), after ``timeout`` s SIGTERM, after ``escalate_s``
-        more SIGKILL; a SIGINT sent before (:func:`stop_together`) is not sent again.
+        more SIGKILL; a SIGINT sent before (:func:`stop_together`) is not sent again. Before
+        each escalation (unless ``sig`` is SIGKILL) the node is asked for a stack dump
+        (:meth:`dump_stacks`), and at the end its log is kept (:meth:`_keep_log`).
         :return: The exit code (None only if even SIGKILL did not end it).
         """
         steps = [(sig, timeout)] + [(s, escalate_s) for s in (signal.SIGTERM, signal.SIGKILL)
                                     if s != sig]
+        escalated = []  # the signals sent after the first one
         for step_sig, wait_s in steps:
             if self.proc.poll() is not None:
                 break
             if step_sig == signal.SIGINT:
                 self.interrupt()
+            elif step_sig == sig:
+                self._stop_sent_at = time.monotonic()
+                self._signal(sig)
             else:
+                if sig != signal.SIGKILL:
+                    waited = time.monotonic() - (self._stop_sent_at or time.monotonic())
+                    sent = ', '.join([signal.Signals(sig).name, *escalated])
+                    self.dump_stacks(f'no exit {waited:.1f} s after {sent}')
+                    if self.proc.poll() is not None:
+                        break
+                escalated.append(signal.Signals(step_sig).name)
                 self._signal(step_sig)
             try:
                 self.proc.wait(wait_s)
@@ -169,13 +198,60 @@ class NodeProcess:
             self._log.close()
         with _LIVE_LOCK:
             _LIVE.discard(self)
+        if escalated and sig != signal.SIGKILL:
+            self._keep_log(signal.Signals(sig).name, escalated)
         return self.proc.poll()
+
+    def dump_stacks(self, why: str, wait_s: float = DUMP_WAIT_S) -> bool:
+        """
+        Ask the node for every thread's Python stack in its log: a marker line, with what the
+        kernel says of SIGINT there (:func:`_signal_state`; an entry point ignores every
+        SIGINT after its first, a ``blocked`` one is never delivered), then :data:`DUMP_SIGNAL`
+        to the node alone (not its group), then up to ``wait_s`` s for it to write. Only to a
+        node that catches that signal: to any other process its default action is to end it.
+
+        :return: Whether the dump was asked for.
+        """
+        why += f' (SIGINT there: {_signal_state(self.proc.pid, signal.SIGINT)})'
+        if not _signal_state(self.proc.pid, DUMP_SIGNAL).startswith('caught'):
+            self._note(f'{why}; no stack dump ({DUMP_SIGNAL.name} not handled there)')
+            return False
+        self._note(f'{why}: {DUMP_SIGNAL.name}, every thread\'s stack follows')
+        try:
+            os.kill(self.proc.pid, DUMP_SIGNAL)
+            self.proc.wait(wait_s)  # faulthandler writes at once; under load it may wait a bit
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            pass
+        return True
+
+    def _note(self, text: str) -> None:
+        """One line of the launcher's own in the node's log (the same file, appended)."""
+        if not self._log.closed:
+            self._log.write(f'--- launch: {text} ---\n'.encode())
+            self._log.flush()
+
+    def _keep_log(self, first: str, escalated: List[str]) -> None:
+        """Copy the log of a stop that had to escalate to :data:`KEPT_LOGS`; say where."""
+        name = f'{time.strftime("%Y%m%d-%H%M%S")}-d{self.domain}-p{self.proc.pid}'
+        try:
+            KEPT_LOGS.mkdir(parents=True, exist_ok=True)
+            self.kept_log = KEPT_LOGS / f'{name}-{self.log_path.name}'
+            shutil.copyfile(self.log_path, self.kept_log)
+        except OSError as exc:
+            self.kept_log = None
+            where = f'{self.log_path} (not copied: {exc})'
+        else:
+            where = str(self.kept_log)
+        print(f'launch: {Path(self.argv[0]).name} (pid {self.proc.pid}, domain {self.domain}) '
+              f'sat out {first}; sent {", ".join(escalated)}; exit {self.proc.poll()}; its log, '
+              f'with a stack dump where it could give one: {where}', file=sys.stderr, flush=True)
 
     def interrupt(self) -> None:
         """Send SIGINT (as Ctrl-C), unless it was sent before."""
         with self._interrupt_lock:
             if not self._interrupted:
                 self._interrupted = True
+                self._stop_sent_at = time.monotonic()
                 self._signal(signal.SIGINT)
 
     def _signal(self, sig: int) -> None:
@@ -186,6 +262,29 @@ class NodeProcess:
                 self.proc.send_signal(sig)
             except ProcessLookupError:
                 pass
+
+
+def _signal_state(pid: int, sig: int) -> str:
+    """
+    :return: What the kernel says of ``sig`` in process ``pid`` (Linux ``/proc/<pid>/status``,
+        its main thread): ``default``, ``ignored`` or ``caught``, then ``blocked`` and
+        ``pending`` where so; ``unknown`` without /proc.
+    """
+    try:
+        status = Path(f'/proc/{pid}/status').read_text()
+    except OSError:
+        return 'unknown'
+    masks = {key: int(value, 16) for key, _, value in
+             (line.partition(':') for line in status.splitlines())
+             if key in ('SigPnd', 'ShdPnd', 'SigBlk', 'SigIgn', 'SigCgt')}
+    bit = 1 << (sig - 1)
+    words = ['ignored' if masks.get('SigIgn', 0) & bit else
+             'caught' if masks.get('SigCgt', 0) & bit else 'default']
+    if masks.get('SigBlk', 0) & bit:
+        words.append('blocked')
+    if (masks.get('SigPnd', 0) | masks.get('ShdPnd', 0)) & bit:
+        words.append('pending')
+    return ', '.join(words)
 
 
 class _GraphProbe:

@@ -1,5 +1,5 @@
 """The nodes' entry points: light enough (stdlib only) to catch a Ctrl-C during the heavy
-imports, and only the first SIGINT interrupts.
+imports, only the first SIGINT interrupts, and SIGUSR1 dumps every thread's stack.
 
 ``agent_node.trainer_main`` and ``ctrlz_ros.supervisor_main`` are each :func:`run` of their
 node's ``main``: importing a node module (torch, Gymnasium, MuJoCo, rclpy) takes seconds, and a
@@ -9,10 +9,18 @@ like any other Ctrl-C.
 :func:`phase` marks the phases (``import``, ``init``, ``node``; the supervisor's ``evaluation``
 callback) where a test can stop a node with ``CTRLZ_PAUSE_AT``, so that its signal lands in that
 phase whatever the machine's speed (tests/ros/test_*_lifecycle.py).
+
+:func:`dump_stacks_on` (first thing in :func:`run`): SIGUSR1 makes ``faulthandler`` write every
+thread's Python stack to stderr, which the launcher sends to the node's log; the launcher asks
+for it before it escalates a stop past SIGINT (``experiments.launch.NodeProcess.stop``). The
+dump is written from the C signal handler, so it comes even while Python code never returns to
+the interpreter loop (a C++ wait, a blocked join), and the node carries on as before.
 """
 
+import faulthandler
 import os
 import signal
+import sys
 import threading
 from typing import Callable, Optional, Sequence
 
@@ -21,6 +29,18 @@ from typing import Callable, Optional, Sequence
 PHASES = ('import', 'init', 'node')
 #: The phase to pause at, read once: phase() is also called per evaluation (a hot path).
 _PAUSE_AT = os.environ.get('CTRLZ_PAUSE_AT')
+
+
+def dump_stacks_on(sig: int = signal.SIGUSR1) -> bool:
+    """
+    Make ``sig`` write every thread's Python stack to stderr (``faulthandler``); the process
+    goes on. :return: Whether it was registered (not where stderr is no file, e.g. captured).
+    """
+    try:
+        faulthandler.register(sig, all_threads=True, file=sys.stderr)
+    except (AttributeError, ValueError, OSError):  # no fileno() (io.UnsupportedOperation)
+        return False
+    return True
 
 
 def interrupt_once(honour_ignored: bool = False) -> None:
@@ -98,11 +118,16 @@ def run(load_main: Callable[[], Callable], args: Optional[Sequence[str]] = None)
     :param load_main: Imports the node module and returns its ``main``.
     :return: The node's exit code; 0 for a Ctrl-C while importing it.
     """
+    dump_stacks_on()  # the launcher's SIGUSR1 before it escalates a stop: stacks in the log
     # Honoured even if inherited as ignored (`cmd &` in a script, a runner, CI under nohup): a
     # node stops on the SIGINT of ros2 launch, a runner or a test whoever started it, as
     # rclpy's own handler made it do once initialized.
     interrupt_once(honour_ignored=True)
     try:
+        # Unblocked too, once the handler is in place: a signal mask survives exec, and Ray
+        # starts its workers with SIGINT blocked, so a node started from a Ray task held every
+        # SIGINT pending until SIGTERM (rclpy's) or SIGKILL. One that came early runs here.
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
         phase('import')
         node_main = load_main()
     except (KeyboardInterrupt, ImportError) as exc:

@@ -13,11 +13,14 @@ import json
 import math
 import os
 from pathlib import Path
+import re
 import signal
 import subprocess
 import sys
 import time
 
+from conftest import wait_for
+from ctrlz_msgs_py.polling import poll
 from ctrlz_msgs_py.records import DecisionRecord
 from ctrlz_ros.core.decision_log import DecisionLog, DECISIONS, read_decisions
 from ctrlz_ros.core.journal import Writer
@@ -28,6 +31,7 @@ from experiments.episodes import (
     EpisodeTail, evaluations_published, read_episodes, running_mean, StepMeter, summarize,
 )
 from experiments.grid import GridError, load_grid
+from experiments import launch
 from experiments.launch import node_argv, NodeProcess, stop_together
 from experiments.live import decision_line
 from experiments.params import format_value
@@ -279,10 +283,8 @@ def test_ctrl_c_stops_every_process(tmp_path, sig, sigint):
                             text=True, preexec_fn=_sigint_as(sigint))
     try:
         csv_path = out / 'InvertedPendulum-v5/ddpg/ctrlz-mann_whitney/seed0/episodes.csv'
-        deadline = time.monotonic() + 60
-        while not (csv_path.exists() and csv_path.stat().st_size > 100):
-            assert proc.poll() is None and time.monotonic() < deadline, 'no run started'
-            time.sleep(0.2)
+        assert poll(lambda: csv_path.exists() and csv_path.stat().st_size > 100, 60, 0.2,
+                    give_up=lambda: proc.poll() is not None), 'no run started'
         assert len(processes_mentioning(str(out))) >= 2  # trainer and supervisor
         proc.send_signal(sig)
         # Both nodes stop on their first SIGINT in a few seconds; the bound is the runner's
@@ -326,17 +328,23 @@ def stubborn(tmp_path, name, *signals):
     code = SIGNALS.format('\n'.join(f'signal.signal(signal.{s}, signal.SIG_IGN)'
                                     for s in signals))
     proc = NodeProcess([sys.executable, '-c', code], 10, tmp_path / f'{name}.log')
-    deadline = time.monotonic() + 30
-    while 'ready' not in proc.output():
-        assert proc.alive() and time.monotonic() < deadline
-        time.sleep(0.05)
+    wait_for(lambda: 'ready' in proc.output(), 30, f'{name} ready', proc=proc)
     return proc
 
 
-def test_launcher_stop_escalates_within_its_bounds(tmp_path):
+@pytest.fixture
+def kept_logs(tmp_path, monkeypatch):
+    """The logs of escalated stops go to the test's folder, not the machine's."""
+    monkeypatch.setattr(launch, 'KEPT_LOGS', tmp_path / 'kept')
+    return tmp_path / 'kept'
+
+
+def test_launcher_stop_escalates_within_its_bounds(tmp_path, kept_logs):
     deaf = stubborn(tmp_path, 'deaf', 'SIGINT')
     t0 = time.monotonic()
+    # No SIGUSR1 to a process without a handler for it (its default action would end it).
     assert deaf.stop(timeout=0.5, escalate_s=2.0) == -signal.SIGTERM
+    assert 'no stack dump (SIGUSR1 not handled there)' in deaf.kept_log.read_text()
     deafer = stubborn(tmp_path, 'deafer', 'SIGINT', 'SIGTERM')
     assert deafer.stop(timeout=0.5, escalate_s=0.5) == -signal.SIGKILL
     assert time.monotonic() - t0 < 10
@@ -345,7 +353,7 @@ def test_launcher_stop_escalates_within_its_bounds(tmp_path):
     assert gone.stop() == 0
 
 
-def test_stop_together_bounds_the_stop_by_one_node_not_the_sum(tmp_path):
+def test_stop_together_bounds_the_stop_by_one_node_not_the_sum(tmp_path, kept_logs):
     deaf = [stubborn(tmp_path, f'deaf{i}', 'SIGINT') for i in range(2)]
     polite = stubborn(tmp_path, 'polite')
     t0 = time.monotonic()
@@ -374,12 +382,48 @@ sys.exit(count)
 def test_a_node_gets_one_sigint_whoever_stops_it(tmp_path):
     # A run's pair and the runner's stop_all stop the same node at once on Ctrl-C.
     node = NodeProcess([sys.executable, '-c', COUNTS_SIGINTS], 10, tmp_path / 'count.log')
-    deadline = time.monotonic() + 30
-    while 'ready' not in node.output():
-        assert node.alive() and time.monotonic() < deadline
-        time.sleep(0.05)
+    wait_for(lambda: 'ready' in node.output(), 30, 'the node ready', proc=node)
     node.interrupt()
     assert stop_together([node]) == [1]  # one SIGINT, not two
+
+
+# A node that sits out SIGINT, started through the nodes' entry point (ctrlz_msgs_py.entry.run,
+# which registers the SIGUSR1 stack dump), with a second thread waiting as well.
+SITS_OUT_SIGINT = """
+import signal, sys, threading, time
+from ctrlz_msgs_py.entry import run
+
+def worker_waits():
+    time.sleep(120)
+
+def main_sits_out_sigint(args):
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=worker_waits, daemon=True).start()
+    print("ready", flush=True)
+    time.sleep(120)
+
+sys.exit(run(lambda: main_sits_out_sigint))
+"""
+
+
+def test_a_stop_that_escalates_leaves_every_threads_stack_in_the_kept_log(tmp_path, kept_logs,
+                                                                          capsys):
+    node = NodeProcess([sys.executable, '-c', SITS_OUT_SIGINT], 10, tmp_path / 'trainer.log')
+    wait_for(lambda: 'ready' in node.output(), 30, 'the node ready', proc=node)
+    t0 = time.monotonic()
+    assert node.stop(timeout=1.0, escalate_s=5.0) == -signal.SIGTERM
+    assert time.monotonic() - t0 < 1.0 + launch.DUMP_WAIT_S + 5.0
+    log = node.log_path.read_text()
+    marker = re.search(r'--- launch: no exit [\d.]+ s after SIGINT \(SIGINT there: ignored\): '
+                       'SIGUSR1', log)
+    assert marker, log
+    dump = log[marker.end():]
+    assert 'Current thread' in dump and 'most recent call first' in dump, log
+    assert 'in main_sits_out_sigint' in dump and 'in worker_waits' in dump, log  # both threads
+    # Kept outside the run folder, and the launcher says where.
+    assert node.kept_log.parent == kept_logs and node.kept_log.read_text() == log
+    said = capsys.readouterr().err
+    assert 'sat out SIGINT; sent SIGTERM; exit -15' in said and str(node.kept_log) in said
 
 
 # --- pure parts: grid validation, statistics, formatting -----------------------------------

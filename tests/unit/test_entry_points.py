@@ -10,6 +10,7 @@ this tier pins each case.
 
 import importlib.abc
 import signal
+import subprocess
 import sys
 
 from agent_node import trainer_main
@@ -121,3 +122,31 @@ def test_a_node_that_keeps_sigint_honours_it_even_when_inherited_ignored():
     stop = stop_on_interrupt()
     signal.raise_signal(signal.SIGINT)  # spinning: sets the event, raises nothing
     assert stop.is_set() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+
+
+# A node that waits for its Ctrl-C, started through run() as both entry points are.
+WAITS_FOR_CTRL_C = """
+import sys, time
+from ctrlz_msgs_py.entry import run
+def main(args):
+    print('ready', flush=True)
+    while True:
+        time.sleep(0.05)  # the node's work
+sys.exit(run(lambda: main, []))
+"""
+
+
+def test_a_sigint_blocked_in_the_inherited_signal_mask_still_stops_the_node():
+    # Ray starts its workers with SIGINT blocked (a preexec_fn), and the mask survives exec:
+    # a node started from a Ray task held its SIGINT pending until SIGTERM or SIGKILL.
+    proc = subprocess.Popen(
+        [sys.executable, '-c', WAITS_FOR_CTRL_C], stdout=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}))
+    try:
+        assert proc.stdout.readline().strip() == 'ready'
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 0  # the Ctrl-C, not a SIGTERM's or SIGKILL's end
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
