@@ -49,10 +49,11 @@ def test_a_decision_ends_the_wait_and_one_that_came_first_counts(waiter_and_supe
     waiter, publisher, _ = waiter_and_supervisor
     publisher.publish(_decision(1))
     wait_for(lambda: waiter.wait(RUN, 1, 0.05) == KEPT, 10, 'decision 1 seen')
-    result = []
+    result, began = [], waiter.waits
     thread = threading.Thread(target=lambda: result.append(waiter.wait(RUN, 2, 10.0)))
     thread.start()
-    time.sleep(0.2)
+    wait_for(lambda: waiter.waits > began, 10, 'the wait for checkpoint 2 begun')
+    time.sleep(0.2)  # a window in which the wait must not end, not a wait for a state
     assert not result  # still waiting: nothing about checkpoint 2 yet
     publisher.publish(_decision(2))
     thread.join(10.0)
@@ -62,10 +63,12 @@ def test_a_decision_ends_the_wait_and_one_that_came_first_counts(waiter_and_supe
 def test_a_revert_decision_waits_for_the_revert_to_be_scheduled(waiter_and_supervisor):
     waiter, publisher, scheduled = waiter_and_supervisor
     publisher.publish(_decision(3, revert=True))
-    result = []
+    wait_for(lambda: (RUN, 3) in waiter._decisions, 10, 'decision 3 received')
+    result, began = [], waiter.waits
     thread = threading.Thread(target=lambda: result.append(waiter.wait(RUN, 3, 10.0)))
     thread.start()
-    time.sleep(0.3)
+    wait_for(lambda: waiter.waits > began, 10, 'the wait for checkpoint 3 begun')
+    time.sleep(0.3)  # a window in which the wait must not end, not a wait for a state
     assert not result  # decided, but the request has not been scheduled
     scheduled.set()
     waiter.notify()

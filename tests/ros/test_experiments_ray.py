@@ -37,6 +37,7 @@ import sys
 import tempfile
 import time
 
+from ctrlz_msgs_py.polling import poll
 import pytest
 
 from experiments.grid import load_grid
@@ -84,9 +85,7 @@ def runs_csv_without_wall(report_dir: Path):
 
 def assert_nothing_left(ray_tmp: str, timeout: float = 20.0):
     """No Ray process of this test (they name its RAY_TMPDIR) and no node process."""
-    deadline = time.monotonic() + timeout
-    while processes_mentioning(ray_tmp) and time.monotonic() < deadline:
-        time.sleep(0.5)
+    poll(lambda: not processes_mentioning(ray_tmp), timeout, 0.5)
     assert not processes_mentioning(ray_tmp), 'Ray processes left running'
     assert not processes_mentioning(STAGING), 'node processes left running'
 

@@ -62,6 +62,11 @@ def killers():
     ]
 
 
+def dropped_lines(log: str) -> int:
+    """:return: How many evaluations and checkpoints of /r1 a supervisor's log says it dropped."""
+    return log.count('/r1: evaluation dropped:') + log.count('/r1: checkpoint dropped:')
+
+
 def test_the_six_killers_are_dropped_and_survive_restarts(processes, ros_context, tmp_path):
     params = ('trainers:=["/r1"]', f'store_dir:={tmp_path / "store"}', 'test:=mean')
     sup, trainer, diag = start_supervised(processes, ros_context, *params, node='attacker')
@@ -76,7 +81,10 @@ def test_the_six_killers_are_dropped_and_survive_restarts(processes, ros_context
         sup.stop(signal.SIGKILL)
         sup = start(processes, ros_context.domain_id, *params, name=f'again{life}')
         until_status(diag, '/r1', lambda s: s.checkpoints == 1, sup)
-        time.sleep(1.0)
+        # Each killer replayed to this life and dropped by it (its own log says so); a killer
+        # that still kills ends the wait at once, with the exit code and the log.
+        wait_for(lambda: dropped_lines(sup.output()) >= len(killers()), 60,
+                 'every killer replayed and dropped', proc=sup)
         assert sup.alive()
     feed(trainer, diag, sup, 1, IMPROVING[1])  # and it still works
     status = until_status(diag, '/r1', lambda s: s.evaluations == 2, sup)
@@ -158,14 +166,14 @@ def test_counters_equal_the_trainers_after_random_sigkills(processes, ros_contex
             collapse = cid % 10 == 9  # a collapse, then recovery: a revert per 10
             trainer.evaluate(cid, [-1000.0 - cid] * 10 if collapse else
                              [float(cid + j) for j in range(10)], weights=False)
-            time.sleep(0.03)
+            time.sleep(0.03)  # pacing the stream under test, not a wait for a state
 
     rng = random.Random(8)
     thread = threading.Thread(target=publish)
     thread.start()
     try:
         for life in range(5):  # kills at random moments, during writes included
-            time.sleep(rng.uniform(0.2, 1.0))
+            time.sleep(rng.uniform(0.2, 1.0))  # a random kill moment, not a wait for a state
             sup.stop(signal.SIGKILL)
             sup = start(processes, ros_context.domain_id, *params, name=f'life{life}')
     finally:

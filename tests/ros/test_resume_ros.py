@@ -4,7 +4,6 @@ from the supervisor instead of refused. Real processes over DDS, a supervisor wi
 
 import re
 import signal
-import time
 
 from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import decode_checkpoint
@@ -21,6 +20,8 @@ from test_supervisor_ros import start, until_status
 from test_trainer_ros import call, params, Recorder, SMALL
 
 
+#: The trainer's line for each checkpoint and evaluation it published.
+PUBLISHED = re.compile(r'checkpoint (\d+) at step \d+: evaluation mean')
 RESUMED = re.compile(r'resumed run (\S+) from checkpoint (\d+) at step (\d+) \(restored state '
                      r'sha256 ([0-9a-f]{64}) verified\); next checkpoint id (\d+)')
 
@@ -41,10 +42,17 @@ def test_a_killed_trainer_resumes_from_the_supervisor_and_fetches_an_evicted_tar
     until_status(diag, '/r', lambda s: s.evaluations >= 4, sup, timeout=180,
                  what='4 evaluations at the supervisor')
     first.stop(sig=signal.SIGKILL)  # mid-run, no chance to clean up
-    # Everything the trainer sent has arrived (the supervisor's count stops moving).
-    time.sleep(1.0)
-    before = until_status(diag, '/r', lambda s: s.evaluations == len(recorder.evaluations),
-                          sup, what='the supervisor caught up')
+    # Everything the trainer sent has arrived: here, an evaluation of every checkpoint its log
+    # says it published, and at the supervisor, as many evaluations as here.
+    published = {int(cid) for cid in PUBLISHED.findall(first.output())}
+
+    def caught_up(status):
+        with recorder.lock:
+            seen = [e.checkpoint_id for e in recorder.evaluations]
+        return published <= set(seen) and status.evaluations == len(seen)
+
+    before = until_status(diag, '/r', caught_up, sup, timeout=60,
+                          what='the supervisor caught up')
     with recorder.lock:
         evaluations = list(recorder.evaluations)
         shas = {cid: c.meta.sha256 for cid, c in recorder.checkpoints.items()}

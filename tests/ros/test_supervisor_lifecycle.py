@@ -250,7 +250,7 @@ def test_empty_trainers_discover_integers_set_doubles_and_the_lock_shows(process
 
 def _rate(messages, seconds: float) -> float:
     before = len(messages)
-    time.sleep(seconds)
+    time.sleep(seconds)  # the window the rate is measured over, not a wait for a state
     return (len(messages) - before) / seconds
 
 
@@ -264,7 +264,9 @@ def test_diagnostics_period_is_applied_when_set(processes, ros_context):
     fast = _rate(messages, 3.0)
     (result,) = _set(_client(ros_context, sup), sup, diagnostics_period_s=1.5)
     assert result.successful
-    time.sleep(1.6)  # the first period of the re-created timer
+    # The slow window starts after the re-created timer's first period: nothing of the old
+    # rate is counted in it.
+    time.sleep(1.6)  # part of the rate measurement, not a wait for a state
     slow = _rate(messages, 4.5)
     assert fast >= 2.5 and slow <= 1.2, (fast, slow)  # about 5/s, then about 0.67/s
 
@@ -295,7 +297,7 @@ def test_discovery_period_is_applied_when_set(processes, ros_context):
     diag = DiagnosticsListener(node)
     trainer = StandInTrainer(node, '/found')
     client = _client(ros_context, sup)
-    time.sleep(2.0)
+    time.sleep(2.0)  # a window in which nothing must happen, not a wait for a state
     assert diag.get('/found') is None  # the first scan is 10 minutes away
     (result,) = _set(client, sup, discovery_period_s=0.2)
     assert result.successful

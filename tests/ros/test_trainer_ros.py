@@ -174,12 +174,16 @@ def test_trainer_waits_for_a_supervisor_before_its_first_step(processes, ros_con
         ros_context.domain_id, name='trainer')
     wait_for(lambda: 'waiting up to 120 s for a supervisor to subscribe' in trainer.output(),
              120, 'the wait announced', proc=trainer)
-    time.sleep(2.0)  # ~1,000 steps' worth: none is taken while nobody listens
+    time.sleep(2.0)  # a window, not a wait: ~1,000 steps' worth, none taken while nobody listens
     assert not (out / 'episodes.csv').exists() or len(
         list(csv.DictReader(open(out / 'episodes.csv')))) == 0, trainer.output()
     listener = ros_context.node('listener')
     recorder = Recorder(listener, '/w')
-    time.sleep(2.0)  # matched within ~0.1 s here: still waiting, for a decision publisher
+    wait_for(lambda: all(s.get_publisher_count() > 0 for s in listener.subscriptions), 60,
+             "the listener matched with the trainer's topics", proc=trainer)
+    # Still waiting, for a decision publisher (the trainer's side of the match follows within
+    # ~0.1 s here).
+    time.sleep(2.0)  # a window in which the wait must not end, not a wait for a state
     assert 'a supervisor subscribed' not in trainer.output(), trainer.output()
     listener.create_publisher(DiagnosticStatus, names.decision_topic('/w'), DECISION_QOS)
     wait_for(lambda: re.search(r'a supervisor subscribed after [\d.]+ s: training',

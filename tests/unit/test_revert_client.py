@@ -47,7 +47,9 @@ def test_an_absent_service_is_asked_about_once_a_second_and_a_present_one_found(
         server.create_service(SetParametersAtomically, names.revert_service('/absent'),
                               lambda request, response: response)
         assert poll(real, timeout=10.0)  # discovered
-        time.sleep(PREPARE_PERIOD_S)
+        # The check the absent answer scheduled is due (its period is over).
+        assert poll(lambda: time.monotonic() >= reverts._next_check['/absent'],
+                    timeout=PREPARE_PERIOD_S + 5.0)
         callback(rising(200))
         assert '/absent' in reverts._ready
         before = len(asked)
