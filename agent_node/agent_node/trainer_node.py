@@ -16,19 +16,16 @@ Every :class:`~agent_node.config.TrainerConfig` field is a ROS parameter of the 
 """
 
 import math
-import sys
 import threading
 import time
 
 from ctrlz_msgs_py.auth import load_key
 from ctrlz_msgs_py.client import TrainerLink
-from ctrlz_msgs_py.entry import phase
+from ctrlz_msgs_py.node_main import run_node
 from ctrlz_msgs_py.node_parameters import describe, doubles_accept_integers
 from ctrlz_msgs_py.records import ContractError
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
@@ -287,38 +284,11 @@ class TrainerNode(Node):
 
 def main(args=None):
     """Train until the budget is reached (exit 0), Ctrl-C (exit 0) or a failure (exit 1)."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        phase('init')
-        node = TrainerNode()
-        phase('node')
+    def spin(node):
         rclpy.spin_until_future_complete(node, node.finished)
-        code = node.finished.result()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
-        if node is not None:
-            raise
-        if rclpy.ok():
-            print(f'ctrlz trainer: {exc}', file=sys.stderr)  # a bad parameter: say which and why
-            code = 2
-    except Exception:
-        # rclpy's SIGINT handler shuts the context down at once, and Python raises
-        # KeyboardInterrupt only at the next bytecode: a start-up step that touches the dead
-        # context in between (create_guard_condition, a publisher) fails with RCLError.
-        if rclpy.ok():
-            raise
-    finally:
-        try:
-            if node is not None:
-                node.stop()
-                node.destroy_node()
-            rclpy.try_shutdown()
-        except KeyboardInterrupt:  # a second Ctrl-C while cleaning up: leave quietly
-            pass
-    return code
+        return node.finished.result()
+
+    return run_node('trainer', TrainerNode, spin, TrainerNode.stop, args=args)
 
 
 if __name__ == '__main__':

@@ -17,7 +17,6 @@ applies to the message stamps (``/diagnostics`` headers), as ROS tools expect.
 
 from dataclasses import replace
 import inspect
-import sys
 import time
 
 from ctrlz_msgs_py import names
@@ -26,14 +25,13 @@ from ctrlz_msgs_py.codec import CheckpointError, verify_checkpoint
 from ctrlz_msgs_py.convert import checkpoint_from_msg, evaluation_from_msg, is_signed
 from ctrlz_msgs_py.diagnostics import decision_to_msg, decision_values, finished_from_msg
 from ctrlz_msgs_py.entry import interrupt_once, phase, stop_on_interrupt
+from ctrlz_msgs_py.node_main import run_node
 from ctrlz_msgs_py.qos import CHECKPOINT_QOS, DECISION_QOS, EVALUATION_QOS, FINISHED_QOS
 from ctrlz_msgs_py.records import clip, ContractError, DecisionRecord, MAX_DECISION_REASON
 from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -419,13 +417,9 @@ def main(args=None):
     # down under a callback halfway through (its next log line or publish fails, and the
     # executor logs that as FATAL), and a KeyboardInterrupt would land in the callback.
     interrupt_once(honour_ignored=True)
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.SIGTERM)
-    node = executor = None
-    code = 0
-    try:
-        phase('init')
-        node = SupervisorNode()
-        phase('node')
+    executors = []
+
+    def spin(node):
         # rclpy's logger finds each enabled line's caller with inspect, whose first lookup
         # scans every loaded module from disk: 60 ms, in the first revert's callback when the
         # log level hides the start-up lines (bench_scale). Paid here instead.
@@ -437,38 +431,21 @@ def main(args=None):
         # walks every entity of the node in Python for each event, ~5% of the CPU with 1,000
         # trainers, but it stops).
         executor = EventsExecutor()
+        executors.append(executor)
         executor.add_node(node)
         stop = stop_on_interrupt()
         while rclpy.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=0.5)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
-        if node is not None:
-            raise
-        if rclpy.ok():
-            print(f'ctrlz supervisor: {exc}', file=sys.stderr)  # bad parameters: say which
-            code = 2
-    except Exception:
-        # rclpy's SIGINT handler shuts the context down at once, and Python raises
-        # KeyboardInterrupt only at the next bytecode: a start-up step that touches the dead
-        # context in between (a publisher, a timer, a guard condition) fails with RCLError.
-        if rclpy.ok():
-            raise
-    finally:
-        try:
-            # The executor first: an events executor destroyed while it still holds the node's
-            # callbacks (a Ctrl-C that shut the context down inside spin_once) aborts the
-            # process ("Destroying callback manager with callbacks remaining").
-            if executor is not None:
-                executor.shutdown()
-                executor = None
-            if node is not None:
-                node.destroy_node()
-            rclpy.try_shutdown()
-        except KeyboardInterrupt:  # a second Ctrl-C while cleaning up: leave quietly
-            pass
-    return code
+
+    def close(node):
+        # The executor first: an events executor destroyed while it still holds the node's
+        # callbacks (a Ctrl-C that shut the context down inside spin_once) aborts the
+        # process ("Destroying callback manager with callbacks remaining").
+        while executors:
+            executors.pop().shutdown()
+
+    return run_node('supervisor', SupervisorNode, spin, close, args=args,
+                    signals=SignalHandlerOptions.SIGTERM)
 
 
 if __name__ == '__main__':
