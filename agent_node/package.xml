@@ -15,9 +15,9 @@
   <exec_depend>python3-torch</exec_depend>
   <exec_depend>python3-gymnasium-pip</exec_depend>
   <exec_depend>python3-mujoco-pip</exec_depend>
-  <!-- only for launch/supervised_training.launch.py, which starts a supervisor too -->
+  <!-- only for the launch files; supervised_training.launch.py also starts a supervisor, and
+       says so when ctrlz_ros is not installed: agent_node does not depend on ctrlz_ros -->
   <exec_depend>ros2launch</exec_depend>
-  <exec_depend>ctrlz_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

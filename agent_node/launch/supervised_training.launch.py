@@ -12,7 +12,7 @@ or ``ctrlz_ros``'s supervisor.launch.py). For example::
 
 import os
 
-from ament_index_python.packages import get_package_share_directory
+from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
 from ctrlz_msgs_py.launch_support import load_parameters, typed_overrides
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
@@ -32,8 +32,14 @@ def trainer_defaults() -> dict:
 
 def supervisor_defaults() -> dict:
     # The supervisor's installed parameter file (every parameter at its default), not its
-    # config module: agent_node imports nothing of ctrlz_ros, it only starts its node.
-    return load_parameters(_config('ctrlz_ros', 'supervisor.yaml'))
+    # config module: agent_node neither imports nor depends on ctrlz_ros, it only starts its
+    # node, which this launch file alone needs installed.
+    try:
+        return load_parameters(_config('ctrlz_ros', 'supervisor.yaml'))
+    except PackageNotFoundError:
+        raise RuntimeError('supervised_training.launch.py starts a ctrlz supervisor too: install '
+                           'the ctrlz_ros package, or start the trainer alone (ros2 run '
+                           'agent_node trainer)') from None
 
 
 def nodes(trainer_args: dict, supervisor_args: dict, namespace: str, trainer_params_file: str,
