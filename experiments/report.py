@@ -166,6 +166,18 @@ class Results:
         return paired_comparison(diffs, self.reps, rng_for(self.seed, 'paired', metric, env,
                                                            algo, variant, against))
 
+    def pooled(self, variant: str, metric: str = 'lifetime') -> List[float]:
+        """:return: ``variant``'s per-seed differences from the baseline in ``metric``, over
+        every (env, algo) cell where both ran (for a test on signs: units differ by cell)."""
+        diffs = []
+        for env in self.envs:
+            for algo in self.algos:
+                theirs = {r.seed: getattr(r, metric)
+                          for r in self.by_key.get((env, algo, 'baseline'), [])}
+                diffs += [getattr(r, metric) - theirs[r.seed]
+                          for r in self.by_key.get((env, algo, variant), []) if r.seed in theirs]
+        return [d for d in diffs if not math.isnan(d)]
+
     def _probability_of_improvement(self, metric: str):
         """:return: P(variant > baseline) in ``metric`` per (env, algo, variant), and per
         (algo, variant) over envs with the number of envs."""

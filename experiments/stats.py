@@ -8,6 +8,7 @@ identical point estimates, CIs within Monte Carlo error.
 
 from dataclasses import dataclass
 import json
+import math
 from typing import List, Sequence, Tuple
 import zlib
 
@@ -124,6 +125,25 @@ def sign_flip_test(differences: Sequence[float], rng: np.random.Generator = None
     signs = rng.choice((-1.0, 1.0), size=(samples, n))
     hits = int((np.abs(signs @ d) >= observed - tol).sum())
     return float((hits + 1) / (samples + 1))
+
+
+def sign_test(differences: Sequence[float]) -> Tuple[int, int, float]:
+    """
+    The exact two-sided sign test on paired differences: under the null hypothesis (no effect)
+    each non-zero difference is as likely positive as negative, so the count of positive ones
+    is Binomial(n, 1/2). It uses only the signs, so differences of different units (cells of
+    different environments) can be pooled; each pair must be independent of the others.
+
+    :return: ``(above, below, p)``: the positive and negative differences (a zero one has no
+        sign and is left out) and the two-sided p-value (1.0 without a non-zero difference).
+    """
+    d = np.asarray(differences, float)
+    above, below = int((d > 0).sum()), int((d < 0).sum())
+    n = above + below
+    if n == 0:
+        return above, below, 1.0
+    tail = sum(math.comb(n, i) for i in range(min(above, below) + 1))
+    return above, below, min(1.0, 2 * tail / 2 ** n)
 
 
 def wilcoxon_signed_rank(differences: Sequence[float]) -> float:

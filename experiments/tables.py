@@ -10,7 +10,7 @@ from experiments import collapses as collapse_rules
 from experiments.paired import paired_table
 from experiments.revert_effect import (around_reverts, below_baseline_by_reverts, REVERT_BINS,
                                        revert_timing)
-from experiments.stats import format_p, holm, MIN_SEEDS_FOR_BOOTSTRAP
+from experiments.stats import format_p, holm, MIN_SEEDS_FOR_BOOTSTRAP, sign_test
 from experiments.variants import parse_variant
 
 
@@ -55,7 +55,8 @@ def write_results_md(res, made: List[Tuple[str, str]], src: Path, unfinished: Li
              + (f'; {len(unfinished)} unfinished, left out: ' + ', '.join(
                  f'`{u}`' for u in unfinished) if unfinished else '') + '.', '', *cut,
              *definitions(res.reps), *results_table(res), *late_reverts_note(res),
-             *poi_aggregate_table(res), *step_weighted_table(res), *train_only_tables(res),
+             *poi_aggregate_table(res), *pooled_sign_table(res), *step_weighted_table(res),
+             *train_only_tables(res),
              *after_warmup_table(res), *final_return_table(res), *threshold_table(res),
              *collapse_table(res), *revert_effect_tables(res), *paired_table(res), '',
              '## Figures', '']
@@ -252,6 +253,35 @@ def poi_aggregate_table(res) -> List[str]:
     for (algo, v), (p, lo, hi, n) in rows:
         lines.append(f'| {algo} | {v} | {n} | {p:.2f} [{lo:.2f}, {hi:.2f}] |')
     return lines
+
+
+def pooled_sign_table(res) -> List[str]:
+    """Each variant against the baseline over every (env, algo) cell at once: the exact sign
+    test on all its paired differences (only where a variant ran in two cells or more)."""
+    rows = []
+    for v in res.others:
+        cells = sum((env, algo, v) in res.by_key and (env, algo, 'baseline') in res.by_key
+                    for env in res.envs for algo in res.algos)
+        if cells < 2:
+            continue
+        row = f'| {v} | {cells} |'
+        for metric in ('lifetime', 'step_weighted'):
+            d = res.pooled(v, metric)
+            above, below, p = sign_test(d)
+            word = 'level' if p >= 0.05 else ('higher' if above > below else 'lower')
+            row += (f' {len(d)} | {above} | {below} | {len(d) - above - below} | '
+                    f'{format_p(p)} | {word} |')
+        rows.append(row)
+    if not rows:
+        return []
+    return ['', '## Every cell at once: the sign test over all paired differences', '',
+            'Each seed of each (env, algo) cell against the baseline of the same seed; the exact '
+            'two-sided sign test on how many differences are above and below zero (ties, e.g. '
+            'a rolling run that never reverted, left out). It uses only the signs, so cells of '
+            'different units pool, and it can be significant where no 5-seed cell can be.', '',
+            '| variant | cells | pairs | above | below | tied | sign test p | verdict | pairs '
+            '(step-weighted) | above | below | tied | sign test p | verdict |',
+            '|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---|', *rows]
 
 
 def threshold_table(res) -> List[str]:

@@ -19,8 +19,8 @@ with ``lr=0.002``). 1e-3 with RMSProp is a sensible default: RMSProp normalizes 
 scale, so a step moves each parameter by about ``lr`` whatever the size of the returns.
 
 ``preset`` names a row of :data:`PRESETS`: the defaults it gives the fields it names (``paper``:
-the paper's protocol). A value given explicitly still wins; :meth:`TrainerConfig.from_dict` and
-the node apply it that way (a plain ``TrainerConfig(preset=...)`` does not).
+the paper's protocol). A value given explicitly still wins; :meth:`TrainerConfig.from_dict` and the node apply it that way (a plain
+``TrainerConfig(preset=...)`` does not).
 """
 
 from dataclasses import asdict, dataclass, fields, replace
@@ -30,7 +30,7 @@ import re
 from types import MappingProxyType
 from typing import Any, Dict, Iterator, Mapping, Tuple
 
-from ctrlz_msgs_py.options import iter_options, option
+from ctrlz_msgs_py.options import iter_options, option, preset_help
 from ctrlz_msgs_py.protocol import EVAL_EPISODES, TRAIN_EPISODES
 from ctrlz_msgs_py.records import RUN_ID_PATTERN
 
@@ -63,19 +63,14 @@ PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
         'optimizer': 'rmsprop', 'await_decision_s': 2.0, 'revert_lr_factor': 1.0,
     }),
 })
+PRESET_WHAT = {'none': 'the defaults as they are', 'paper': "the paper's protocol"}
 
 
 @dataclass(frozen=True)
 class TrainerConfig:
     """All settings of one training run. Build with keywords, check with :meth:`validate`."""
 
-    preset: str = option(
-        'none', "Named defaults, set before every other parameter: 'none' (the defaults as "
-        "they are) or 'paper' (the paper's protocol: train_episodes 30, eval_episodes 20, "
-        "eval_actions explore, rolling false, reevaluate_reverts false, noise_scale absolute, "
-        'optimizer rmsprop, await_decision_s 2). A parameter given explicitly (-p, params file) '
-        'still wins; the node logs what the preset set.',
-        choices=tuple(PRESETS))
+    preset: str = option('none', preset_help(PRESETS, PRESET_WHAT), choices=tuple(PRESETS))
 
     # --- the run -------------------------------------------------------------------------
     env: str = option(

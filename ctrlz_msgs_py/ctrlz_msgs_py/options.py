@@ -8,9 +8,9 @@ Pure standard library: the configs are read where no rclpy is (the experiment ru
 """
 
 from dataclasses import field, fields
-from typing import Any, Iterator, Sequence, Tuple
+from typing import Any, Iterator, Mapping, Sequence, Tuple
 
-__all__ = ['option', 'iter_options']
+__all__ = ['option', 'iter_options', 'preset_help']
 
 
 def option(default, help: str, *, runtime: bool = False, low=None, high=None,
@@ -32,3 +32,22 @@ def iter_options(config_class) -> Iterator[Tuple[str, Any, str, dict]]:
         facts = dict(f.metadata)
         facts['read_only'] = not facts['runtime']
         yield f.name, f.default, facts.pop('help'), facts
+
+
+def preset_help(presets: Mapping[str, Mapping[str, Any]], what: Mapping[str, str]) -> str:
+    """:return: The ``preset`` parameter's description, from the rows themselves, so that the
+    help (and ``docs/parameters.md``) cannot drift from what a preset sets.
+
+    :param presets: The config's ``PRESETS``.
+    :param what: A few words per preset saying what it is.
+    """
+    def shown(value):
+        return str(value).lower() if isinstance(value, bool) else str(value)
+
+    rows = []
+    for name, row in presets.items():
+        sets = ', '.join(f'{key} {shown(value)}' for key, value in row.items())
+        rows.append(f"{name} ({what[name]}{'; sets ' + sets if sets else ''})")
+    return ('Named defaults, set before every other parameter: ' + '; '.join(rows)
+            + '. A parameter given explicitly (-p, params file) still wins; the node logs what '
+            'the preset set.')

@@ -98,9 +98,9 @@ def test_preset_paper_sets_the_papers_values_and_an_explicit_value_wins():
         10, 'deterministic', 30)
     assert TrainerConfig.from_json(config.to_json()) == config
     with pytest.raises(ValueError, match='preset must be one of none, paper'):
-        TrainerConfig.from_dict({'preset': 'recommended'})
+        TrainerConfig.from_dict({'preset': 'bogus'})
     with pytest.raises(ValueError, match='preset'):
-        TrainerConfig(preset='recommended').validate()
+        TrainerConfig(preset='bogus').validate()
 
 
 def test_every_field_a_preset_does_not_set_keeps_its_default():

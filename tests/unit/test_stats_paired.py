@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import stats as scipy_stats
 
-from experiments.stats import (holm, paired_comparison, sign_flip_test, verdict,
+from experiments.stats import (holm, paired_comparison, sign_flip_test, sign_test, verdict,
                                wilcoxon_signed_rank)
 
 differences = st.lists(st.floats(-100, 100, allow_nan=False).map(lambda x: round(x, 3)),
@@ -31,6 +31,23 @@ def oracle_sign_flip(d):
 @given(differences)
 def test_the_sign_flip_test_is_the_exact_permutation_test(d):
     assert sign_flip_test(d) == pytest.approx(oracle_sign_flip(d))
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.sampled_from((-2.5, -1.0, 0.0, 0.5, 3.0)), max_size=40))
+def test_the_sign_test_is_scipys_exact_binomial_test_on_the_non_zero_differences(d):
+    above, below, p = sign_test(d)
+    assert (above, below) == (sum(x > 0 for x in d), sum(x < 0 for x in d))
+    if above + below == 0:
+        assert p == 1.0
+    else:
+        assert p == pytest.approx(scipy_stats.binomtest(above, above + below).pvalue)
+
+
+def test_the_pooled_sign_test_reaches_significance_where_five_seeds_cannot():
+    # six cells of five seeds, 24 of 30 differences below zero, of any size
+    d = [-1.0] * 24 + [0.2] * 6
+    assert sign_test(d)[2] < 0.01 and sign_flip_test(d[:5]) >= 0.0625
 
 
 def test_the_sign_flip_test_agrees_with_scipys_exact_permutation_test():

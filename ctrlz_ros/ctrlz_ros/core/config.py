@@ -12,8 +12,8 @@ fields (``test``, ``threshold``, ``max_reverts_per_checkpoint``) become read-onl
 ``lock_safety_parameters``.
 
 ``preset`` names a row of :data:`PRESETS`: the defaults it gives the fields it names (``paper``:
-the paper's protocol). A value given explicitly still wins; :meth:`SupervisorConfig.from_dict`
-and the node apply it that way (a plain ``SupervisorConfig(preset=...)`` does not).
+the paper's protocol). A value given explicitly still wins; :meth:`SupervisorConfig.from_dict` and the node apply it that way (a plain
+``SupervisorConfig(preset=...)`` does not).
 """
 
 from dataclasses import dataclass, fields
@@ -22,7 +22,7 @@ from types import MappingProxyType
 from typing import Any, Dict, Iterator, Mapping, Optional, Tuple
 
 from ctrlz_msgs_py import names
-from ctrlz_msgs_py.options import iter_options, option
+from ctrlz_msgs_py.options import iter_options, option, preset_help
 
 from .history import POLICIES
 from .statistics import TESTS, TIES
@@ -49,18 +49,14 @@ PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
         'max_history': 0, 'max_reverts_per_checkpoint': 0,
     }),
 })
+PRESET_WHAT = {'none': 'the defaults as they are', 'paper': "the paper's protocol"}
 
 
 @dataclass(frozen=True)
 class SupervisorConfig:
     """All settings of one supervisor. Build with keywords, check with :meth:`validate`."""
 
-    preset: str = option(
-        'none', "Named defaults, set before every other parameter: none (the defaults as they "
-        "are) or paper (the paper's protocol: test mann_whitney, threshold 0.1, ties zero, "
-        'history all, max_history 0, max_reverts_per_checkpoint 0). A parameter given '
-        'explicitly (-p, params file) still wins; the node logs what the preset set.',
-        choices=tuple(PRESETS))
+    preset: str = option('none', preset_help(PRESETS, PRESET_WHAT), choices=tuple(PRESETS))
 
     # --- what is supervised, and how it is judged -----------------------------------------
     trainers: Tuple[str, ...] = option(
