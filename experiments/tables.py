@@ -6,7 +6,7 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from experiments import collapses as collapse_rules
+from experiments.collapse_tables import collapse_by_seed_table, collapse_table
 from experiments.paired import paired_table
 from experiments.revert_effect import (around_reverts, below_baseline_by_reverts, REVERT_BINS,
                                        revert_timing)
@@ -56,9 +56,9 @@ def write_results_md(res, made: List[Tuple[str, str]], src: Path, unfinished: Li
                  f'`{u}`' for u in unfinished) if unfinished else '') + '.', '', *cut,
              *definitions(res.reps), *results_table(res), *late_reverts_note(res),
              *poi_aggregate_table(res), *pooled_sign_table(res), *step_weighted_table(res),
-             *train_only_tables(res),
-             *after_warmup_table(res), *final_return_table(res), *threshold_table(res),
-             *collapse_table(res), *revert_effect_tables(res), *paired_table(res), '',
+             *train_only_tables(res), *after_warmup_table(res), *final_return_table(res),
+             *threshold_table(res), *collapse_table(res), *collapse_by_seed_table(res),
+             *revert_effect_tables(res), *paired_table(res), '',
              '## Figures', '']
     for title, name in made:
         lines += [f'### {title}', '', f'![{title}]({name})', '']
@@ -315,33 +315,6 @@ def threshold_table(res) -> List[str]:
                                  f'[{lo:.2f}, {hi:.2f}] | {diff} | {p_text} | {holm_text} | '
                                  f'{verdict} |')
     return lines
-
-
-def collapse_table(res) -> List[str]:
-    """Per (env, algo, variant): runs with a collapse, collapses, recovered, steps to recover
-    (:mod:`experiments.collapses`); environments without a floor are left out."""
-    rows = []
-    for env in res.envs:
-        floor = collapse_rules.floor_for(env)
-        if floor is None:
-            continue
-        for algo in res.algos:
-            for v in res.variants:
-                lst = res.by_key.get((env, algo, v), [])
-                found = [collapse_rules.collapses(r.episodes, floor) for r in lst]
-                if not lst:
-                    continue
-                events = [c for cs in found for c in cs]
-                steps = [c.recovered_after for c in events if c.recovered_after is not None]
-                median = f'{np.median(steps):,.0f}' if steps else '—'
-                rows.append(f'| {env} | {algo} | {v} | {sum(bool(cs) for cs in found)} of '
-                            f'{len(lst)} | {len(events)} | {len(steps)} | {median} |')
-    if not rows:
-        return []
-    return ['', '## Collapses (moving average of 30 training episodes below half its running '
-            'maximum, once that reached the floor)', '',
-            '| env | algo | variant | runs with a collapse | collapses | recovered | median '
-            'env steps to recover |', '|---|---|---|---:|---:|---:|---:|', *rows]
 
 
 def revert_effect_tables(res) -> List[str]:

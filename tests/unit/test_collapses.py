@@ -74,3 +74,28 @@ def test_a_revert_followed_by_its_re_evaluation_is_on_time():
 def test_rolling_reverts_cannot_be_placed():
     t = revert_timing(episodes([1.0] * 4, reverted=[0, 1, 0, 1]))
     assert (t.on_time, t.late, t.undetermined) == (0, 0, 2)
+
+
+def test_the_seed_by_seed_table_lists_every_collapse_of_every_run():
+    from types import SimpleNamespace
+
+    from experiments.collapse_tables import collapse_by_seed_table
+
+    def run(seed, returns):
+        return SimpleNamespace(seed=seed, episodes=episodes(returns, length=1000))
+
+    fell = [200.0] * 40 + [10.0] * 40            # collapses at episode 41, never recovers
+    back = [200.0] * 40 + [10.0] * 40 + [200.0] * 40  # and this one recovers
+    res = SimpleNamespace(
+        envs=['InvertedPendulum-v5', 'Reacher-v5'], algos=['ddpg'],
+        variants=['baseline', 'ctrlz-mann_whitney'],
+        by_key={('InvertedPendulum-v5', 'ddpg', 'baseline'): [run(0, fell), run(1, back)],
+                ('InvertedPendulum-v5', 'ddpg', 'ctrlz-mann_whitney'): [run(0, [200.0] * 80)],
+                ('Reacher-v5', 'ddpg', 'baseline'): [run(0, fell)]})
+    rows = [line for line in collapse_by_seed_table(res) if line.startswith('| Inv')]
+    start = collapses(episodes(fell, length=1000), 100.0)[0].step // 1000
+    assert rows[0] == (f'| InvertedPendulum-v5 | ddpg | 0 | 1 ({start}k: not recovered) | '
+                       'none |')
+    assert rows[1].startswith(f'| InvertedPendulum-v5 | ddpg | 1 | 1 ({start}k: recovered in ')
+    assert rows[1].endswith(' | — |')  # seed 1 has no supervised run
+    assert len(rows) == 2  # Reacher has no floor: left out
