@@ -1,32 +1,37 @@
 """The report's sections on collapses (study (d)): per cell, and every collapse seed by seed,
 by the rules of :mod:`experiments.collapses`."""
 
-from typing import List
+from typing import Iterator, List, Tuple
 
 import numpy as np
 
 from experiments import collapses as collapse_rules
 
 
+def _with_floor(res) -> Iterator[Tuple[str, str, float]]:
+    """:return: ``(env, algo, floor)`` for each cell whose environment has a floor."""
+    for env in res.envs:
+        floor = collapse_rules.floor_for(env)
+        if floor is not None:
+            for algo in res.algos:
+                yield env, algo, floor
+
+
 def collapse_table(res) -> List[str]:
     """Per (env, algo, variant): runs with a collapse, collapses, recovered, steps to recover
     (:mod:`experiments.collapses`); environments without a floor are left out."""
     rows = []
-    for env in res.envs:
-        floor = collapse_rules.floor_for(env)
-        if floor is None:
-            continue
-        for algo in res.algos:
-            for v in res.variants:
-                lst = res.by_key.get((env, algo, v), [])
-                found = [collapse_rules.collapses(r.episodes, floor) for r in lst]
-                if not lst:
-                    continue
-                events = [c for cs in found for c in cs]
-                steps = [c.recovered_after for c in events if c.recovered_after is not None]
-                median = f'{np.median(steps):,.0f}' if steps else '—'
-                rows.append(f'| {env} | {algo} | {v} | {sum(bool(cs) for cs in found)} of '
-                            f'{len(lst)} | {len(events)} | {len(steps)} | {median} |')
+    for env, algo, floor in _with_floor(res):
+        for v in res.variants:
+            lst = res.by_key.get((env, algo, v), [])
+            if not lst:
+                continue
+            found = [collapse_rules.collapses(r.episodes, floor) for r in lst]
+            events = [c for cs in found for c in cs]
+            steps = [c.recovered_after for c in events if c.recovered_after is not None]
+            median = f'{np.median(steps):,.0f}' if steps else '—'
+            rows.append(f'| {env} | {algo} | {v} | {sum(bool(cs) for cs in found)} of '
+                        f'{len(lst)} | {len(events)} | {len(steps)} | {median} |')
     if not rows:
         return []
     return ['', '## Collapses (moving average of 30 training episodes below half its running '
@@ -50,17 +55,13 @@ def collapse_by_seed_table(res) -> List[str]:
     whether the run recovered, so each baseline collapse can be read beside the same seed's
     supervised runs."""
     rows = []
-    for env in res.envs:
-        floor = collapse_rules.floor_for(env)
-        if floor is None:
-            continue
-        for algo in res.algos:
-            runs = {v: {r.seed: r for r in res.by_key.get((env, algo, v), [])}
-                    for v in res.variants}
-            for seed in sorted({seed for by_seed in runs.values() for seed in by_seed}):
-                cells = [_collapses_text(collapse_rules.collapses(runs[v][seed].episodes, floor))
-                         if seed in runs[v] else '—' for v in res.variants]
-                rows.append(f'| {env} | {algo} | {seed} | ' + ' | '.join(cells) + ' |')
+    for env, algo, floor in _with_floor(res):
+        runs = {v: {r.seed: r for r in res.by_key.get((env, algo, v), [])}
+                for v in res.variants}
+        for seed in sorted({seed for by_seed in runs.values() for seed in by_seed}):
+            cells = [_collapses_text(collapse_rules.collapses(runs[v][seed].episodes, floor))
+                     if seed in runs[v] else '—' for v in res.variants]
+            rows.append(f'| {env} | {algo} | {seed} | ' + ' | '.join(cells) + ' |')
     if not rows:
         return []
     return ['', '## Every collapse, seed by seed (where it began, in env steps, and whether the '
