@@ -39,7 +39,8 @@ import torch
 
 from ctrlz_msgs_py.client import TrainerLink
 from ctrlz_msgs_py.sb3 import CtrlZCallback
-from experiments.launch import DomainPool, node_argv, NodeProcess
+from experiments.domains import DomainPool
+from experiments.launch import node_argv, NodeProcess
 
 
 class TimedCallback(CtrlZCallback):

@@ -43,7 +43,8 @@ import numpy as np
 from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import Float64MultiArray
 
-from experiments.launch import DomainPool, node_argv, node_env, NodeProcess
+from experiments.domains import DomainPool
+from experiments.launch import node_argv, node_env, NodeProcess
 
 FILL = 30  # improving evaluations per trainer before the steady phase
 RETURNS = 20  # returns per evaluation (M)

@@ -26,7 +26,7 @@ import sys
 import time
 from typing import Dict, List, Optional, Sequence
 
-from experiments.launch import DomainPool
+from experiments.domains import DomainPool
 
 REPO = Path(__file__).resolve().parents[1]
 RECORDS = REPO / 'docs' / 'benchmarks.json'

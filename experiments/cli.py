@@ -20,7 +20,8 @@ from typing import Tuple
 
 from experiments import grid as grid_file
 from experiments import ray_backend, runs, snapshot
-from experiments.launch import check_nodes_installed, DOMAIN_RANGE, DomainPool, sigint_ignored
+from experiments.domains import DOMAIN_RANGE, DomainPool
+from experiments.launch import check_nodes_installed, sigint_ignored
 from experiments.params import trainer_command
 from experiments.report import write_report
 

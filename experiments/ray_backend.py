@@ -2,7 +2,7 @@
 
 A task starts its run's trainer and supervisor together, on the one node Ray put it on, as the
 local backend does (:func:`experiments.runs.execute_run`): in a ROS domain of their own from
-the node's :class:`~experiments.launch.DomainPool` (machine-wide ``flock`` per id, so tasks on
+the node's :class:`~experiments.domains.DomainPool` (machine-wide ``flock`` per id, so tasks on
 one node never share an id), with discovery on localhost. A pair never spans nodes: DDS never
 leaves the node. The task declares its CPUs (:func:`task_cpus`): one per process, the
 trainer's being its ``torch_threads``.
@@ -40,7 +40,8 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 from experiments.files import atomic_write_json
 from experiments.grid import RunSpec
-from experiments.launch import DOMAIN_RANGE, DomainPool, install_signal_handlers
+from experiments.domains import DOMAIN_RANGE, DomainPool
+from experiments.launch import install_signal_handlers
 from experiments.runs import collect, Console, execute_run
 from experiments.pair import thread_env
 

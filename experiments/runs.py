@@ -29,7 +29,8 @@ from ctrlz_ros.core.decision_log import DECISIONS, read_decisions
 from experiments.episodes import evaluations_published, read_episodes, summarize
 from experiments.files import atomic_write_json, log_tail
 from experiments.grid import RunSpec
-from experiments.launch import DomainPool, install_signal_handlers, stop_all
+from experiments.domains import DomainPool
+from experiments.launch import install_signal_handlers, stop_all
 from experiments.pair import PairResult, run_pair, thread_env, waiting_for_supervisor
 from experiments.params import supervisor_command, trainer_command
 

@@ -31,9 +31,8 @@ from typing import Dict, List, Optional, Tuple
 from experiments.episodes import read_episodes, summarize, Summary
 from experiments.figures import demo_plot
 from experiments.files import log_tail
-from experiments.launch import (
-    check_nodes_installed, DomainPool, install_signal_handlers, stop_all,
-)
+from experiments.domains import DomainPool
+from experiments.launch import check_nodes_installed, install_signal_handlers, stop_all
 from experiments.live import Live
 from experiments.pair import PairResult, run_pair, thread_env
 from experiments.params import check_trainer_params

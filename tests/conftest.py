@@ -17,7 +17,8 @@ import sys
 
 import pytest
 
-from experiments.launch import DomainPool, node_env, NodeProcess  # tests import NodeProcess too
+from experiments.domains import DomainPool
+from experiments.launch import node_env, NodeProcess  # tests import NodeProcess too
 from ctrlz_msgs_py.polling import poll
 
 # The conformance kit's fixtures (ctrlz_probe, ctrlz_domain_id), as its users load them.
@@ -31,7 +32,7 @@ if str(Path(sys.prefix)) not in os.environ.get('AMENT_PREFIX_PATH', '').split(os
         p for p in (sys.prefix, os.environ.get('AMENT_PREFIX_PATH', '')) if p)
 
 # Fast DDS uses ports 7400 + 250 * domain + ..., so domains stay <= 232. Tests take 10..139,
-# below the experiment runner's 140..229 (experiments.launch.DOMAIN_RANGE), so that a test run
+# below the experiment runner's 140..229 (experiments.domains.DOMAIN_RANGE), so that a test run
 # beside a running grid never sees (or reverts) the grid's trainers. The ids come from the
 # runner's DomainPool, whose machine-wide flock per id keeps two test runs on one machine (two
 # checkouts, say) from ever sharing a domain while a test holds it.
