@@ -19,7 +19,8 @@ with ``lr=0.002``). 1e-3 with RMSProp is a sensible default: RMSProp normalizes 
 scale, so a step moves each parameter by about ``lr`` whatever the size of the returns.
 
 ``preset`` names a row of :data:`PRESETS`: the defaults it gives the fields it names (``paper``:
-the paper's protocol). A value given explicitly still wins; :meth:`TrainerConfig.from_dict` and the node apply it that way (a plain
+the paper's protocol; ``recommended``: ours, pre-registered). A value given explicitly still
+wins; :meth:`TrainerConfig.from_dict` and the node apply it that way (a plain
 ``TrainerConfig(preset=...)`` does not).
 """
 
@@ -53,7 +54,11 @@ LONG_WARMUP_ENVS = ('HalfCheetah', 'Ant')
 #: every setting where we offer a deviation at the paper's value (N = 30, M = 20, sampled
 #: evaluation, dedicated evaluation episodes, one evaluation per checkpoint, action-unit noise,
 #: RMSProp, the decision awaited as in Algorithm 1). learn_from_eval and warmup_checkpoints
-#: stay ours: the paper says nothing of either. A later row is one more entry here.
+#: stay ours: the paper says nothing of either. ``recommended``: ours, chosen on the development
+#: seeds and pre-registered before its confirmation (docs/results/PREREGISTRATION_recommended.md),
+#: to pair with the supervisor's row of that name: rolling evaluation (each checkpoint's sample is
+#: its last M training episodes, so no evaluation episodes), the rest pinned at the values it was
+#: chosen with. A later row is one more entry here.
 PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
     'none': MappingProxyType({}),
     'paper': MappingProxyType({
@@ -62,8 +67,15 @@ PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
         'rolling': False, 'reevaluate_reverts': False, 'noise_scale': 'absolute',
         'optimizer': 'rmsprop', 'await_decision_s': 2.0, 'revert_lr_factor': 1.0,
     }),
+    'recommended': MappingProxyType({
+        'train_episodes': TRAIN_EPISODES, 'eval_episodes': EVAL_EPISODES,
+        'rolling': True, 'reevaluate_reverts': False, 'noise_scale': 'absolute',
+        'optimizer': 'rmsprop', 'await_decision_s': 2.0, 'revert_lr_factor': 1.0,
+        'warmup_checkpoints': False,
+    }),
 })
-PRESET_WHAT = {'none': 'the defaults as they are', 'paper': "the paper's protocol"}
+PRESET_WHAT = {'none': 'the defaults as they are', 'paper': "the paper's protocol",
+               'recommended': "ours, pre-registered, to pair with the supervisor's recommended"}
 
 
 @dataclass(frozen=True)

@@ -97,7 +97,7 @@ def test_preset_paper_sets_the_papers_values_and_an_explicit_value_wins():
     assert (given.eval_episodes, given.eval_actions, given.train_episodes) == (
         10, 'deterministic', 30)
     assert TrainerConfig.from_json(config.to_json()) == config
-    with pytest.raises(ValueError, match='preset must be one of none, paper'):
+    with pytest.raises(ValueError, match='preset must be one of none, paper, recommended'):
         TrainerConfig.from_dict({'preset': 'bogus'})
     with pytest.raises(ValueError, match='preset'):
         TrainerConfig(preset='bogus').validate()

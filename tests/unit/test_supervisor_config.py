@@ -34,7 +34,7 @@ def test_every_field_has_help_a_valid_default_and_is_applied_or_read_only():
     ('threshold', True, 'finite number'),
     ('test', 'median', 'test must be one of mann_whitney, gaussian, mean'),
     ('ties', 'one', 'ties must be one of half, zero'),
-    ('preset', 'bogus', 'preset must be one of none, paper'),
+    ('preset', 'bogus', 'preset must be one of none, paper, recommended'),
     ('history', 'best', 'history must be one of all, best_k'),
     ('k', 0, 'k must be in [1,'),
     ('k', 2.0, 'k must be an integer'),
@@ -76,7 +76,7 @@ def test_preset_paper_sets_the_papers_values_and_an_explicit_value_wins():
     given = SupervisorConfig.from_dict({'preset': 'paper', 'ties': 'half', 'threshold': 0})
     assert (given.ties, given.threshold, given.test) == ('half', 0.0, 'mann_whitney')
     assert SupervisorConfig.from_dict({'preset': 'none'}) == SupervisorConfig()
-    with pytest.raises(ValueError, match='preset must be one of none, paper'):
+    with pytest.raises(ValueError, match='preset must be one of none, paper, recommended'):
         SupervisorConfig.from_dict({'preset': 'bogus'})
 
 

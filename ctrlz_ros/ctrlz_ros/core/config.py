@@ -12,7 +12,8 @@ fields (``test``, ``threshold``, ``max_reverts_per_checkpoint``) become read-onl
 ``lock_safety_parameters``.
 
 ``preset`` names a row of :data:`PRESETS`: the defaults it gives the fields it names (``paper``:
-the paper's protocol). A value given explicitly still wins; :meth:`SupervisorConfig.from_dict` and the node apply it that way (a plain
+the paper's protocol; ``recommended``: ours, pre-registered). A value given explicitly still
+wins; :meth:`SupervisorConfig.from_dict` and the node apply it that way (a plain
 ``SupervisorConfig(preset=...)`` does not).
 """
 
@@ -41,15 +42,23 @@ _BIG = 2 ** 62  # int64-safe bound for sizes and counts with no natural maximum
 #: The ``preset`` parameter's rows, as data: each sets the defaults of the fields it names
 #: (explicit values win). ``none``: the defaults as they are. ``paper``: every setting that
 #: changes a decision at the paper's value (Mann-Whitney at 0.1, eq. 1 counting ties as 0,
-#: every checkpoint kept and always a target). A later row is one more entry here.
+#: every checkpoint kept and always a target). ``recommended``: ours, chosen on the development
+#: seeds and pre-registered before its confirmation (docs/results/PREREGISTRATION_recommended.md),
+#: to pair with the trainer's row of that name; it pins every setting that changes a decision,
+#: so that a later change of a default cannot move it. A later row is one more entry here.
 PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
     'none': MappingProxyType({}),
     'paper': MappingProxyType({
         'test': 'mann_whitney', 'threshold': 0.1, 'ties': 'zero', 'history': 'all',
         'max_history': 0, 'max_reverts_per_checkpoint': 0,
     }),
+    'recommended': MappingProxyType({
+        'test': 'mann_whitney', 'threshold': 0.05, 'ties': 'half', 'history': 'all',
+        'max_history': 10_000, 'max_reverts_per_checkpoint': 0,
+    }),
 })
-PRESET_WHAT = {'none': 'the defaults as they are', 'paper': "the paper's protocol"}
+PRESET_WHAT = {'none': 'the defaults as they are', 'paper': "the paper's protocol",
+               'recommended': "ours, pre-registered, to pair with the trainer's recommended"}
 
 
 @dataclass(frozen=True)
