@@ -14,8 +14,8 @@ declare -A cut=([threshold_cut_200k]=200000 [threshold_cut_300k]=300000
 studies=("$@")
 if [ ${#studies[@]} -eq 0 ]; then
   studies=(ablation ablation_cap ablation_cap_sync threshold threshold_cut_200k threshold_cut_300k
-           threshold_sync threshold_sync_cut_500k high_lr high_lr_rolling high_lr_sync randomized collapse dev_reinforce
-           dev_ddpg)
+           threshold_sync threshold_sync_cut_500k threshold_rec high_lr high_lr_rolling
+           high_lr_sync randomized randomized_rec collapse dev_reinforce dev_ddpg)
 fi
 for study in "${studies[@]}"; do
   src="docs/results/${from[$study]:-$study}/runs"
