@@ -156,11 +156,16 @@ class Results:
             self._paired[key] = self._pair(*key)
         return self._paired[key]
 
-    def _pair(self, env, algo, variant, metric, against) -> Optional[PairedComparison]:
+    def _differences(self, env, algo, variant, metric, against='baseline') -> List[float]:
+        """:return: ``variant`` minus ``against`` in ``metric``, seed by seed, over the seeds
+        both have (NaN left out)."""
         theirs = {r.seed: getattr(r, metric) for r in self.by_key.get((env, algo, against), [])}
         diffs = [getattr(r, metric) - theirs[r.seed]
                  for r in self.by_key.get((env, algo, variant), []) if r.seed in theirs]
-        diffs = [d for d in diffs if not math.isnan(d)]
+        return [d for d in diffs if not math.isnan(d)]
+
+    def _pair(self, env, algo, variant, metric, against) -> Optional[PairedComparison]:
+        diffs = self._differences(env, algo, variant, metric, against)
         if not diffs:
             return None
         return paired_comparison(diffs, self.reps, rng_for(self.seed, 'paired', metric, env,
@@ -169,14 +174,8 @@ class Results:
     def pooled(self, variant: str, metric: str = 'lifetime') -> List[float]:
         """:return: ``variant``'s per-seed differences from the baseline in ``metric``, over
         every (env, algo) cell where both ran (for a test on signs: units differ by cell)."""
-        diffs = []
-        for env in self.envs:
-            for algo in self.algos:
-                theirs = {r.seed: getattr(r, metric)
-                          for r in self.by_key.get((env, algo, 'baseline'), [])}
-                diffs += [getattr(r, metric) - theirs[r.seed]
-                          for r in self.by_key.get((env, algo, variant), []) if r.seed in theirs]
-        return [d for d in diffs if not math.isnan(d)]
+        return [d for env in self.envs for algo in self.algos
+                for d in self._differences(env, algo, variant, metric)]
 
     def _probability_of_improvement(self, metric: str):
         """:return: P(variant > baseline) in ``metric`` per (env, algo, variant), and per

@@ -10,7 +10,7 @@ from experiments.collapse_tables import collapse_by_seed_table, collapse_table
 from experiments.paired import paired_table
 from experiments.revert_effect import (around_reverts, below_baseline_by_reverts, REVERT_BINS,
                                        revert_timing)
-from experiments.stats import format_p, holm, MIN_SEEDS_FOR_BOOTSTRAP, sign_test
+from experiments.stats import format_p, holm, MIN_SEEDS_FOR_BOOTSTRAP, sign_test, verdict
 from experiments.variants import parse_variant
 
 
@@ -268,9 +268,8 @@ def pooled_sign_table(res) -> List[str]:
         for metric in ('lifetime', 'step_weighted'):
             d = res.pooled(v, metric)
             above, below, p = sign_test(d)
-            word = 'level' if p >= 0.05 else ('higher' if above > below else 'lower')
             row += (f' {len(d)} | {above} | {below} | {len(d) - above - below} | '
-                    f'{format_p(p)} | {word} |')
+                    f'{format_p(p)} | {verdict(above - below, p)} |')
         rows.append(row)
     if not rows:
         return []
@@ -303,17 +302,16 @@ def threshold_table(res) -> List[str]:
                 adjusted = holm([np.nan if c is None else c.p_sign_flip for c in cmps])
                 for v, cmp, p_holm in zip(present, cmps, adjusted):
                     point, lo, hi = res.lifetime[(env, algo, v)]
-                    diff, p_text, holm_text, verdict = '—', '—', '—', '—'
+                    diff, p_text, holm_text, word = '—', '—', '—', '—'
                     if cmp is not None:
                         diff = f'{cmp.mean:+.2f} [{cmp.low:+.2f}, {cmp.high:+.2f}]'
                         p_text, holm_text = format_p(cmp.p_sign_flip), format_p(p_holm)
-                        verdict = ('level' if p_holm >= 0.05 else
-                                   'higher' if cmp.mean > 0 else 'lower')
+                        word = verdict(cmp.mean, p_holm)
                     lines.append(f'| {env} | {algo} | {fam} | '
                                  f'{parse_variant(v).threshold:g} | '
                                  f'{len(res.by_key[(env, algo, v)])} | {point:.2f} '
                                  f'[{lo:.2f}, {hi:.2f}] | {diff} | {p_text} | {holm_text} | '
-                                 f'{verdict} |')
+                                 f'{word} |')
     return lines
 
 
