@@ -26,7 +26,7 @@ def collapse_table(res) -> List[str]:
             lst = res.by_key.get((env, algo, v), [])
             if not lst:
                 continue
-            found = [collapse_rules.collapses(r.episodes, floor) for r in lst]
+            found = [res.collapses(r, floor) for r in lst]
             events = [c for cs in found for c in cs]
             steps = [c.recovered_after for c in events if c.recovered_after is not None]
             median = f'{np.median(steps):,.0f}' if steps else '—'
@@ -59,7 +59,7 @@ def collapse_by_seed_table(res) -> List[str]:
         runs = {v: {r.seed: r for r in res.by_key.get((env, algo, v), [])}
                 for v in res.variants}
         for seed in sorted({seed for by_seed in runs.values() for seed in by_seed}):
-            cells = [_collapses_text(collapse_rules.collapses(runs[v][seed].episodes, floor))
+            cells = [_collapses_text(res.collapses(runs[v][seed], floor))
                      if seed in runs[v] else '—' for v in res.variants]
             rows.append(f'| {env} | {algo} | {seed} | ' + ' | '.join(cells) + ' |')
     if not rows:

@@ -29,7 +29,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from experiments import figures, tables
-from experiments.collapses import final_return
+from experiments.collapses import Collapse, collapses, final_return
 from experiments.episodes import read_episodes, summarize
 from experiments.runs import read_done
 from experiments.stats import (bootstrap_mean, bootstrap_poi, paired_comparison,
@@ -119,6 +119,7 @@ class Results:
     def __init__(self, runs: List[Run], reps: int, seed: int):
         self.runs, self.reps, self.seed = runs, reps, seed
         self._paired: Dict[Tuple, Optional[PairedComparison]] = {}
+        self._collapses: Dict[Tuple, List[Collapse]] = {}
         self.envs = sorted({r.env for r in runs})
         self.algos = sorted({r.algo for r in runs})
         self.variants = variant_order(r.variant for r in runs)
@@ -155,6 +156,14 @@ class Results:
         if key not in self._paired:  # the tables ask for the same comparison more than once
             self._paired[key] = self._pair(*key)
         return self._paired[key]
+
+    def collapses(self, run: Run, floor: float) -> List[Collapse]:
+        """:return: ``run``'s collapses above ``floor`` (:func:`experiments.collapses.collapses`),
+        computed once: both collapse tables ask for every run's."""
+        key = (*run.key, run.seed, floor)
+        if key not in self._collapses:
+            self._collapses[key] = collapses(run.episodes, floor)
+        return self._collapses[key]
 
     def _differences(self, env, algo, variant, metric, against='baseline') -> List[float]:
         """:return: ``variant`` minus ``against`` in ``metric``, seed by seed, over the seeds

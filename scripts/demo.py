@@ -5,6 +5,9 @@ By default it runs the setting where the committed evidence says Ctrl-Z helps: s
 threshold 0.05, decisions awaited), on the study's median seed, and compares it with the
 committed baseline run of that seed; beside the one seed it prints the study's paired result over
 all its seeds (computed from the committed runs in ``docs/results/threshold_sync/runs``).
+``--preset recommended`` runs ours instead (``preset:=recommended`` on both nodes: rolling
+evaluation, no evaluation episodes) and compares it with that preset's pre-registered
+confirmation on the same setting (``docs/results/threshold_rec/runs``), seed for seed.
 
 It starts the trainer and the supervisor as two ROS 2 processes, exactly as ``ros2 run`` would
 (the experiment tooling's launcher, :mod:`experiments.launch`), in a ROS domain of its own with
@@ -18,17 +21,19 @@ of the same seed where the settings are the study's (``--baseline committed``, t
 the same seed run here unaugmented (``--baseline run``; the default elsewhere), or none.
 
     make demo
+    make demo DEMO_ARGS='--preset recommended'
     make demo DEMO_ARGS='--env Reacher-v5 --steps 20000 --no-baseline'
     bash scripts/with_env.sh .venv/bin/python -m scripts.demo --help
 """
 
 import argparse
+from dataclasses import dataclass
 from pathlib import Path
 import shutil
 import sys
 from typing import Dict, List, Optional, Tuple
 
-from experiments.episodes import read_episodes, summarize, Summary
+from experiments.episodes import evaluations_published, read_episodes, summarize, Summary
 from experiments.figures import demo_plot
 from experiments.files import log_tail
 from experiments.domains import DomainPool
@@ -36,8 +41,9 @@ from experiments.launch import check_nodes_installed, install_signal_handlers, s
 from experiments.live import Live
 from experiments.pair import PairResult, run_pair, thread_env
 from experiments.params import check_trainer_params
-from agent_node.config import ALGORITHMS, TrainerConfig
-from ctrlz_ros.core.config import problem, SupervisorConfig
+from agent_node.config import ALGORITHMS, PRESETS, TrainerConfig
+from agent_node.config import preset_values as trainer_preset
+from ctrlz_ros.core.config import preset_values as supervisor_preset, problem, SupervisorConfig
 from ctrlz_ros.core.statistics import TESTS
 
 #: The supervisor's test is its config's default; the threshold is the study's (below).
@@ -45,13 +51,29 @@ SUPERVISOR = SupervisorConfig()
 #: N and M are the trainer's defaults (stdlib config: no torch here).
 TRAINER = TrainerConfig()
 REPO = Path(__file__).resolve().parent.parent
-#: Study (a) with decisions awaited: its committed runs (baselines included) and its setting.
-STUDY_RUNS = REPO / 'docs' / 'results' / 'threshold_sync' / 'runs'
-#: (N and M are the committed runs' own, not whatever the defaults may become.)
+#: Study (a)'s setting (N and M are the committed runs' own, not whatever the defaults may
+#: become).
 STUDY = {'env': 'InvertedPendulum-v5', 'algo': 'reinforce', 'lr': 0.002, 'steps': 1_000_000,
          'train_episodes': 30, 'eval_episodes': 20, 'test': 'mann_whitney'}
 #: The study's threshold where Ctrl-Z is significantly better per episode (the demo's default).
 STUDY_THRESHOLD = 0.05
+
+
+@dataclass(frozen=True)
+class Study:
+    """A committed study of study (a)'s setting that backs the demo's configuration."""
+
+    title: str    #: how the summary names it
+    runs: Path    #: its committed runs, the baselines included
+
+
+#: By the demo's ``--preset``: without one (the paper's protocol at ``--threshold``), study (a)
+#: with decisions awaited; with ``recommended``, its pre-registered confirmation on (a).
+STUDIES = {
+    None: Study('study (a)', REPO / 'docs' / 'results' / 'threshold_sync' / 'runs'),
+    'recommended': Study('study (a) with preset:=recommended',
+                         REPO / 'docs' / 'results' / 'threshold_rec' / 'runs'),
+}
 
 
 def run_one(label: str, run_dir: Path, namespace: str, trainer: Dict,
@@ -78,12 +100,20 @@ def _dur(seconds: float) -> str:
     return f'{seconds // 60}m{seconds % 60:02d}s' if seconds >= 60 else f'{seconds}s'
 
 
-def summary_lines(title: str, c: Summary, wall_s: float) -> List[str]:
-    """The Ctrl-Z run's part of the summary."""
+def summary_lines(title: str, c: Summary, wall_s: float,
+                  rolling_checkpoints: Optional[int] = None) -> List[str]:
+    """The Ctrl-Z run's part of the summary.
+
+    :param rolling_checkpoints: Under rolling evaluation, the checkpoints judged on their
+        training episodes (there are no evaluation episodes to count).
+    """
+    judged = (f'{rolling_checkpoints} checkpoints judged on their training episodes (rolling '
+              'evaluation)' if rolling_checkpoints is not None
+              else f'{c.evaluations} evaluations')
     lines = ['', f'=== {title} ===',
              f'Ctrl-Z   : {c.env_steps} env steps ({c.eval_steps} in evaluation, '
              f'{100 * c.eval_steps / max(1, c.env_steps):.1f}%), {c.train_episodes} '
-             f'training episodes, {c.evaluations} evaluations, wall {_dur(wall_s)}']
+             f'training episodes, {judged}, wall {_dur(wall_s)}']
     if c.reverts:
         targets: Dict[int, int] = {}
         for _, cp in c.reverts:
@@ -122,68 +152,82 @@ def baseline_lines(c: Summary, b: Summary, origin: str) -> List[str]:
 
 
 def in_study(args) -> bool:
-    """:return: Whether the demo's settings are study (a)'s, so that its committed runs apply."""
-    return (all(getattr(args, k) == v for k, v in STUDY.items()) and args.hidden is None
-            and args.start_steps is None)
+    """:return: Whether the demo's settings are those of a committed study (:data:`STUDIES`),
+    so that its runs apply."""
+    return (args.preset in STUDIES and all(getattr(args, k) == v for k, v in STUDY.items())
+            and args.hidden is None and args.start_steps is None)
 
 
-def study_results() -> Optional[Dict]:
+def cell_variant(preset: Optional[str], threshold: float) -> str:
+    """:return: The name of the committed cell (the grid's variant) that the demo's run
+    belongs to."""
+    base = 'ctrlz-rolling' if preset and trainer_preset(preset).get('rolling') else \
+        'ctrlz-mann_whitney'
+    return base + (f':{preset}' if preset else '') + f'@{threshold:g}'
+
+
+def study_results(study: Study) -> Optional[Dict]:
     """:return: The study's committed runs by (env, algo, variant), None when they are absent."""
     from experiments.report import load_runs
-    if not STUDY_RUNS.is_dir():
+    if not study.runs.is_dir():
         return None
-    runs, _ = load_runs(STUDY_RUNS)
+    runs, _ = load_runs(study.runs)
     by_key: Dict = {}
     for r in runs:
         by_key.setdefault(r.key, []).append(r)
     return by_key or None
 
 
-def median_seed(res, threshold: float) -> Optional[int]:
-    """:return: The seed whose committed paired difference (mean lifetime return, Ctrl-Z at
-    ``threshold`` minus the baseline) is the median of the study's, the lower of the middle two
+def median_seed(res, variant: str) -> Optional[int]:
+    """:return: The seed whose committed paired difference (mean lifetime return, the cell
+    ``variant`` minus the baseline) is the median of the study's, the lower of the middle two
     for an even count: a typical seed, neither its best nor its worst."""
-    diffs = _seed_differences(res, threshold)
+    diffs = _seed_differences(res, variant)
     if not diffs:
         return None
     ranked = sorted(diffs, key=lambda kv: (kv[1], kv[0]))
     return ranked[(len(ranked) - 1) // 2][0]
 
 
-def _seed_differences(res, threshold: float,
+def _seed_differences(res, variant: str,
                       metric: str = 'lifetime') -> List[Tuple[int, float]]:
     key = (STUDY['env'], STUDY['algo'])
     base = {r.seed: getattr(r, metric) for r in res.get((*key, 'baseline'), [])}
-    cell = res.get((*key, f'ctrlz-mann_whitney@{threshold:g}'), [])
+    cell = res.get((*key, variant), [])
     return [(r.seed, getattr(r, metric) - base[r.seed]) for r in cell if r.seed in base]
 
 
-def study_lines(res, threshold: float, seed: int) -> List[str]:
+def study_lines(res, study: Study, variant: str, seed: int) -> List[str]:
     """The committed study's paired result over all its seeds, and where this seed stands."""
-    from experiments.stats import paired_comparison, rng_for
-    variant = f'ctrlz-mann_whitney@{threshold:g}'
+    from experiments.stats import format_p, paired_comparison, rng_for
     # seed order and the report's generator key: the same CI as the committed results.md
-    by_seed = sorted(_seed_differences(res, threshold))
+    by_seed = sorted(_seed_differences(res, variant))
     if not by_seed:
-        return [f'study (a): no committed runs at threshold {threshold:g}']
+        return [f'{study.title}: no committed runs of {variant}']
     cmp, per_step = (
-        paired_comparison([d for _, d in sorted(_seed_differences(res, threshold, metric))],
+        paired_comparison([d for _, d in sorted(_seed_differences(res, variant, metric))],
                           10000, rng_for(0, 'paired', metric, STUDY['env'], STUDY['algo'],
                                          variant, 'baseline'))
         for metric in ('lifetime', 'step_weighted'))
     diffs = sorted(d for _, d in by_seed)
-    mine = dict(_seed_differences(res, threshold)).get(seed)
-    lines = [f'study (a), committed ({STUDY_RUNS.relative_to(REPO)}): Ctrl-Z at threshold '
-             f'{threshold:g} minus the baseline, paired over {cmp.n} seeds: '
+    mine = dict(by_seed).get(seed)
+    lines = [f'{study.title}, committed ({study.runs.relative_to(REPO)}): Ctrl-Z ({variant}) '
+             f'minus the baseline, paired over {cmp.n} seeds: '
              f'{cmp.mean:+.1f} [{cmp.low:+.1f}, {cmp.high:+.1f}] mean lifetime return '
-             f'(sign-flip p = {cmp.p_sign_flip:.3f}: {cmp.verdict}); per env step '
+             f'(sign-flip p {_p(cmp.p_sign_flip, format_p)}: {cmp.verdict}); per env step '
              f'{per_step.mean:+.1f} [{per_step.low:+.1f}, {per_step.high:+.1f}] '
-             f'(p = {per_step.p_sign_flip:.3f}: {per_step.verdict}); '
+             f'(p {_p(per_step.p_sign_flip, format_p)}: {per_step.verdict}); '
              f'{sum(d > 0 for d in diffs)} of {len(diffs)} seeds ahead']
     if mine is not None:
         lines.append(f'  seed {seed} in the study: {mine:+.1f} (rank {diffs.index(mine) + 1} '
                      f'of {len(diffs)}, lowest first)')
     return lines
+
+
+def _p(p: float, format_p) -> str:
+    """:return: ``= 0.002`` or ``< 0.001``, as the report writes it."""
+    text = format_p(p)
+    return f'< {text[1:]}' if text.startswith('<') else f'= {text}'
 
 
 def parse_args(argv) -> argparse.Namespace:
@@ -202,15 +246,23 @@ def parse_args(argv) -> argparse.Namespace:
                              'its median seed, else 0')
     parser.add_argument('--out', default='runs/demo',
                         help='output directory (its ctrlz/ and baseline/ are replaced)')
-    parser.add_argument('--test', default=SUPERVISOR.test, choices=TESTS,
-                        help="the supervisor's continual-improvement test")
-    parser.add_argument('--threshold', type=float, default=STUDY_THRESHOLD,
-                        help='revert when min rho < threshold (0: never); the default is study '
-                             f"(a)'s best, not the supervisor's {SUPERVISOR.threshold:g}")
-    parser.add_argument('--train-episodes', type=int, default=TRAINER.train_episodes,
-                        help='N (the paper: 30)')
-    parser.add_argument('--eval-episodes', type=int, default=TRAINER.eval_episodes,
-                        help='M (the paper: 20)')
+    parser.add_argument('--preset', choices=[p for p in PRESETS if p != 'none'], default=None,
+                        help='run this preset on both nodes (recommended: ours, rolling '
+                             'evaluation, no evaluation episodes, compared with its committed '
+                             "confirmation on study (a)); the flags below override it")
+    parser.add_argument('--test', default=None, choices=TESTS,
+                        help="the supervisor's continual-improvement test; default: the "
+                             f"preset's, else the supervisor's ({SUPERVISOR.test})")
+    parser.add_argument('--threshold', type=float, default=None,
+                        help="revert when min rho < threshold (0: never); default: the preset's,"
+                             f" else study (a)'s best ({STUDY_THRESHOLD:g}), not the "
+                             f"supervisor's {SUPERVISOR.threshold:g}")
+    parser.add_argument('--train-episodes', type=int, default=None,
+                        help="N; default: the preset's, else the trainer's "
+                             f'({TRAINER.train_episodes}; the paper: 30)')
+    parser.add_argument('--eval-episodes', type=int, default=None,
+                        help="M; default: the preset's, else the trainer's "
+                             f'({TRAINER.eval_episodes}; the paper: 20)')
     parser.add_argument('--hidden', type=int, nargs='+', default=None,
                         help="hidden layer widths; None: the trainer's (400 300 for td3/ddpg, "
                              '32 32 for reinforce)')
@@ -226,18 +278,29 @@ def parse_args(argv) -> argparse.Namespace:
     parser.add_argument('--window', type=int, default=10,
                         help='running-mean window of the plot, in episodes')
     args = parser.parse_args(argv)
-    args.study = in_study(args)
-    args.study_runs = study_results() if args.study else None  # read once: seed and summary
+    supervisor_rows = supervisor_preset(args.preset) if args.preset else {}
+    trainer_rows = trainer_preset(args.preset) if args.preset else {}
+    for name, rows, fallback in (('test', supervisor_rows, SUPERVISOR.test),
+                                 ('threshold', supervisor_rows, STUDY_THRESHOLD),
+                                 ('train_episodes', trainer_rows, TRAINER.train_episodes),
+                                 ('eval_episodes', trainer_rows, TRAINER.eval_episodes)):
+        if getattr(args, name) is None:
+            setattr(args, name, rows.get(name, fallback))
+    args.rolling = bool(trainer_rows.get('rolling', False))
+    args.variant = cell_variant(args.preset, args.threshold)
+    args.study = STUDIES[args.preset] if in_study(args) else None
+    # read once: the seed and the summary
+    args.study_runs = study_results(args.study) if args.study else None
     if args.seed is None:
         res = args.study_runs
-        args.seed = (median_seed(res, args.threshold) if res is not None else None) or 0
-    if args.baseline == 'committed' and not (args.study and _committed_baseline(args.seed)):
+        args.seed = (median_seed(res, args.variant) if res is not None else None) or 0
+    if args.baseline == 'committed' and not (args.study and _committed_baseline(args)):
         args.baseline = 'run'  # the committed runs are another setting's: run it here
     args.trainer = {'env': args.env, 'algo': args.algo, 'seed': args.seed,
                     'total_steps': args.steps, 'lr': args.lr,
                     'train_episodes': args.train_episodes, 'eval_episodes': args.eval_episodes,
-                    'ctrlz': True, 'rolling': False, 'perturb_seed': -1,
-                    'progress_period_s': 1.0}
+                    'ctrlz': True, 'perturb_seed': -1, 'progress_period_s': 1.0,
+                    **({'preset': args.preset} if args.preset else {'rolling': False})}
     if args.hidden:
         args.trainer['reinforce_hidden' if args.algo == 'reinforce' else 'hidden'] = args.hidden
     if args.start_steps is not None:
@@ -252,18 +315,28 @@ def parse_args(argv) -> argparse.Namespace:
     return args
 
 
-def _committed_baseline(seed: int) -> Optional[Path]:
-    """:return: The committed baseline run of ``seed`` in study (a), None without one."""
-    path = (STUDY_RUNS / STUDY['env'] / STUDY['algo'] / 'baseline' / f'seed{seed}'
+def _committed_baseline(args) -> Optional[Path]:
+    """:return: The committed baseline run of the demo's seed in its study, None without one."""
+    path = (args.study.runs / STUDY['env'] / STUDY['algo'] / 'baseline' / f'seed{args.seed}'
             / 'episodes.csv')
     return path if path.is_file() else None
+
+
+def _protocol(args) -> str:
+    """:return: The header's words for N, M, the test and the preset."""
+    episodes = (f'N={args.train_episodes} train episodes, rolling evaluation on the last '
+                f'M={args.eval_episodes} (no evaluation episodes)' if args.rolling
+                else f'N={args.train_episodes} train / M={args.eval_episodes} eval episodes')
+    return (f'{episodes}, {args.test} test at threshold {args.threshold:g}'
+            + (f', preset:={args.preset}' if args.preset else ''))
 
 
 def run_both(args, out: Path, domain: int):
     """:return: The Ctrl-Z run's and the baseline's results (None without a baseline), or
     None if a run failed."""
     supervisor = {'test': args.test, 'threshold': args.threshold,
-                  'store_dir': str((out / 'ctrlz' / 'supervisor').resolve())}
+                  'store_dir': str((out / 'ctrlz' / 'supervisor').resolve()),
+                  **({'preset': args.preset} if args.preset else {})}
     ctrlz = run_one('Ctrl-Z', out / 'ctrlz', '/demo', args.trainer, supervisor, domain,
                     args.steps)
     if not ctrlz.ok:
@@ -272,8 +345,10 @@ def run_both(args, out: Path, domain: int):
         if (out / 'baseline').exists():
             shutil.rmtree(out / 'baseline')  # not this demo's: do not leave it next to it
         return ctrlz, None
+    # the grids' baseline: the same trainer unsupervised, without the preset
+    plain = {k: v for k, v in args.trainer.items() if k != 'preset'}
     baseline = run_one('baseline', out / 'baseline', '/demo_baseline',
-                       {**args.trainer, 'ctrlz': False}, None, domain, args.steps)
+                       {**plain, 'ctrlz': False}, None, domain, args.steps)
     return (ctrlz, baseline) if baseline.ok else None
 
 
@@ -289,14 +364,14 @@ def main(argv=None) -> int:
     domain = DomainPool().acquire()  # held for the process's life: no grid takes this id
     install_signal_handlers()
     print(f'ctrlz demo: {args.algo} on {args.env}, lr {args.lr:g}, seed {args.seed}, '
-          f'{args.steps} steps, N={args.train_episodes} train / M={args.eval_episodes} eval '
-          f'episodes, {args.test} test at threshold {args.threshold:g} (ROS domain {domain}, '
-          f'localhost only) -> {out}/', flush=True)
+          f'{args.steps} steps, {_protocol(args)} (ROS domain {domain}, localhost only) '
+          f'-> {out}/', flush=True)
     if args.study:
-        print("  study (a)'s setting, where the committed evidence says Ctrl-Z helps per episode;"
-              f' seed {args.seed}: the study\'s median seed unless --seed was given; baseline: '
-              + ('the committed run of that seed' if args.baseline == 'committed'
-                 else args.baseline), flush=True)
+        print(f'  the setting of {args.study.title}, where the committed evidence says Ctrl-Z '
+              f"helps per episode; seed {args.seed}: the study's median seed unless --seed was "
+              'given;'
+              ' baseline: ' + ('the committed run of that seed' if args.baseline == 'committed'
+                               else args.baseline), flush=True)
     try:
         results = run_both(args, out, domain)
     except KeyboardInterrupt:
@@ -317,21 +392,24 @@ def main(argv=None) -> int:
         b_ep = read_episodes(b_dir / 'episodes.csv')
         origin = f'run here, wall {_dur(baseline.wall_s)}'
     elif args.baseline == 'committed':
-        b_dir = _committed_baseline(args.seed).parent
+        b_dir = _committed_baseline(args).parent
         b_ep, origin = read_episodes(b_dir / 'episodes.csv'), \
-            f"study (a)'s committed run ({b_dir.relative_to(REPO)})"
+            f'the committed run of {args.study.title} ({b_dir.relative_to(REPO)})'
     png = out / 'demo.png'
     title = (f'{args.algo.upper()} on {args.env}, lr {args.lr:g}, seed {args.seed}: Ctrl-Z '
-             f'({args.test}, threshold {args.threshold:g})'
+             f'({args.test}, threshold {args.threshold:g}'
+             + (f', preset:={args.preset}' if args.preset else '') + ')'
              + (' vs baseline' if b_ep is not None else ''))
-    demo_plot(png, title, c_ep, b_ep, args.window,
+    demo_plot(png, title.replace(': Ctrl-Z', ':\nCtrl-Z', 1), c_ep, b_ep, args.window,  # fits
               'baseline (committed run)' if args.baseline == 'committed' else 'baseline')
     c = summarize(c_ep)
-    lines = summary_lines(title, c, ctrlz.wall_s)
+    lines = summary_lines(title, c, ctrlz.wall_s,
+                          evaluations_published(c_ep, args.eval_episodes) if args.rolling
+                          else None)
     if b_ep is not None:
         lines += baseline_lines(c, summarize(b_ep), origin)
     if args.study_runs is not None:
-        lines += study_lines(args.study_runs, args.threshold, args.seed)
+        lines += study_lines(args.study_runs, args.study, args.variant, args.seed)
     lines += [f'plot     : {png}', f'runs     : {out / "ctrlz"}'
               + (f', {b_dir}' if b_dir is not None else '')]
     text = '\n'.join(lines)

@@ -230,22 +230,32 @@ def test_report_renders_every_variant(grid_run, tmp_path):
 
 
 @pytest.mark.long  # the demo, end to end
-def test_demo_smoke(tmp_path):
+@pytest.mark.parametrize('preset', [None, 'recommended'])
+def test_demo_smoke(tmp_path, preset):
     out = tmp_path / 'demo'
     # DDPG with tiny networks: the default REINFORCE would finish 1200 steps in a fraction of a
     # second, before the live lines this test looks for have anything to show.
     proc = cli(DEMO, '--algo', 'ddpg', '--steps', str(STEPS), '--hidden', '16', '16',
-               '--start-steps', '100',
-               '--train-episodes', '3', '--eval-episodes', '2', '--out', out, timeout=150)
+               '--start-steps', '100', '--train-episodes', '3', '--eval-episodes', '2',
+               '--out', out, *(('--preset', preset) if preset else ()), timeout=150)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert (out / 'demo.png').stat().st_size > 1000
     summary = (out / 'summary.txt').read_text()
-    for text in ('reverts', 'best checkpoint', 'mean lifetime return', 'step-weighted', 'wall',
-                 'baseline'):
+    for text in ('reverts', 'mean lifetime return', 'step-weighted', 'wall', 'baseline'):
         assert text in summary, text
     assert 'supervisor: checkpoint' in proc.stdout  # the decisions, as they happen
     assert 'Ctrl-Z: step' in proc.stdout  # the progress line
     assert not read_episodes(out / 'baseline' / 'episodes.csv').eval.any()
+    ctrlz = read_episodes(out / 'ctrlz' / 'episodes.csv')
+    if preset is None:
+        assert 'best checkpoint' in summary and ctrlz.eval.any()
+    else:  # both nodes run the preset: rolling evaluation, no evaluation episodes
+        assert 'judged on their training episodes (rolling evaluation)' in summary
+        assert not ctrlz.eval.any() and 'preset:=recommended' in summary
+        for log in ('trainer.log', 'supervisor.log'):
+            assert 'preset recommended in force' in (out / 'ctrlz' / log).read_text(), log
+        # the baseline is the grids': the plain trainer, without the preset
+        assert 'preset recommended' not in (out / 'baseline' / 'trainer.log').read_text()
     assert not processes_mentioning(str(out))
 
 

@@ -114,6 +114,26 @@ def test_runner_and_demo_take_their_defaults_from_the_config():
         parse_args(['--threshold', '2'])
 
 
+def test_the_demo_runs_the_recommended_preset_against_its_committed_confirmation():
+    from scripts.demo import _committed_baseline, parse_args, STUDIES
+    plain, ours = parse_args([]), parse_args(['--preset', 'recommended'])
+    assert 'preset' not in plain.trainer and plain.trainer['rolling'] is False
+    # the preset decides on both nodes: nothing explicit contradicts it
+    assert ours.trainer['preset'] == 'recommended' and 'rolling' not in ours.trainer
+    assert ours.rolling and (ours.test, ours.threshold) == ('mann_whitney', 0.05)
+    assert ours.study is STUDIES['recommended'] and ours.baseline == 'committed'
+    # its cell is the committed confirmation's, and its seed one of that cell's
+    assert (ours.variant, ours.seed) == ('ctrlz-rolling:recommended@0.05', ours.seed)
+    cell = ours.study_runs[('InvertedPendulum-v5', 'reinforce', ours.variant)]
+    assert ours.seed in {r.seed for r in cell} and _committed_baseline(ours) is not None
+    # a flag still wins over the preset, and takes the run out of the committed study
+    away = parse_args(['--preset', 'recommended', '--train-episodes', '40'])
+    assert away.trainer['train_episodes'] == 40 and away.study is None
+    assert away.baseline == 'run'
+    with pytest.raises(SystemExit):  # rolling evaluation needs M <= N: a usage error
+        parse_args(['--preset', 'recommended', '--train-episodes', '10'])
+
+
 def test_the_parameter_reference_is_generated_from_both_configs():
     from scripts.write_yaml import render_parameters
     text = (REPO / 'docs' / 'parameters.md').read_text()
