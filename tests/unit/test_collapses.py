@@ -91,7 +91,8 @@ def test_the_seed_by_seed_table_lists_every_collapse_of_every_run():
         variants=['baseline', 'ctrlz-mann_whitney'],
         by_key={('InvertedPendulum-v5', 'ddpg', 'baseline'): [run(0, fell), run(1, back)],
                 ('InvertedPendulum-v5', 'ddpg', 'ctrlz-mann_whitney'): [run(0, [200.0] * 80)],
-                ('Reacher-v5', 'ddpg', 'baseline'): [run(0, fell)]})
+                ('Reacher-v5', 'ddpg', 'baseline'): [run(0, fell)]},
+        collapses=lambda r, floor: collapses(r.episodes, floor))  # as Results.collapses
     rows = [line for line in collapse_by_seed_table(res) if line.startswith('| Inv')]
     start = collapses(episodes(fell, length=1000), 100.0)[0].step // 1000
     assert rows[0] == (f'| InvertedPendulum-v5 | ddpg | 0 | 1 ({start}k: not recovered) | '
