@@ -31,7 +31,7 @@ import re
 from types import MappingProxyType
 from typing import Any, Dict, Iterator, Mapping, Tuple
 
-from ctrlz_msgs_py.options import iter_options, option, preset_help
+from ctrlz_msgs_py.options import iter_options, option, preset_help, preset_row, with_preset
 from ctrlz_msgs_py.protocol import EVAL_EPISODES, TRAIN_EPISODES
 from ctrlz_msgs_py.records import RUN_ID_PATTERN
 
@@ -382,13 +382,10 @@ class TrainerConfig:
             ``values['preset']``'s.
         :raises ValueError: On an unknown field name or preset.
         """
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(values) - set(known))
-        if unknown:
-            raise ValueError(f'unknown trainer config field(s): {", ".join(unknown)}')
         converted = {}
-        for name, value in with_preset(values.get('preset', 'none'), values).items():
-            kind = known[name].type
+        for f, value in with_preset(cls, PRESETS, values, 'trainer config field',
+                                    'invalid trainer config: '):
+            name, kind = f.name, f.type
             if kind == Tuple[int, ...]:
                 try:
                     value = tuple(int(w) for w in value)
@@ -422,15 +419,7 @@ def field_help(name: str) -> str:
 
 def preset_values(preset: str) -> Mapping[str, Any]:
     """:return: What ``preset`` sets, by field. :raises ValueError: On an unknown preset."""
-    if not isinstance(preset, str) or preset not in PRESETS:
-        raise ValueError(f'invalid trainer config: preset must be one of {", ".join(PRESETS)}, '
-                         f'got {preset!r}')
-    return PRESETS[preset]
-
-
-def with_preset(preset: str, explicit: Mapping[str, Any]) -> Dict[str, Any]:
-    """:return: ``preset``'s values overridden by ``explicit`` (the preset itself included)."""
-    return {**preset_values(preset), 'preset': preset, **explicit}
+    return preset_row(PRESETS, preset, 'invalid trainer config: ')
 
 
 def iter_fields() -> Iterator[Tuple[str, Any, str, dict]]:

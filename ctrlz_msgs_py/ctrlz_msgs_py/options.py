@@ -7,10 +7,10 @@ its range or choices, which ``ros2 param describe`` shows and rclpy enforces. Th
 Pure standard library: the configs are read where no rclpy is (the experiment runner, tests).
 """
 
-from dataclasses import field, fields
-from typing import Any, Iterator, Mapping, Sequence, Tuple
+from dataclasses import Field, field, fields
+from typing import Any, Iterator, List, Mapping, Sequence, Tuple
 
-__all__ = ['option', 'iter_options', 'preset_help']
+__all__ = ['option', 'iter_options', 'preset_help', 'preset_row', 'with_preset']
 
 
 def option(default, help: str, *, runtime: bool = False, low=None, high=None,
@@ -32,6 +32,35 @@ def iter_options(config_class) -> Iterator[Tuple[str, Any, str, dict]]:
         facts = dict(f.metadata)
         facts['read_only'] = not facts['runtime']
         yield f.name, f.default, facts.pop('help'), facts
+
+
+def preset_row(presets: Mapping[str, Mapping[str, Any]], preset: str,
+               what: str = '') -> Mapping[str, Any]:
+    """:return: What ``preset`` sets, by field. :raises ValueError: On an unknown preset
+    (the message starts with ``what``)."""
+    if not isinstance(preset, str) or preset not in presets:
+        raise ValueError(f'{what}preset must be one of {", ".join(presets)}, got {preset!r}')
+    return presets[preset]
+
+
+def with_preset(config_class, presets: Mapping[str, Mapping[str, Any]],
+                values: Mapping[str, Any], unknown: str,
+                what: str = '') -> List[Tuple[Field, Any]]:
+    """
+    :return: ``(field, value)`` of every value a config built from ``values`` is given: the row
+        of ``values['preset']`` (default ``none``), the preset itself and, winning over both,
+        ``values``.
+    :param unknown: The words for an unknown name (``trainer config field``).
+    :param what: The start of the message on an unknown preset.
+    :raises ValueError: On an unknown field name or preset.
+    """
+    known = {f.name: f for f in fields(config_class)}
+    strangers = sorted(set(values) - set(known))
+    if strangers:
+        raise ValueError(f'unknown {unknown}(s): {", ".join(strangers)}')
+    preset = values.get('preset', 'none')
+    merged = {**preset_row(presets, preset, what), 'preset': preset, **values}
+    return [(known[name], value) for name, value in merged.items()]
 
 
 def preset_help(presets: Mapping[str, Mapping[str, Any]], what: Mapping[str, str]) -> str:

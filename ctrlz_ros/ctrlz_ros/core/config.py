@@ -23,7 +23,7 @@ from types import MappingProxyType
 from typing import Any, Dict, Iterator, Mapping, Optional, Tuple
 
 from ctrlz_msgs_py import names
-from ctrlz_msgs_py.options import iter_options, option, preset_help
+from ctrlz_msgs_py.options import iter_options, option, preset_help, preset_row, with_preset
 
 from .history import POLICIES
 from .statistics import TESTS, TIES
@@ -198,13 +198,9 @@ class SupervisorConfig:
             keep their defaults, or ``values['preset']``'s; integers for doubles become doubles.
         :raises ValueError: On an unknown name or preset.
         """
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(values) - set(known))
-        if unknown:
-            raise ValueError(f'unknown supervisor parameter(s): {", ".join(unknown)}')
         converted = {}
-        for name, value in with_preset(values.get('preset', 'none'), values).items():
-            kind = known[name].type
+        for f, value in with_preset(cls, PRESETS, values, 'supervisor parameter'):
+            name, kind = f.name, f.type
             if kind is float and isinstance(value, int) and not isinstance(value, bool):
                 value = float(value)
             elif name == 'trainers':
@@ -265,11 +261,4 @@ def defaults() -> Dict[str, Any]:
 
 def preset_values(preset: str) -> Mapping[str, Any]:
     """:return: What ``preset`` sets, by field. :raises ValueError: On an unknown preset."""
-    if not isinstance(preset, str) or preset not in PRESETS:
-        raise ValueError(f'preset must be one of {", ".join(PRESETS)}, got {preset!r}')
-    return PRESETS[preset]
-
-
-def with_preset(preset: str, explicit: Mapping[str, Any]) -> Dict[str, Any]:
-    """:return: ``preset``'s values overridden by ``explicit`` (the preset itself included)."""
-    return {**preset_values(preset), 'preset': preset, **explicit}
+    return preset_row(PRESETS, preset)
