@@ -97,7 +97,7 @@ def cmd_report(args) -> int:
     """The ``report`` command. :return: 0, or 1 if there is no finished run."""
     dst = Path(args.out) if args.out else Path(args.dir) / 'report'
     return write_report(Path(args.dir), dst, args.window, args.reps, args.bootstrap_seed,
-                        args.until_step)
+                        args.until_step, args.holm_family)
 
 
 def cmd_snapshot(args) -> int:
@@ -166,6 +166,9 @@ def parser() -> argparse.ArgumentParser:
     rep.add_argument('--until-step', type=_positive_int, default=None, metavar='STEPS',
                      help='cut every run at this env step (the episodes that ended by then), '
                           'as a shorter budget would have run it')
+    rep.add_argument('--holm-family', action='store_true',
+                     help="add a table of every supervised cell against the baseline with Holm's"
+                          ' correction over all of them, one family (as study (d) is judged)')
     snap = sub.add_parser('snapshot', help='copy finished runs (no supervisor store) to a '
                           'directory git keeps, or --restore them into a grid\'s --out')
     snap.add_argument('src', help='a grid\'s --out (with --restore: the snapshot)')

@@ -1,7 +1,7 @@
 """The report's sections on collapses (study (d)): per cell, and every collapse seed by seed,
 by the rules of :mod:`experiments.collapses`."""
 
-from typing import Iterator, List, Tuple
+from typing import Dict, Iterator, List, Tuple
 
 import numpy as np
 
@@ -15,6 +15,16 @@ def _with_floor(res) -> Iterator[Tuple[str, str, float]]:
         if floor is not None:
             for algo in res.algos:
                 yield env, algo, floor
+
+
+def baseline_collapse_counts(res) -> Dict[Tuple[str, str], Tuple[int, int]]:
+    """:return: Per (env, algo) with a floor: how many baseline runs collapse, of how many."""
+    counts = {}
+    for env, algo, floor in _with_floor(res):
+        base = res.by_key.get((env, algo, 'baseline'), [])
+        if base:
+            counts[(env, algo)] = (sum(bool(res.collapses(r, floor)) for r in base), len(base))
+    return counts
 
 
 def collapse_table(res) -> List[str]:

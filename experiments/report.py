@@ -218,10 +218,11 @@ class Results:
 
 
 def write_report(src: Path, dst: Path, window: int, reps: int, seed: int,
-                 until_step: Optional[int] = None) -> int:
+                 until_step: Optional[int] = None, holm_family: bool = False) -> int:
     """Write the report on the finished runs under ``src`` to ``dst``; with ``until_step``,
-    on the runs cut at that env step, as a shorter budget would have run them. :return: 0, or
-    1 if there is no finished run."""
+    on the runs cut at that env step, as a shorter budget would have run them; with
+    ``holm_family``, with Holm's correction over every supervised cell (one family). :return:
+    0, or 1 if there is no finished run."""
     src = Path(src)
     runs, unfinished = load_runs(src, until_step)
     if not runs:
@@ -236,7 +237,8 @@ def write_report(src: Path, dst: Path, window: int, reps: int, seed: int,
     made += [f for f in (figures.lifetime_return(res, dst),
                          figures.probability_of_improvement(res, dst),
                          figures.threshold_sensitivity(res, dst)) if f is not None]
-    tables.write_results_md(res, made, src, unfinished, dst / 'results.md', until_step)
+    tables.write_results_md(res, made, src, unfinished, dst / 'results.md', until_step,
+                            holm_family)
     print(f'report: {len(runs)} runs -> {dst}/results.md'
           + (f' ({len(unfinished)} unfinished left out)' if unfinished else ''))
     return 0

@@ -6,7 +6,8 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from experiments.collapse_tables import collapse_by_seed_table, collapse_table
+from experiments.collapse_tables import (baseline_collapse_counts, collapse_by_seed_table,
+                                         collapse_table)
 from experiments.paired import paired_table
 from experiments.revert_effect import (around_reverts, below_baseline_by_reverts, REVERT_BINS,
                                        revert_timing)
@@ -45,8 +46,10 @@ def write_runs_csv(runs: Sequence, path: Path) -> None:
 
 
 def write_results_md(res, made: List[Tuple[str, str]], src: Path, unfinished: List[str],
-                     path: Path, until_step: Optional[int] = None) -> None:
-    """``results.md``: definitions, the tables below, and the figures ``made``."""
+                     path: Path, until_step: Optional[int] = None,
+                     holm_family: bool = False) -> None:
+    """``results.md``: definitions, the tables below, and the figures ``made``; with
+    ``holm_family``, the family table (:func:`family_table`) after the results."""
     cut = ([f'**Cut at env step {until_step:,}**: every run counts only the episodes that ended '
             'by then, as a budget of that many steps would have run it.', '']
            if until_step is not None else [])
@@ -55,6 +58,7 @@ def write_results_md(res, made: List[Tuple[str, str]], src: Path, unfinished: Li
              + (f'; {len(unfinished)} unfinished, left out: ' + ', '.join(
                  f'`{u}`' for u in unfinished) if unfinished else '') + '.', '', *cut,
              *definitions(res.reps), *results_table(res), *late_reverts_note(res),
+             *(family_table(res) if holm_family else []),
              *poi_aggregate_table(res), *pooled_sign_table(res), *step_weighted_table(res),
              *train_only_tables(res), *after_warmup_table(res), *final_return_table(res),
              *threshold_table(res), *collapse_table(res), *collapse_by_seed_table(res),
@@ -253,6 +257,36 @@ def poi_aggregate_table(res) -> List[str]:
     for (algo, v), (p, lo, hi, n) in rows:
         lines.append(f'| {algo} | {v} | {n} | {p:.2f} [{lo:.2f}, {hi:.2f}] |')
     return lines
+
+
+def family_table(res) -> List[str]:
+    """Every supervised cell against the baseline in mean lifetime return, as one family:
+    Holm's correction over all of them (for a study whose pre-registration names that family),
+    with how many of the cell's baselines collapse where the environment has a floor."""
+    keys = [(env, algo, v) for env in res.envs for algo in res.algos for v in res.others
+            if (env, algo, v) in res.by_key and (env, algo, 'baseline') in res.by_key]
+    cmps = [res.paired(*key) for key in keys]
+    adjusted = holm([np.nan if c is None else c.p_sign_flip for c in cmps])
+    collapsed = baseline_collapse_counts(res)
+    rows = []
+    for (env, algo, v), cmp, p_holm in zip(keys, cmps, adjusted):
+        if cmp is None:
+            continue
+        k, n = collapsed.get((env, algo), (None, None))
+        rows.append(f'| {env} | {algo} | {v} | {cmp.n} | {cmp.mean:+.2f} [{cmp.low:+.2f}, '
+                    f'{cmp.high:+.2f}] | {format_p(cmp.p_sign_flip)} | {format_p(p_holm)} | '
+                    f'{verdict(cmp.mean, p_holm)} | {"—" if k is None else f"{k} of {n}"} |')
+    if not rows:
+        return []
+    return ['', f'## The family: every supervised cell against the baseline, Holm over all '
+            f'{len(rows)}', '',
+            'Mean lifetime return, each run minus the baseline run of the same seed; the exact '
+            'sign-flip p of each comparison and its Holm-adjusted p over the whole family. '
+            '**verdict (Holm)**: higher or lower where the adjusted p < 0.05. **baselines that '
+            'collapse**: by the collapse rule below (environments with a floor).', '',
+            '| env | algo | variant | pairs | paired difference [95% CI] | sign-flip p | '
+            'Holm-adjusted p | verdict (Holm) | baselines that collapse |',
+            '|---|---|---|---:|---|---:|---:|---|---:|', *rows]
 
 
 def pooled_sign_table(res) -> List[str]:

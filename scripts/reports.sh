@@ -11,6 +11,9 @@ declare -A from=([threshold_cut_200k]=threshold [threshold_cut_300k]=threshold
                 [threshold_sync_cut_500k]=threshold_sync)
 declare -A cut=([threshold_cut_200k]=200000 [threshold_cut_300k]=300000
                [threshold_sync_cut_500k]=500000)
+# the studies judged with Holm's correction over all their supervised cells (their
+# pre-registration names that family)
+declare -A family=([collapse]=1)
 studies=("$@")
 if [ ${#studies[@]} -eq 0 ]; then
   studies=(ablation ablation_cap ablation_cap_sync threshold threshold_cut_200k threshold_cut_300k
@@ -25,5 +28,6 @@ for study in "${studies[@]}"; do
   fi
   args=()
   if [ -n "${cut[$study]:-}" ]; then args=(--until-step "${cut[$study]}"); fi
+  if [ -n "${family[$study]:-}" ]; then args+=(--holm-family); fi
   "${py}" -m experiments report "${src}" --out "docs/results/${study}" "${args[@]}"
 done

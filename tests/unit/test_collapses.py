@@ -100,3 +100,37 @@ def test_the_seed_by_seed_table_lists_every_collapse_of_every_run():
     assert rows[1].startswith(f'| InvertedPendulum-v5 | ddpg | 1 | 1 ({start}k: recovered in ')
     assert rows[1].endswith(' | — |')  # seed 1 has no supervised run
     assert len(rows) == 2  # Reacher has no floor: left out
+
+
+def test_the_family_table_adjusts_every_supervised_cell_by_holm():
+    from types import SimpleNamespace
+
+    from experiments.stats import paired_comparison
+    from experiments.tables import family_table
+
+    # three cells at sign-flip p = 0.021 and one at 0.002: each below 0.05 alone, but Holm over
+    # the four keeps only the last
+    weak, strong = [1.0] * 9 + [-1.0], [1.0] * 10
+    diffs = {('InvertedPendulum-v5', 'ddpg', 'a'): strong,
+             ('InvertedPendulum-v5', 'ddpg', 'b'): weak,
+             ('Reacher-v5', 'ddpg', 'a'): weak, ('Reacher-v5', 'ddpg', 'b'): weak}
+    fell = SimpleNamespace(seed=0, episodes=episodes([200.0] * 40 + [10.0] * 40, length=1000))
+    held = SimpleNamespace(seed=1, episodes=episodes([200.0] * 80, length=1000))
+    res = SimpleNamespace(
+        envs=['InvertedPendulum-v5', 'Reacher-v5'], algos=['ddpg'], others=['a', 'b'],
+        by_key={**{key: [] for key in diffs},
+                ('InvertedPendulum-v5', 'ddpg', 'baseline'): [fell, held],
+                ('Reacher-v5', 'ddpg', 'baseline'): [fell]},
+        paired=lambda env, algo, v: paired_comparison(diffs[(env, algo, v)], 200,
+                                                      np.random.default_rng(0)),
+        collapses=lambda r, floor: collapses(r.episodes, floor))
+    lines = family_table(res)
+    assert lines[1].endswith('Holm over all 4')
+    rows = {tuple(c.strip() for c in line.split('|')[1:4]): line.split('|')[6:10]
+            for line in lines if line.startswith('| ') and 'ddpg' in line}
+    p, p_holm, word, collapsed = (c.strip() for c in rows['InvertedPendulum-v5', 'ddpg', 'a'])
+    assert (p, p_holm, word, collapsed) == ('0.002', '0.008', 'higher', '1 of 2')
+    for key in (('InvertedPendulum-v5', 'ddpg', 'b'), ('Reacher-v5', 'ddpg', 'a')):
+        p, p_holm, word, _ = (c.strip() for c in rows[key])
+        assert float(p) < 0.05 <= float(p_holm) and word == 'level', key
+    assert rows['Reacher-v5', 'ddpg', 'b'][3].strip() == '—'  # Reacher has no floor
