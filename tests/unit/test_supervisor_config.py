@@ -103,7 +103,8 @@ def test_shipped_yaml_is_the_config_defaults():
 def test_runner_and_demo_take_their_defaults_from_the_config():
     from experiments.params import SUPERVISOR_FLOATS
     from experiments.variants import parse_variant
-    from scripts.demo import parse_args, STUDY_THRESHOLD
+    from scripts.demo import parse_args
+    from scripts.demo_study import STUDY_THRESHOLD
     assert set(SUPERVISOR_FLOATS) == {f.name for f in fields(SupervisorConfig)
                                       if f.type is float}
     assert parse_variant('ctrlz-mann_whitney').threshold == DEFAULT_THRESHOLD
@@ -115,7 +116,8 @@ def test_runner_and_demo_take_their_defaults_from_the_config():
 
 
 def test_the_demo_runs_the_recommended_preset_against_its_committed_confirmation():
-    from scripts.demo import _committed_baseline, parse_args, STUDIES
+    from scripts.demo import parse_args
+    from scripts.demo_study import committed_baseline, STUDIES
     plain, ours = parse_args([]), parse_args(['--preset', 'recommended'])
     assert 'preset' not in plain.trainer and plain.trainer['rolling'] is False
     # the preset decides on both nodes: nothing explicit contradicts it
@@ -125,7 +127,7 @@ def test_the_demo_runs_the_recommended_preset_against_its_committed_confirmation
     # its cell is the committed confirmation's, and its seed one of that cell's
     assert (ours.variant, ours.seed) == ('ctrlz-rolling:recommended@0.05', ours.seed)
     cell = ours.study_runs[('InvertedPendulum-v5', 'reinforce', ours.variant)]
-    assert ours.seed in {r.seed for r in cell} and _committed_baseline(ours) is not None
+    assert ours.seed in {r.seed for r in cell} and committed_baseline(ours) is not None
     # a flag still wins over the preset, and takes the run out of the committed study
     away = parse_args(['--preset', 'recommended', '--train-episodes', '40'])
     assert away.trainer['train_episodes'] == 40 and away.study is None
