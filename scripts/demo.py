@@ -184,7 +184,7 @@ def parse_args(argv) -> argparse.Namespace:
         if getattr(args, name) is None:
             setattr(args, name, rows.get(name, fallback))
     args.rolling = bool(trainer_rows.get('rolling', False))
-    args.variant = cell_variant(args.preset, args.threshold)
+    args.variant = cell_variant(args.preset, args.rolling, args.threshold)
     args.study = STUDIES[args.preset] if in_study(args) else None
     # read once: the seed and the summary
     args.study_runs = study_results(args.study) if args.study else None
@@ -286,11 +286,12 @@ def main(argv=None) -> int:
         b_ep, origin = read_episodes(b_dir / 'episodes.csv'), \
             f'the committed run of {args.study.title} ({b_dir.relative_to(REPO)})'
     png = out / 'demo.png'
-    title = (f'{args.algo.upper()} on {args.env}, lr {args.lr:g}, seed {args.seed}: Ctrl-Z '
-             f'({args.test}, threshold {args.threshold:g}'
-             + (f', preset:={args.preset}' if args.preset else '') + ')'
-             + (' vs baseline' if b_ep is not None else ''))
-    demo_plot(png, title.replace(': Ctrl-Z', ':\nCtrl-Z', 1), c_ep, b_ep, args.window,  # fits
+    setting = f'{args.algo.upper()} on {args.env}, lr {args.lr:g}, seed {args.seed}'
+    method = (f'Ctrl-Z ({args.test}, threshold {args.threshold:g}'
+              + (f', preset:={args.preset}' if args.preset else '') + ')'
+              + (' vs baseline' if b_ep is not None else ''))
+    title = f'{setting}: {method}'
+    demo_plot(png, f'{setting}:\n{method}', c_ep, b_ep, args.window,  # two lines: it fits
               'baseline (committed run)' if args.baseline == 'committed' else 'baseline')
     c = summarize(c_ep)
     lines = summary_lines(title, c, ctrlz.wall_s,

@@ -6,7 +6,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
-from agent_node.config import preset_values as trainer_preset
 
 REPO = Path(__file__).resolve().parent.parent
 #: Study (a)'s setting (N and M are the committed runs' own, not whatever the defaults may
@@ -41,11 +40,10 @@ def in_study(args) -> bool:
             and args.hidden is None and args.start_steps is None)
 
 
-def cell_variant(preset: Optional[str], threshold: float) -> str:
+def cell_variant(preset: Optional[str], rolling: bool, threshold: float) -> str:
     """:return: The name of the committed cell (the grid's variant) that the demo's run
     belongs to."""
-    base = 'ctrlz-rolling' if preset and trainer_preset(preset).get('rolling') else \
-        'ctrlz-mann_whitney'
+    base = 'ctrlz-rolling' if rolling else 'ctrlz-mann_whitney'
     return base + (f':{preset}' if preset else '') + f'@{threshold:g}'
 
 
