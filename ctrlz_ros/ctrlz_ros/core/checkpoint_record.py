@@ -1,6 +1,6 @@
 """
-One checkpoint's evaluation as the supervisor holds it (:class:`Record`), and the errors of a
-checkpoint that cannot join a history.
+One checkpoint's evaluation as the supervisor holds it (:class:`Record`), the errors of a
+checkpoint that cannot join a history, and :class:`Dropped`, a message the supervision refused.
 
 Pure numpy and the standard library: no rclpy, no torch.
 """
@@ -13,12 +13,23 @@ import numpy as np
 from ctrlz_ros.core.statistics import moments, validate_returns
 
 __all__ = [
+    'Dropped',
     'HistoryError',
     'DuplicateCheckpointError',
     'OutOfOrderCheckpointError',
     'Record',
     'check_id',
 ]
+
+
+class Dropped(Exception):
+    """A message that was refused; the message says why. Nothing stored was changed."""
+
+    def __init__(self, message: str, *, replay: bool = False):
+        super().__init__(message)
+        #: True for an exact copy of something already held (a transient-local replay after a
+        #: restart): worth a debug line, not a warning.
+        self.replay = replay
 
 
 class HistoryError(ValueError):

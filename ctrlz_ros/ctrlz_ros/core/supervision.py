@@ -1,11 +1,11 @@
 """The supervision of one trainer, free of ROS: what the supervisor node does per namespace.
 
 :class:`Supervision` keeps one trainer's history of checkpoints (evaluation returns and,
-when the trainer sends them, the weights), persists it when a :class:`~.store.HistoryStore` is
-given, runs the continual-improvement test on every evaluation and plans the revert, with
-bounded retries and exponential backoff. The node (:mod:`.supervisor_node`) only moves
-messages in and service calls out; everything that can be decided without ROS is here, so it
-is tested without ROS.
+when the trainer sends them, the weights: :mod:`.weights`), persists it when a
+:class:`~.store.HistoryStore` is given, runs the continual-improvement test on every evaluation
+and plans the revert, with bounded retries and exponential backoff (:mod:`.reverting`). The
+node (:mod:`.supervisor_node`) only moves messages in and service calls out; everything that
+can be decided without ROS is here, so it is tested without ROS.
 """
 
 import collections
@@ -13,9 +13,6 @@ import logging
 import time
 from typing import Callable, Dict, Optional
 
-from ctrlz_msgs_py.codec import (
-    CheckpointError, CheckpointMeta, decode_checkpoint_meta, verify_checkpoint,
-)
 from ctrlz_msgs_py.records import (
     clip, Evaluation,
 )
@@ -26,10 +23,11 @@ from .documents import encode_document, encode_record
 from .config import SupervisorConfig
 from .history import History
 from .journal import encode_line, JOURNAL, load_journal, Writer
-from .checkpoint_record import DuplicateCheckpointError, HistoryError, Record
+from .checkpoint_record import Dropped, DuplicateCheckpointError, HistoryError, Record
 from .reverting import reverts_to_from_state, Reverting, RevertPlan
 from .statistics import ReturnsError, validate_returns
 from .store import HistoryStore
+from .weights import HoldingWeights
 
 
 __all__ = ['Dropped', 'RevertPlan', 'Supervision']
@@ -42,16 +40,6 @@ def _history(config: SupervisorConfig) -> History:
     return History('all', max_records=config.max_history or None)
 
 
-class Dropped(Exception):
-    """A message that was refused; the message says why. Nothing stored was changed."""
-
-    def __init__(self, message: str, *, replay: bool = False):
-        super().__init__(message)
-        #: True for an exact copy of something already held (a transient-local replay after a
-        #: restart): worth a debug line, not a warning.
-        self.replay = replay
-
-
 #: After this many evaluations in a row below an id that jumped ahead (and above the one
 #: before the jump, each above the last), the jump is taken back: a forged id far ahead blocks
 #: the genuine stream for at most ``RETRACT_AFTER - 1`` evaluations.
@@ -62,7 +50,7 @@ _COUNTERS = ('evaluations', 'reevaluations', 'reverts', 'failed_reverts', 'dropp
              'missed_evaluations', 'weights_evicted', 'manual_reverts')
 
 
-class Supervision(Reverting):
+class Supervision(HoldingWeights, Reverting):
     """
     One supervised trainer run.
 
@@ -134,10 +122,6 @@ class Supervision(Reverting):
         self.state_updated = 0.0
         if store is not None:
             self._load()
-
-    @property
-    def _with_weights(self):
-        return self._weights.keys()
 
     # -- persistence ------------------------------------------------------------------------
 
@@ -234,11 +218,6 @@ class Supervision(Reverting):
 
     def _save_state(self) -> int:
         return self._journal()
-
-    def _forget_weights(self, checkpoint_id: int):
-        self._blobs.pop(checkpoint_id, None)
-        if self._weights.pop(checkpoint_id, None) is not None and self.store is not None:
-            self.writer.delete(self.store.checkpoint_path(self.namespace, checkpoint_id))
 
     def _forget(self, checkpoint_id: int):
         self._forget_weights(checkpoint_id)
@@ -425,121 +404,3 @@ class Supervision(Reverting):
         self.reevaluations += 1
         self._journal(encode_record(record) if self.store is not None else None)
         return record
-
-    def on_checkpoint(self, label_id: int, blob: bytes,
-                      verified: Optional[CheckpointMeta] = None) -> int:
-        """
-        Record a checkpoint's weights.
-
-        :param label_id: The id in the message label; must match the metadata.
-        :param blob: The safetensors bytes; validated and verified (sha256, hashed from the
-            bytes themselves: no copy, no arrays), never unpickled.
-        :param verified: What :func:`~ctrlz_msgs_py.codec.verify_checkpoint` returned for
-            ``blob``, when the caller has already verified it (the node does, to find the
-            run): it is not hashed twice.
-        :return: The checkpoint id.
-        :raises Dropped: For garbage, a mismatched id, an id that is neither in the history
-            nor newer than it (within ``max_id_step``), or a second blob for the same id.
-        """
-        try:
-            meta = verified if verified is not None else verify_checkpoint(blob)
-        except CheckpointError as exc:
-            raise self.drop(f'checkpoint dropped: {exc}') from None
-        cid = meta.checkpoint_id
-        if cid != label_id:
-            raise self.drop(f'checkpoint dropped: label says {label_id}, metadata says {cid}')
-        if cid in self._weights:
-            raise Dropped(f'checkpoint {cid} already stored', replay=True)
-        last = self.history.last_id
-        if cid not in self.history and last is not None and cid <= last:
-            raise self.drop(
-                f'checkpoint {cid} dropped: it is not in the history (evicted, or older than '
-                f'the latest evaluation {last} without one of its own)')
-        if last is not None and cid - last > self.config.max_id_step:
-            raise self.drop(f'checkpoint {cid} dropped: {cid - last} ids past the last '
-                            f'evaluation ({last}); at most {self.config.max_id_step} allowed')
-        if cid in self.history and self.store is not None:
-            self.writer.put(self.store.checkpoint_path(self.namespace, cid), bytes(blob))
-        else:
-            # No store, or weights ahead of their evaluation: hold the bytes in memory.
-            self._blobs[cid] = bytes(blob)
-        self._weights[cid] = len(blob)
-        self._sha256[cid] = meta.sha256
-        # Reverts the trainer applied that no supervisor decided (ctrlz revert), as it counts
-        # them; they count among the reverts (status). Only ever up within a run.
-        manual = meta.extra.get('manual_reverts', '')
-        if manual.isascii() and manual.isdigit() and len(manual) < 19:
-            self.manual_reverts = max(self.manual_reverts, int(manual))
-        if cid not in self.history:  # its evaluation is still to come
-            self._env_steps[cid] = meta.env_step
-            for old in [c for c in self._env_steps if c < cid - self.config.max_id_step]:
-                del self._env_steps[old]  # weights whose evaluation never came
-        self._trim_early_blobs()
-        self._bound_weights()
-        return cid
-
-    def _trim_early_blobs(self, keep: int = 8):
-        # Weights whose evaluation never comes must not pile up.
-        early = sorted(c for c in self._blobs if c not in self.history)
-        for cid in early[:-keep] if len(early) > keep else []:
-            self._forget_weights(cid)
-            self._sha256.pop(cid, None)
-
-    @property
-    def weights_bytes(self) -> int:
-        """Bytes of weights held (in memory without a store, on disk with one)."""
-        return sum(self._weights.values())
-
-    def _bound_weights(self):
-        total = self.weights_bytes
-        if total <= self.config.max_weights_bytes:
-            return
-        best = sorted(self.history.records(), key=lambda r: (r.mean, r.checkpoint_id))
-        keep_best = self.config.k
-        keep = {r.checkpoint_id for r in best[-keep_best:]} if keep_best else set()
-        if self.plan is not None:
-            keep.add(self.plan.target_id)
-        for cid in sorted(self._weights):  # oldest first
-            if total <= self.config.max_weights_bytes:
-                break
-            if cid in keep or cid not in self.history:
-                continue
-            total -= self._weights[cid]
-            self._forget_weights(cid)
-            self.weights_evicted += 1
-
-    def release_weights(self) -> None:
-        """Forget every weight held (the run is no longer supervised)."""
-        for cid in list(self._weights):
-            self._forget_weights(cid)
-
-    def has_weights(self, checkpoint_id: int) -> bool:
-        """:return: Whether the supervisor holds this checkpoint's weights."""
-        return checkpoint_id in self._weights
-
-    def checkpoint_sha256(self, checkpoint_id: int) -> str:
-        """:return: The content sha256 of a checkpoint's weights held or received ('' if none)."""
-        sha256 = self._sha256.get(checkpoint_id)
-        if sha256 is None and self.store is not None and checkpoint_id in self._weights:
-            # Loaded from the store (durable before the restart): read once, when a revert
-            # needs it, rather than every stored file at start-up.
-            try:
-                path = self.store.checkpoint_path(self.namespace, checkpoint_id)
-                sha256 = decode_checkpoint_meta(path.read_bytes()).sha256
-            except (OSError, CheckpointError):
-                return ''
-            self._sha256[checkpoint_id] = sha256
-        return sha256 or ''
-
-    def checkpoint_bytes(self, checkpoint_id: int) -> Optional[bytes]:
-        """:return: The stored weights of a checkpoint, or None."""
-        if checkpoint_id in self._blobs:
-            return self._blobs[checkpoint_id]
-        if self.store is not None and checkpoint_id in self._weights:
-            self.writer.flush()
-            try:
-                return self.store.checkpoint_path(self.namespace, checkpoint_id).read_bytes()
-            except OSError:
-                return None
-        return None
-
