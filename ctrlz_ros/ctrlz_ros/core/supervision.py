@@ -220,8 +220,7 @@ class Supervision(HoldingWeights, Reverting):
         return self._journal()
 
     def _forget(self, checkpoint_id: int):
-        self._forget_weights(checkpoint_id)
-        self._sha256.pop(checkpoint_id, None)
+        self._forget_checkpoint(checkpoint_id)
         self.reverts_to.pop(checkpoint_id, None)
         if checkpoint_id in self._legacy_files:  # a file of the per-file layout
             self._legacy_files.discard(checkpoint_id)

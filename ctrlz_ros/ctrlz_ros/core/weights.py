@@ -31,6 +31,12 @@ class HoldingWeights:
         if self._weights.pop(checkpoint_id, None) is not None and self.store is not None:
             self.writer.delete(self.store.checkpoint_path(self.namespace, checkpoint_id))
 
+    def _forget_checkpoint(self, checkpoint_id: int):
+        # Weights and the hash that names them: a checkpoint no longer held at all. (Evicting
+        # weights keeps the hash: a revert to the checkpoint still names it.)
+        self._forget_weights(checkpoint_id)
+        self._sha256.pop(checkpoint_id, None)
+
     def on_checkpoint(self, label_id: int, blob: bytes,
                       verified: Optional[CheckpointMeta] = None) -> int:
         """
@@ -87,8 +93,7 @@ class HoldingWeights:
         # Weights whose evaluation never comes must not pile up.
         early = sorted(c for c in self._blobs if c not in self.history)
         for cid in early[:-keep] if len(early) > keep else []:
-            self._forget_weights(cid)
-            self._sha256.pop(cid, None)
+            self._forget_checkpoint(cid)
 
     @property
     def weights_bytes(self) -> int:
