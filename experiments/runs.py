@@ -55,6 +55,17 @@ def hms(seconds: float) -> str:
     return f'{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}'
 
 
+def left_and_eta(left_s: float, now: Optional[datetime.datetime] = None) -> str:
+    """:return: ``left h:mm:ss, ETA HH:MM UTC`` (the time left, then the clock time it ends),
+        or ``left ?`` before the first run ends."""
+    if left_s is None or not math.isfinite(left_s):
+        return 'left ?'
+    now = now or datetime.datetime.now(datetime.timezone.utc)
+    end = now + datetime.timedelta(seconds=left_s)
+    day = '' if end.date() == now.date() else f' {end:%Y-%m-%d}'
+    return f'left {hms(left_s)}, ETA{day} {end:%H:%M} UTC'
+
+
 def eta_s(elapsed: float, finished: int, running: int, left: int) -> float:
     """
     :return: Seconds until the runs left (running ones included) are done, from the throughput
@@ -310,7 +321,7 @@ def collect(futures: Dict, total: int, skipped: int, console: Console, failed: L
             eta = eta_s(elapsed, finished, now_running, left)
             console.say(f'progress: {skipped + finished - len(failed)}/{total} runs done '
                         f'({skipped} skipped, {len(failed)} failed, {now_running} running), '
-                        f'elapsed {hms(elapsed)}, ETA {hms(eta)}')
+                        f'elapsed {hms(elapsed)}, {left_and_eta(eta)}')
 
 
 def default_jobs(jobs: Optional[int], pool: DomainPool, todo: int) -> int:

@@ -9,6 +9,7 @@ validation and the report's statistics.
 
 import contextlib
 import csv
+import datetime
 import json
 import math
 import os
@@ -35,7 +36,7 @@ from experiments import launch
 from experiments.launch import node_argv, NodeProcess, stop_together
 from experiments.live import decision_line
 from experiments.params import format_value
-from experiments.runs import eta_s, run_stats
+from experiments.runs import eta_s, left_and_eta, run_stats
 from experiments.stats import (
     bootstrap_mean, bootstrap_poi, probability_of_improvement, rng_for,
 )
@@ -692,3 +693,11 @@ def test_eta_counts_the_runs_under_way_as_half_done():
     assert eta_s(600.0, 1, 0, 19) == pytest.approx(600.0 * 19)  # one at a time, between runs
     assert eta_s(1000.0, 5, 1, 1) == pytest.approx(1000.0 / 5.5 * 0.5)
     assert eta_s(1000.0, 5, 3, 0) == 0.0  # all done: whatever running says
+
+
+def test_the_progress_line_says_the_time_left_and_the_clock_time_it_ends():
+    noon = datetime.datetime(2026, 12, 24, 12, 0, tzinfo=datetime.timezone.utc)
+    assert left_and_eta(float('nan'), noon) == 'left ?'
+    assert left_and_eta(5 * 3600 + 51 * 60 + 30, noon) == 'left 5:51:30, ETA 17:51 UTC'
+    # Past midnight the date is said too: "ETA 00:30" alone would read as a time today.
+    assert left_and_eta(12.5 * 3600, noon) == 'left 12:30:00, ETA 2026-12-25 00:30 UTC'

@@ -124,7 +124,7 @@ def test_ray_gives_the_local_backends_results(both, tmp_path):
     out = proc.stdout
     assert 'ray: local Ray instance on 127.0.0.1, 1 node(s), 2 CPUs' in out
     assert out.count('start  ') == 2 and out.count('done   ') == 2, out
-    assert 'progress: 2/2 runs done (0 skipped, 0 failed' in out and 'ETA 0:00:00' in out
+    assert 'progress: 2/2 runs done (0 skipped, 0 failed' in out and 'left 0:00:00, ETA ' in out
     assert files_under(ray_out) == files_under(local)  # same files, same layout
     for rel in RUNS:
         assert (ray_out / rel / 'episodes.csv').read_bytes() == (
