@@ -111,6 +111,12 @@ def cmd_snapshot(args) -> int:
     return 0 if count else 1
 
 
+def cmd_judge(args) -> int:
+    """The ``judge`` command. :return: 0, or 1 when a study's runs are missing."""
+    from experiments import judge
+    return judge.main(Path(args.results), args.json)
+
+
 def _parse_domains(text: str) -> Tuple[int, int]:
     try:
         low, high = (int(x) for x in text.split('-'))
@@ -175,10 +181,16 @@ def parser() -> argparse.ArgumentParser:
     snap.add_argument('dst', help='the snapshot (with --restore: the grid\'s --out)')
     snap.add_argument('--restore', action='store_true',
                       help='copy a snapshot back before resuming a grid')
+    jud = sub.add_parser('judge', help='the pre-registered judgement of preset:=recommended '
+                         'on the committed runs of studies (a), (c) and (d)')
+    jud.add_argument('--results', default='docs/results',
+                     help='the results directory (default docs/results)')
+    jud.add_argument('--json', action='store_true', help='the judgement as JSON')
     return p
 
 
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
-    commands = {'run': cmd_run, 'report': cmd_report, 'snapshot': cmd_snapshot}
+    commands = {'run': cmd_run, 'report': cmd_report, 'snapshot': cmd_snapshot,
+                'judge': cmd_judge}
     return commands[args.command](args)
