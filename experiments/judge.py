@@ -27,7 +27,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from experiments.collapses import collapses, floor_for
-from experiments.report import load_runs
+from experiments.report import group, load_runs, seed_differences
 from experiments.stats import format_p, holm, sign_flip_test, sign_test
 
 RECOMMENDED = 'ctrlz-rolling:recommended@0.05'
@@ -110,12 +110,14 @@ def judge(a: Sequence[float], c: Sequence[float],
                            sign_flip_test(diffs) if diffs else float('nan')))
     whole = all(len(diffs) >= PLANNED['d'] for _, _, diffs, _ in family) and len(family) == 4
     adjusted = holm([p for *_, p in family]) if whole else [None] * len(family)
+    rec_by_env = {}
     for (variant, env, diffs, p), p_holm in zip(family, adjusted):
         if variant == 'recommended':
-            comparisons.append(Comparison(
+            rec_by_env[env] = Comparison(
                 f'(d) DDPG, {env}, 300k steps', len(diffs), PLANNED['d'],
                 f'{np.mean(diffs):+.1f}' if diffs else '—', p,
-                float(np.mean(diffs)) if diffs else 0.0, p_holm))
+                float(np.mean(diffs)) if diffs else 0.0, p_holm)
+    comparisons += rec_by_env.values()
 
     missing = [f'{cmp.study}: {cmp.pairs} of {cmp.planned} pairs'
                for cmp in comparisons if not cmp.complete]
@@ -128,7 +130,7 @@ def judge(a: Sequence[float], c: Sequence[float],
 
     better_needed, better_met = {}, {}
     for env, cell in sorted(d.items()):
-        rec = next(cmp for cmp in comparisons if cmp.study == f'(d) DDPG, {env}, 300k steps')
+        rec = rec_by_env[env]
         if cell.baselines < PLANNED['d'] and cell.collapsed < MIN_COLLAPSING:
             better_needed[env] = 'pending'
             continue
@@ -155,12 +157,11 @@ def judge(a: Sequence[float], c: Sequence[float],
 
 def _differences(runs, variant: str, env: Optional[str] = None) -> List[float]:
     """:return: ``variant`` minus the baseline of the same (env, algo, seed), in mean lifetime
-    return, over the pairs both have (seed order)."""
-    base = {(r.env, r.algo, r.seed): r.lifetime for r in runs if r.variant == 'baseline'}
-    return [r.lifetime - base[(r.env, r.algo, r.seed)]
-            for r in sorted(runs, key=lambda r: (r.env, r.algo, r.seed))
-            if r.variant == variant and (env is None or r.env == env)
-            and (r.env, r.algo, r.seed) in base]
+    return, cell by cell (:func:`experiments.report.seed_differences`); with ``env``, that
+    environment's cells only."""
+    by_key = group(runs)
+    return [d for e, algo in sorted({(r.env, r.algo) for r in runs}) if env in (None, e)
+            for d in seed_differences(by_key, e, algo, variant)]
 
 
 def load(results: Path) -> Tuple[List[float], List[float], Dict[str, Collapsing]]:

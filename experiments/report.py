@@ -113,6 +113,24 @@ def load_runs(out: Path, until_step: Optional[int] = None) -> Tuple[List[Run], L
     return runs, unfinished
 
 
+def group(runs: List[Run]) -> Dict[Key, List[Run]]:
+    """:return: The runs by (env, algo, variant), each list in seed order."""
+    by_key: Dict[Key, List[Run]] = {}
+    for r in sorted(runs, key=lambda r: r.seed):
+        by_key.setdefault(r.key, []).append(r)
+    return by_key
+
+
+def seed_differences(by_key: Dict[Key, List[Run]], env: str, algo: str, variant: str,
+                     metric: str = 'lifetime', against: str = 'baseline') -> List[float]:
+    """:return: ``variant`` minus ``against`` in ``metric``, seed by seed, over the seeds
+    both have (NaN left out)."""
+    theirs = {r.seed: getattr(r, metric) for r in by_key.get((env, algo, against), [])}
+    diffs = [getattr(r, metric) - theirs[r.seed]
+             for r in by_key.get((env, algo, variant), []) if r.seed in theirs]
+    return [d for d in diffs if not math.isnan(d)]
+
+
 class Results:
     """The runs grouped by (env, algo, variant), and the statistics over their seeds."""
 
@@ -124,9 +142,7 @@ class Results:
         self.algos = sorted({r.algo for r in runs})
         self.variants = variant_order(r.variant for r in runs)
         self.others = [v for v in self.variants if v != 'baseline']
-        self.by_key: Dict[Key, List[Run]] = {}
-        for r in sorted(runs, key=lambda r: r.seed):
-            self.by_key.setdefault(r.key, []).append(r)
+        self.by_key = group(runs)
         #: per metric (:data:`METRICS`): its mean over seeds with a CI, and P(improvement)
         #: per (env, algo, variant) and per (algo, variant) over envs
         self.mean: Dict[str, Dict[Key, CI]] = {}
@@ -166,12 +182,7 @@ class Results:
         return self._collapses[key]
 
     def _differences(self, env, algo, variant, metric, against='baseline') -> List[float]:
-        """:return: ``variant`` minus ``against`` in ``metric``, seed by seed, over the seeds
-        both have (NaN left out)."""
-        theirs = {r.seed: getattr(r, metric) for r in self.by_key.get((env, algo, against), [])}
-        diffs = [getattr(r, metric) - theirs[r.seed]
-                 for r in self.by_key.get((env, algo, variant), []) if r.seed in theirs]
-        return [d for d in diffs if not math.isnan(d)]
+        return seed_differences(self.by_key, env, algo, variant, metric, against)
 
     def _pair(self, env, algo, variant, metric, against) -> Optional[PairedComparison]:
         diffs = self._differences(env, algo, variant, metric, against)
