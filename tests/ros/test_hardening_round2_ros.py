@@ -4,6 +4,7 @@ is refused by a restarted trainer (a new run); a keyless fake fetch server answe
 not decide a signed resume."""
 
 import json
+import os
 import re
 import signal
 import threading
@@ -167,12 +168,19 @@ def test_a_keyless_fake_fetch_server_does_not_set_the_resumed_trainers_next_id(
         return response
 
     service = fake.create_service(SetParametersAtomically, names.fetch_service('/r'), answer)
-    second = trainer(processes, domain, 'seed:=5', f'auth_key_file:={key}', 'resume:=true',
-                     'resume_timeout_s:=90', name='resumed')
-    wait_for(lambda: asked and ('not believed' in second.output()
-                                or RESUMED.search(second.output())), 120,
-             'the fake asked, and its answer refused or the resume done', proc=second)
-    fake.destroy_service(service)  # the genuine supervisor's answer gets through next time
+    # The fake must be asked: a new trainer that discovered the supervisor first would get the
+    # genuine answer before it knew of the fake. A stopped process answers no discovery, so
+    # while the supervisor is stopped the resumed trainer can find only the fake.
+    os.kill(sup.proc.pid, signal.SIGSTOP)
+    try:
+        second = trainer(processes, domain, 'seed:=5', f'auth_key_file:={key}',
+                         'resume:=true', 'resume_timeout_s:=90', name='resumed')
+        wait_for(lambda: asked and 'not believed' in second.output(), 90,
+                 'the fake asked, and its answer not believed', proc=second)
+        assert not RESUMED.search(second.output()), 'resumed on the fake\'s answer'
+        fake.destroy_service(service)  # the genuine supervisor's answer gets through next
+    finally:
+        os.kill(sup.proc.pid, signal.SIGCONT)
     match = wait_for(lambda: RESUMED.search(second.output()), 120, 'the resume', proc=second)
     assert max(r.checkpoint_id for r in records) < int(match.group(5)) < 10 ** 6, match.group(0)
     assert str(10 ** 15) not in second.output()
