@@ -183,6 +183,7 @@ def test_trainer_link_with_a_key_is_heard_signs_nothing_unsigned_and_resumes(
     wait_for(lambda: link.pending_revert == 2, 30, 'a signed revert request', proc=sup)
     # An unsigned request to the same service is refused.
     client = node.create_client(SetParametersAtomically, names.revert_service('/signed'))
+    wait_for(client.service_is_ready, 30, 'the revert service')  # a request before is lost
     future = client.call_async(revert_request_to_srv(RevertRequest(1, reason='forged')))
     wait_for(future.done, 30, 'an answer')
     result = revert_result_from_srv(future.result())

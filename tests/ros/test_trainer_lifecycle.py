@@ -120,6 +120,7 @@ def test_ctrl_c_with_a_revert_pending_exits_zero(processes, ros_context):
                              lambda m: evaluations.append(evaluation_from_msg(m)), EVALUATION_QOS)
     client = node.create_client(SetParametersAtomically, names.revert_service('/life'))
     wait_for(lambda: evaluations, 120, 'the first evaluation', proc=trainer)
+    wait_for(client.service_is_ready, 30, 'the revert service', proc=trainer)
     # A revert that arrives during an evaluation waits for the phase to end: it is pending.
     seen = len(re.findall(r'\(eval\)', trainer.output()))
     wait_for(lambda: len(re.findall(r'\(eval\)', trainer.output())) > seen + 1, 60,
