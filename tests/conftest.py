@@ -103,6 +103,27 @@ def wait_for(predicate, timeout: float, what: str, interval: float = 0.05, proc=
     pytest.fail(f'timed out after {timeout} s waiting for {what}{tail}')
 
 
+def call_until_answered(client, request, timeout: float, what: str, every: float = 5.0,
+                        proc=None):
+    """
+    Send ``request`` on ``client`` once it sees its server, and again every ``every`` s until
+    one copy is answered; :return: that future. Only for requests that change nothing when
+    repeated (a refusal): ``service_is_ready`` says the client matched the server's request
+    reader, not that the server matched the client's response reader, so one answer can be
+    dropped ("failed to send response (timeout)"), and a server that died can linger in the
+    graph until its DDS lease ends.
+    """
+    futures = []
+
+    def answered():
+        if not client.service_is_ready():
+            return None
+        if not futures or poll(futures[-1].done, every) is None:
+            futures.append(client.call_async(request))
+        return next((f for f in futures if f.done()), None)
+    return wait_for(answered, timeout, what, proc=proc)
+
+
 @pytest.fixture
 def inprocess_supervisor(domain_id):
     """

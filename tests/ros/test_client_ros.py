@@ -11,7 +11,7 @@ import pytest
 from ctrlz_msgs_py.client import TrainerLink
 from ctrlz_msgs_py.codec import content_sha256
 
-from conftest import wait_for
+from conftest import call_until_answered, wait_for
 from standin import DiagnosticsListener
 from test_supervisor_ros import start, until_status
 
@@ -183,9 +183,8 @@ def test_trainer_link_with_a_key_is_heard_signs_nothing_unsigned_and_resumes(
     wait_for(lambda: link.pending_revert == 2, 30, 'a signed revert request', proc=sup)
     # An unsigned request to the same service is refused.
     client = node.create_client(SetParametersAtomically, names.revert_service('/signed'))
-    wait_for(client.service_is_ready, 30, 'the revert service')  # a request before is lost
-    future = client.call_async(revert_request_to_srv(RevertRequest(1, reason='forged')))
-    wait_for(future.done, 30, 'an answer')
+    future = call_until_answered(client, revert_request_to_srv(RevertRequest(1, reason='forged')),
+                                 60, 'an answer')
     result = revert_result_from_srv(future.result())
     assert not result.successful and 'not signed' in result.reason
     assert link.pending_revert == 2

@@ -14,7 +14,7 @@ from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt8MultiArray
 
-from conftest import wait_for
+from conftest import call_until_answered, wait_for
 from standin import DiagnosticsListener, StandInTrainer, tiny_checkpoint
 from test_supervisor_ros import feed, IMPROVING, start, start_supervised, until_status, weights
 
@@ -118,11 +118,10 @@ def test_safety_parameters_can_be_locked(processes, ros_context):
                 'lock_safety_parameters:=true')
     node = ros_context.node('operator')
     client = node.create_client(SetParameters, '/ctrlz_supervisor/set_parameters')
-    wait_for(client.service_is_ready, 30, 'parameter service', proc=sup)
     zero = Parameter(name='threshold', value=ParameterValue(
         type=ParameterType.PARAMETER_DOUBLE, double_value=0.0))
-    future = client.call_async(SetParameters.Request(parameters=[zero]))
-    wait_for(future.done, 30, 'set_parameters answer', proc=sup)
+    future = call_until_answered(client, SetParameters.Request(parameters=[zero]), 60,
+                                 'set_parameters answer', proc=sup)
     result = future.result().results[0]
     assert not result.successful and 'read-only' in result.reason
 

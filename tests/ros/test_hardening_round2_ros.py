@@ -13,7 +13,6 @@ from ctrlz_msgs_py import names
 from ctrlz_msgs_py.codec import decode_checkpoint_meta
 from ctrlz_msgs_py.convert import (revert_request_from_srv, revert_result_from_srv,
                                    revert_result_to_srv)
-from ctrlz_msgs_py.polling import poll
 from ctrlz_msgs_py.records import RevertResult
 from ctrlz_ros.core.journal import load_scope
 from ctrlz_ros.core.store import HistoryStore
@@ -21,7 +20,7 @@ from experiments.launch import node_argv
 from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import SetParametersAtomically
 
-from conftest import wait_for
+from conftest import call_until_answered, wait_for
 from standin import DiagnosticsListener
 from test_resume_ros import RESUMED
 from test_supervisor_ros import start, until_status
@@ -115,18 +114,10 @@ def test_a_captured_signed_revert_request_is_refused_by_a_restarted_trainer(
              'the restarted trainer at the same id', proc=second)
     assert f'(run {genuine.run_id})' not in second.output()
     client = spy.create_client(SetParametersAtomically, names.revert_service('/r'))
-    wait_for(client.service_is_ready, 30, 'the restarted trainer serving', proc=second)
     # service_is_ready also counts the killed trainer's endpoint, which lingers until its DDS
-    # lease ends, so under load a request can leave before the restarted trainer's server is
-    # matched and reach nobody. Ask until it answers: a refusal changes nothing.
-    futures = []
-
-    def answered():
-        if not futures or poll(futures[-1].done, 5.0) is None:
-            futures.append(client.call_async(request))
-        return next((f for f in futures if f.done()), None)
-    answer = revert_result_from_srv(wait_for(answered, 60, 'a revert response',
-                                             proc=second).result())
+    # lease ends, so a request can reach nobody. Ask until it answers: a refusal changes nothing.
+    answer = revert_result_from_srv(call_until_answered(client, request, 90, 'a revert response',
+                                                        proc=second).result())
     assert not answer.successful and f'is for run {genuine.run_id}' in answer.reason, answer
     wait_for(lambda: 'revert refused: the request is for run' in second.output(), 30,
              'the refusal logged', proc=second)
