@@ -107,17 +107,18 @@ def call_until_answered(client, request, timeout: float, what: str, every: float
                         proc=None):
     """
     Send ``request`` on ``client`` once it sees its server, and again every ``every`` s until
-    one copy is answered; :return: that future. Only for requests that change nothing when
-    repeated (a refusal): ``service_is_ready`` says the client matched the server's request
-    reader, not that the server matched the client's response reader, so one answer can be
-    dropped ("failed to send response (timeout)"), and a server that died can linger in the
-    graph until its DDS lease ends.
+    one copy is answered; :return: that future. Only for requests whose repetition the test
+    tolerates (a refusal; a revert to the same checkpoint): ``service_is_ready`` says the
+    client matched the server's request reader, not that the server matched the client's
+    response reader, so one answer can be dropped ("failed to send response (timeout)"), and
+    a server that died can linger in the graph until its DDS lease ends.
     """
     futures = []
 
     def answered():
-        if not client.service_is_ready():
-            return None
+        done = next((f for f in futures if f.done()), None)
+        if done is not None or not client.service_is_ready():
+            return done
         if not futures or poll(futures[-1].done, every) is None:
             futures.append(client.call_async(request))
         return next((f for f in futures if f.done()), None)

@@ -19,7 +19,7 @@ from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParametersAtomically
 from std_msgs.msg import Float64MultiArray, UInt8MultiArray
 
-from conftest import wait_for
+from conftest import call_until_answered, wait_for
 from standin import DiagnosticsListener
 
 
@@ -55,9 +55,10 @@ class Recorder:
             self.checkpoints[cid] = decode_checkpoint(blob)
 
 
-def call(node, client, request, timeout=30.0):
-    future = client.call_async(request)
-    wait_for(future.done, timeout, 'a revert response')
+def call(client, request, timeout=60.0):
+    # Every request here is a refusal or a revert to one checkpoint: sending it again if an
+    # answer is dropped changes nothing the test checks.
+    future = call_until_answered(client, request, timeout, 'a revert response')
     return revert_result_from_srv(future.result())
 
 
@@ -95,15 +96,14 @@ def test_trainer_publishes_serves_bitwise_revert_and_refuses_garbage(processes, 
 
     # Garbage requests are refused with a reason; training goes on.
     wait_for(client.service_is_ready, 30, 'the revert service', proc=trainer)
-    unknown = call(node, client, revert_request_to_srv(RevertRequest(999_999, 'test')))
+    unknown = call(client, revert_request_to_srv(RevertRequest(999_999, 'test')))
     assert not unknown.successful and 'unknown checkpoint 999999' in unknown.reason
-    wrong_sha = call(node, client,
-                     revert_request_to_srv(RevertRequest(cid, 'test', 0.0, 'f' * 64)))
+    wrong_sha = call(client, revert_request_to_srv(RevertRequest(cid, 'test', 0.0, 'f' * 64)))
     assert not wrong_sha.successful and 'sha256' in wrong_sha.reason
     bad = SetParametersAtomically.Request(parameters=[Parameter(
         name='checkpoint_id', value=ParameterValue(type=ParameterType.PARAMETER_STRING,
                                                    string_value='zero'))])
-    refused = call(node, client, bad)
+    refused = call(client, bad)
     assert not refused.successful and 'checkpoint_id' in refused.reason
     seen = len(recorder.evaluations)
     wait_for(lambda: len(recorder.evaluations) > seen, 120, 'training to go on', proc=trainer)
@@ -111,7 +111,7 @@ def test_trainer_publishes_serves_bitwise_revert_and_refuses_garbage(processes, 
     # A revert restores checkpoint cid bitwise (the trainer verifies the restored state's hash
     # against the checkpoint's and logs it) at an episode boundary.
     target = ckpt.meta.sha256
-    accepted = call(node, client, revert_request_to_srv(RevertRequest(cid, 'test', 0.0, target)))
+    accepted = call(client, revert_request_to_srv(RevertRequest(cid, 'test', 0.0, target)))
     assert accepted.successful, accepted.reason
     line = wait_for(lambda: re.search(rf'revert applied: checkpoint {cid} restored.*sha256 (\w+)',
                                       trainer.output()), 120, 'the revert applied',
