@@ -22,7 +22,7 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_msgs.msg import Float64MultiArray
 
-from conftest import wait_for
+from conftest import call_until_answered, wait_for
 from test_trainer_ros import params
 
 
@@ -125,9 +125,11 @@ def test_ctrl_c_with_a_revert_pending_exits_zero(processes, ros_context):
     seen = len(re.findall(r'\(eval\)', trainer.output()))
     wait_for(lambda: len(re.findall(r'\(eval\)', trainer.output())) > seen + 1, 60,
              'the next evaluation phase', proc=trainer)
-    future = client.call_async(revert_request_to_srv(RevertRequest(evaluations[0].checkpoint_id,
-                                                                   'lifecycle test')))
-    wait_for(future.done, 30, 'the revert response', proc=trainer)
+    # A second copy of a revert to the same checkpoint is answered "already scheduled".
+    future = call_until_answered(
+        client, revert_request_to_srv(RevertRequest(evaluations[0].checkpoint_id,
+                                                    'lifecycle test')),
+        30, 'the revert response', proc=trainer)
     result = revert_result_from_srv(future.result())
     assert result.successful, result.reason
     assert 'revert applied' not in trainer.output()  # still pending

@@ -56,8 +56,9 @@ class Recorder:
 
 
 def call(client, request, timeout=60.0):
-    # Every request here is a refusal or a revert to one checkpoint: sending it again if an
-    # answer is dropped changes nothing the test checks.
+    # Every request here is a refusal or a revert to one checkpoint, whose second copy the
+    # trainer answers "already scheduled" or "already restored": sending it again changes
+    # nothing.
     future = call_until_answered(client, request, timeout, 'a revert response')
     return revert_result_from_srv(future.result())
 
