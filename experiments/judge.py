@@ -11,6 +11,11 @@ return (every episode the agent lived):
   over (d)'s four comparisons: the paper's cell and this one, in both environments);
 - the default stays the paper's unless both hold.
 
+The outcome is known before a study is whole in two cases: a complete comparison that is
+lower, and a (d) environment that requires "better" where even the best case cannot reach it
+(each missing pair far above its baseline still leaves the sign-flip p at 0.05 or more; Holm
+only raises it). Both are what the rule gives at ten seeds whatever the missing seeds show.
+
 The tests are those of the pre-registration: (a) the exact sign-flip test on 20 differences,
 (c) the exact sign test over the 30 differences of six cells pooled, (d) the exact sign-flip
 test on 10 differences per environment. This module reads the committed runs of the three
@@ -62,6 +67,9 @@ class Comparison:
     p: float              #: uncorrected two-sided p
     direction: float      #: > 0 above the baseline, < 0 below
     p_holm: Optional[float] = None  #: (d) only, once the whole family is in
+    #: (d) only: the smallest p the missing pairs can give (:func:`best_case_p`; with none
+    #: missing, the p itself)
+    p_best: Optional[float] = None
 
     @property
     def complete(self) -> bool:
@@ -83,6 +91,18 @@ class Judgement:
     better: Optional[bool]
     outcome: str                #: 'recommended', 'paper' or 'pending'
     missing: List[str] = field(default_factory=list)
+
+
+def best_case_p(differences: Sequence[float], planned: int) -> float:
+    """
+    :return: The sign-flip p of ``differences`` completed to ``planned`` pairs with each
+        missing one far above its baseline (larger than the sum of every |difference| so far,
+        so that only the assignments giving all of them one sign can be as extreme): the
+        smallest p the missing pairs can bring, 2 / 2^k times the one-sided p so far.
+    """
+    missing = max(0, planned - len(differences))
+    far = 1.0 + float(np.abs(np.asarray(differences, float)).sum())
+    return sign_flip_test(list(differences) + [far] * missing)
 
 
 def judge(a: Sequence[float], c: Sequence[float],
@@ -116,7 +136,8 @@ def judge(a: Sequence[float], c: Sequence[float],
             rec_by_env[env] = Comparison(
                 f'(d) DDPG, {env}, 300k steps', len(diffs), PLANNED['d'],
                 f'{np.mean(diffs):+.1f}' if diffs else '—', p,
-                float(np.mean(diffs)) if diffs else 0.0, p_holm)
+                float(np.mean(diffs)) if diffs else 0.0, p_holm,
+                best_case_p(diffs, PLANNED['d']))
     comparisons += rec_by_env.values()
 
     missing = [f'{cmp.study}: {cmp.pairs} of {cmp.planned} pairs'
@@ -136,8 +157,10 @@ def judge(a: Sequence[float], c: Sequence[float],
             continue
         better_needed[env] = 'required' if cell.collapsed >= MIN_COLLAPSING else 'not required'
         if better_needed[env] == 'required':
-            better_met[env] = None if rec.p_holm is None else bool(
-                rec.direction > 0 and rec.p_holm < ALPHA)
+            if rec.p_holm is not None:
+                better_met[env] = bool(rec.direction > 0 and rec.p_holm < ALPHA)
+            else:  # out of reach already (Holm only raises p), or still open
+                better_met[env] = False if rec.p_best >= ALPHA else None
     if any(v is False for v in better_met.values()):
         better = False
     elif 'pending' in better_needed.values() or any(v is None for v in better_met.values()):
@@ -190,12 +213,17 @@ def render(j: Judgement, d: Mapping[str, Collapsing]) -> List[str]:
              'fixes the judgement.', '']
     for cmp in j.comparisons:
         holm_text = '' if cmp.p_holm is None else f', Holm-adjusted p {format_p(cmp.p_holm)}'
+        if cmp.p_best is not None and not cmp.complete:
+            holm_text += (f' (the best case, each missing pair far above its baseline: '
+                          f'p {format_p(cmp.p_best)})')
         lines.append(f'  {cmp.study}: {cmp.pairs} of {cmp.planned} pairs, {cmp.effect}, '
                      f'p {format_p(cmp.p)}{holm_text}' + ('  LOWER' if cmp.lower else ''))
     for env, cell in sorted(d.items()):
         lines.append(f'  (d) {env}: {cell.collapsed} of {cell.baselines} baselines collapse '
                      f'(>= {MIN_COLLAPSING} of 10 make "better" required): '
-                     f'{j.better_needed[env]}')
+                     f'{j.better_needed[env]}'
+                     + (', and out of reach' if j.better_met.get(env) is False
+                        and j.missing else ''))
     yes = {True: 'yes', False: 'NO', None: 'pending'}
     lines += ['', f'Not worse anywhere (no comparison lower at uncorrected p < {ALPHA}): '
               f'{yes[j.not_worse]}',
@@ -203,8 +231,10 @@ def render(j: Judgement, d: Mapping[str, Collapsing]) -> List[str]:
               f'{yes[j.better]}']
     if j.missing:
         lines.append('Missing: ' + '; '.join(j.missing))
+    early = (' (known before every pair is in: the missing pairs cannot change it)'
+             if j.missing else '')
     lines.append({'recommended': 'Outcome: preset:=recommended becomes the default.',
-                  'paper': "Outcome: the default stays the paper's.",
+                  'paper': f"Outcome: the default stays the paper's{early}.",
                   'pending': "Outcome: pending; until then the default stays the paper's."}
                  [j.outcome])
     return lines

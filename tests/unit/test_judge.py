@@ -2,13 +2,17 @@
 differences made by hand, and the command on the committed runs."""
 
 import json
+import re
 from pathlib import Path
 import subprocess
 import sys
 
 import pytest
 
-from experiments.judge import Collapsing, judge
+from hypothesis import given, settings, strategies as st
+
+from experiments.judge import Collapsing, best_case_p, judge
+from experiments.stats import sign_flip_test
 
 REPO = Path(__file__).resolve().parents[2]
 UP = [float(i) for i in range(1, 11)]          # ten seeds, all above: sign-flip p = 2/1024
@@ -40,8 +44,9 @@ def test_a_lower_complete_comparison_keeps_the_papers_default_even_before_d_is_d
 
 
 def test_a_lower_partial_comparison_decides_nothing_yet():
-    # Six seeds all below: p = 2/64 < 0.05, but (d) was registered at ten.
-    j = judge(A_LEVEL, C_LEVEL, d(rec_ip=[-x for x in UP[:6]], baselines=6))
+    # Six seeds all below: p = 2/64 < 0.05, but (d) was registered at ten (3 of 6 baselines
+    # collapsing, so "better" is not yet required there).
+    j = judge(A_LEVEL, C_LEVEL, d(rec_ip=[-x for x in UP[:6]], collapsed_ip=3, baselines=6))
     assert j.comparisons[3].lower and j.not_worse is None and j.outcome == 'pending'
 
 
@@ -84,6 +89,11 @@ def _judge_command(*args):
 def test_the_command_judges_the_committed_runs():
     proc = _judge_command()
     assert proc.returncode == 0, proc.stderr
+    # (d) Hopper seed 6 (-138.4) put "better" there out of reach of any later seed.
+    assert re.search(r'\(d\) Hopper-v5: \d+ of \d+ baselines collapse .*: required, and out of '
+                     r'reach', proc.stdout) or '(d) DDPG, Hopper-v5, 300k steps: 10 of 10' \
+        in proc.stdout
+    assert "Outcome: the default stays the paper's" in proc.stdout
     # (a) and (c) are complete and committed: their lines are fixed by those runs.
     assert '(a) REINFORCE, InvertedPendulum, 1M steps: 20 of 20 pairs, +69.0, p <0.001' \
         in proc.stdout
@@ -98,3 +108,30 @@ def test_the_command_judges_the_committed_runs():
 def test_the_command_says_which_study_is_missing(tmp_path):
     proc = _judge_command('--results', str(tmp_path))
     assert proc.returncode == 1 and 'no runs of study (a)' in proc.stdout
+
+
+def test_better_out_of_reach_decides_for_the_paper_before_d_is_whole():
+    # Seven Hopper pairs with one far below: even three more far above cannot bring p below
+    # 0.05, and five collapsing baselines already require "better" there.
+    hopper = [0.0, 48.9, 120.4, 32.2, 0.0, 7.5, -138.4]
+    j = judge(A_LEVEL, C_LEVEL, d(rec_ip=UP[:7], rec_hopper=hopper, collapsed_ip=6,
+                                  collapsed_hopper=5, baselines=7, paper=MIXED[:7]))
+    cmp = next(c for c in j.comparisons if c.study.startswith('(d)') and 'Hopper' in c.study)
+    # The five non-zero differences and three far above: 2/8 of the assignments of the three
+    # times the share (11 of 32) of the five's assignments whose sum is at least theirs.
+    assert cmp.p_best == pytest.approx(2 / 8 * 11 / 32)
+    assert j.better_met == {'Hopper-v5': False, 'InvertedPendulum-v5': None}
+    assert j.better is False and j.outcome == 'paper' and j.missing
+    # Where the best case still reaches 0.05, nothing is decided yet.
+    ip = next(c for c in j.comparisons if c.study.startswith('(d)') and 'Inverted' in c.study)
+    assert ip.p_best == pytest.approx(2 / 1024)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(st.lists(st.floats(-100, 100, allow_nan=False), min_size=1, max_size=9),
+       st.lists(st.floats(0.01, 1e4, allow_nan=False), min_size=9, max_size=9))
+def test_the_best_case_is_no_larger_than_any_completion_above(diffs, above):
+    # Missing pairs above their baselines, by any amounts, never give a smaller p.
+    fill = above[:10 - len(diffs)]
+    assert best_case_p(diffs, 10) <= sign_flip_test(diffs + fill) + 1e-12
+    assert best_case_p(diffs + fill, 10) == sign_flip_test(diffs + fill)  # none missing
