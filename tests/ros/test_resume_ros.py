@@ -114,10 +114,10 @@ def test_a_killed_trainer_resumes_from_the_supervisor_and_fetches_an_evicted_tar
     client = node.create_client(SetParametersAtomically, names.revert_service('/r'))
     request = revert_request_to_srv(RevertRequest(target, reason='test: an evicted target',
                                                   sha256=target_sha))
-    first_answer = call(node, client, request)
+    first_answer = call(client, request)
     assert not first_answer.successful and 'fetching it from the supervisor' in \
         first_answer.reason, first_answer
-    accepted = wait_for(lambda: (r := call(node, client, request)).successful and r, 60,
+    accepted = wait_for(lambda: (r := call(client, request)).successful and r, 60,
                         'the revert accepted once fetched', interval=0.5, proc=second)
     assert f'revert to checkpoint {target} scheduled' in accepted.reason
     applied = wait_for(lambda: re.search(

@@ -131,7 +131,9 @@ def test_better_out_of_reach_decides_for_the_paper_before_d_is_whole():
 @given(st.lists(st.floats(-100, 100, allow_nan=False), min_size=1, max_size=9),
        st.lists(st.floats(0.01, 1e4, allow_nan=False), min_size=9, max_size=9))
 def test_the_best_case_is_no_larger_than_any_completion_above(diffs, above):
-    # Missing pairs above their baselines, by any amounts, never give a smaller p.
+    # Missing pairs above their baselines, by any amounts, never give a smaller p to a mean
+    # above the baseline (the direction "better" needs: the test is two-sided).
     fill = above[:10 - len(diffs)]
-    assert best_case_p(diffs, 10) <= sign_flip_test(diffs + fill) + 1e-12
+    if sum(diffs + fill) > 0:
+        assert best_case_p(diffs, 10) <= sign_flip_test(diffs + fill) + 1e-12
     assert best_case_p(diffs + fill, 10) == sign_flip_test(diffs + fill)  # none missing
